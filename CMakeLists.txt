@@ -1,0 +1,39 @@
+cmake_minimum_required(VERSION 3.25)
+project(lewam VERSION 0.1.0 LANGUAGES C CXX)
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+
+option(LEWAM_BUILD_TESTS "Build the unit, parity and HIL tests" ON)
+option(LEWAM_BUILD_BENCH "Build the Google Benchmark targets and lewam-bench" ON)
+option(LEWAM_STATIC_CLIS "Link the command-line tools statically (flashable build)" OFF)
+option(LEWAM_NATIVE "Tune for the build machine (-march=native); off for packages and cross builds" OFF)
+set(LEWAM_SANITIZE "" CACHE STRING "Sanitizers: empty, 'address;undefined' or 'thread'")
+
+list(APPEND CMAKE_MODULE_PATH ${CMAKE_CURRENT_SOURCE_DIR}/toolchain/cmake)
+include(LewamDefaults)     # lewam_target_defaults(), sanitizer flags
+include(GNUInstallDirs)
+
+find_package(Threads REQUIRED)
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs videoio)
+find_package(nlohmann_json 3 REQUIRED)
+if(LEWAM_BUILD_TESTS)
+  enable_testing()
+  find_package(GTest REQUIRED)
+endif()
+if(LEWAM_BUILD_BENCH)
+  find_package(benchmark REQUIRED)
+endif()
+
+# Each component owns its CMakeLists; the order follows the data flow (format → kernels → model → exporter → hal → control).
+foreach(dir runtime exporter hal weights tests)
+  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${dir}/CMakeLists.txt)
+    add_subdirectory(${dir})
+  endif()
+endforeach()
+
+include(LewamPackaging OPTIONAL)

@@ -1,0 +1,77 @@
+// The LeWAM policy: one observation (three RGB camera images + task id) → one denormalised action chunk.
+//
+// create() maps the weight file, validates it, allocates the one activation arena and starts the worker pool.
+// infer() does no heap allocation, no file I/O and throws nothing; it is safe to call repeatedly from one thread.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <string>
+
+#include "lewam/format/model_config.h"
+#include "lewam/status.h"
+
+namespace lewam {
+
+// An 8-bit interleaved RGB image (R, G, B order; OpenCV's BGR must be converted by the caller).
+struct ImageView {
+  const uint8_t* data = nullptr;
+  int width = 0;
+  int height = 0;
+  int stride_bytes = 0;  // bytes per row; >= 3 * width
+};
+
+struct PolicyOptions {
+  int threads = 2;             // worker threads incl. the caller (1..model::kMaxThreads)
+  int first_cpu = -1;          // >= 0: pin worker i to CPU first_cpu + i (best effort)
+  bool lock_memory = false;    // mlock the mapped weights and the arena (best effort, reported)
+  uint64_t noise_seed = 42;    // seed of the built-in N(0,1) generator (used when infer() gets no noise)
+};
+
+enum class InferStatus : uint8_t {
+  ok = 0,
+  bad_image,        // null data, not 4:3, too small, stride too short
+  bad_task,         // task id outside [0, num_tasks)
+  non_finite,       // the output contains NaN/Inf (the chunk must not be used)
+};
+const char* to_string(InferStatus s);
+
+// Median-free raw timings of the last infer() call, nanoseconds.
+struct StageTimings {
+  int64_t preprocess_ns = 0, encoder_ns = 0, adafuse_ns = 0, vision_proj_ns = 0, prefill_ns = 0;
+  int64_t steps_ns = 0;       // all Euler steps together
+  int64_t step_ns[64] = {};   // per Euler step
+  int64_t total_ns = 0;
+};
+
+// Optional per-stage capture for parity tests (points into caller-owned buffers; null = not captured).
+struct StageCapture {
+  float* encoder_layers = nullptr;  // [L][Pe][E]: the 32 captured features (last = after final LN)
+  float* encoder_input = nullptr;   // [3][image][image] pixel_values after normalise + resize
+  float* fused = nullptr;           // [Pe][E]: AdaFuse output (or plain LN when fusion is off)
+  float* vision_tokens = nullptr;   // [P][D]: vision_proj output Z0
+  float* first_velocity = nullptr;  // [H][A]: velocity of Euler step 0
+  float* normalized_actions = nullptr;  // [H][A]: final x before de-normalisation
+};
+
+class Policy {
+ public:
+  static Result<std::unique_ptr<Policy>> create(const std::string& weights_path, const PolicyOptions& options = {});
+  virtual ~Policy() = default;
+
+  virtual const ModelConfig& config() const = 0;
+  int horizon() const { return static_cast<int>(config().predictor.horizon); }
+  int action_dim() const { return static_cast<int>(config().predictor.action_dim); }
+
+  // out_actions: horizon × action_dim floats, row-major, denormalised (a = x·std + mean).
+  // noise: horizon × action_dim N(0,1) samples, or null to draw from the built-in seeded generator.
+  virtual InferStatus infer(const ImageView& head, const ImageView& left, const ImageView& right, int task_id,
+                            const float* noise, float* out_actions, StageCapture* capture = nullptr) noexcept = 0;
+
+  virtual void reseed_noise(uint64_t seed) noexcept = 0;
+  virtual const StageTimings& last_timings() const noexcept = 0;
+  virtual size_t arena_bytes() const noexcept = 0;
+  virtual size_t weight_bytes() const noexcept = 0;
+};
+
+}  // namespace lewam

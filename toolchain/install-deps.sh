@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Installs every Debian 12 package the project needs (host build, tests, reference oracle).
+# Idempotent: does nothing when all packages are present. Must run as root (it calls apt-get).
+# Usage: toolchain/install-deps.sh [--cross]   (--cross also installs the aarch64 cross toolchain, see install-cross.sh)
+set -euo pipefail
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+
+pkgs=(
+  build-essential cmake ninja-build pkg-config git
+  libeigen3-dev libopencv-dev nlohmann-json3-dev libegl-dev libgles-dev
+  libgtest-dev libgmock-dev libbenchmark-dev
+  python3 python3-torch python3-numpy
+  iproute2
+)
+
+missing=()
+for p in "${pkgs[@]}"; do
+  if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed"; then missing+=("$p"); fi
+done
+if ((${#missing[@]})); then
+  if [[ $(id -u) -ne 0 ]]; then
+    echo "install-deps: missing packages (${missing[*]}); run as root" >&2; exit 1
+  fi
+  echo "install-deps: installing ${missing[*]}"
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -qq
+  apt-get install -y -qq --no-install-recommends "${missing[@]}"
+else
+  echo "install-deps: all host packages present"
+fi
+
+if [[ "${1:-}" == "--cross" && -x "$here/install-cross.sh" ]]; then
+  "$here/install-cross.sh"
+fi
