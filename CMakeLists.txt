@@ -6,6 +6,10 @@ set(CMAKE_CXX_STANDARD_REQUIRED ON)
 set(CMAKE_CXX_EXTENSIONS OFF)
 set(CMAKE_POSITION_INDEPENDENT_CODE ON)
 set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+# Every executable lands in <build>/bin and data (demo weights) in <build>/share/lewam, mirroring the install tree,
+# so a tool finds its defaults at <exe_dir>/../share/lewam both in the build tree and when installed.
+set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+set(LEWAM_SHARE_DIR ${CMAKE_BINARY_DIR}/share/lewam)
 
 option(LEWAM_BUILD_TESTS "Build the unit, parity and HIL tests" ON)
 option(LEWAM_BUILD_BENCH "Build the Google Benchmark targets and lewam-bench" ON)

@@ -5,4 +5,4 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 toolchain/install-deps.sh
 cmake --preset release >/dev/null
 cmake --build --preset release -j "${LEWAM_JOBS:-$(nproc)}" --target lewam-run demo-weights
-exec build/release/runtime/lewam-run "$@"
+exec build/release/bin/lewam-run "$@"
