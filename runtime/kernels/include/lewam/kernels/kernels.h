@@ -1,0 +1,103 @@
+// The small kernel interface the model is written against. Every kernel works on a caller-chosen slice (rows or
+// column panels) so the thread pool can partition statically; none allocates, throws or does I/O.
+//
+// Each op has a fast path picked once at run time (AVX-512F / AVX512-BF16 on x86-64 via __builtin_cpu_supports,
+// NEON on aarch64, portable C++ elsewhere) and a scalar reference in lewam/kernels/reference.h used by the tests.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+
+namespace lewam::kernels {
+
+enum class Isa : uint8_t { portable = 0, neon = 1, avx512 = 2, avx512_bf16 = 3 };
+Isa detected_isa();            // best the CPU supports
+Isa active_isa();              // what the kernels use now
+void set_isa(Isa isa);         // tests/bench: force a path (clamped to what the CPU supports); not thread-safe
+const char* isa_name(Isa isa);
+
+enum class WType : uint8_t { f32 = 0, bf16 = 1 };
+
+// A PANEL16 matrix (pack.h) holding the logical [n][k] W of y = x·Wᵀ. panel_stride = elements between panels
+// (kp·16 for packed weight files; any value ≥ k·16 for panels built at run time, e.g. attention K/V).
+struct Panels {
+  const void* data = nullptr;
+  WType type = WType::f32;
+  size_t n = 0, k = 0;
+  size_t panel_stride = 0;
+};
+Panels weight_panels(const void* data, WType type, size_t n, size_t k);
+
+enum class Epi : uint8_t {
+  store,      // y = acc + bias
+  gelu,       // y = GELU_erf(acc + bias)
+  add,        // y += acc + bias             (residual)
+  gated_add,  // y += gate[j] · (acc + bias) (AdaLN gated residual; gate broadcast over rows)
+};
+struct Epilogue {
+  Epi op = Epi::store;
+  const float* bias = nullptr;  // [n] or null
+  const float* gate = nullptr;  // [n], gated_add only
+};
+
+// Rows [0, m), output columns [n0, n1) (n0 a multiple of 16, n1 ≤ w.n). acc[i][j] = Σ_k x[i][k]·W[j][k].
+// f32 panels read x (row stride ldx floats). bf16 panels read x16: the activations rounded to bf16 (to_bf16_rows),
+// row stride ldx16 elements (even, zero-padded past k); products are accumulated in f32.
+void gemm(const float* x, size_t ldx, const uint16_t* x16, size_t ldx16, size_t m, const Panels& w,
+          const Epilogue& ep, float* y, size_t ldy, size_t n0, size_t n1);
+
+// x16[i][0..k) = bf16(x[i][0..k)), x16[i][k..ldx16) = 0, rows [r0, r1).
+void to_bf16_rows(const float* x, size_t ldx, size_t k, uint16_t* x16, size_t ldx16, size_t r0, size_t r1);
+
+// LayerNorm over n channels for rows [r0, r1) (biased variance). Then, when given, ·w + b (affine), then the AdaLN
+// modulation ·(1 + scale) + shift (scale/shift broadcast over rows). y may equal x.
+void layernorm(const float* x, size_t ldx, float* y, size_t ldy, size_t n, float eps, const float* w,
+               const float* b, const float* shift, const float* scale, size_t r0, size_t r1);
+
+// RMSNorm: y = x / sqrt(mean(x²) + eps) · w, rows [r0, r1). y may equal x.
+void rmsnorm(const float* x, size_t ldx, float* y, size_t ldy, size_t n, float eps, const float* w, size_t r0,
+             size_t r1);
+
+// In place over [0, n): exact-erf GELU, SiLU.
+void gelu(float* x, size_t n);
+void silu(float* x, size_t n);
+
+// Row softmax of s·scale over the first valid[i] columns; columns [valid, n) are set to 0. valid_base/valid_step:
+// row i uses min(n, valid_base + i·valid_step) (valid_step 0 = every row uses valid_base).
+void softmax_rows(float* s, size_t lds, size_t rows, size_t n, float scale, size_t valid_base, size_t valid_step);
+
+// 3D RoPE (rotate-half inside each t/h/w chunk) on rows [r0, r1) of x ([rows][heads·dh], row stride ldx).
+// cos/sin tables have one row per token (stride ldt floats): columns = pairs of the t chunk (dt/2), then h, then w.
+// Row i of x uses table row i.
+void rope(float* x, size_t ldx, size_t heads, size_t dh, const float* cos_t, const float* sin_t, size_t ldt,
+          size_t dt, size_t dhh, size_t dw, size_t r0, size_t r1);
+
+// ---- attention on panel-packed K/V ----
+// K of one head: ceil(cap/16) panels, each [dh][16] (panel stride dh·16): key t at panel t/16, lane t%16.
+// V of one head: ceil(dh/16) panels, each [cap][16] (panel stride cap·16): value row t, channel c at panel c/16.
+size_t k_pack_floats(size_t cap, size_t dh);
+size_t v_pack_floats(size_t cap, size_t dh);
+// Write keys/values of tokens [t0, t1) (source rows start at token t0, stride ld) of head `head` into the packs.
+void pack_k(const float* k, size_t ld, size_t head, size_t dh, float* kpack, size_t t0, size_t t1);
+void pack_v(const float* v, size_t ld, size_t head, size_t dh, float* vpack, size_t cap, size_t t0, size_t t1);
+
+struct Attention {
+  const float* q = nullptr;   // [tq][heads·dh], row stride ldq
+  size_t ldq = 0;
+  size_t dh = 0;
+  const float* kpack = nullptr;   // this head's K pack
+  const float* vpack = nullptr;   // this head's V pack
+  size_t cap = 0;                 // token capacity of the packs
+  size_t tk = 0;                  // keys in use
+  size_t causal_base = 0;         // 0: every query sees all tk keys; else query i sees keys [0, causal_base + i]
+  float* out = nullptr;           // [tq][heads·dh], row stride ldo
+  size_t ldo = 0;
+  float scale = 1.f;
+};
+// Scratch floats one call needs (kAttnRows query rows at a time).
+constexpr size_t kAttnRows = 32;
+size_t attention_scratch_floats(size_t tk);
+// Queries [q0, q1) of head `head` (column offset head·dh in q and out).
+void attention(const Attention& a, size_t head, size_t q0, size_t q1, float* scratch);
+
+}  // namespace lewam::kernels

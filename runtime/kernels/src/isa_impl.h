@@ -1,0 +1,58 @@
+// Internal: the per-ISA entry points behind kernels.h. Only the files compiled for an ISA define its functions.
+#pragma once
+
+#include "lewam/kernels/kernels.h"
+
+namespace lewam::kernels {
+
+namespace portable {
+void gemm_f32(const float* x, size_t ldx, size_t m, const Panels& w, const Epilogue& ep, float* y, size_t ldy,
+              size_t n0, size_t n1);
+void gemm_bf16(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, const Epilogue& ep, float* y,
+               size_t ldy, size_t n0, size_t n1);
+void gelu(float* x, size_t n);
+void softmax_rows(float* s, size_t lds, size_t rows, size_t n, float scale, size_t valid_base, size_t valid_step);
+}  // namespace portable
+
+#if defined(__x86_64__)
+namespace avx512 {
+void gemm_f32(const float* x, size_t ldx, size_t m, const Panels& w, const Epilogue& ep, float* y, size_t ldy,
+              size_t n0, size_t n1);
+// Widens bf16 weights and activations to f32 (AVX-512F without BF16).
+void gemm_bf16_widen(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, const Epilogue& ep, float* y,
+                     size_t ldy, size_t n0, size_t n1);
+void gemm_bf16_dp(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, const Epilogue& ep, float* y,
+                  size_t ldy, size_t n0, size_t n1);
+void gelu(float* x, size_t n);
+void softmax_rows(float* s, size_t lds, size_t rows, size_t n, float scale, size_t valid_base, size_t valid_step);
+// vcvtne2ps2bf16 (round to nearest even), AVX512-BF16 only.
+void to_bf16_rows(const float* x, size_t ldx, size_t k, uint16_t* x16, size_t ldx16, size_t r0, size_t r1);
+}  // namespace avx512
+#endif
+
+#if defined(__aarch64__)
+namespace neon {
+void gemm_f32(const float* x, size_t ldx, size_t m, const Panels& w, const Epilogue& ep, float* y, size_t ldy,
+              size_t n0, size_t n1);
+void gemm_bf16(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, const Epilogue& ep, float* y,
+               size_t ldy, size_t n0, size_t n1);
+}  // namespace neon
+#endif
+
+// Scalar epilogue shared by the portable paths: v = acc + bias, then the op into y.
+inline float gelu_scalar(float v);
+}  // namespace lewam::kernels
+
+#include <cmath>
+namespace lewam::kernels {
+inline float gelu_scalar(float v) { return 0.5f * v * (1.0f + std::erf(v * 0.70710678118654752440f)); }
+inline void epilogue_scalar(const Epilogue& ep, size_t col, float acc, float* out) {
+  const float v = acc + (ep.bias ? ep.bias[col] : 0.0f);
+  switch (ep.op) {
+    case Epi::store: *out = v; break;
+    case Epi::gelu: *out = gelu_scalar(v); break;
+    case Epi::add: *out += v; break;
+    case Epi::gated_add: *out += ep.gate[col] * v; break;
+  }
+}
+}  // namespace lewam::kernels

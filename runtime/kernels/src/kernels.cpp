@@ -1,0 +1,246 @@
+// Run-time dispatch and the ISA-independent kernels (norms, RoPE, packing, attention driver).
+#include "lewam/kernels/kernels.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+
+#include "isa_impl.h"
+#include "lewam/kernels/pack.h"
+
+namespace lewam::kernels {
+
+namespace {
+
+using GemmF32 = void (*)(const float*, size_t, size_t, const Panels&, const Epilogue&, float*, size_t, size_t,
+                         size_t);
+using GemmBf16 = void (*)(const uint16_t*, size_t, size_t, const Panels&, const Epilogue&, float*, size_t, size_t,
+                          size_t);
+using Gelu = void (*)(float*, size_t);
+using Softmax = void (*)(float*, size_t, size_t, size_t, float, size_t, size_t);
+
+struct Table {
+  Isa isa;
+  GemmF32 gemm_f32;
+  GemmBf16 gemm_bf16;
+  Gelu gelu;
+  Softmax softmax;
+};
+
+Isa detect() {
+#if defined(__x86_64__)
+  __builtin_cpu_init();
+  if (__builtin_cpu_supports("avx512f")) {
+    if (__builtin_cpu_supports("avx512bf16")) return Isa::avx512_bf16;
+    return Isa::avx512;
+  }
+  return Isa::portable;
+#elif defined(__aarch64__)
+  return Isa::neon;
+#else
+  return Isa::portable;
+#endif
+}
+
+Table make_table(Isa isa) {
+  Table t{Isa::portable, &portable::gemm_f32, &portable::gemm_bf16, &portable::gelu, &portable::softmax_rows};
+#if defined(__x86_64__)
+  if (isa == Isa::avx512 || isa == Isa::avx512_bf16) {
+    t = {isa, &avx512::gemm_f32, &avx512::gemm_bf16_widen, &avx512::gelu, &avx512::softmax_rows};
+    if (isa == Isa::avx512_bf16) t.gemm_bf16 = &avx512::gemm_bf16_dp;
+  }
+#elif defined(__aarch64__)
+  if (isa == Isa::neon) {
+    t.isa = Isa::neon;
+    t.gemm_f32 = &neon::gemm_f32;
+    t.gemm_bf16 = &neon::gemm_bf16;
+  }
+#endif
+  return t;
+}
+
+const Isa g_detected = detect();
+Table g_table = make_table(g_detected);
+
+inline size_t round16(size_t n) { return (n + 15) / 16 * 16; }
+
+}  // namespace
+
+Isa detected_isa() { return g_detected; }
+Isa active_isa() { return g_table.isa; }
+
+void set_isa(Isa isa) {
+  // Clamp to what this CPU supports: x86 order portable < avx512 < avx512_bf16; neon only on aarch64.
+  Isa use = Isa::portable;
+#if defined(__x86_64__)
+  if (isa != Isa::neon && static_cast<int>(isa) <= static_cast<int>(g_detected)) use = isa;
+#elif defined(__aarch64__)
+  if (isa == Isa::neon) use = Isa::neon;
+#endif
+  g_table = make_table(use);
+}
+
+const char* isa_name(Isa isa) {
+  switch (isa) {
+    case Isa::portable: return "portable";
+    case Isa::neon: return "neon";
+    case Isa::avx512: return "avx512f";
+    case Isa::avx512_bf16: return "avx512bf16";
+  }
+  return "?";
+}
+
+Panels weight_panels(const void* data, WType type, size_t n, size_t k) {
+  const PackedShape s = packed_shape(n, k);
+  return Panels{data, type, n, k, s.kp * kPanel};
+}
+
+void gemm(const float* x, size_t ldx, const uint16_t* x16, size_t ldx16, size_t m, const Panels& w,
+          const Epilogue& ep, float* y, size_t ldy, size_t n0, size_t n1) {
+  if (n1 <= n0 || m == 0) return;
+  if (w.type == WType::f32)
+    g_table.gemm_f32(x, ldx, m, w, ep, y, ldy, n0, n1);
+  else
+    g_table.gemm_bf16(x16, ldx16, m, w, ep, y, ldy, n0, n1);
+}
+
+void to_bf16_rows(const float* x, size_t ldx, size_t k, uint16_t* x16, size_t ldx16, size_t r0, size_t r1) {
+#if defined(__x86_64__)
+  if (g_table.isa == Isa::avx512_bf16) {
+    avx512::to_bf16_rows(x, ldx, k, x16, ldx16, r0, r1);
+    return;
+  }
+#endif
+  for (size_t i = r0; i < r1; ++i) {
+    const float* src = x + i * ldx;
+    uint16_t* dst = x16 + i * ldx16;
+    for (size_t j = 0; j < k; ++j) dst[j] = f32_to_bf16(src[j]);
+    for (size_t j = k; j < ldx16; ++j) dst[j] = 0;
+  }
+}
+
+namespace {
+// Sum with 8 independent partial sums (vectorisable, and far more accurate than one running float sum).
+inline float sum8(const float* x, size_t n) {
+  float p[8] = {};
+  size_t j = 0;
+  for (; j + 8 <= n; j += 8)
+    for (int t = 0; t < 8; ++t) p[t] += x[j + t];
+  for (; j < n; ++j) p[0] += x[j];
+  return ((p[0] + p[1]) + (p[2] + p[3])) + ((p[4] + p[5]) + (p[6] + p[7]));
+}
+inline float sumsq_centered8(const float* x, size_t n, float mean) {
+  float p[8] = {};
+  size_t j = 0;
+  for (; j + 8 <= n; j += 8)
+    for (int t = 0; t < 8; ++t) {
+      const float d = x[j + t] - mean;
+      p[t] += d * d;
+    }
+  for (; j < n; ++j) {
+    const float d = x[j] - mean;
+    p[0] += d * d;
+  }
+  return ((p[0] + p[1]) + (p[2] + p[3])) + ((p[4] + p[5]) + (p[6] + p[7]));
+}
+}  // namespace
+
+void layernorm(const float* x, size_t ldx, float* y, size_t ldy, size_t n, float eps, const float* w,
+               const float* b, const float* shift, const float* scale, size_t r0, size_t r1) {
+  for (size_t i = r0; i < r1; ++i) {
+    const float* xr = x + i * ldx;
+    float* yr = y + i * ldy;
+    const float mean = sum8(xr, n) / static_cast<float>(n);
+    const float var = sumsq_centered8(xr, n, mean) / static_cast<float>(n);
+    const float rstd = 1.0f / std::sqrt(var + eps);
+    for (size_t j = 0; j < n; ++j) {
+      float v = (xr[j] - mean) * rstd;
+      if (w) v = v * w[j] + (b ? b[j] : 0.0f);
+      if (scale) v = v * (1.0f + scale[j]) + shift[j];
+      yr[j] = v;
+    }
+  }
+}
+
+void rmsnorm(const float* x, size_t ldx, float* y, size_t ldy, size_t n, float eps, const float* w, size_t r0,
+             size_t r1) {
+  for (size_t i = r0; i < r1; ++i) {
+    const float* xr = x + i * ldx;
+    float* yr = y + i * ldy;
+    const float ms = sumsq_centered8(xr, n, 0.0f) / static_cast<float>(n);
+    const float r = 1.0f / std::sqrt(ms + eps);
+    for (size_t j = 0; j < n; ++j) yr[j] = xr[j] * r * w[j];
+  }
+}
+
+void gelu(float* x, size_t n) { g_table.gelu(x, n); }
+
+void silu(float* x, size_t n) {
+  for (size_t i = 0; i < n; ++i) x[i] = x[i] / (1.0f + std::exp(-x[i]));
+}
+
+void softmax_rows(float* s, size_t lds, size_t rows, size_t n, float scale, size_t valid_base, size_t valid_step) {
+  g_table.softmax(s, lds, rows, n, scale, valid_base, valid_step);
+}
+
+void rope(float* x, size_t ldx, size_t heads, size_t dh, const float* cos_t, const float* sin_t, size_t ldt,
+          size_t dt, size_t dhh, size_t dw, size_t r0, size_t r1) {
+  const size_t chunk_size[3] = {dt, dhh, dw};
+  (void)dh;
+  for (size_t i = r0; i < r1; ++i) {
+    const float* c = cos_t + i * ldt;
+    const float* s = sin_t + i * ldt;
+    for (size_t h = 0; h < heads; ++h) {
+      float* v = x + i * ldx + h * dh;
+      size_t off = 0, col = 0;
+      for (size_t a = 0; a < 3; ++a) {
+        const size_t half = chunk_size[a] / 2;
+        for (size_t j = 0; j < half; ++j) {
+          const float x1 = v[off + j], x2 = v[off + j + half];
+          v[off + j] = x1 * c[col + j] - x2 * s[col + j];
+          v[off + j + half] = x2 * c[col + j] + x1 * s[col + j];
+        }
+        off += chunk_size[a];
+        col += half;
+      }
+    }
+  }
+}
+
+size_t k_pack_floats(size_t cap, size_t dh) { return round16(cap) * dh; }
+size_t v_pack_floats(size_t cap, size_t dh) { return round16(dh) * cap; }
+
+void pack_k(const float* k, size_t ld, size_t head, size_t dh, float* kpack, size_t t0, size_t t1) {
+  for (size_t t = t0; t < t1; ++t) {
+    const float* src = k + (t - t0) * ld + head * dh;
+    float* dst = kpack + (t / 16) * (dh * 16) + (t % 16);
+    for (size_t d = 0; d < dh; ++d) dst[d * 16] = src[d];
+  }
+}
+
+void pack_v(const float* v, size_t ld, size_t head, size_t dh, float* vpack, size_t cap, size_t t0, size_t t1) {
+  for (size_t t = t0; t < t1; ++t) {
+    const float* src = v + (t - t0) * ld + head * dh;
+    for (size_t d = 0; d < dh; ++d) vpack[(d / 16) * (cap * 16) + t * 16 + (d % 16)] = src[d];
+  }
+}
+
+size_t attention_scratch_floats(size_t tk) { return kAttnRows * round16(tk); }
+
+void attention(const Attention& a, size_t head, size_t q0, size_t q1, float* scratch) {
+  const size_t tkp = round16(a.tk);
+  const Panels kp{a.kpack, WType::f32, a.tk, a.dh, a.dh * 16};
+  const Panels vp{a.vpack, WType::f32, a.dh, a.tk, a.cap * 16};
+  const Epilogue store{};
+  for (size_t qb = q0; qb < q1; qb += kAttnRows) {
+    const size_t rows = std::min(kAttnRows, q1 - qb);
+    gemm(a.q + qb * a.ldq + head * a.dh, a.ldq, nullptr, 0, rows, kp, store, scratch, tkp, 0, a.tk);
+    if (a.causal_base)
+      softmax_rows(scratch, tkp, rows, a.tk, a.scale, a.causal_base + qb + 1, 1);
+    else
+      softmax_rows(scratch, tkp, rows, a.tk, a.scale, a.tk, 0);
+    gemm(scratch, tkp, nullptr, 0, rows, vp, store, a.out + qb * a.ldo + head * a.dh, a.ldo, 0, a.dh);
+  }
+}
+
+}  // namespace lewam::kernels

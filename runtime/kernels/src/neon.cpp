@@ -1,0 +1,84 @@
+// NEON (aarch64) GEMM: 4 rows × one 16-column panel as 4 float32x4 accumulators per row.
+#if defined(__aarch64__)
+#include <arm_neon.h>
+
+#include <algorithm>
+
+#include "isa_impl.h"
+#include "lewam/kernels/pack.h"
+
+namespace lewam::kernels::neon {
+
+namespace {
+template <int MR, class LoadA, class LoadB>
+inline void tile(size_t k, LoadA load_a, LoadB load_b, const Epilogue& ep, float* y, size_t ldy, size_t col,
+                 size_t n1) {
+  float32x4_t acc[MR][4];
+  for (int r = 0; r < MR; ++r)
+    for (int c = 0; c < 4; ++c) acc[r][c] = vdupq_n_f32(0.f);
+  for (size_t kk = 0; kk < k; ++kk) {
+    float32x4_t b[4];
+    load_b(kk, b);
+    for (int r = 0; r < MR; ++r) {
+      const float a = load_a(r, kk);
+      for (int c = 0; c < 4; ++c) acc[r][c] = vfmaq_n_f32(acc[r][c], b[c], a);
+    }
+  }
+  const size_t valid = std::min<size_t>(16, n1 - col);
+  for (int r = 0; r < MR; ++r) {
+    float tmp[16];
+    for (int c = 0; c < 4; ++c) vst1q_f32(tmp + 4 * c, acc[r][c]);
+    for (size_t j = 0; j < valid; ++j) epilogue_scalar(ep, col + j, tmp[j], y + r * ldy + col + j);
+  }
+}
+
+template <class LoadA, class LoadB>
+inline void run(size_t m, size_t k, const Epilogue& ep, float* y, size_t ldy, size_t n0, size_t n1, LoadA la,
+                LoadB lb) {
+  for (size_t col = n0; col < n1; col += 16) {
+    const size_t panel = col / 16;
+    for (size_t i = 0; i < m; i += 4) {
+      const size_t mr = std::min<size_t>(4, m - i);
+      auto a = [&](int r, size_t kk) { return la(i + static_cast<size_t>(r), kk); };
+      auto b = [&](size_t kk, float32x4_t* out) { lb(panel, kk, out); };
+      float* yy = y + i * ldy;
+      switch (mr) {
+        case 1: tile<1>(k, a, b, ep, yy, ldy, col, n1); break;
+        case 2: tile<2>(k, a, b, ep, yy, ldy, col, n1); break;
+        case 3: tile<3>(k, a, b, ep, yy, ldy, col, n1); break;
+        default: tile<4>(k, a, b, ep, yy, ldy, col, n1); break;
+      }
+    }
+  }
+}
+}  // namespace
+
+void gemm_f32(const float* x, size_t ldx, size_t m, const Panels& w, const Epilogue& ep, float* y, size_t ldy,
+              size_t n0, size_t n1) {
+  const float* B = static_cast<const float*>(w.data);
+  run(
+      m, w.k, ep, y, ldy, n0, n1, [&](size_t i, size_t kk) { return x[i * ldx + kk]; },
+      [&](size_t panel, size_t kk, float32x4_t* out) {
+        const float* p = B + panel * w.panel_stride + kk * 16;
+        for (int c = 0; c < 4; ++c) out[c] = vld1q_f32(p + 4 * c);
+      });
+}
+
+void gemm_bf16(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, const Epilogue& ep, float* y,
+               size_t ldy, size_t n0, size_t n1) {
+  const uint16_t* B = static_cast<const uint16_t*>(w.data);
+  run(
+      m, w.k, ep, y, ldy, n0, n1, [&](size_t i, size_t kk) { return bf16_to_f32(x16[i * ldx16 + kk]); },
+      [&](size_t panel, size_t kk, float32x4_t* out) {
+        // 16 pairs [j][2]: take element (kk & 1) of each pair and widen.
+        const uint16_t* p = B + panel * w.panel_stride + (kk / 2) * 32;
+        for (int c = 0; c < 4; ++c) {
+          const uint32x4_t pairs = vld1q_u32(reinterpret_cast<const uint32_t*>(p + 8 * c));
+          const uint32x4_t v = (kk & 1) ? vandq_u32(pairs, vdupq_n_u32(0xffff0000u)) : vshlq_n_u32(pairs, 16);
+          out[c] = vreinterpretq_f32_u32(v);
+        }
+      });
+}
+
+}  // namespace lewam::kernels::neon
+#endif  // __aarch64__

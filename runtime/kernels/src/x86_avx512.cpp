@@ -1,0 +1,327 @@
+// AVX-512F FP32 FMA and AVX512-BF16 (vdpbf16ps) kernels. Compiled with per-function target attributes so the
+// portable build carries them and kernels.cpp picks them at run time with __builtin_cpu_supports.
+#if defined(__x86_64__)
+// GCC 12 reports its own _mm512_undefined_* placeholders inside the masked intrinsics as maybe-uninitialized.
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#include <immintrin.h>
+
+#include <algorithm>
+#include <cstring>
+
+#include "isa_impl.h"
+#include "lewam/kernels/pack.h"
+
+#define LEWAM_AVX512 __attribute__((target("avx512f")))
+#define LEWAM_AVX512BF16 __attribute__((target("avx512f,avx512bf16")))
+
+namespace lewam::kernels::avx512 {
+
+namespace {
+
+// exp(x) for x in float range: 2^n · p(r), r = x − n·ln2, degree-7 Taylor polynomial on |r| ≤ ln2/2 (< 1 ulp of
+// truncation), scaling with vscalefps (handles under/overflow).
+LEWAM_AVX512 inline __m512 exp512(__m512 x) {
+  x = _mm512_max_ps(_mm512_min_ps(x, _mm512_set1_ps(88.7f)), _mm512_set1_ps(-103.0f));
+  const __m512 n = _mm512_roundscale_ps(_mm512_mul_ps(x, _mm512_set1_ps(1.44269504088896341f)),
+                                        _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+  __m512 r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693145751953125f), x);
+  r = _mm512_fnmadd_ps(n, _mm512_set1_ps(1.428606765330187045e-06f), r);
+  __m512 p = _mm512_set1_ps(1.0f / 5040.0f);
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 720.0f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 120.0f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 24.0f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 6.0f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(0.5f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f));
+  return _mm512_scalef_ps(p, n);
+}
+
+// Exact-erf GELU, erf from Abramowitz & Stegun 7.1.26 (|error| ≤ 1.5e-7 absolute, about one float ulp of 1).
+LEWAM_AVX512 inline __m512 gelu512(__m512 x) {
+  const __m512 z = _mm512_mul_ps(_mm512_abs_ps(x), _mm512_set1_ps(0.70710678118654752440f));
+  const __m512 t = _mm512_div_ps(_mm512_set1_ps(1.0f), _mm512_fmadd_ps(z, _mm512_set1_ps(0.3275911f), _mm512_set1_ps(1.0f)));
+  __m512 p = _mm512_set1_ps(1.061405429f);
+  p = _mm512_fmadd_ps(p, t, _mm512_set1_ps(-1.453152027f));
+  p = _mm512_fmadd_ps(p, t, _mm512_set1_ps(1.421413741f));
+  p = _mm512_fmadd_ps(p, t, _mm512_set1_ps(-0.284496736f));
+  p = _mm512_fmadd_ps(p, t, _mm512_set1_ps(0.254829592f));
+  p = _mm512_mul_ps(p, t);
+  const __m512 e = exp512(_mm512_sub_ps(_mm512_setzero_ps(), _mm512_mul_ps(z, z)));
+  __m512 erf_abs = _mm512_fnmadd_ps(p, e, _mm512_set1_ps(1.0f));
+  // 1 + erf(x/√2) = 1 ± erf_abs
+  const __mmask16 neg = _mm512_cmp_ps_mask(x, _mm512_setzero_ps(), _CMP_LT_OQ);
+  const __m512 one_plus = _mm512_mask_sub_ps(_mm512_add_ps(_mm512_set1_ps(1.0f), erf_abs), neg,
+                                             _mm512_set1_ps(1.0f), erf_abs);
+  return _mm512_mul_ps(_mm512_mul_ps(_mm512_set1_ps(0.5f), x), one_plus);
+}
+
+LEWAM_AVX512 inline void epilogue(const Epilogue& ep, size_t col, __mmask16 mask, __m512 acc, float* out) {
+  if (ep.bias) acc = _mm512_add_ps(acc, _mm512_maskz_loadu_ps(mask, ep.bias + col));
+  switch (ep.op) {
+    case Epi::store: break;
+    case Epi::gelu: acc = gelu512(acc); break;
+    case Epi::add: acc = _mm512_add_ps(_mm512_maskz_loadu_ps(mask, out), acc); break;
+    case Epi::gated_add:
+      acc = _mm512_fmadd_ps(_mm512_maskz_loadu_ps(mask, ep.gate + col), acc, _mm512_maskz_loadu_ps(mask, out));
+      break;
+  }
+  _mm512_mask_storeu_ps(out, mask, acc);
+}
+
+inline __mmask16 col_mask(size_t col, size_t n1) {
+  const size_t v = n1 - col;
+  return v >= 16 ? static_cast<__mmask16>(0xffff) : static_cast<__mmask16>((1u << v) - 1u);
+}
+
+// MR rows × NP panels (16 columns each) over the full k.
+template <int MR, int NP>
+LEWAM_AVX512 void tile_f32(const float* a, size_t lda, const float* b, size_t ps, size_t k, const Epilogue& ep,
+                           float* y, size_t ldy, size_t col, size_t n1) {
+  __m512 acc[MR][NP];
+#pragma GCC unroll 8
+  for (int r = 0; r < MR; ++r)
+#pragma GCC unroll 2
+    for (int c = 0; c < NP; ++c) acc[r][c] = _mm512_setzero_ps();
+  for (size_t kk = 0; kk < k; ++kk) {
+    __m512 bv[NP];
+#pragma GCC unroll 2
+    for (int c = 0; c < NP; ++c) bv[c] = _mm512_loadu_ps(b + c * ps + kk * 16);
+#pragma GCC unroll 8
+    for (int r = 0; r < MR; ++r) {
+      const __m512 av = _mm512_set1_ps(a[r * lda + kk]);
+#pragma GCC unroll 2
+      for (int c = 0; c < NP; ++c) acc[r][c] = _mm512_fmadd_ps(av, bv[c], acc[r][c]);
+    }
+  }
+#pragma GCC unroll 2
+  for (int c = 0; c < NP; ++c) {
+    const size_t cc = col + 16 * c;
+    const __mmask16 mask = col_mask(cc, n1);
+#pragma GCC unroll 8
+    for (int r = 0; r < MR; ++r) epilogue(ep, cc, mask, acc[r][c], y + r * ldy + cc);
+  }
+}
+
+// bf16 weights widened to f32; activations (already bf16-rounded) widened too.
+LEWAM_AVX512 inline __m512 widen_bf16_pairs_lo(const uint16_t* p) {
+  // p points at 16 pairs [j][2]; return the 16 first-of-pair values (even k).
+  const __m512i v = _mm512_loadu_si512(p);
+  return _mm512_castsi512_ps(_mm512_slli_epi32(v, 16));
+}
+LEWAM_AVX512 inline __m512 widen_bf16_pairs_hi(const uint16_t* p) {
+  const __m512i v = _mm512_loadu_si512(p);
+  return _mm512_castsi512_ps(_mm512_and_si512(v, _mm512_set1_epi32(static_cast<int>(0xffff0000u))));
+}
+
+template <int MR, int NP>
+LEWAM_AVX512 void tile_bf16_widen(const uint16_t* a, size_t lda, const uint16_t* b, size_t ps, size_t k,
+                                  const Epilogue& ep, float* y, size_t ldy, size_t col, size_t n1) {
+  __m512 acc[MR][NP];
+#pragma GCC unroll 8
+  for (int r = 0; r < MR; ++r)
+#pragma GCC unroll 2
+    for (int c = 0; c < NP; ++c) acc[r][c] = _mm512_setzero_ps();
+  const size_t kp = (k + 1) / 2;
+  for (size_t kk = 0; kk < kp; ++kk) {
+    __m512 lo[NP], hi[NP];
+#pragma GCC unroll 2
+    for (int c = 0; c < NP; ++c) {
+      lo[c] = widen_bf16_pairs_lo(b + c * ps + kk * 32);
+      hi[c] = widen_bf16_pairs_hi(b + c * ps + kk * 32);
+    }
+#pragma GCC unroll 8
+    for (int r = 0; r < MR; ++r) {
+      uint32_t pair;
+      std::memcpy(&pair, a + r * lda + 2 * kk, 4);
+      const __m512 a0 = _mm512_castsi512_ps(_mm512_set1_epi32(static_cast<int>(pair << 16)));
+      const __m512 a1 = _mm512_castsi512_ps(_mm512_set1_epi32(static_cast<int>(pair & 0xffff0000u)));
+#pragma GCC unroll 2
+      for (int c = 0; c < NP; ++c) {
+        acc[r][c] = _mm512_fmadd_ps(a0, lo[c], acc[r][c]);
+        acc[r][c] = _mm512_fmadd_ps(a1, hi[c], acc[r][c]);
+      }
+    }
+  }
+#pragma GCC unroll 2
+  for (int c = 0; c < NP; ++c) {
+    const size_t cc = col + 16 * c;
+    const __mmask16 mask = col_mask(cc, n1);
+#pragma GCC unroll 8
+    for (int r = 0; r < MR; ++r) epilogue(ep, cc, mask, acc[r][c], y + r * ldy + cc);
+  }
+}
+
+template <int MR, int NP>
+LEWAM_AVX512BF16 void tile_bf16_dp(const uint16_t* a, size_t lda, const uint16_t* b, size_t ps, size_t k,
+                                   const Epilogue& ep, float* y, size_t ldy, size_t col, size_t n1) {
+  __m512 acc[MR][NP];
+#pragma GCC unroll 8
+  for (int r = 0; r < MR; ++r)
+#pragma GCC unroll 2
+    for (int c = 0; c < NP; ++c) acc[r][c] = _mm512_setzero_ps();
+  const size_t kp = (k + 1) / 2;
+  for (size_t kk = 0; kk < kp; ++kk) {
+    __m512i bv[NP];
+#pragma GCC unroll 2
+    for (int c = 0; c < NP; ++c) bv[c] = _mm512_loadu_si512(b + c * ps + kk * 32);
+#pragma GCC unroll 8
+    for (int r = 0; r < MR; ++r) {
+      int32_t pair;
+      std::memcpy(&pair, a + r * lda + 2 * kk, 4);
+      const __m512i av = _mm512_set1_epi32(pair);
+#pragma GCC unroll 2
+      for (int c = 0; c < NP; ++c) acc[r][c] = _mm512_dpbf16_ps(acc[r][c], (__m512bh)av, (__m512bh)bv[c]);
+    }
+  }
+#pragma GCC unroll 2
+  for (int c = 0; c < NP; ++c) {
+    const size_t cc = col + 16 * c;
+    const __mmask16 mask = col_mask(cc, n1);
+#pragma GCC unroll 8
+    for (int r = 0; r < MR; ++r) epilogue(ep, cc, mask, acc[r][c], y + r * ldy + cc);
+  }
+}
+
+constexpr int kMr = 8;
+
+// Loop order: panel pairs outer, rows inner, so a pair of weight panels is reused from cache across all rows.
+template <class T, class Tile1, class Tile2>
+inline void drive(const T* x, size_t ldx, size_t m, const Panels& w, float* y, size_t ldy, size_t n0, size_t n1,
+                  Tile1 one, Tile2 two) {
+  const T* B = static_cast<const T*>(w.data);
+  const size_t ps = w.panel_stride;
+  for (size_t col = n0; col < n1; col += 32) {
+    const bool pair = col + 16 < n1;
+    const T* b = B + (col / 16) * ps;
+    for (size_t i = 0; i < m; i += kMr) {
+      const int mr = static_cast<int>(std::min<size_t>(kMr, m - i));
+      if (pair)
+        two(mr, x + i * ldx, b, y + i * ldy, col);
+      else
+        one(mr, x + i * ldx, b, y + i * ldy, col);
+    }
+  }
+}
+
+#define LEWAM_TILE_SWITCH(FN, NP, mr, ...) \
+  switch (mr) {                            \
+    case 1: FN<1, NP>(__VA_ARGS__); break; \
+    case 2: FN<2, NP>(__VA_ARGS__); break; \
+    case 3: FN<3, NP>(__VA_ARGS__); break; \
+    case 4: FN<4, NP>(__VA_ARGS__); break; \
+    case 5: FN<5, NP>(__VA_ARGS__); break; \
+    case 6: FN<6, NP>(__VA_ARGS__); break; \
+    case 7: FN<7, NP>(__VA_ARGS__); break; \
+    default: FN<8, NP>(__VA_ARGS__); break; \
+  }
+
+}  // namespace
+
+void gemm_f32(const float* x, size_t ldx, size_t m, const Panels& w, const Epilogue& ep, float* y, size_t ldy,
+              size_t n0, size_t n1) {
+  const size_t ps = w.panel_stride, k = w.k;
+  drive<float>(
+      x, ldx, m, w, y, ldy, n0, n1,
+      [&](int mr, const float* a, const float* b, float* yy, size_t col) {
+        LEWAM_TILE_SWITCH(tile_f32, 1, mr, a, ldx, b, ps, k, ep, yy, ldy, col, n1)
+      },
+      [&](int mr, const float* a, const float* b, float* yy, size_t col) {
+        LEWAM_TILE_SWITCH(tile_f32, 2, mr, a, ldx, b, ps, k, ep, yy, ldy, col, n1)
+      });
+}
+
+void gemm_bf16_widen(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, const Epilogue& ep, float* y,
+                     size_t ldy, size_t n0, size_t n1) {
+  const size_t ps = w.panel_stride, k = w.k;
+  drive<uint16_t>(
+      x16, ldx16, m, w, y, ldy, n0, n1,
+      [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col) {
+        LEWAM_TILE_SWITCH(tile_bf16_widen, 1, mr, a, ldx16, b, ps, k, ep, yy, ldy, col, n1)
+      },
+      [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col) {
+        LEWAM_TILE_SWITCH(tile_bf16_widen, 2, mr, a, ldx16, b, ps, k, ep, yy, ldy, col, n1)
+      });
+}
+
+void gemm_bf16_dp(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, const Epilogue& ep, float* y,
+                  size_t ldy, size_t n0, size_t n1) {
+  const size_t ps = w.panel_stride, k = w.k;
+  drive<uint16_t>(
+      x16, ldx16, m, w, y, ldy, n0, n1,
+      [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col) {
+        LEWAM_TILE_SWITCH(tile_bf16_dp, 1, mr, a, ldx16, b, ps, k, ep, yy, ldy, col, n1)
+      },
+      [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col) {
+        LEWAM_TILE_SWITCH(tile_bf16_dp, 2, mr, a, ldx16, b, ps, k, ep, yy, ldy, col, n1)
+      });
+}
+
+LEWAM_AVX512 void gelu(float* x, size_t n) {
+  size_t i = 0;
+  for (; i + 16 <= n; i += 16) _mm512_storeu_ps(x + i, gelu512(_mm512_loadu_ps(x + i)));
+  if (i < n) {
+    const __mmask16 m = static_cast<__mmask16>((1u << (n - i)) - 1u);
+    _mm512_mask_storeu_ps(x + i, m, gelu512(_mm512_maskz_loadu_ps(m, x + i)));
+  }
+}
+
+LEWAM_AVX512 void softmax_rows(float* s, size_t lds, size_t rows, size_t n, float scale, size_t valid_base,
+                               size_t valid_step) {
+  const __m512 vs = _mm512_set1_ps(scale);
+  for (size_t i = 0; i < rows; ++i) {
+    float* r = s + i * lds;
+    const size_t valid = std::min(n, valid_base + i * valid_step);
+    __m512 mx = _mm512_set1_ps(-INFINITY);
+    size_t j = 0;
+    for (; j + 16 <= valid; j += 16) {
+      const __m512 v = _mm512_mul_ps(_mm512_loadu_ps(r + j), vs);
+      _mm512_storeu_ps(r + j, v);
+      mx = _mm512_max_ps(mx, v);
+    }
+    if (j < valid) {
+      const __mmask16 m = static_cast<__mmask16>((1u << (valid - j)) - 1u);
+      const __m512 v = _mm512_mul_ps(_mm512_maskz_loadu_ps(m, r + j), vs);
+      _mm512_mask_storeu_ps(r + j, m, v);
+      mx = _mm512_mask_max_ps(mx, m, mx, v);
+    }
+    const __m512 vmax = _mm512_set1_ps(_mm512_reduce_max_ps(mx));
+    __m512 sum = _mm512_setzero_ps();
+    for (j = 0; j + 16 <= valid; j += 16) {
+      const __m512 e = exp512(_mm512_sub_ps(_mm512_loadu_ps(r + j), vmax));
+      _mm512_storeu_ps(r + j, e);
+      sum = _mm512_add_ps(sum, e);
+    }
+    if (j < valid) {
+      const __mmask16 m = static_cast<__mmask16>((1u << (valid - j)) - 1u);
+      const __m512 e = exp512(_mm512_sub_ps(_mm512_maskz_loadu_ps(m, r + j), vmax));
+      _mm512_mask_storeu_ps(r + j, m, e);
+      sum = _mm512_mask_add_ps(sum, m, sum, e);
+    }
+    const __m512 inv = _mm512_set1_ps(1.0f / _mm512_reduce_add_ps(sum));
+    for (j = 0; j + 16 <= valid; j += 16) _mm512_storeu_ps(r + j, _mm512_mul_ps(_mm512_loadu_ps(r + j), inv));
+    if (j < valid) {
+      const __mmask16 m = static_cast<__mmask16>((1u << (valid - j)) - 1u);
+      _mm512_mask_storeu_ps(r + j, m, _mm512_mul_ps(_mm512_maskz_loadu_ps(m, r + j), inv));
+    }
+    for (j = valid; j < n; ++j) r[j] = 0.f;
+  }
+}
+
+LEWAM_AVX512BF16 void to_bf16_rows(const float* x, size_t ldx, size_t k, uint16_t* x16, size_t ldx16, size_t r0,
+                                   size_t r1) {
+  for (size_t i = r0; i < r1; ++i) {
+    const float* src = x + i * ldx;
+    uint16_t* dst = x16 + i * ldx16;
+    size_t j = 0;
+    for (; j + 32 <= k; j += 32) {
+      const __m512bh v = _mm512_cvtne2ps_pbh(_mm512_loadu_ps(src + j + 16), _mm512_loadu_ps(src + j));
+      _mm512_storeu_si512(dst + j, (__m512i)v);
+    }
+    for (; j < k; ++j) dst[j] = f32_to_bf16(src[j]);
+    for (; j < ldx16; ++j) dst[j] = 0;
+  }
+}
+
+}  // namespace lewam::kernels::avx512
+#endif  // __x86_64__

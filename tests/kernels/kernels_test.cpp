@@ -1,0 +1,296 @@
+// Every kernel against its scalar reference (lewam/kernels/reference.h), on every ISA path this CPU has.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <thread>
+#include <cmath>
+#include <random>
+#include <vector>
+
+#include "lewam/kernels/kernels.h"
+#include "lewam/kernels/pack.h"
+#include "lewam/kernels/reference.h"
+#include "lewam/kernels/thread_pool.h"
+
+namespace lk = lewam::kernels;
+
+namespace {
+
+std::vector<float> randn(size_t n, uint32_t seed, float scale = 1.f) {
+  std::mt19937 g(seed);
+  std::normal_distribution<float> d(0.f, scale);
+  std::vector<float> v(n);
+  for (auto& x : v) x = d(g);
+  return v;
+}
+
+float max_abs(const std::vector<float>& v) {
+  float m = 0;
+  for (float x : v) m = std::max(m, std::fabs(x));
+  return m;
+}
+
+std::vector<lk::Isa> isas() {
+  std::vector<lk::Isa> out{lk::Isa::portable};
+  const lk::Isa best = lk::detected_isa();
+  if (best == lk::Isa::neon) out.push_back(lk::Isa::neon);
+  if (best == lk::Isa::avx512 || best == lk::Isa::avx512_bf16) out.push_back(lk::Isa::avx512);
+  if (best == lk::Isa::avx512_bf16) out.push_back(lk::Isa::avx512_bf16);
+  return out;
+}
+
+struct IsaGuard {
+  ~IsaGuard() { lk::set_isa(lk::detected_isa()); }
+};
+
+struct GemmCase {
+  size_t m, n, k;
+};
+
+void check_gemm(lk::WType type, lk::Epi op, const GemmCase& c, uint32_t seed) {
+  const auto w = randn(c.n * c.k, seed, 1.f / std::sqrt(static_cast<float>(c.k)));
+  const auto x = randn(c.m * c.k, seed + 1);
+  const auto bias = randn(c.n, seed + 2);
+  const auto gate = randn(c.n, seed + 3);
+  const auto y0 = randn(c.m * c.n, seed + 4);
+  std::vector<float> packed_f(lk::packed_bytes(c.n, c.k, 4) / 4);
+  std::vector<uint16_t> packed_h(lk::packed_bytes(c.n, c.k, 2) / 2);
+  lk::pack_panel16_f32(w.data(), c.n, c.k, packed_f.data());
+  lk::pack_panel16_bf16(w.data(), c.n, c.k, packed_h.data());
+  const void* data = type == lk::WType::f32 ? static_cast<const void*>(packed_f.data()) : packed_h.data();
+  const lk::Panels p = lk::weight_panels(data, type, c.n, c.k);
+  const lk::Epilogue ep{op, bias.data(), gate.data()};
+  std::vector<float> want = y0;
+  lk::ref::gemm(x.data(), c.k, c.m, p, ep, want.data(), c.n);
+  const size_t ld16 = (c.k + 1) / 2 * 2 + 2;
+  std::vector<uint16_t> x16(c.m * ld16);
+  lk::to_bf16_rows(x.data(), c.k, c.k, x16.data(), ld16, 0, c.m);
+  IsaGuard guard;
+  for (lk::Isa isa : isas()) {
+    lk::set_isa(isa);
+    std::vector<float> got = y0;
+    // Two column ranges, as two threads would split it.
+    const size_t half = (c.n / 2) / 16 * 16;
+    lk::gemm(x.data(), c.k, x16.data(), ld16, c.m, p, ep, got.data(), c.n, 0, half);
+    lk::gemm(x.data(), c.k, x16.data(), ld16, c.m, p, ep, got.data(), c.n, half, c.n);
+    const float scale = std::max(1.f, max_abs(want));
+    float err = 0;
+    for (size_t i = 0; i < got.size(); ++i) err = std::max(err, std::fabs(got[i] - want[i]));
+    EXPECT_LE(err / scale, 2e-5f) << lk::isa_name(isa) << " m=" << c.m << " n=" << c.n << " k=" << c.k
+                                  << " op=" << static_cast<int>(op) << " type=" << static_cast<int>(type);
+  }
+}
+
+}  // namespace
+
+TEST(Gemm, MatchesReferenceAllEpiloguesAndShapes) {
+  const GemmCase cases[] = {{1, 1, 1}, {3, 14, 7}, {8, 32, 64}, {13, 50, 33}, {32, 80, 96}, {17, 48, 128}, {9, 16, 5}};
+  uint32_t seed = 1;
+  for (auto type : {lk::WType::f32, lk::WType::bf16})
+    for (auto op : {lk::Epi::store, lk::Epi::gelu, lk::Epi::add, lk::Epi::gated_add})
+      for (const auto& c : cases) check_gemm(type, op, c, seed++);
+}
+
+TEST(Gemm, DoesNotWriteOutsideColumnRange) {
+  const size_t m = 5, n = 40, k = 9;
+  const auto w = randn(n * k, 7);
+  const auto x = randn(m * k, 8);
+  std::vector<float> packed(lk::packed_bytes(n, k, 4) / 4);
+  lk::pack_panel16_f32(w.data(), n, k, packed.data());
+  const auto p = lk::weight_panels(packed.data(), lk::WType::f32, n, k);
+  IsaGuard guard;
+  for (lk::Isa isa : isas()) {
+    lk::set_isa(isa);
+    std::vector<float> y(m * (n + 8), 123.f);  // ldy > n: padding columns must stay untouched
+    lk::gemm(x.data(), k, nullptr, 0, m, p, {}, y.data(), n + 8, 16, n);
+    for (size_t i = 0; i < m; ++i) {
+      for (size_t j = 0; j < 16; ++j) EXPECT_EQ(y[i * (n + 8) + j], 123.f);
+      for (size_t j = n; j < n + 8; ++j) EXPECT_EQ(y[i * (n + 8) + j], 123.f);
+    }
+  }
+}
+
+TEST(Norms, LayerNormVariantsMatchReference) {
+  const size_t rows = 5, n = 77;
+  const auto x = randn(rows * n, 11, 3.f);
+  const auto w = randn(n, 12), b = randn(n, 13), sh = randn(n, 14), sc = randn(n, 15);
+  struct V {
+    const float *w, *b, *sh, *sc;
+  } vs[] = {{nullptr, nullptr, nullptr, nullptr}, {w.data(), b.data(), nullptr, nullptr},
+            {nullptr, nullptr, sh.data(), sc.data()}, {w.data(), b.data(), sh.data(), sc.data()}};
+  for (const auto& v : vs) {
+    std::vector<float> want(rows * n), got = x;
+    lk::ref::layernorm(x.data(), want.data(), rows, n, 1e-5f, v.w, v.b, v.sh, v.sc);
+    lk::layernorm(got.data(), n, got.data(), n, n, 1e-5f, v.w, v.b, v.sh, v.sc, 0, rows);  // in place
+    for (size_t i = 0; i < got.size(); ++i) EXPECT_NEAR(got[i], want[i], 1e-5f * std::max(1.f, std::fabs(want[i])));
+  }
+}
+
+TEST(Norms, RmsNormMatchesReference) {
+  const size_t rows = 4, n = 160;
+  const auto x = randn(rows * n, 21, 2.f), w = randn(n, 22);
+  std::vector<float> want(rows * n), got(rows * n);
+  lk::ref::rmsnorm(x.data(), want.data(), rows, n, 1e-6f, w.data());
+  lk::rmsnorm(x.data(), n, got.data(), n, n, 1e-6f, w.data(), 0, rows);
+  for (size_t i = 0; i < got.size(); ++i) EXPECT_NEAR(got[i], want[i], 1e-5f * std::max(1.f, std::fabs(want[i])));
+}
+
+TEST(Activations, GeluAndSiluMatchReference) {
+  std::vector<float> x;
+  for (int i = -2000; i <= 2000; ++i) x.push_back(static_cast<float>(i) * 0.006f);
+  for (float v : {-30.f, -10.f, 10.f, 30.f, 1e-8f, -1e-8f}) x.push_back(v);
+  IsaGuard guard;
+  for (lk::Isa isa : isas()) {
+    lk::set_isa(isa);
+    auto g = x;
+    lk::gelu(g.data(), g.size());
+    for (size_t i = 0; i < x.size(); ++i)
+      EXPECT_NEAR(g[i], lk::ref::gelu(x[i]), 3e-7f * std::max(1.f, std::fabs(x[i]))) << lk::isa_name(isa) << " x=" << x[i];
+  }
+  auto s = x;
+  lk::silu(s.data(), s.size());
+  for (size_t i = 0; i < x.size(); ++i) EXPECT_NEAR(s[i], lk::ref::silu(x[i]), 1e-6f * std::max(1.f, std::fabs(x[i])));
+}
+
+TEST(Softmax, MaskedRowsMatchReference) {
+  const size_t rows = 6, n = 45;
+  IsaGuard guard;
+  for (lk::Isa isa : isas()) {
+    lk::set_isa(isa);
+    for (auto [base, step] : {std::pair<size_t, size_t>{45, 0}, {30, 1}, {1, 3}}) {
+      auto s = randn(rows * n, 31, 4.f);
+      auto want = s;
+      lk::ref::softmax_rows(want.data(), rows, n, 0.3f, base, step);
+      lk::softmax_rows(s.data(), n, rows, n, 0.3f, base, step);
+      for (size_t i = 0; i < s.size(); ++i) EXPECT_NEAR(s[i], want[i], 1e-6f) << lk::isa_name(isa);
+    }
+  }
+}
+
+TEST(Rope, TableDrivenMatchesDirectAngles) {
+  // dh = 80 → (26, 26, 28); two heads; vision-like and action-like positions (h = w = −1).
+  const size_t heads = 2, dh = 80, dt = 26, dhh = 26, dw = 28, rows = 5;
+  const float theta = 10000.f;
+  const int pos[rows][3] = {{0, 0, 0}, {0, 3, 7}, {0, 15, 15}, {0, -1, -1}, {9, -1, -1}};
+  std::vector<float> cos_t(rows * dh / 2), sin_t(rows * dh / 2);
+  for (size_t i = 0; i < rows; ++i) {
+    size_t col = 0;
+    const size_t sizes[3] = {dt, dhh, dw};
+    for (int a = 0; a < 3; ++a)
+      for (size_t j = 0; j < sizes[a] / 2; ++j, ++col) {
+        const float inv = 1.f / std::pow(theta, static_cast<float>(2 * j) / static_cast<float>(sizes[a]));
+        const float ang = static_cast<float>(pos[i][a]) * inv;
+        cos_t[i * dh / 2 + col] = std::cos(ang);
+        sin_t[i * dh / 2 + col] = std::sin(ang);
+      }
+  }
+  auto x = randn(rows * heads * dh, 41);
+  auto want = x;
+  lk::ref::rope(want.data(), rows, heads, dh, pos, theta, dt, dhh, dw);
+  lk::rope(x.data(), heads * dh, heads, dh, cos_t.data(), sin_t.data(), dh / 2, dt, dhh, dw, 0, rows);
+  for (size_t i = 0; i < x.size(); ++i) EXPECT_NEAR(x[i], want[i], 2e-5f);
+}
+
+TEST(Attention, FullAndCausalMatchReference) {
+  for (auto [tq, tk, causal] : {std::tuple<size_t, size_t, size_t>{20, 20, 0}, {7, 37, 30}, {40, 45, 5}}) {
+    const size_t heads = 3, dh = 24, I = heads * dh;
+    const auto q = randn(tq * I, 51), k = randn(tk * I, 52), v = randn(tk * I, 53);
+    std::vector<float> want(tq * I);
+    lk::ref::attention(q.data(), k.data(), v.data(), tq, tk, heads, dh, causal, want.data());
+    const size_t cap = tk + 3;
+    std::vector<float> kp(lk::k_pack_floats(cap, dh)), vp(lk::v_pack_floats(cap, dh));
+    std::vector<float> scratch(lk::attention_scratch_floats(tk)), got(tq * I, -1.f);
+    IsaGuard guard;
+    for (lk::Isa isa : isas()) {
+      lk::set_isa(isa);
+      for (size_t h = 0; h < heads; ++h) {
+        std::fill(kp.begin(), kp.end(), 0.f);
+        std::fill(vp.begin(), vp.end(), 0.f);
+        lk::pack_k(k.data(), I, h, dh, kp.data(), 0, tk);
+        lk::pack_v(v.data(), I, h, dh, vp.data(), cap, 0, tk);
+        lk::Attention a;
+        a.q = q.data();
+        a.ldq = I;
+        a.dh = dh;
+        a.kpack = kp.data();
+        a.vpack = vp.data();
+        a.cap = cap;
+        a.tk = tk;
+        a.causal_base = causal;
+        a.out = got.data();
+        a.ldo = I;
+        a.scale = 1.f / std::sqrt(static_cast<float>(dh));
+        lk::attention(a, h, 0, tq, scratch.data());
+      }
+      for (size_t i = 0; i < got.size(); ++i) EXPECT_NEAR(got[i], want[i], 2e-5f) << lk::isa_name(isa);
+    }
+  }
+}
+
+TEST(ThreadPool, EveryChunkRunsExactlyOncePerJob) {
+  for (int threads : {1, 2, 3}) {
+    lk::ThreadPool pool(threads);
+    std::atomic<int> hits[3] = {0, 0, 0};
+    std::vector<int> sum(200, 0);  // plain ints: written by chunks, read after run() returns
+    for (int rep = 0; rep < 200; ++rep) {
+      int parts[3] = {0, 0, 0};
+      auto job = [&](int chunk, int n) {
+        EXPECT_EQ(n, threads);
+        hits[chunk].fetch_add(1);
+        parts[chunk] = chunk + 1;
+      };
+      pool.run(job);
+      sum[static_cast<size_t>(rep)] = parts[0] + parts[1] + parts[2];
+    }
+    for (int t = 0; t < threads; ++t) EXPECT_EQ(hits[t].load(), 200);
+    for (int v : sum) EXPECT_EQ(v, threads * (threads + 1) / 2);
+  }
+}
+
+TEST(ThreadPool, IdleWorkersSleepAndWakeUp) {
+  lk::ThreadPool pool(2);
+  std::atomic<int> n{0};
+  auto job = [&](int, int) { n.fetch_add(1); };
+  pool.run(job);
+  std::this_thread::sleep_for(std::chrono::milliseconds(30));  // workers are asleep on the futex by now
+  pool.run(job);
+  EXPECT_EQ(n.load(), 4);
+}
+
+TEST(ThreadPool, SplitCoversRangeWithoutOverlap) {
+  for (size_t n : {0, 1, 15, 16, 17, 100, 1280})
+    for (int nt : {1, 2, 3, 16}) {
+      size_t covered = 0, prev_end = 0;
+      for (int t = 0; t < nt; ++t) {
+        size_t b, e;
+        lk::ThreadPool::split(n, t, nt, 16, b, e);
+        EXPECT_EQ(b, prev_end);
+        if (b < e) {
+          EXPECT_EQ(b % 16, 0u);
+        }
+        covered += e - b;
+        prev_end = e;
+      }
+      EXPECT_EQ(covered, n);
+    }
+}
+
+TEST(Bf16, RowConversionIsRoundToNearestEvenOnEveryPath) {
+  const size_t rows = 3, k = 77, ld = 80;
+  auto x = randn(rows * k, 61, 100.f);
+  x[5] = 1.00390625f;   // exactly halfway between two bf16 values: ties to even
+  x[6] = 1.01171875f;   // halfway, rounds up to even
+  x[7] = -0.0f;
+  IsaGuard guard;
+  for (lk::Isa isa : isas()) {
+    lk::set_isa(isa);
+    std::vector<uint16_t> got(rows * ld, 0xffff);
+    lk::to_bf16_rows(x.data(), k, k, got.data(), ld, 0, rows);
+    for (size_t i = 0; i < rows; ++i) {
+      for (size_t j = 0; j < k; ++j) ASSERT_EQ(got[i * ld + j], lk::f32_to_bf16(x[i * k + j])) << lk::isa_name(isa);
+      for (size_t j = k; j < ld; ++j) ASSERT_EQ(got[i * ld + j], 0) << "padding must be zero";
+    }
+  }
+}
