@@ -1,0 +1,284 @@
+// export_model: config → tensor check → for each tensor of the file's table (model_config.h) build the fp32 logical
+// values from the source, convert (bf16 RNE via pack.h), pack GEMM weights PANEL16, stream into the writer.
+// Only one output tensor (plus its sources) is in memory at a time.
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <functional>
+#include <unordered_map>
+
+#include "lewam/exporter/export.h"
+#include "lewam/format/weight_file.h"
+#include "lewam/kernels/pack.h"
+#include "upstream.h"
+
+#ifdef LEWAM_HAVE_ARENA_PLAN
+#include "lewam/model/arena_plan.h"
+#endif
+
+namespace lewam::exporter {
+
+namespace {
+
+struct Progress {
+  bool on = false;
+  uint64_t total = 0, done = 0;
+  int next_pct = 5;
+  std::chrono::steady_clock::time_point t0 = std::chrono::steady_clock::now();
+  void add(uint64_t bytes) {
+    done += bytes;
+    if (!on || total == 0) return;
+    const int pct = static_cast<int>(100.0 * double(done) / double(total));
+    if (pct >= next_pct) {
+      const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      std::fprintf(stderr, "lewam-export: %3d%%  %.2f of %.2f GB written, %.1f s\n", pct, double(done) / 1e9,
+                   double(total) / 1e9, s);
+      while (next_pct <= pct) next_pct += 5;
+    }
+  }
+};
+
+}  // namespace
+
+Result<ExportReport> export_model(Checkpoint& ck, const std::string& out_path, const ExportOptions& opt) {
+  using R = Result<ExportReport>;
+  auto cfg_r = build_config(ck, opt);
+  if (!cfg_r) return R(cfg_r.status());
+  ModelConfig cfg = *cfg_r;
+  if (Status s = check_tensors(ck, cfg); !s) return R(s);
+  const bool qkv_bias = encoder_qkv_bias(ck);
+
+  SchedulerParams sp;
+  sp.num_train_timesteps = cfg.schedule.num_train_timesteps;
+  if (ck.scheduler.contains("shift_terminal") && ck.scheduler["shift_terminal"].is_number() &&
+      ck.scheduler["shift_terminal"].get<double>() != 0.0)
+    sp.shift_terminal = ck.scheduler["shift_terminal"].get<double>();
+  auto sched = flow_match_euler_schedule(cfg.schedule.steps, opt.shift.value_or(1.0), sp);
+  if (!sched) return R(sched.status());
+
+  ExportReport rep;
+#ifdef LEWAM_HAVE_ARENA_PLAN
+  cfg.arena_bytes = model::plan_arena(cfg);
+  rep.arena_from_plan = true;
+#endif
+  rep.config = cfg;
+
+  auto writer_r = format::WeightFileWriter::create(out_path, cfg);
+  if (!writer_r) return R(writer_r.status());
+  auto& writer = *writer_r;
+
+  TensorSource& src = *ck.tensors;
+  std::unordered_map<std::string, const SourceTensorInfo*> src_info[2];
+  for (Component c : {Component::predictor, Component::encoder})
+    for (const auto& t : src.list(c)) {
+      src_info[static_cast<int>(c)][t.name] = &t;
+      uint64_t n = 1;
+      for (auto d : t.shape) n *= d;
+      rep.checkpoint_parameters += n;
+    }
+
+  const auto specs = format::expected_tensors(cfg);
+  Progress prog;
+  prog.on = opt.progress;
+  for (const auto& s : specs) {
+    const uint64_t eb = format::dtype_bytes(s.dtype);
+    prog.total += s.layout == kernels::Layout::panel16 ? kernels::packed_bytes(s.shape[0], s.shape[1], eb)
+                                                       : eb * [&] {
+                                                           uint64_t n = 1;
+                                                           for (auto d : s.shape) n *= d;
+                                                           return n;
+                                                         }();
+  }
+  if (prog.total < (uint64_t(64) << 20)) prog.on = false;  // only big checkpoints report progress
+
+  std::vector<float> logical;
+  std::vector<uint8_t> stored;
+
+  // Reads source tensor `name` (fp32) into logical[at, at + n).
+  auto read = [&](Component c, const std::string& name, uint64_t at) -> Status {
+    auto it = src_info[static_cast<int>(c)].find(name);
+    if (it == src_info[static_cast<int>(c)].end())
+      return Status::error(src.describe(c) + ": tensor '" + name + "' missing");
+    uint64_t n = 1;
+    for (auto d : it->second->shape) n *= d;
+    if (at + n > logical.size()) return Status::error(src.describe(c) + ": tensor '" + name + "' larger than expected");
+    Status st = src.read_f32(c, name, logical.data() + at, n);
+    src.release(c, name);
+    rep.parameters += n;
+    return st;
+  };
+  auto readp = [&](const std::string& name, uint64_t at = 0) { return read(Component::predictor, name, at); };
+  auto reade = [&](const std::string& name, uint64_t at = 0) { return read(Component::encoder, name, at); };
+  // Reads a source tensor into a separate buffer (for precomputation inputs).
+  auto read_aux = [&](Component c, const std::string& name, std::vector<float>& dst) -> Status {
+    auto it = src_info[static_cast<int>(c)].find(name);
+    if (it == src_info[static_cast<int>(c)].end())
+      return Status::error(src.describe(c) + ": tensor '" + name + "' missing");
+    uint64_t n = 1;
+    for (auto d : it->second->shape) n *= d;
+    dst.resize(n);
+    Status st = src.read_f32(c, name, dst.data(), n);
+    src.release(c, name);
+    rep.parameters += n;
+    return st;
+  };
+
+  // Upstream source(s) of each output tensor.
+  auto fill = [&](const std::string& n) -> Status {
+    auto starts = [&](const char* p) { return n.rfind(p, 0) == 0; };
+    auto suffix = [&](const std::string& suf) { return n.size() > suf.size() && n.compare(n.size() - suf.size(), suf.size(), suf) == 0; };
+    auto wb = [&](const std::string& up) -> Status {  // ".w"/".b" → ".weight"/".bias"
+      return readp(up + (suffix(".w") ? ".weight" : ".bias"));
+    };
+    // --- encoder ---
+    if (n == "enc.patch.w") return reade("embeddings.patch_embeddings.projection.weight");
+    if (n == "enc.patch.b") return reade("embeddings.patch_embeddings.projection.bias");
+    if (n == "enc.pos") return reade("embeddings.position_embeddings");
+    if (n == "enc.ln.w") return reade("layernorm.weight");
+    if (n == "enc.ln.b") return reade("layernorm.bias");
+    if (starts("enc.")) {
+      const size_t dot = n.find('.', 4);
+      const std::string l = n.substr(4, dot - 4), what = n.substr(dot + 1);
+      const std::string b = "encoder.layer." + l + ".";
+      const uint64_t E = cfg.encoder.hidden;
+      if (what == "qkv.w") {
+        for (int i = 0; i < 3; ++i) {
+          static const char* q[3] = {"query", "key", "value"};
+          if (Status st = reade(b + "attention.attention." + q[i] + ".weight", uint64_t(i) * E * E); !st) return st;
+        }
+        return Status::ok();
+      }
+      if (what == "qkv.b") {
+        if (!qkv_bias) {
+          std::fill(logical.begin(), logical.end(), 0.0f);
+          return Status::ok();
+        }
+        for (int i = 0; i < 3; ++i) {
+          static const char* q[3] = {"query", "key", "value"};
+          if (Status st = reade(b + "attention.attention." + q[i] + ".bias", uint64_t(i) * E); !st) return st;
+        }
+        return Status::ok();
+      }
+      static const std::unordered_map<std::string, std::string> m = {
+          {"ln1.w", "layernorm_before.weight"},        {"ln1.b", "layernorm_before.bias"},
+          {"proj.w", "attention.output.dense.weight"}, {"proj.b", "attention.output.dense.bias"},
+          {"ln2.w", "layernorm_after.weight"},         {"ln2.b", "layernorm_after.bias"},
+          {"fc1.w", "intermediate.dense.weight"},      {"fc1.b", "intermediate.dense.bias"},
+          {"fc2.w", "output.dense.weight"},            {"fc2.b", "output.dense.bias"}};
+      auto it = m.find(what);
+      if (it == m.end()) return Status::error("internal: no source for '" + n + "'");
+      return reade(b + it->second);
+    }
+    // --- AdaFuse ---
+    if (n == "fuse.weights") {
+      std::vector<float> lg;
+      if (Status st = read_aux(Component::predictor, "vision_fuser.layer_logits", lg); !st) return st;
+      layer_softmax(lg.data(), cfg.predictor.fusion_layers, cfg.encoder.hidden, logical.data());
+      return Status::ok();
+    }
+    if (n == "fuse.post.w") return readp("vision_fuser.post_fusion_norm.weight");
+    if (n == "fuse.post.b") return readp("vision_fuser.post_fusion_norm.bias");
+    // --- projections / heads ---
+    for (auto [ours, up] : {std::pair{"vproj.", "vision_proj."}, {"aproj.", "action_proj."}, {"ahead.", "action_head."}}) {
+      if (starts(ours)) {
+        const bool fc1 = n.compare(6, 3, "fc1") == 0;
+        return wb(std::string(up) + (fc1 ? "net.0" : "net.3"));
+      }
+    }
+    if (n == "task_embed") return readp("task_embed.weight");
+    if (n == "time.emb") {
+      std::vector<float> w0, b0, w2, b2;
+      for (auto [name, dst] : {std::pair{"time_embedder.net.0.weight", &w0}, {"time_embedder.net.0.bias", &b0},
+                               {"time_embedder.net.2.weight", &w2}, {"time_embedder.net.2.bias", &b2}})
+        if (Status st = read_aux(Component::predictor, name, *dst); !st) return st;
+      const uint32_t D = cfg.predictor.token_dim, T = cfg.predictor.time_freq_dim;
+      time_embedding(0.0f, T, D, w0.data(), b0.data(), w2.data(), b2.data(), logical.data());
+      for (uint32_t k = 0; k < cfg.schedule.steps; ++k)
+        time_embedding(sched->t[k], T, D, w0.data(), b0.data(), w2.data(), b2.data(),
+                       logical.data() + uint64_t(k + 1) * D);
+      return Status::ok();
+    }
+    if (n == "pred.norm.w") return readp("transformer.norm.weight");
+    if (n == "pred.norm.b") return readp("transformer.norm.bias");
+    if (starts("pred.")) {
+      const size_t dot = n.find('.', 5);
+      const std::string i = n.substr(5, dot - 5), what = n.substr(dot + 1);
+      const std::string b = "transformer.layers." + i + ".";
+      static const std::unordered_map<std::string, std::string> m = {
+          {"ada.w", "adaLN_modulation.1.weight"}, {"ada.b", "adaLN_modulation.1.bias"},
+          {"attn_ln.w", "attn.norm.weight"},      {"attn_ln.b", "attn.norm.bias"},
+          {"qkv.w", "attn.to_qkv.weight"},        {"q_norm.w", "attn.norm_q.weight"},
+          {"k_norm.w", "attn.norm_k.weight"},     {"out.w", "attn.to_out.0.weight"},
+          {"out.b", "attn.to_out.0.bias"},        {"fc1.w", "mlp.net.0.weight"},
+          {"fc1.b", "mlp.net.0.bias"},            {"fc2.w", "mlp.net.3.weight"},
+          {"fc2.b", "mlp.net.3.bias"}};
+      auto it = m.find(what);
+      if (it == m.end()) return Status::error("internal: no source for '" + n + "'");
+      return readp(b + it->second);
+    }
+    // --- precomputed tables ---
+    if (n == "rope.cos" || n == "rope.sin") {
+      std::vector<float> c, s;
+      rope_tables(cfg, c, s);
+      const auto& v = n == "rope.cos" ? c : s;
+      std::copy(v.begin(), v.end(), logical.begin());
+      return Status::ok();
+    }
+    if (n == "sched.sigmas") return std::copy(sched->sigmas.begin(), sched->sigmas.end(), logical.begin()), Status::ok();
+    if (n == "sched.dt") return std::copy(sched->dt.begin(), sched->dt.end(), logical.begin()), Status::ok();
+    if (n == "sched.t") return std::copy(sched->t.begin(), sched->t.end(), logical.begin()), Status::ok();
+    if (n == "action.mean" || n == "action.std") {
+      const bool mean = n == "action.mean";
+      const auto& a = ck.stats["action"]["default"][mean ? "global_mean" : "global_std"];
+      for (size_t k = 0; k < logical.size(); ++k) {
+        const double v = a[k].get<double>();
+        logical[k] = static_cast<float>(mean ? v : std::max(v, 1e-6));  // std clipped from below (spec §5.7)
+      }
+      return Status::ok();
+    }
+    return Status::error("internal: no source for output tensor '" + n + "'");
+  };
+
+  for (const auto& s : specs) {
+    uint64_t elems = 1;
+    for (auto d : s.shape) elems *= d;
+    logical.assign(elems, 0.0f);
+    if (Status st = fill(s.name); !st) return R(Status::error("exporting '" + s.name + "': " + st.message()));
+    for (float v : logical)
+      if (!std::isfinite(v))
+        return R(Status::error(ck.origin + ": tensor for '" + s.name + "' contains NaN or Inf (source checkpoint)"));
+    const void* data = logical.data();
+    uint64_t nbytes = elems * 4;
+    if (s.layout == kernels::Layout::panel16) {
+      const size_t N = s.shape[0], K = s.shape[1];
+      nbytes = kernels::packed_bytes(N, K, format::dtype_bytes(s.dtype));
+      stored.resize(nbytes);
+      if (s.dtype == format::DType::bf16)
+        kernels::pack_panel16_bf16(logical.data(), N, K, reinterpret_cast<uint16_t*>(stored.data()));
+      else
+        kernels::pack_panel16_f32(logical.data(), N, K, reinterpret_cast<float*>(stored.data()));
+      data = stored.data();
+    } else if (s.dtype == format::DType::bf16) {
+      stored.resize(elems * 2);
+      auto* d = reinterpret_cast<uint16_t*>(stored.data());
+      for (uint64_t k = 0; k < elems; ++k) d[k] = kernels::f32_to_bf16(logical[k]);
+      data = stored.data();
+      nbytes = elems * 2;
+    }
+    if (Status st = writer->add(s.name, s.dtype, s.layout, s.shape, data, nbytes); !st) return R(st);
+    prog.add(nbytes);
+  }
+  if (Status st = writer->finish(); !st) return R(st);
+  rep.file_bytes = 128;
+  {
+    // the writer knows the size; stat keeps the API small
+    if (FILE* f = std::fopen(out_path.c_str(), "rb")) {
+      std::fseek(f, 0, SEEK_END);
+      rep.file_bytes = static_cast<uint64_t>(std::ftell(f));
+      std::fclose(f);
+    }
+  }
+  return rep;
+}
+
+}  // namespace lewam::exporter

@@ -1,0 +1,139 @@
+// lewam-export: upstream LeWAM checkpoint directory (or a synthetic model) → .lwm weight file.
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <cerrno>
+#include <cstring>
+#include <string>
+
+#include "lewam/exporter/export.h"
+
+namespace {
+
+void usage(FILE* f) {
+  std::fputs(
+      "usage: lewam-export CHECKPOINT_DIR -o MODEL.lwm [--dtype f32|bf16] [--steps N] [--shift S]\n"
+      "                    [--action-mode absolute|delta] [--execute-steps N]\n"
+      "       lewam-export --synthetic full|tiny [--seed N] [--dtype f32|bf16] [--steps N] [--shift S] -o MODEL.lwm\n"
+      "CHECKPOINT_DIR is the upstream diffusers layout: model_index.json, predictor/{config.json,\n"
+      "diffusion_pytorch_model.safetensors}, vision_encoder/{config.json,model.safetensors},\n"
+      "scheduler/scheduler_config.json, stats/dataset_stats.json.\n",
+      f);
+}
+
+bool parse_u64(const char* s, uint64_t& out) {
+  if (!s || !*s) return false;
+  char* end = nullptr;
+  errno = 0;
+  const unsigned long long v = std::strtoull(s, &end, 10);
+  if (errno || *end || s[0] == '-') return false;
+  out = v;
+  return true;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  using namespace lewam;
+  using namespace lewam::exporter;
+  std::string input, output, synthetic;
+  uint64_t seed = 1;
+  ExportOptions opt;
+  opt.progress = true;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto value = [&](const char* what) -> const char* {
+      if (i + 1 >= argc) {
+        std::fprintf(stderr, "lewam-export: %s needs a value (%s)\n", a.c_str(), what);
+        std::exit(2);
+      }
+      return argv[++i];
+    };
+    auto bad = [&](const char* v, const char* expected) {
+      std::fprintf(stderr, "lewam-export: %s %s: expected %s\n", a.c_str(), v, expected);
+      std::exit(2);
+    };
+    if (a == "-h" || a == "--help") {
+      usage(stdout);
+      return 0;
+    } else if (a == "-o" || a == "--output") {
+      output = value("output file");
+    } else if (a == "--dtype") {
+      const std::string v = value("f32|bf16");
+      if (v == "f32") opt.dtype = WeightDtype::f32;
+      else if (v == "bf16") opt.dtype = WeightDtype::bf16;
+      else bad(v.c_str(), "f32 or bf16");
+    } else if (a == "--steps") {
+      const char* v = value("N");
+      uint64_t n;
+      if (!parse_u64(v, n) || n < 1 || n > 10000) bad(v, "an integer 1..10000");
+      opt.steps = static_cast<uint32_t>(n);
+    } else if (a == "--shift") {
+      const char* v = value("S");
+      char* end = nullptr;
+      const double s = std::strtod(v, &end);
+      if (*end || !(s > 0.0) || s > 1e6) bad(v, "a number > 0");
+      opt.shift = s;
+    } else if (a == "--action-mode") {
+      const std::string v = value("absolute|delta");
+      if (v == "absolute") opt.action_mode = ActionMode::absolute_joints;
+      else if (v == "delta") opt.action_mode = ActionMode::delta_joints;
+      else bad(v.c_str(), "absolute or delta");
+    } else if (a == "--execute-steps") {
+      const char* v = value("N");
+      uint64_t n;
+      if (!parse_u64(v, n) || n < 1 || n > 1000000) bad(v, "a positive integer");
+      opt.execute_steps = static_cast<uint32_t>(n);
+    } else if (a == "--synthetic") {
+      synthetic = value("full|tiny");
+      if (synthetic != "full" && synthetic != "tiny") bad(synthetic.c_str(), "full or tiny");
+    } else if (a == "--seed") {
+      const char* v = value("N");
+      if (!parse_u64(v, seed)) bad(v, "a non-negative integer");
+    } else if (a == "--quiet") {
+      opt.progress = false;
+    } else if (!a.empty() && a[0] == '-') {
+      std::fprintf(stderr, "lewam-export: unknown option %s\n", a.c_str());
+      usage(stderr);
+      return 2;
+    } else if (input.empty()) {
+      input = a;
+    } else {
+      std::fprintf(stderr, "lewam-export: unexpected argument %s\n", a.c_str());
+      return 2;
+    }
+  }
+  if (output.empty() || (input.empty() == synthetic.empty())) {
+    std::fprintf(stderr, "lewam-export: need -o MODEL.lwm and exactly one of CHECKPOINT_DIR or --synthetic\n");
+    usage(stderr);
+    return 2;
+  }
+  const auto t0 = std::chrono::steady_clock::now();
+  Checkpoint ck;
+  if (!synthetic.empty()) {
+    ck = make_synthetic_checkpoint(synthetic == "full" ? SyntheticKind::full : SyntheticKind::tiny, seed);
+  } else {
+    auto r = load_checkpoint_dir(input);
+    if (!r) {
+      std::fprintf(stderr, "lewam-export: %s\n", r.message().c_str());
+      return 1;
+    }
+    ck = std::move(*r);
+  }
+  auto rep = export_model(ck, output, opt);
+  if (!rep) {
+    std::fprintf(stderr, "lewam-export: %s\n", rep.message().c_str());
+    return 1;
+  }
+  const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  const auto& c = rep->config;
+  std::fprintf(stderr,
+               "lewam-export: wrote %s (%.3f GB, %s, %llu of %llu checkpoint parameters used, %u steps, shift %g, arena %llu bytes%s) in "
+               "%.1f s\n",
+               output.c_str(), double(rep->file_bytes) / 1e9, c.weight_dtype == WeightDtype::bf16 ? "bf16" : "f32",
+               static_cast<unsigned long long>(rep->parameters),
+               static_cast<unsigned long long>(rep->checkpoint_parameters), c.schedule.steps, double(c.schedule.shift),
+               static_cast<unsigned long long>(c.arena_bytes), rep->arena_from_plan ? "" : " [no arena plan linked]",
+               s);
+  return 0;
+}

@@ -1,0 +1,302 @@
+// WeightFile::open: map, then validate in the order header → config → directory → tensors vs config → checksums.
+// Every read is preceded by a bounds check against the mapping size, so a hostile file cannot make us fault.
+#include <fcntl.h>
+#include <sys/mman.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cerrno>
+#include <cstring>
+#include <unordered_map>
+#include <unordered_set>
+
+#include "lewam/format/file_layout.h"
+#include "lewam/format/weight_file.h"
+
+namespace lewam::format {
+namespace {
+
+std::string hex32(uint32_t v) {
+  char b[16];
+  std::snprintf(b, sizeof b, "0x%08x", v);
+  return b;
+}
+
+std::string shape_str(const uint64_t* s, uint32_t n) {
+  std::string r = "[";
+  for (uint32_t i = 0; i < n; ++i) { if (i) r += ","; r += std::to_string(s[i]); }
+  return r + "]";
+}
+std::string shape_str(const std::vector<uint64_t>& s) { return shape_str(s.data(), static_cast<uint32_t>(s.size())); }
+
+const char* dtype_name(DType d) { return d == DType::bf16 ? "bf16" : "f32"; }
+const char* layout_name(kernels::Layout l) { return l == kernels::Layout::panel16 ? "panel16" : "row_major"; }
+
+// Stored bytes implied by a directory entry's dtype, layout and logical shape; 0 when the combination is invalid.
+uint64_t stored_bytes(DType dt, kernels::Layout layout, const uint64_t* shape, uint32_t ndim) {
+  const uint64_t eb = dtype_bytes(dt);
+  if (layout == kernels::Layout::panel16) {
+    if (ndim != 2) return 0;
+    return kernels::packed_bytes(shape[0], shape[1], eb);
+  }
+  uint64_t n = eb;
+  for (uint32_t i = 0; i < ndim; ++i) n *= shape[i];
+  return n;
+}
+
+}  // namespace
+
+WeightFile::~WeightFile() {
+  if (map_) {
+    if (locked_) munlock(map_, size_);
+    munmap(map_, size_);
+  }
+}
+
+const TensorView* WeightFile::find(std::string_view name) const {
+  for (const auto& t : tensors_)
+    if (t.name == name) return &t;
+  return nullptr;
+}
+
+Result<std::unique_ptr<WeightFile>> WeightFile::open(const std::string& path, const OpenOptions& options) {
+  using R = Result<std::unique_ptr<WeightFile>>;
+  const std::string where = path + ": ";
+  auto fail = [&](const std::string& m) { return R::failure(where + m); };
+
+  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) return fail(std::string("cannot open: ") + std::strerror(errno));
+  struct stat st {};
+  if (fstat(fd, &st) != 0) {
+    const int e = errno;
+    ::close(fd);
+    return fail(std::string("cannot stat: ") + std::strerror(e));
+  }
+  if (!S_ISREG(st.st_mode)) {
+    ::close(fd);
+    return fail("not a regular file");
+  }
+  const uint64_t size = static_cast<uint64_t>(st.st_size);
+  if (size < kHeaderBytes) {
+    ::close(fd);
+    return fail("truncated header: file is " + std::to_string(size) + " bytes, the header alone needs " +
+                std::to_string(kHeaderBytes));
+  }
+  void* map = mmap(nullptr, size, PROT_READ, MAP_PRIVATE, fd, 0);
+  const int map_errno = errno;
+  ::close(fd);
+  if (map == MAP_FAILED) return fail(std::string("mmap failed: ") + std::strerror(map_errno));
+
+  std::unique_ptr<WeightFile> wf(new WeightFile());
+  wf->path_ = path;
+  wf->map_ = map;
+  wf->size_ = size;
+  const uint8_t* base = static_cast<const uint8_t*>(map);
+  const uint8_t* h = base;
+
+  // --- header ---
+  if (std::memcmp(h + hdr::magic, kMagic.data(), kMagic.size()) != 0) {
+    std::string found;
+    for (size_t i = 0; i < 8; ++i) {
+      const char ch = static_cast<char>(h[i]);
+      if (ch >= 32 && ch < 127) {
+        found += ch;
+      } else {
+        found += "\\x";
+        found += hex32(h[i]).substr(8);
+      }
+    }
+    return fail("bad magic: expected \"LEWAMLWM\", found \"" + found + "\" (not a .lwm weight file)");
+  }
+  const uint32_t endian = load_u32(h + hdr::endian);
+  if (endian != kEndianMarker)
+    return fail("endianness marker = " + hex32(endian) + ", expected " + hex32(kEndianMarker) +
+                " (file written with a different byte order or corrupted)");
+  wf->major_ = load_u16(h + hdr::version_major);
+  wf->minor_ = load_u16(h + hdr::version_minor);
+  if (wf->major_ != kVersionMajor)
+    return fail("format version " + std::to_string(wf->major_) + "." + std::to_string(wf->minor_) +
+                " is not readable by this reader (supports major version " + std::to_string(kVersionMajor) +
+                "; re-export the checkpoint with a matching lewam-export)");
+  const uint32_t stored_hcrc = load_u32(h + hdr::header_crc);
+  const uint32_t hcrc = crc32c(h, hdr::header_crc);
+  if (stored_hcrc != hcrc)
+    return fail("header checksum mismatch: header_crc32c = " + hex32(stored_hcrc) + ", computed " + hex32(hcrc) +
+                " over bytes [0,124) (header corrupted)");
+  const uint32_t header_bytes = load_u32(h + hdr::header_bytes);
+  if (header_bytes != kHeaderBytes)
+    return fail("header_bytes = " + std::to_string(header_bytes) + ", expected " + std::to_string(kHeaderBytes));
+  const uint64_t file_bytes = load_u64(h + hdr::file_bytes);
+  if (file_bytes != size)
+    return fail(std::string(size < file_bytes ? "truncated file: " : "trailing bytes: ") + "header file_bytes = " +
+                std::to_string(file_bytes) + ", actual size " + std::to_string(size));
+  const uint32_t alignment = load_u32(h + hdr::alignment);
+  if (alignment != kAlignment)
+    return fail("alignment = " + std::to_string(alignment) + ", expected " + std::to_string(kAlignment));
+
+  // --- config block ---
+  const uint32_t config_bytes = load_u32(h + hdr::config_bytes);
+  const uint64_t config_offset = load_u64(h + hdr::config_offset);
+  if (config_offset != kHeaderBytes)
+    return fail("config_offset = " + std::to_string(config_offset) + ", expected " + std::to_string(kHeaderBytes));
+  if (wf->minor_ <= kVersionMinor ? config_bytes != kConfigBytesV1 : config_bytes < kConfigBytesV1)
+    return fail("config_bytes = " + std::to_string(config_bytes) + ", expected " +
+                (wf->minor_ <= kVersionMinor ? "" : "at least ") + std::to_string(kConfigBytesV1) + " for version " +
+                std::to_string(wf->major_) + "." + std::to_string(wf->minor_));
+  if (config_offset + config_bytes > size)
+    return fail("config block [" + std::to_string(config_offset) + "," + std::to_string(config_offset + config_bytes) +
+                ") runs past the end of the file (" + std::to_string(size) + " bytes)");
+  const uint32_t stored_ccrc = load_u32(h + hdr::config_crc);
+  const uint32_t ccrc = crc32c(base + config_offset, config_bytes);
+  if (stored_ccrc != ccrc)
+    return fail("config block checksum mismatch: config_crc32c = " + hex32(stored_ccrc) + ", computed " + hex32(ccrc));
+  wf->config_ = decode_config(base + config_offset, config_bytes);
+  if (Status s = validate_config(wf->config_); !s) return fail(s.message());
+  const uint64_t data_offset = load_u64(h + hdr::data_offset);
+  const uint64_t min_data = (config_offset + config_bytes + kAlignment - 1) / kAlignment * kAlignment;
+  if (data_offset != min_data)
+    return fail("data_offset = " + std::to_string(data_offset) + ", expected " + std::to_string(min_data) +
+                " (config end rounded up to 4096)");
+
+  // --- directory ---
+  const uint32_t count = load_u32(h + hdr::tensor_count);
+  const uint64_t dir_offset = load_u64(h + hdr::directory_offset);
+  const uint64_t dir_bytes = load_u64(h + hdr::directory_bytes);
+  if (count == 0 || count > kMaxTensors)
+    return fail("tensor_count = " + std::to_string(count) + ", expected 1.." + std::to_string(kMaxTensors));
+  if (dir_bytes != uint64_t(count) * kDirEntryBytes)
+    return fail("directory_bytes = " + std::to_string(dir_bytes) + ", expected tensor_count * 128 = " +
+                std::to_string(uint64_t(count) * kDirEntryBytes));
+  if (dir_offset % 8 != 0 || dir_offset < data_offset || dir_offset > size || dir_bytes > size - dir_offset)
+    return fail("directory [" + std::to_string(dir_offset) + ", +" + std::to_string(dir_bytes) +
+                ") is misaligned or outside the data area [" + std::to_string(data_offset) + "," +
+                std::to_string(size) + ")");
+  const uint32_t stored_dcrc = load_u32(h + hdr::directory_crc);
+  const uint32_t dcrc = crc32c(base + dir_offset, dir_bytes);
+  if (stored_dcrc != dcrc)
+    return fail("directory checksum mismatch: directory_crc32c = " + hex32(stored_dcrc) + ", computed " + hex32(dcrc));
+
+  std::unordered_map<std::string, size_t> index;
+  wf->tensors_.reserve(count);
+  for (uint32_t i = 0; i < count; ++i) {
+    const uint8_t* e = base + dir_offset + uint64_t(i) * kDirEntryBytes;
+    const std::string entry = "directory entry " + std::to_string(i);
+    const void* nul = std::memchr(e + ent::name, 0, kMaxNameBytes);
+    if (!nul) return fail(entry + ": name is not NUL-terminated within 64 bytes");
+    TensorView t;
+    t.name.assign(reinterpret_cast<const char*>(e + ent::name));
+    if (t.name.empty()) return fail(entry + ": empty name");
+    const std::string tn = entry + " ('" + t.name + "')";
+    if (!index.emplace(t.name, i).second) return fail(tn + ": duplicate tensor name");
+    const uint32_t dt = load_u32(e + ent::dtype), lay = load_u32(e + ent::layout);
+    if (dt > 1) return fail(tn + ": dtype code " + std::to_string(dt) + ", expected 0 (f32) or 1 (bf16)");
+    if (lay > 1) return fail(tn + ": layout code " + std::to_string(lay) + ", expected 0 (row_major) or 1 (panel16)");
+    t.dtype = static_cast<DType>(dt);
+    t.layout = static_cast<kernels::Layout>(lay);
+    t.ndim = load_u32(e + ent::ndim);
+    if (t.ndim < 1 || t.ndim > kMaxDims) return fail(tn + ": ndim = " + std::to_string(t.ndim) + ", expected 1..4");
+    for (uint32_t d = 0; d < kMaxDims; ++d) {
+      t.shape[d] = load_u64(e + ent::shape + 8 * d);
+      if (d < t.ndim && (t.shape[d] == 0 || t.shape[d] > (uint64_t(1) << 32)))
+        return fail(tn + ": shape[" + std::to_string(d) + "] = " + std::to_string(t.shape[d]) + " is out of range");
+      if (d >= t.ndim && t.shape[d] != 1)
+        return fail(tn + ": unused shape[" + std::to_string(d) + "] = " + std::to_string(t.shape[d]) + ", expected 1");
+    }
+    t.crc32c = load_u32(e + ent::crc);
+    t.offset = load_u64(e + ent::offset);
+    t.nbytes = load_u64(e + ent::nbytes);
+    if (t.offset % kAlignment != 0)
+      return fail(tn + ": offset " + std::to_string(t.offset) + " is not a multiple of 4096");
+    if (t.offset < data_offset || t.offset > dir_offset || t.nbytes > dir_offset - t.offset)
+      return fail(tn + ": data [" + std::to_string(t.offset) + ", +" + std::to_string(t.nbytes) +
+                  ") lies outside the tensor data area [" + std::to_string(data_offset) + "," +
+                  std::to_string(dir_offset) + ") of a " + std::to_string(size) + "-byte file");
+    // Shapes are bounded by 2^32 per dim and the product is checked against the file size, so no overflow below.
+    uint64_t elems = 1;
+    for (uint32_t d = 0; d < t.ndim; ++d) {
+      if (t.shape[d] > size / elems) return fail(tn + ": shape " + shape_str(t.shape, t.ndim) + " exceeds the file size");
+      elems *= t.shape[d];
+    }
+    const uint64_t want = stored_bytes(t.dtype, t.layout, t.shape, t.ndim);
+    if (want == 0) return fail(tn + ": layout panel16 needs a 2-D shape, found " + shape_str(t.shape, t.ndim));
+    if (t.nbytes != want)
+      return fail(tn + ": nbytes = " + std::to_string(t.nbytes) + ", expected " + std::to_string(want) + " for " +
+                  dtype_name(t.dtype) + " " + layout_name(t.layout) + " " + shape_str(t.shape, t.ndim));
+    t.data = base + t.offset;
+    wf->tensors_.push_back(std::move(t));
+  }
+
+  // Non-overlap: sorted by offset, each tensor must end before the next begins.
+  {
+    std::vector<const TensorView*> by_off;
+    for (const auto& t : wf->tensors_) by_off.push_back(&t);
+    std::sort(by_off.begin(), by_off.end(), [](auto* a, auto* b) { return a->offset < b->offset; });
+    for (size_t i = 1; i < by_off.size(); ++i)
+      if (by_off[i]->offset < by_off[i - 1]->offset + by_off[i - 1]->nbytes)
+        return fail("tensors '" + by_off[i - 1]->name + "' [" + std::to_string(by_off[i - 1]->offset) + ", +" +
+                    std::to_string(by_off[i - 1]->nbytes) + ") and '" + by_off[i]->name + "' [" +
+                    std::to_string(by_off[i]->offset) + ", +" + std::to_string(by_off[i]->nbytes) + ") overlap");
+  }
+
+  // --- tensors against the config ---
+  {
+    const std::vector<TensorSpec> specs = expected_tensors(wf->config_);
+    std::vector<std::string> errs;
+    std::unordered_set<std::string> expected_names;
+    for (const auto& s : specs) {
+      expected_names.insert(s.name);
+      auto it = index.find(s.name);
+      if (it == index.end()) {
+        errs.push_back("missing tensor '" + s.name + "' " + shape_str(s.shape));
+        continue;
+      }
+      const TensorView& t = wf->tensors_[it->second];
+      const bool same_shape = t.ndim == s.shape.size() && std::equal(s.shape.begin(), s.shape.end(), t.shape);
+      if (!same_shape)
+        errs.push_back("tensor '" + s.name + "' has shape " + shape_str(t.shape, t.ndim) + ", the config implies " +
+                       shape_str(s.shape));
+      if (t.dtype != s.dtype)
+        errs.push_back("tensor '" + s.name + "' has dtype " + dtype_name(t.dtype) + ", expected " + dtype_name(s.dtype));
+      if (t.layout != s.layout)
+        errs.push_back("tensor '" + s.name + "' has layout " + layout_name(t.layout) + ", expected " +
+                       layout_name(s.layout));
+    }
+    for (const auto& t : wf->tensors_)
+      if (!expected_names.count(t.name)) errs.push_back("unexpected tensor '" + t.name + "' (not in the config's table)");
+    if (!errs.empty()) {
+      std::string m = "tensor directory does not match the config (" + std::to_string(errs.size()) + " problems): ";
+      for (size_t i = 0; i < errs.size() && i < 24; ++i) { if (i) m += "; "; m += errs[i]; }
+      if (errs.size() > 24) m += "; ...";
+      return fail(m);
+    }
+  }
+
+  // --- checksums: one pass over [128, size) in file order; per-tensor CRCs combine into the body CRC ---
+  if (options.verify_checksums) {
+    std::vector<const TensorView*> by_off;
+    for (const auto& t : wf->tensors_) by_off.push_back(&t);
+    std::sort(by_off.begin(), by_off.end(), [](auto* a, auto* b) { return a->offset < b->offset; });
+    uint32_t body = 0;
+    uint64_t pos = kHeaderBytes;
+    for (const TensorView* t : by_off) {
+      body = crc32c(base + pos, t->offset - pos, body);  // gap: config block / zero padding
+      const uint32_t c = crc32c(t->data, t->nbytes);
+      if (c != t->crc32c)
+        return fail("tensor '" + t->name + "': checksum mismatch (directory crc32c " + hex32(t->crc32c) +
+                    ", data " + hex32(c) + "): data corrupted");
+      body = crc32c_combine(body, c, t->nbytes);
+      pos = t->offset + t->nbytes;
+    }
+    body = crc32c(base + pos, size - pos, body);
+    const uint32_t stored = load_u32(h + hdr::body_crc);
+    if (body != stored)
+      return fail("whole-file checksum mismatch: body_crc32c = " + hex32(stored) + ", computed " + hex32(body) +
+                  " (corruption in padding or metadata outside the tensors)");
+  }
+
+  if (options.lock_memory) wf->locked_ = mlock(map, size) == 0;
+  return R(std::move(wf));
+}
+
+}  // namespace lewam::format

@@ -1,0 +1,18 @@
+# Exporter tests: hand-written upstream-layout checkpoints (tiny_checkpoint.*), safetensors reader, CLI smoke tests.
+add_executable(lewam_exporter_tests test_export.cpp test_safetensors.cpp tiny_checkpoint.cpp)
+target_link_libraries(lewam_exporter_tests PRIVATE lewam_exporter GTest::gtest_main)
+lewam_target_defaults(lewam_exporter_tests)
+if(TARGET lewam_arena_plan)
+  target_compile_definitions(lewam_exporter_tests PRIVATE LEWAM_TEST_EXPECT_ARENA=1)
+endif()
+lewam_gtest(lewam_exporter_tests "exporter." "exporter;sanitize;arm64")
+
+add_test(NAME exporter.cli_synthetic_tiny
+  COMMAND lewam-export --synthetic tiny --seed 3 --dtype bf16 --steps 4 -o ${CMAKE_CURRENT_BINARY_DIR}/cli_tiny.lwm)
+add_test(NAME exporter.cli_usage_error COMMAND lewam-export --synthetic huge -o ${CMAKE_CURRENT_BINARY_DIR}/x.lwm)
+add_test(NAME exporter.cli_missing_dir COMMAND lewam-export /nonexistent/ckpt -o ${CMAKE_CURRENT_BINARY_DIR}/y.lwm)
+set_tests_properties(exporter.cli_usage_error exporter.cli_missing_dir PROPERTIES WILL_FAIL TRUE)
+set_tests_properties(exporter.cli_missing_dir PROPERTIES PASS_REGULAR_EXPRESSION "/nonexistent/ckpt: not a directory"
+  WILL_FAIL FALSE)
+set_tests_properties(exporter.cli_synthetic_tiny exporter.cli_usage_error exporter.cli_missing_dir
+  PROPERTIES LABELS "exporter;sanitize;arm64")
