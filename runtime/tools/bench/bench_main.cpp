@@ -1,0 +1,269 @@
+// lewam-bench: whole-model stage latencies on a .lwm (or the full-size synthetic model, exported on demand).
+//   lewam-bench [--weights M.lwm | --synthetic full|tiny] [--dtype f32|bf16] [--iterations N] [--warmup N]
+//               [--threads N] [--pin CPU] [--json] [--isa portable|avx512|avx512bf16|neon]
+// Prints per-stage median latency and GFLOP/s (FLOPs counted from the config), peak RSS, arena, weights, load time.
+#include <sys/resource.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cstdlib>
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <iostream>
+#include <nlohmann/json.hpp>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "lewam/kernels/kernels.h"
+#include "lewam/policy.h"
+#if defined(LEWAM_BENCH_HAVE_EXPORTER)
+#include "lewam/exporter/export.h"
+#endif
+
+namespace {
+
+const char* kUsage =
+    "usage: lewam-bench [--weights M.lwm | --synthetic full|tiny] [--dtype f32|bf16] [--iterations N] [--warmup N]\n"
+    "                   [--threads N] [--pin CPU] [--json] [--isa portable|avx512|avx512bf16|neon]\n"
+    "  --synthetic exports the seeded (seed 1) synthetic model to <build>/share/lewam/bench-<kind>-<dtype>.lwm once\n";
+
+double median(std::vector<double> v) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  const size_t n = v.size();
+  return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
+}
+
+struct Flops {
+  double encoder = 0, vision_proj = 0, prefill = 0, step = 0;
+};
+
+Flops count_flops(const lewam::ModelConfig& c) {
+  const auto& e = c.encoder;
+  const auto& p = c.predictor;
+  const double S = e.image_size, ps = e.patch_size, g = S / ps, Pe = g * g, E = e.hidden, Fe = e.mlp;
+  const double D = p.token_dim, I = double(p.heads) * p.dim_head, F = p.mlp, A = p.action_dim, H = p.horizon;
+  const double P = p.context_length, depth = p.depth;
+  Flops f;
+  f.encoder = 2 * Pe * E * (3 * ps * ps) +
+              e.layers * (2 * Pe * E * 3 * E + 4 * Pe * Pe * E + 2 * Pe * E * E + 4 * Pe * E * Fe);
+  f.vision_proj = 2 * P * (E * 4 * D + 4 * D * D);
+  const double pre_layer = 2 * P * D * 3 * I + 4 * P * P * I + 2 * P * I * D + 4 * P * D * F;
+  f.prefill = (depth - 1) * pre_layer + 2 * P * D * 3 * I;  // last block: K/V only
+  f.step = 2 * H * (A * 4 * D + 4 * D * D) +
+           depth * (2 * H * D * 3 * I + 4 * H * (P + H) * I + 2 * H * I * D + 4 * H * D * F) +
+           2 * H * (D * 4 * D + 4 * D * A);
+  return f;
+}
+
+std::string share_dir(const char* argv0) {
+  std::error_code ec;
+  auto exe = std::filesystem::canonical("/proc/self/exe", ec);
+  if (ec) exe = std::filesystem::absolute(argv0);
+  return (exe.parent_path().parent_path() / "share" / "lewam").string();
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::string weights, synthetic, dtype = "f32", isa;
+  int iterations = 5, warmup = 1, threads = 2, pin = -1;
+  bool json = false;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto need = [&]() -> std::string {
+      if (i + 1 >= argc) {
+        std::cerr << "lewam-bench: missing value after " << a << "\n" << kUsage;
+        std::exit(2);
+      }
+      return argv[++i];
+    };
+    try {
+      if (a == "--weights") weights = need();
+      else if (a == "--synthetic") synthetic = need();
+      else if (a == "--dtype") dtype = need();
+      else if (a == "--iterations") iterations = std::stoi(need());
+      else if (a == "--warmup") warmup = std::stoi(need());
+      else if (a == "--threads") threads = std::stoi(need());
+      else if (a == "--pin") pin = std::stoi(need());
+      else if (a == "--isa") isa = need();
+      else if (a == "--json") json = true;
+      else if (a == "-h" || a == "--help") {
+        std::cout << kUsage;
+        return 0;
+      } else {
+        std::cerr << "lewam-bench: unknown option " << a << "\n" << kUsage;
+        return 2;
+      }
+    } catch (const std::exception&) {
+      std::cerr << "lewam-bench: " << a << " expects an integer\n" << kUsage;
+      return 2;
+    }
+  }
+  if (iterations < 1 || warmup < 0 || threads < 1) {
+    std::cerr << "lewam-bench: --iterations >= 1, --warmup >= 0, --threads >= 1\n";
+    return 2;
+  }
+  if (dtype != "f32" && dtype != "bf16") {
+    std::cerr << "lewam-bench: --dtype f32|bf16\n";
+    return 2;
+  }
+  if (!isa.empty()) {
+    const lewam::kernels::Isa all[] = {lewam::kernels::Isa::portable, lewam::kernels::Isa::neon,
+                                       lewam::kernels::Isa::avx512, lewam::kernels::Isa::avx512_bf16};
+    bool found = false;
+    for (auto k : all)
+      if (isa == lewam::kernels::isa_name(k)) {
+        lewam::kernels::set_isa(k);
+        found = true;
+      }
+    if (!found) {
+      std::cerr << "lewam-bench: unknown --isa " << isa << "\n";
+      return 2;
+    }
+  }
+  if (weights.empty() && synthetic.empty()) synthetic = "full";
+  if (weights.empty()) {
+    if (synthetic != "full" && synthetic != "tiny") {
+      std::cerr << "lewam-bench: --synthetic full|tiny\n";
+      return 2;
+    }
+    const std::string dir = share_dir(argv[0]);
+    weights = dir + "/bench-" + synthetic + "-" + dtype + ".lwm";
+    if (!std::filesystem::exists(weights)) {
+#if defined(LEWAM_BENCH_HAVE_EXPORTER)
+      std::filesystem::create_directories(dir);
+      std::cerr << "lewam-bench: exporting synthetic " << synthetic << " (" << dtype << ") to " << weights << "\n";
+      auto ck = lewam::exporter::make_synthetic_checkpoint(
+          synthetic == "full" ? lewam::exporter::SyntheticKind::full : lewam::exporter::SyntheticKind::tiny, 1);
+      lewam::exporter::ExportOptions eo;
+      eo.dtype = dtype == "bf16" ? lewam::WeightDtype::bf16 : lewam::WeightDtype::f32;
+      eo.progress = true;
+      auto r = lewam::exporter::export_model(ck, weights, eo);
+      if (!r) {
+        std::cerr << "lewam-bench: export failed: " << r.message() << "\n";
+        return 1;
+      }
+#else
+      std::cerr << "lewam-bench: " << weights << " does not exist; create it with lewam-export --synthetic "
+                << synthetic << " --seed 1 --dtype " << dtype << " -o " << weights << "\n";
+      return 1;
+#endif
+    }
+  }
+
+  lewam::PolicyOptions opt;
+  opt.threads = threads;
+  opt.first_cpu = pin;
+  const auto t0 = std::chrono::steady_clock::now();
+  auto created = lewam::Policy::create(weights, opt);
+  const double load_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+  if (!created) {
+    std::cerr << "lewam-bench: " << created.message() << "\n";
+    return 1;
+  }
+  lewam::Policy& p = **created;
+  const auto& cfg = p.config();
+
+  std::mt19937 gen(1);
+  std::vector<uint8_t> img[3];
+  for (auto& v : img) {
+    v.resize(320 * 240 * 3);
+    for (auto& b : v) b = static_cast<uint8_t>(gen() & 0xff);
+  }
+  lewam::ImageView views[3];
+  for (int c = 0; c < 3; ++c) views[c] = {img[c].data(), 320, 240, 960};
+  std::vector<float> out(static_cast<size_t>(p.horizon() * p.action_dim()));
+
+  const size_t steps = cfg.schedule.steps;
+  std::vector<double> pre, enc, fuse, vproj, prefill, step_all, total, cpu;
+  auto cpu_ms_now = [] {
+    rusage r{};
+    getrusage(RUSAGE_SELF, &r);
+    return (static_cast<double>(r.ru_utime.tv_sec + r.ru_stime.tv_sec) * 1e3 +
+            static_cast<double>(r.ru_utime.tv_usec + r.ru_stime.tv_usec) / 1e3);
+  };
+  std::vector<std::vector<double>> per_step(steps);
+  for (int it = 0; it < warmup + iterations; ++it) {
+    const double c0 = cpu_ms_now();
+    const auto st = p.infer(views[0], views[1], views[2], 0, nullptr, out.data());
+    const double c1 = cpu_ms_now();
+    if (st != lewam::InferStatus::ok) {
+      std::cerr << "lewam-bench: infer failed: " << lewam::to_string(st) << "\n";
+      return 1;
+    }
+    if (it < warmup) continue;
+    const auto& t = p.last_timings();
+    cpu.push_back(c1 - c0);
+    pre.push_back(t.preprocess_ns / 1e6);
+    enc.push_back(t.encoder_ns / 1e6);
+    fuse.push_back(t.adafuse_ns / 1e6);
+    vproj.push_back(t.vision_proj_ns / 1e6);
+    prefill.push_back(t.prefill_ns / 1e6);
+    total.push_back(t.total_ns / 1e6);
+    for (size_t k = 0; k < steps && k < 64; ++k) {
+      per_step[k].push_back(t.step_ns[k] / 1e6);
+      step_all.push_back(t.step_ns[k] / 1e6);
+    }
+  }
+  rusage ru{};
+  getrusage(RUSAGE_SELF, &ru);
+  const double rss_mb = static_cast<double>(ru.ru_maxrss) / 1024.0;
+  double load1 = 0;
+  if (getloadavg(&load1, 1) != 1) load1 = -1;
+  const Flops fl = count_flops(cfg);
+  const double steps_flops = fl.step * static_cast<double>(steps);
+  const double total_flops = fl.encoder + fl.vision_proj + fl.prefill + steps_flops;
+  auto gflops = [](double flops, double ms) { return ms > 0 ? flops / (ms * 1e6) : 0.0; };
+
+  struct Row {
+    const char* name;
+    double ms, flops;
+  };
+  const double step_med = median(step_all);
+  const std::vector<Row> rows = {{"preprocess", median(pre), 0},
+                                 {"encoder", median(enc), fl.encoder},
+                                 {"adafuse", median(fuse), 0},
+                                 {"vision_proj", median(vproj), fl.vision_proj},
+                                 {"prefill", median(prefill), fl.prefill},
+                                 {"euler_step", step_med, fl.step},
+                                 {"total", median(total), total_flops}};
+  const char* isa_used = lewam::kernels::isa_name(lewam::kernels::active_isa());
+  if (json) {
+    nlohmann::json j;
+    j["weights"] = weights;
+    j["dtype"] = cfg.weight_dtype == lewam::WeightDtype::bf16 ? "bf16" : "f32";
+    j["threads"] = threads;
+    j["isa"] = isa_used;
+    j["iterations"] = iterations;
+    j["warmup"] = warmup;
+    for (const auto& r : rows) j["stages"][r.name] = {{"median_ms", r.ms}, {"gflop", r.flops / 1e9}, {"gflops", gflops(r.flops, r.ms)}};
+    for (size_t k = 0; k < steps; ++k) j["euler_steps_median_ms"].push_back(median(per_step[k]));
+    j["cpu_ms_per_chunk"] = median(cpu);
+    j["load_average_1min"] = load1;
+    j["peak_rss_mb"] = rss_mb;
+    j["arena_bytes"] = p.arena_bytes();
+    j["weight_bytes"] = p.weight_bytes();
+    j["load_ms"] = load_ms;
+    std::cout << j.dump(1) << "\n";
+    return 0;
+  }
+  std::printf("lewam-bench: %s (%s weights), %d threads, kernels %s, %d iterations after %d warm-up\n", weights.c_str(),
+              cfg.weight_dtype == lewam::WeightDtype::bf16 ? "bf16" : "f32", threads, isa_used, iterations, warmup);
+  std::printf("%-12s %12s %10s %10s\n", "stage", "median ms", "GFLOP", "GFLOP/s");
+  for (const auto& r : rows) {
+    if (r.flops > 0)
+      std::printf("%-12s %12.3f %10.2f %10.1f\n", r.name, r.ms, r.flops / 1e9, gflops(r.flops, r.ms));
+    else
+      std::printf("%-12s %12.3f %10s %10s\n", r.name, r.ms, "-", "-");
+  }
+  std::printf("process CPU time per chunk %.1f ms (%.1f GFLOP per CPU-second); 1-min load average %.2f\n",
+              median(cpu), median(cpu) > 0 ? total_flops / (median(cpu) * 1e6) : 0.0, load1);
+  std::printf("euler steps (median ms each):");
+  for (size_t k = 0; k < steps; ++k) std::printf(" %.2f", median(per_step[k]));
+  std::printf("\npeak RSS %.1f MB, arena %.2f MB, weights %.3f GB, load %.1f ms\n", rss_mb,
+              static_cast<double>(p.arena_bytes()) / 1048576.0, static_cast<double>(p.weight_bytes()) / 1e9, load_ms);
+  return 0;
+}

@@ -1,0 +1,116 @@
+// lewam-kernel-bench: Google Benchmark micro-benchmarks of the kernels at the model's shapes (single thread).
+#include <benchmark/benchmark.h>
+
+#include <cmath>
+#include <random>
+#include <vector>
+
+#include "lewam/kernels/kernels.h"
+#include "lewam/kernels/pack.h"
+
+namespace lk = lewam::kernels;
+
+namespace {
+std::vector<float> randn(size_t n, uint32_t seed) {
+  std::mt19937 g(seed);
+  std::normal_distribution<float> d(0.f, 1.f);
+  std::vector<float> v(n);
+  for (auto& x : v) x = d(g);
+  return v;
+}
+
+void BM_Gemm(benchmark::State& st) {
+  const size_t m = static_cast<size_t>(st.range(0)), n = static_cast<size_t>(st.range(1)),
+               k = static_cast<size_t>(st.range(2));
+  const bool bf16 = st.range(3) != 0;
+  const auto w = randn(n * k, 1), x = randn(m * k, 2);
+  std::vector<float> pf;
+  std::vector<uint16_t> ph;
+  const void* data;
+  if (bf16) {
+    ph.resize(lk::packed_bytes(n, k, 2) / 2);
+    lk::pack_panel16_bf16(w.data(), n, k, ph.data());
+    data = ph.data();
+  } else {
+    pf.resize(lk::packed_bytes(n, k, 4) / 4);
+    lk::pack_panel16_f32(w.data(), n, k, pf.data());
+    data = pf.data();
+  }
+  const auto p = lk::weight_panels(data, bf16 ? lk::WType::bf16 : lk::WType::f32, n, k);
+  const size_t ld16 = (k + 1) / 2 * 2;
+  std::vector<uint16_t> x16(m * ld16);
+  lk::to_bf16_rows(x.data(), k, k, x16.data(), ld16, 0, m);
+  std::vector<float> y(m * n);
+  for (auto _ : st) {
+    lk::gemm(x.data(), k, x16.data(), ld16, m, p, {}, y.data(), n, 0, n);
+    benchmark::DoNotOptimize(y.data());
+  }
+  st.counters["GFLOP/s"] =
+      benchmark::Counter(2.0 * static_cast<double>(m * n * k), benchmark::Counter::kIsIterationInvariantRate,
+                         benchmark::Counter::kIs1000);
+  st.SetLabel(lk::isa_name(lk::active_isa()));
+}
+BENCHMARK(BM_Gemm)
+    ->ArgNames({"M", "N", "K", "bf16"})
+    ->Args({256, 1280, 1280, 0})
+    ->Args({256, 5120, 1280, 0})
+    ->Args({256, 1280, 5120, 0})
+    ->Args({32, 1280, 1280, 0})
+    ->Args({32, 5120, 1280, 0})
+    ->Args({32, 1280, 5120, 0})
+    ->Args({256, 1280, 1280, 1})
+    ->Args({256, 5120, 1280, 1})
+    ->Args({256, 1280, 5120, 1})
+    ->Args({32, 5120, 1280, 1})
+    ->Args({32, 1280, 5120, 1})
+    ->Unit(benchmark::kMillisecond);
+
+void BM_Attention(benchmark::State& st) {
+  const size_t tq = static_cast<size_t>(st.range(0)), tk = static_cast<size_t>(st.range(1)), dh = 80, heads = 16;
+  const size_t I = heads * dh;
+  const auto q = randn(tq * I, 3), kv = randn(tk * I, 4);
+  std::vector<float> kp(lk::k_pack_floats(tk, dh)), vp(lk::v_pack_floats(tk, dh));
+  lk::pack_k(kv.data(), I, 0, dh, kp.data(), 0, tk);
+  lk::pack_v(kv.data(), I, 0, dh, vp.data(), tk, 0, tk);
+  std::vector<float> out(tq * I), scratch(lk::attention_scratch_floats(tk));
+  lk::Attention a;
+  a.q = q.data();
+  a.ldq = I;
+  a.dh = dh;
+  a.kpack = kp.data();
+  a.vpack = vp.data();
+  a.cap = tk;
+  a.tk = tk;
+  a.out = out.data();
+  a.ldo = I;
+  a.scale = 0.1118f;
+  for (auto _ : st) {
+    for (size_t h = 0; h < heads; ++h) lk::attention(a, 0, 0, tq, scratch.data());
+    benchmark::DoNotOptimize(out.data());
+  }
+  st.counters["GFLOP/s"] = benchmark::Counter(4.0 * static_cast<double>(tq * tk * dh * heads),
+                                              benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
+}
+BENCHMARK(BM_Attention)->Args({256, 256})->Args({32, 288})->Unit(benchmark::kMicrosecond);
+
+void BM_Gelu(benchmark::State& st) {
+  auto x = randn(256 * 5120, 5);
+  for (auto _ : st) {
+    lk::gelu(x.data(), x.size());
+    benchmark::DoNotOptimize(x.data());
+  }
+}
+BENCHMARK(BM_Gelu)->Unit(benchmark::kMicrosecond);
+
+void BM_LayerNorm(benchmark::State& st) {
+  auto x = randn(256 * 1280, 6);
+  auto w = randn(1280, 7);
+  for (auto _ : st) {
+    lk::layernorm(x.data(), 1280, x.data(), 1280, 1280, 1e-6f, w.data(), w.data(), nullptr, nullptr, 0, 256);
+    benchmark::DoNotOptimize(x.data());
+  }
+}
+BENCHMARK(BM_LayerNorm)->Unit(benchmark::kMicrosecond);
+}  // namespace
+
+BENCHMARK_MAIN();

@@ -1,0 +1,26 @@
+# Policy tests on a tiny synthetic model (exported in-process): zero allocations in infer(), bad inputs, determinism
+# across thread counts / task cache / capture, arena-size refusal.
+if(TARGET lewam_model AND TARGET lewam_exporter)
+  add_executable(lewam_policy_test policy_test.cpp)
+  target_link_libraries(lewam_policy_test PRIVATE lewam_model lewam_exporter GTest::gtest_main)
+  lewam_target_defaults(lewam_policy_test)
+  # Not "arm64": under qemu these take ~10 s each; the arm64 preset covers the model through the parity tests.
+  lewam_gtest(lewam_policy_test "model." "sanitize;tsan")
+endif()
+
+# Smoke run of the benchmark CLI on the demo weights (built by weights/); the real benchmark is not a ctest test.
+if(TARGET lewam-bench AND DEFINED LEWAM_SHARE_DIR)
+  add_test(NAME model.lewam_bench_smoke COMMAND lewam-bench --weights ${LEWAM_SHARE_DIR}/demo.lwm --iterations 1)
+  set_tests_properties(model.lewam_bench_smoke PROPERTIES LABELS "arm64" TIMEOUT 120)
+endif()
+
+if(TARGET lewam-infer AND TARGET lewam_exporter AND NOT CMAKE_CROSSCOMPILING)
+  add_executable(lewam_infer_cli_test infer_cli_test.cpp)
+  target_link_libraries(lewam_infer_cli_test PRIVATE lewam_exporter ${OpenCV_LIBS} nlohmann_json::nlohmann_json
+    GTest::gtest_main)
+  target_include_directories(lewam_infer_cli_test PRIVATE ${OpenCV_INCLUDE_DIRS})
+  target_compile_definitions(lewam_infer_cli_test PRIVATE LEWAM_INFER_EXE="$<TARGET_FILE:lewam-infer>")
+  add_dependencies(lewam_infer_cli_test lewam-infer)
+  lewam_target_defaults(lewam_infer_cli_test)
+  lewam_gtest(lewam_infer_cli_test "model.infer_cli." "sanitize")
+endif()

@@ -1,0 +1,118 @@
+// lewam-infer's contract: exit 0 + ACTIONS.json on good input, exit 1 with a clear stderr message on bad images /
+// noise / task, exit 2 on usage errors; --dump-stages writes every stage file with the documented size.
+#include <gtest/gtest.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <random>
+#include <sstream>
+#include <string>
+
+#include "lewam/exporter/export.h"
+
+namespace fs = std::filesystem;
+
+namespace {
+
+struct CliResult {
+  int code = -1;
+  std::string err;
+};
+
+class InferCli : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    dir_ = fs::path(::testing::TempDir()) / ("lewam_infer_cli_" + std::to_string(::getpid()));
+    fs::create_directories(dir_);
+    auto ck = lewam::exporter::make_synthetic_checkpoint(lewam::exporter::SyntheticKind::tiny, 11);
+    auto r = lewam::exporter::export_model(ck, (dir_ / "m.lwm").string(), {});
+    ASSERT_TRUE(r.is_ok()) << r.message();
+    horizon_ = r->config.predictor.horizon;
+    adim_ = r->config.predictor.action_dim;
+    tasks_ = r->config.predictor.num_tasks;
+    std::mt19937 g(1);
+    auto rnd = [&](int h, int w, int type) {
+      cv::Mat m(h, w, type);
+      cv::randu(m, 0, CV_MAT_DEPTH(type) == CV_16U ? 65535 : 255);
+      return m;
+    };
+    cv::imwrite((dir_ / "rgb.png").string(), rnd(240, 320, CV_8UC3));
+    cv::imwrite((dir_ / "gray.png").string(), rnd(240, 320, CV_8UC1));
+    cv::imwrite((dir_ / "rgba.png").string(), rnd(240, 320, CV_8UC4));
+    cv::imwrite((dir_ / "deep.png").string(), rnd(240, 320, CV_16UC3));
+    cv::imwrite((dir_ / "wide.png").string(), rnd(180, 320, CV_8UC3));
+  }
+  static void TearDownTestSuite() { fs::remove_all(dir_); }
+
+  static CliResult run(const std::string& args) {
+    const std::string err = (dir_ / "stderr.txt").string();
+    const std::string cmd = std::string(LEWAM_INFER_EXE) + " " + args + " > /dev/null 2> " + err;
+    const int st = std::system(cmd.c_str());
+    CliResult r;
+    r.code = WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+    std::ifstream f(err);
+    std::stringstream ss;
+    ss << f.rdbuf();
+    r.err = ss.str();
+    return r;
+  }
+  static std::string base(const std::string& head = "rgb.png") {
+    return "--weights " + (dir_ / "m.lwm").string() + " --head " + (dir_ / head).string() + " --left " +
+           (dir_ / "rgb.png").string() + " --right " + (dir_ / "rgb.png").string();
+  }
+  static inline fs::path dir_;
+  static inline uint32_t horizon_ = 0, adim_ = 0, tasks_ = 0;
+};
+
+TEST_F(InferCli, GoodRunWritesActionsAndStages) {
+  const fs::path out = dir_ / "a.json", dump = dir_ / "dump";
+  fs::create_directories(dump);
+  const CliResult r = run(base() + " --task 0 --output " + out.string() + " --dump-stages " + dump.string());
+  ASSERT_EQ(r.code, 0) << r.err;
+  std::ifstream f(out);
+  const auto j = nlohmann::json::parse(f);
+  ASSERT_EQ(j["actions"].size(), horizon_);
+  ASSERT_EQ(j["actions"][0].size(), adim_);
+  const size_t ha = size_t{horizon_} * adim_ * 4;
+  EXPECT_EQ(fs::file_size(dump / "actions.f32"), ha);
+  EXPECT_EQ(fs::file_size(dump / "normalized_actions.f32"), ha);
+  EXPECT_EQ(fs::file_size(dump / "first_velocity.f32"), ha);
+  for (const char* n : {"encoder_input.f32", "encoder_layers.f32", "fused.f32", "vision_tokens.f32"})
+    EXPECT_GT(fs::file_size(dump / n), 0u) << n;
+}
+
+TEST_F(InferCli, BadImagesAreRejected) {
+  for (auto [file, what] : {std::pair<const char*, const char*>{"gray.png", "grayscale"}, {"rgba.png", "RGBA"},
+                            {"deep.png", "16-bit"}, {"wide.png", "not 4:3"}}) {
+    const CliResult r = run(base(file) + " --task 0");
+    EXPECT_EQ(r.code, 1) << file;
+    EXPECT_NE(r.err.find(what), std::string::npos) << file << ": " << r.err;
+    EXPECT_NE(r.err.find("head"), std::string::npos) << r.err;
+  }
+}
+
+TEST_F(InferCli, BadNoiseTaskAndUsage) {
+  const fs::path noise = dir_ / "noise.f32";
+  {
+    std::ofstream f(noise, std::ios::binary);
+    std::string bytes(size_t{horizon_} * adim_ * 4 - 4, '\0');
+    f << bytes;
+  }
+  CliResult r = run(base() + " --task 0 --noise " + noise.string());
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.err.find("expected " + std::to_string(size_t{horizon_} * adim_ * 4)), std::string::npos) << r.err;
+  r = run(base() + " --task " + std::to_string(tasks_));
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.err.find("out of range"), std::string::npos) << r.err;
+  EXPECT_EQ(run(base() + " --task x").code, 2);  // usage: not an integer
+  r = run("--weights " + (dir_ / "nope.lwm").string() + " --head a --left b --right c --task 0");
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.err.find("nope.lwm"), std::string::npos) << r.err;
+}
+
+}  // namespace
