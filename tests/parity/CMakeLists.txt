@@ -1,0 +1,100 @@
+# Parity tests: the PyTorch oracle in tests/reference (Debian's /usr/bin/python3 with torch 1.13, CPU) generates tiny
+# random checkpoints in the upstream layout plus expected per-stage outputs; lewam-export + lewam-infer must
+# reproduce them. See README.md here for the layout and how to compare a dump from any lewam-infer binary.
+#
+# Tests per config C (cases are written to ${CMAKE_BINARY_DIR}/parity/C/):
+#   parity.C.generate            make_case.py (fixture setup)                         labels: reference
+#   parity.C.oracle_consistency  cached vs full-sequence oracle, fp32 vs fp64         labels: reference
+#   parity.C.sensitivity         every used tensor / adaLN chunk / stat moves a stage labels: reference
+#   parity.C.f32 / parity.C.bf16 export -> infer --dump-stages -> compare.py           labels: parity;arm64
+#   parity.C.export_{f32,bf16}   lewam-export alone: .lwm weights + tables vs oracle    labels: parity
+#   parity.{a,c}.mutation        mutated gate/query/fuse bias must fail at the right stage, key bias must pass
+#   parity.a_fuse_4x4.f32_steps3_shift2  export --steps 3 --shift 2.0 -> infer -> compare  labels: parity
+# plus parity.oracle_crosscheck (resize, norms, schedule, RoPE table, safetensors)     labels: reference
+set(LEWAM_REF_DIR ${CMAKE_CURRENT_SOURCE_DIR}/../reference)
+set(LEWAM_PARITY_OUT ${CMAKE_BINARY_DIR}/parity)
+set(LEWAM_PARITY_CONFIGS "a_fuse_4x4;b_uneven_3x3;c_nofuse_patch7;d_h1_odd;e_grid2x8" CACHE STRING
+    "parity case configs (tests/reference/configs/<name>.json); e_grid2x8 is opt-in, see its comment")
+
+# The oracle needs Debian's python3-torch, which lives only behind /usr/bin/python3 (the python3 on PATH has no torch).
+find_program(LEWAM_REFERENCE_PYTHON NAMES python3 PATHS /usr/bin NO_DEFAULT_PATH NO_CMAKE_FIND_ROOT_PATH
+             DOC "Debian python3 with python3-torch, for the parity oracle")
+if(NOT LEWAM_REFERENCE_PYTHON)
+  add_test(NAME parity.reference_python_missing
+           COMMAND ${CMAKE_COMMAND} "-DMSG=/usr/bin/python3 not found: install python3-torch (toolchain/install-deps.sh); the parity tests cannot run"
+                   -P ${CMAKE_CURRENT_SOURCE_DIR}/fail.cmake)
+  set_tests_properties(parity.reference_python_missing PROPERTIES LABELS "reference;parity;arm64")
+  return()
+endif()
+set(py ${LEWAM_REFERENCE_PYTHON})
+
+add_test(NAME parity.oracle_crosscheck COMMAND ${py} ${LEWAM_REF_DIR}/selftest.py)
+set_tests_properties(parity.oracle_crosscheck PROPERTIES LABELS "reference" TIMEOUT 120)
+
+set(have_tools OFF)
+if(TARGET lewam-export AND TARGET lewam-infer)
+  set(have_tools ON)
+else()
+  message(STATUS "parity: lewam-export / lewam-infer are not targets of this build; only the oracle tests are registered")
+endif()
+set(emulator_arg "")
+if(CMAKE_CROSSCOMPILING_EMULATOR)
+  list(JOIN CMAKE_CROSSCOMPILING_EMULATOR " " emu)
+  set(emulator_arg "--emulator=${emu}")
+endif()
+
+foreach(cfg IN LISTS LEWAM_PARITY_CONFIGS)
+  set(case_dir ${LEWAM_PARITY_OUT}/${cfg})
+  add_test(NAME parity.${cfg}.generate
+           COMMAND ${py} ${LEWAM_REF_DIR}/make_case.py ${LEWAM_REF_DIR}/configs/${cfg}.json ${case_dir})
+  set_tests_properties(parity.${cfg}.generate PROPERTIES FIXTURES_SETUP parity_case_${cfg}
+                       LABELS "reference" TIMEOUT 120)
+
+  add_test(NAME parity.${cfg}.oracle_consistency COMMAND ${py} ${LEWAM_REF_DIR}/selftest.py --case ${case_dir})
+  add_test(NAME parity.${cfg}.sensitivity COMMAND ${py} ${LEWAM_REF_DIR}/sensitivity.py ${case_dir})
+  set_tests_properties(parity.${cfg}.oracle_consistency parity.${cfg}.sensitivity PROPERTIES
+                       FIXTURES_REQUIRED parity_case_${cfg} LABELS "reference" TIMEOUT 120)
+
+  if(TARGET lewam-export)  # exporter alone: every weight and precomputed table of the .lwm vs the oracle
+    foreach(dtype f32 bf16)
+      add_test(NAME parity.${cfg}.export_${dtype}
+               COMMAND ${py} ${LEWAM_REF_DIR}/lwm_check.py ${case_dir} ${case_dir}/run/check_${dtype}.lwm
+                       --export $<TARGET_FILE:lewam-export> --dtype ${dtype} ${emulator_arg})
+      set_tests_properties(parity.${cfg}.export_${dtype} PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
+                           LABELS "parity" TIMEOUT 120)
+    endforeach()
+    if(cfg STREQUAL "a_fuse_4x4")  # exporter overrides --steps 3 --shift 2.0
+      add_test(NAME parity.${cfg}.export_steps3_shift2
+               COMMAND ${py} ${LEWAM_REF_DIR}/lwm_check.py ${case_dir} ${case_dir}/run/check_steps3_shift2.lwm
+                       --export $<TARGET_FILE:lewam-export> --steps 3 --shift 2.0 ${emulator_arg})
+      set_tests_properties(parity.${cfg}.export_steps3_shift2 PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
+                           LABELS "parity" TIMEOUT 120)
+    endif()
+  endif()
+  if(have_tools)
+    foreach(dtype f32 bf16)
+      add_test(NAME parity.${cfg}.${dtype}
+               COMMAND ${py} ${CMAKE_CURRENT_SOURCE_DIR}/run_case.py --case ${case_dir}
+                       --export $<TARGET_FILE:lewam-export> --infer $<TARGET_FILE:lewam-infer>
+                       --dtype ${dtype} --work ${case_dir}/run ${emulator_arg})
+      set_tests_properties(parity.${cfg}.${dtype} PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
+                           LABELS "parity;arm64" TIMEOUT 300)
+    endforeach()
+    if(cfg STREQUAL "a_fuse_4x4" OR cfg STREQUAL "c_nofuse_patch7")  # end to end, a mutated tensor must fail
+      add_test(NAME parity.${cfg}.mutation
+               COMMAND ${py} ${CMAKE_CURRENT_SOURCE_DIR}/mutation.py --case ${case_dir}
+                       --export $<TARGET_FILE:lewam-export> --infer $<TARGET_FILE:lewam-infer>
+                       --work ${case_dir}/mutation ${emulator_arg})
+      set_tests_properties(parity.${cfg}.mutation PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
+                           LABELS "parity" TIMEOUT 300)
+    endif()
+    if(cfg STREQUAL "a_fuse_4x4")  # exporter overrides: lewam-export --steps 3 --shift 2.0 vs the oracle's schedule
+      add_test(NAME parity.${cfg}.f32_steps3_shift2
+               COMMAND ${py} ${CMAKE_CURRENT_SOURCE_DIR}/run_case.py --case ${case_dir}
+                       --export $<TARGET_FILE:lewam-export> --infer $<TARGET_FILE:lewam-infer>
+                       --dtype f32 --extra steps3_shift2 --work ${case_dir}/run ${emulator_arg})
+      set_tests_properties(parity.${cfg}.f32_steps3_shift2 PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
+                           LABELS "parity" TIMEOUT 300)
+    endif()
+  endif()
+endforeach()

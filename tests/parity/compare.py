@@ -1,0 +1,149 @@
+#!/usr/bin/env python3
+"""Compare a `lewam-infer --dump-stages DIR` dump (and its ACTIONS.json) against a parity case's expected outputs.
+
+usage: compare.py CASE_DIR DUMP_DIR [--actions ACTIONS.json] [--mode f32|bf16] [--expected expected]
+
+Standard library only (no numpy, no torch): it runs with any python3, e.g. next to a cross-built binary.
+
+Stages (raw little-endian float32, row-major; names are the contract with lewam-infer --dump-stages):
+  encoder_input [3][S][S]  encoder_layers [L][P][E]  fused [P][E]  vision_tokens [P][D]
+  first_velocity [H][A]    normalized_actions [H][A] actions [H][A]
+encoder_layers holds the captured block outputs with the last replaced by the final-LN output (last_hidden_state).
+With fusion off a dump may hold only that last entry ([1][P][E]); it is then compared with the last expected layer.
+
+Bounds, per stage, with scale = max(1, max|expected|):
+  --mode f32 : max|got - expected| <= 1e-4 * scale                       (issue 2: 1e-4 relative to output scale)
+  --mode bf16: max|got - expected| <= 5e-2 * scale against the fp32-weight expected/ (measured bf16-weight effect
+               in the oracle is 1e-3..5e-3, tests/parity/README.md); the error against expected_bf16w/ (the oracle
+               run with the same bf16-rounded matrices) is printed as well, for information.
+Exit status 0 = every stage within its bound; 1 = a stage failed (the first diverging stage is named); 2 = bad input.
+"""
+
+import argparse
+import array
+import json
+import math
+import os
+import sys
+
+STAGES = ["encoder_input", "encoder_layers", "fused", "vision_tokens", "first_velocity", "normalized_actions",
+          "actions"]
+BOUND = {"f32": 1e-4, "bf16": 5e-2}
+
+
+def read_f32(path):
+    a = array.array("f")
+    with open(path, "rb") as f:
+        data = f.read()
+    if len(data) % 4:
+        raise ValueError(f"{path}: size {len(data)} is not a multiple of 4")
+    a.frombytes(data)
+    if sys.byteorder != "little":
+        a.byteswap()
+    return a
+
+
+def stats(got, exp):
+    """(max abs error, scale, index of the worst element, non-finite count)."""
+    worst, wi, bad = 0.0, -1, 0
+    scale = 1.0
+    for i, (g, e) in enumerate(zip(got, exp)):
+        scale = max(scale, abs(e))
+        if not math.isfinite(g):
+            bad += 1
+            continue
+        d = abs(g - e)
+        if d > worst:
+            worst, wi = d, i
+    return worst, scale, wi, bad
+
+
+def unravel(i, shape):
+    idx = []
+    for n in reversed(shape):
+        idx.append(i % n)
+        i //= n
+    return list(reversed(idx))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("case_dir")
+    ap.add_argument("dump_dir")
+    ap.add_argument("--actions", default=None, help="ACTIONS.json written by lewam-infer --output")
+    ap.add_argument("--mode", choices=sorted(BOUND), default="f32")
+    ap.add_argument("--expected", default="expected",
+                    help="expected set inside CASE_DIR (e.g. expected_steps3_shift2 for an export with overrides)")
+    args = ap.parse_args()
+    try:
+        with open(os.path.join(args.case_dir, "case.json")) as f:
+            case = json.load(f)
+    except OSError as e:
+        print(f"compare: cannot read the case: {e}", file=sys.stderr)
+        return 2
+    bound = BOUND[args.mode]
+    print(f"parity {case['name']} ({args.mode} weights, {args.expected}/): bound max|err| <= {bound:g} * max(1, max|expected|)")
+    print(f"       {'stage':18s} {'shape':>14s} {'max|err|':>10s} {'scale':>8s} {'err/scale':>10s}   worst at")
+    first_bad, failed = None, []
+    for s in STAGES:
+        shape = list(case["shapes"][s])
+        exp = read_f32(os.path.join(args.case_dir, args.expected, s + ".f32"))
+        path = os.path.join(args.dump_dir, s + ".f32")
+        if not os.path.exists(path):
+            print(f"  {s:20s} MISSING dump file {path}")
+            failed.append(s)
+            first_bad = first_bad or s
+            continue
+        got = read_f32(path)
+        if s == "encoder_layers" and not case["fusion"] and len(got) * case["L"] == len(exp):
+            per = len(got)
+            exp = exp[len(exp) - per:]
+            shape = [1] + shape[1:]
+        if len(got) != len(exp):
+            print(f"  {s:20s} SIZE MISMATCH: dump has {len(got)} floats, expected {len(exp)} ({shape})")
+            failed.append(s)
+            first_bad = first_bad or s
+            continue
+        err, scale, wi, bad = stats(got, exp)
+        ok = bad == 0 and err <= bound * scale
+        where = f"{unravel(wi, shape)} got {got[wi]:.6g} want {exp[wi]:.6g}" if wi >= 0 else ""
+        extra = ""
+        if args.mode == "bf16" and args.expected == "expected":
+            p = os.path.join(args.case_dir, "expected_bf16w", s + ".f32")
+            if os.path.exists(p):
+                e2, sc2, _, _ = stats(got, read_f32(p))
+                extra = f"  [vs bf16-weight oracle {e2 / sc2:.2e}]"
+        flag = "ok  " if ok else "FAIL"
+        nf = f" NON-FINITE x{bad}" if bad else ""
+        print(f"  {flag} {s:18s} {str(shape):>14s} {err:10.3e} {scale:8.3f} {err / scale:10.3e}   {where}{nf}{extra}")
+        if not ok:
+            failed.append(s)
+            first_bad = first_bad or s
+    if args.actions:
+        try:
+            with open(args.actions) as f:
+                acts = json.load(f)["actions"]
+            H, A = case["H"], case["A"]
+            if len(acts) != H or any(len(r) != A for r in acts):
+                raise ValueError(f"expected {H} rows of {A} values")
+            flat = array.array("f", [float(v) for r in acts for v in r])
+            exp = read_f32(os.path.join(args.case_dir, args.expected, "actions.f32"))
+            err, scale, wi, bad = stats(flat, exp)
+            ok = bad == 0 and err <= bound * scale
+            print(f"  {'ok  ' if ok else 'FAIL'} {'ACTIONS.json':18s} {str([H, A]):>14s} {err:10.3e} {scale:8.3f} "
+                  f"{err / scale:10.3e}")
+            if not ok:
+                failed.append("ACTIONS.json")
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            print(f"  FAIL ACTIONS.json unreadable or misshaped: {e}")
+            failed.append("ACTIONS.json")
+    if failed:
+        print(f"PARITY FAILED for {case['name']} ({args.mode}); first diverging stage: {first_bad or failed[0]}; "
+              f"failing: {', '.join(failed)}")
+        return 1
+    print(f"parity OK for {case['name']} ({args.mode})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

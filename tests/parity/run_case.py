@@ -1,0 +1,95 @@
+#!/usr/bin/env python3
+"""Export -> infer -> compare for one parity case (the body of the ctest parity tests).
+
+usage: run_case.py --case CASE_DIR --export LEWAM_EXPORT --infer LEWAM_INFER --dtype f32|bf16 --work DIR
+                   [--emulator "qemu-aarch64 -L /usr/aarch64-linux-gnu"] [--threads N] [--model M.lwm]
+                   [--extra NAME]   (export with case.json extra_runs[NAME] overrides, compare with expected_NAME/)
+
+--model skips the export and uses an existing .lwm (e.g. one exported on the host, for a cross-built lewam-infer).
+Standard library only.
+"""
+
+import argparse
+import os
+import shlex
+import subprocess
+import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def run(cmd, what):
+    print("+ " + " ".join(shlex.quote(c) for c in cmd), flush=True)
+    try:
+        p = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, timeout=300)
+    except OSError as e:
+        print(f"{what}: cannot run: {e}")
+        return False
+    except subprocess.TimeoutExpired:
+        print(f"{what}: timed out after 300 s")
+        return False
+    out = p.stdout.decode("utf-8", "replace")
+    if out.strip():
+        print("\n".join("  | " + line for line in out.rstrip().splitlines()[-40:]))
+    if p.returncode != 0:
+        print(f"{what} FAILED with exit status {p.returncode}")
+        return False
+    return True
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--case", required=True)
+    ap.add_argument("--export", default=None)
+    ap.add_argument("--infer", required=True)
+    ap.add_argument("--dtype", choices=("f32", "bf16"), default="f32")
+    ap.add_argument("--work", required=True)
+    ap.add_argument("--emulator", default="")
+    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--model", default=None)
+    ap.add_argument("--extra", default=None,
+                    help="an extra_runs entry of case.json: export with its overrides, compare with expected_<extra>")
+    args = ap.parse_args()
+    emu = shlex.split(args.emulator) if args.emulator else []
+    os.makedirs(args.work, exist_ok=True)
+    case = os.path.abspath(args.case)
+    with open(os.path.join(case, "task.txt")) as f:
+        task = f.read().strip()
+    import json
+    with open(os.path.join(case, "case.json")) as f:
+        case_info = json.load(f)
+    tag = args.dtype + (f"_{args.extra}" if args.extra else "")
+    export_extra = case_info["extra_runs"][args.extra]["export_args"] if args.extra else []
+    expected = f"expected_{args.extra}" if args.extra else "expected"
+    model = args.model or os.path.join(args.work, f"model_{tag}.lwm")
+    if not args.model:
+        if not args.export:
+            print("run_case: need --export or --model")
+            return 2
+        if os.path.exists(model):
+            os.remove(model)
+        if not run(emu + [args.export, os.path.join(case, "ckpt"), "-o", model, "--dtype", args.dtype] + export_extra,
+                   "lewam-export"):
+            return 1
+    dump = os.path.join(args.work, f"dump_{tag}")
+    os.makedirs(dump, exist_ok=True)
+    for f in os.listdir(dump):
+        os.remove(os.path.join(dump, f))
+    actions = os.path.join(args.work, f"ACTIONS_{tag}.json")
+    if os.path.exists(actions):
+        os.remove(actions)
+    cmd = emu + [args.infer, "--weights", model, "--head", os.path.join(case, "head.png"),
+                 "--left", os.path.join(case, "left.png"), "--right", os.path.join(case, "right.png"),
+                 "--task", task, "--noise", os.path.join(case, "noise.f32"), "--output", actions,
+                 "--dump-stages", dump]
+    if args.threads:
+        cmd += ["--threads", str(args.threads)]
+    if not run(cmd, "lewam-infer"):
+        return 1
+    r = subprocess.run([sys.executable, os.path.join(HERE, "compare.py"), case, dump, "--actions", actions,
+                        "--mode", args.dtype, "--expected", expected])
+    return r.returncode
+
+
+if __name__ == "__main__":
+    sys.exit(main())

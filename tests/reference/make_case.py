@@ -1,0 +1,352 @@
+#!/usr/bin/python3
+"""Write one parity case: a random tiny LeWAM checkpoint in the upstream layout, camera PNGs, noise, and the
+oracle's expected per-stage outputs.
+
+usage: /usr/bin/python3 make_case.py CONFIG.json OUTDIR [--seed N]
+
+OUTDIR/
+  ckpt/model_index.json                                   diffusers pipeline index (infer_steps, action_dim, ...)
+  ckpt/predictor/config.json                              LeWAMModel config (diffusers ConfigMixin style)
+  ckpt/predictor/diffusion_pytorch_model.safetensors      upstream key names (spec predictor section 2)
+  ckpt/vision_encoder/config.json                         HF IJepaConfig
+  ckpt/vision_encoder/model.safetensors                   HF IJepaModel key names (spec vision section 5)
+  ckpt/scheduler/scheduler_config.json                    FlowMatchEulerDiscreteScheduler
+  ckpt/stats/dataset_stats.json                           ["action"]["default"]["global_mean" / "global_std"]
+  head.png left.png right.png                             8-bit RGB, 4:3
+  noise.f32                                               raw LE f32 [H][A]
+  task.txt                                                task id
+  case.json                                               shapes and settings (read by compare.py)
+  expected/*.f32, expected/ACTIONS.json                   oracle (fp32 weights exactly as stored)
+  expected_bf16w/*.f32                                    oracle with the matrix weights rounded to bf16, i.e. what a
+                                                          bf16 export that widens weights to fp32 should reproduce
+"""
+
+import argparse
+import json
+import math
+import os
+import sys
+
+import numpy as np
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import lewam_ref as ref  # noqa: E402
+
+# Matrix weights the exporter stores in the file's weight dtype (model_config.h "W" tensors); everything else
+# (biases, norms, tables, embeddings, the time embedder which is precomputed in f32) stays f32.
+BF16_MATRIX_SUFFIXES_ENC = (
+    "embeddings.patch_embeddings.projection.weight", "attention.attention.query.weight",
+    "attention.attention.key.weight", "attention.attention.value.weight", "attention.output.dense.weight",
+    "intermediate.dense.weight", "output.dense.weight",
+)
+BF16_MATRIX_PRED = (
+    "vision_proj.net.0.weight", "vision_proj.net.3.weight", "action_proj.net.0.weight", "action_proj.net.3.weight",
+    "action_head.net.0.weight", "action_head.net.3.weight",
+)
+BF16_MATRIX_PRED_BLOCK = ("adaLN_modulation.1.weight", "attn.to_qkv.weight", "attn.to_out.0.weight",
+                          "mlp.net.0.weight", "mlp.net.3.weight")
+
+
+def is_packed_matrix_enc(name: str) -> bool:
+    return name.endswith(BF16_MATRIX_SUFFIXES_ENC)
+
+
+def is_packed_matrix_pred(name: str) -> bool:
+    return name in BF16_MATRIX_PRED or (name.startswith("transformer.layers.") and
+                                        name.endswith(BF16_MATRIX_PRED_BLOCK))
+
+
+class Rand:
+    def __init__(self, seed: int):
+        self.g = np.random.default_rng(seed)
+
+    def lin(self, out, inp, gain=1.0):
+        return self.g.normal(0.0, gain / math.sqrt(inp), (out, inp)).astype(np.float32)
+
+    def vec(self, n, std=0.2, mean=0.0):
+        return self.g.normal(mean, std, n).astype(np.float32)
+
+    def lnw(self, n, spread=0.2):
+        return (1.0 + self.g.uniform(-spread, spread, n)).astype(np.float32)
+
+    def normal(self, shape, std=1.0):
+        return self.g.normal(0.0, std, shape).astype(np.float32)
+
+
+def encoder_tensors(r: Rand, enc: dict) -> dict:
+    E, Fe, L, ps, S = enc["hidden"], enc["mlp"], enc["layers"], enc["patch_size"], enc["image_size"]
+    Pe = (S // ps) ** 2
+    t = {
+        "embeddings.patch_embeddings.projection.weight":
+            r.normal((E, 3, ps, ps), 1.5 / math.sqrt(3 * ps * ps)),
+        "embeddings.patch_embeddings.projection.bias": r.vec(E, 0.3),
+        "embeddings.position_embeddings": r.normal((1, Pe, E), 0.5),
+        "layernorm.weight": r.lnw(E),
+        "layernorm.bias": r.vec(E, 0.1),
+    }
+    for i in range(L):
+        p = f"encoder.layer.{i}."
+        t[p + "layernorm_before.weight"] = r.lnw(E)
+        t[p + "layernorm_before.bias"] = r.vec(E, 0.1)
+        for n in ("query", "key", "value"):
+            t[p + f"attention.attention.{n}.weight"] = r.lin(E, E, 1.2)
+            t[p + f"attention.attention.{n}.bias"] = r.vec(E, 0.2)
+        t[p + "attention.output.dense.weight"] = r.lin(E, E, 0.8)
+        t[p + "attention.output.dense.bias"] = r.vec(E, 0.1)
+        t[p + "layernorm_after.weight"] = r.lnw(E)
+        t[p + "layernorm_after.bias"] = r.vec(E, 0.1)
+        t[p + "intermediate.dense.weight"] = r.lin(Fe, E, 1.0)
+        t[p + "intermediate.dense.bias"] = r.vec(Fe, 0.2)
+        t[p + "output.dense.weight"] = r.lin(E, Fe, 0.8)
+        t[p + "output.dense.bias"] = r.vec(E, 0.1)
+    return t
+
+
+def predictor_tensors(r: Rand, cfg: dict) -> dict:
+    enc, pr = cfg["encoder"], cfg["predictor"]
+    E = enc["hidden"]
+    D = pr["token_dim"] if pr["token_dim"] is not None else E
+    I = pr["heads"] * pr["dim_head"]
+    Fm, A, NT = pr["mlp"], pr["action_dim"], pr["num_tasks"]
+    P = pr["grid_h"] * pr["grid_w"]
+    L = enc["layers"]
+
+    def mlp_t(name, din, dh, dout, g0=1.0, g3=1.0):
+        return {f"{name}.net.0.weight": r.lin(dh, din, g0), f"{name}.net.0.bias": r.vec(dh, 0.2),
+                f"{name}.net.3.weight": r.lin(dout, dh, g3), f"{name}.net.3.bias": r.vec(dout, 0.2)}
+
+    t = {
+        "task_embed.weight": r.normal((NT, D), 0.6),
+        "time_embedder.net.0.weight": r.lin(4 * D, 256, 1.5),
+        "time_embedder.net.0.bias": r.vec(4 * D, 0.3),
+        "time_embedder.net.2.weight": r.lin(D, 4 * D, 1.0),
+        "time_embedder.net.2.bias": r.vec(D, 0.2),
+        "mask_token": r.normal((1, 1, D), 1.0),             # unused at inference
+        "query_pos_embed": r.normal((1, P, D), 0.02),       # unused at inference
+        "transformer.norm.weight": r.lnw(D),
+        "transformer.norm.bias": r.vec(D, 0.1),
+    }
+    t.update(mlp_t("action_proj", A, 4 * D, D))
+    t.update(mlp_t("vision_proj", E, 4 * D, D))
+    t.update(mlp_t("action_head", D, 4 * D, A, 1.0, 1.0))
+    t.update(mlp_t("next_feature_head", D, 4 * D, E))       # unused at inference
+    for i in range(pr["depth"]):
+        p = f"transformer.layers.{i}."
+        bias = r.vec(6 * D, 0.3)
+        bias[2 * D:3 * D] += 0.5   # gate_msa: clearly non-zero (upstream zero-inits it; a trained model is not zero)
+        bias[5 * D:6 * D] += 0.5   # gate_mlp
+        t[p + "adaLN_modulation.1.weight"] = r.lin(6 * D, D, 0.6)
+        t[p + "adaLN_modulation.1.bias"] = bias
+        t[p + "attn.norm.weight"] = r.lnw(D)
+        t[p + "attn.norm.bias"] = r.vec(D, 0.1)
+        t[p + "attn.to_qkv.weight"] = r.lin(3 * I, D, 1.0)
+        t[p + "attn.norm_q.weight"] = r.lnw(I, 0.3)
+        t[p + "attn.norm_k.weight"] = r.lnw(I, 0.3)
+        t[p + "attn.to_out.0.weight"] = r.lin(D, I, 0.8)
+        t[p + "attn.to_out.0.bias"] = r.vec(D, 0.1)
+        t[p + "mlp.net.0.weight"] = r.lin(Fm, D, 1.0)
+        t[p + "mlp.net.0.bias"] = r.vec(Fm, 0.2)
+        t[p + "mlp.net.3.weight"] = r.lin(D, Fm, 0.8)
+        t[p + "mlp.net.3.bias"] = r.vec(D, 0.1)
+    if pr["fusion"]:
+        logits = r.normal((L, E), 1.0)
+        logits[-1] += 1.0
+        t["vision_fuser.layer_logits"] = logits
+        t["vision_fuser.post_fusion_norm.weight"] = r.lnw(E)
+        t["vision_fuser.post_fusion_norm.bias"] = r.vec(E, 0.1)
+    return t
+
+
+def camera_image(r: Rand, h: int, w: int, kind: int) -> np.ndarray:
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    y, x = yy / h, xx / w
+    if kind == 0:
+        R = 0.5 + 0.5 * np.sin(2 * np.pi * (3 * x + 1.5 * y))
+        G = y
+        B = ((xx // 8 + yy // 8) % 2).astype(np.float32) * 0.8 + 0.1
+    elif kind == 1:
+        R = ((xx // 5) % 2).astype(np.float32)
+        G = 0.5 + 0.5 * np.cos(2 * np.pi * 5 * y)
+        B = 1.0 - x
+    else:
+        R = np.clip(np.hypot(x - 0.4, y - 0.6) * 1.8, 0, 1)
+        G = 0.5 + 0.5 * np.sin(2 * np.pi * 7 * x * y)
+        B = ((yy // 3) % 2).astype(np.float32) * 0.7
+    img = np.stack([R, G, B], axis=-1)
+    for _ in range(6):  # a few solid rectangles with random colours
+        y0, x0 = r.g.integers(0, h - 4), r.g.integers(0, w - 4)
+        y1, x1 = min(h, y0 + r.g.integers(4, h // 3 + 5)), min(w, x0 + r.g.integers(4, w // 3 + 5))
+        img[y0:y1, x0:x1] = r.g.uniform(0, 1, 3)
+    img = img + r.g.normal(0, 0.03, img.shape)
+    return np.clip(np.round(img * 255.0), 0, 255).astype(np.uint8)
+
+
+def write_f32(path: str, t: torch.Tensor) -> None:
+    np.ascontiguousarray(t.detach().to(torch.float32).numpy()).astype("<f4").tofile(path)
+
+
+def write_expected(d: str, stages: dict) -> None:
+    os.makedirs(d, exist_ok=True)
+    for s in ref.STAGES:
+        write_f32(os.path.join(d, s + ".f32"), stages[s])
+    with open(os.path.join(d, "ACTIONS.json"), "w") as f:
+        json.dump({"actions": stages["actions"].tolist()}, f)
+
+
+def rel(a: torch.Tensor, b: torch.Tensor) -> float:
+    return float((a - b).abs().max()) / max(1.0, float(b.abs().max()))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("config")
+    ap.add_argument("outdir")
+    ap.add_argument("--seed", type=int, default=None)
+    args = ap.parse_args()
+    with open(args.config) as f:
+        cfg = json.load(f)
+    seed = cfg.get("seed", 1) if args.seed is None else args.seed
+    r = Rand(seed)
+    enc, pr = cfg["encoder"], cfg["predictor"]
+    E = enc["hidden"]
+    D = pr["token_dim"] if pr["token_dim"] is not None else E
+    H = pr["action_block_size"] * pr["num_transition"]
+    A = pr["action_dim"]
+    P = pr["grid_h"] * pr["grid_w"]
+    S, ps = enc["image_size"], enc["patch_size"]
+    assert (S // ps) ** 2 == P and S % ps == 0, "encoder grid must give context_length tokens"
+    assert pr["heads"] * pr["dim_head"] > 0 and enc["hidden"] % enc["heads"] == 0
+    ref.rope_split(pr["dim_head"])  # rejects invalid head dims early
+
+    out = args.outdir
+    ck = os.path.join(out, "ckpt")
+    for sub in ("predictor", "vision_encoder", "scheduler", "stats", "../expected", "../expected_bf16w", "../run"):
+        os.makedirs(os.path.normpath(os.path.join(ck, sub)), exist_ok=True)
+
+    enc_t = encoder_tensors(r, enc)
+    pred_t = predictor_tensors(r, cfg)
+    ref.write_safetensors(os.path.join(ck, "vision_encoder", "model.safetensors"), enc_t,
+                          cfg.get("encoder_dtype", "F32"))
+    ref.write_safetensors(os.path.join(ck, "predictor", "diffusion_pytorch_model.safetensors"), pred_t,
+                          cfg.get("predictor_dtype", "F32"))
+
+    model_index = {
+        "_class_name": "LeWAMPipeline", "_diffusers_version": "0.35.2",
+        "action_dim": A, "action_horizon": H, "encoder_type": "ijepa", "infer_steps": cfg["steps"],
+        "predictor": ["lewam", "LeWAMModel"],
+        "scheduler": ["diffusers", "FlowMatchEulerDiscreteScheduler"],
+        "vision_encoder": ["transformers", "IJepaModel"],
+    }
+    pcfg = {
+        "_class_name": "LeWAMModel", "_diffusers_version": "0.35.2",
+        "action_block_size": pr["action_block_size"], "num_transition": pr["num_transition"],
+        "depth": pr["depth"], "heads": pr["heads"], "dim_head": pr["dim_head"], "input_dim": E,
+        "token_dim": pr["token_dim"], "vision_hidden_dim": D, "action_hidden_dim": D,
+        "vision_mlp_dim": pr["mlp"], "action_mlp_dim": pr["mlp"], "dropout": 0.0,
+        "gradient_checkpointing": False, "num_tasks": pr["num_tasks"], "context_length": P,
+        "grid_h": pr["grid_h"], "grid_w": pr["grid_w"], "rope_theta": pr["rope_theta"], "action_dim": A,
+        "vision_feature_fusion_enabled": bool(pr["fusion"]),
+        "vision_feature_fusion_num_layers": enc["layers"] if pr["fusion"] else 0,
+        "vision_feature_fusion_initial_final_weight": 0.8,
+    }
+    vcfg = {
+        "architectures": ["IJepaModel"], "attention_probs_dropout_prob": 0.0, "hidden_act": "gelu",
+        "hidden_dropout_prob": 0.0, "hidden_size": E, "image_size": S, "initializer_range": 0.02,
+        "intermediate_size": enc["mlp"], "model_type": "ijepa", "num_attention_heads": enc["heads"],
+        "num_channels": 3, "num_hidden_layers": enc["layers"], "patch_size": ps, "pooler_act": "tanh",
+        "pooler_output_size": E, "qkv_bias": True, "torch_dtype": "float32", "transformers_version": "4.57.6",
+    }
+    if enc.get("layer_norm_eps") is not None:   # absent -> HF default 1e-12 (exercised by one config)
+        vcfg["layer_norm_eps"] = enc["layer_norm_eps"]
+    scfg = {
+        "_class_name": "FlowMatchEulerDiscreteScheduler", "_diffusers_version": "0.35.2",
+        "base_image_seq_len": 256, "base_shift": 0.5, "invert_sigmas": False, "max_image_seq_len": 4096,
+        "max_shift": 1.15, "num_train_timesteps": 1000, "shift": cfg.get("stored_shift", 1.0),
+        "shift_terminal": None, "stochastic_sampling": False, "time_shift_type": "exponential",
+        "use_beta_sigmas": False, "use_dynamic_shifting": False, "use_exponential_sigmas": False,
+        "use_karras_sigmas": False,
+    }
+    mean = r.vec(A, 0.5)
+    std = r.g.uniform(0.2, 1.5, A).astype(np.float32)
+    if cfg.get("zero_std_index") is not None:
+        std[cfg["zero_std_index"]] = 0.0      # must be clipped to 1e-6
+    stats = {"action": {"default": {"global_mean": [float(v) for v in mean],
+                                    "global_std": [float(v) for v in std]}}}
+    for path, obj in ((os.path.join(ck, "model_index.json"), model_index),
+                      (os.path.join(ck, "predictor", "config.json"), pcfg),
+                      (os.path.join(ck, "vision_encoder", "config.json"), vcfg),
+                      (os.path.join(ck, "scheduler", "scheduler_config.json"), scfg),
+                      (os.path.join(ck, "stats", "dataset_stats.json"), stats)):
+        with open(path, "w") as f:
+            json.dump(obj, f, indent=2)
+
+    from PIL import Image
+    ih, iw = cfg["camera_hw"]
+    for kind, name in enumerate(("head", "left", "right")):
+        Image.fromarray(camera_image(r, ih, iw, kind), "RGB").save(os.path.join(out, name + ".png"))
+    noise = r.g.standard_normal((H, A)).astype(np.float32)
+    noise.astype("<f4").tofile(os.path.join(out, "noise.f32"))
+    task = int(cfg["task"])
+    with open(os.path.join(out, "task.txt"), "w") as f:
+        f.write(f"{task}\n")
+
+    # --- oracle, run from the files just written (the same bytes the exporter reads) ---
+    ckpt = ref.load_checkpoint(ck)
+    imgs = [ref.load_png(os.path.join(out, n + ".png")) for n in ("head", "left", "right")]
+    st = ref.run_pipeline(ckpt, *imgs, task, noise, path="cached")
+    full = ref.run_pipeline(ckpt, *imgs, task, noise, path="full")
+    write_expected(os.path.join(out, "expected"), st)
+
+    bf = ref.load_checkpoint(ck)
+    bf.enc = {k: (ref.round_bf16(v) if is_packed_matrix_enc(k) else v) for k, v in bf.enc.items()}
+    bf.pred = {k: (ref.round_bf16(v) if is_packed_matrix_pred(k) else v) for k, v in bf.pred.items()}
+    st_bf = ref.run_pipeline(bf, *imgs, task, noise, path="cached")
+    write_expected(os.path.join(out, "expected_bf16w"), st_bf)
+
+    # Extra expected sets for exporter overrides (lewam-export --steps N --shift S): expected_<name>/
+    extras = {}
+    for ex in cfg.get("extra_runs", []):
+        st_x = ref.action_stages(ckpt, st["fused"], task, noise, steps=ex["steps"], shift=ex["shift"])
+        write_expected(os.path.join(out, "expected_" + ex["name"]), {**st, **st_x})
+        extras[ex["name"]] = {"steps": ex["steps"], "shift": ex["shift"],
+                              "export_args": ["--steps", str(ex["steps"]), "--shift", repr(float(ex["shift"]))]}
+
+    sched = ref.flow_match_schedule(ckpt.steps, 1.0)
+    case = {
+        "name": cfg["name"], "seed": seed, "task": task, "steps": ckpt.steps, "shift": 1.0,
+        "fusion": bool(pr["fusion"]), "L": enc["layers"], "Pe": P, "E": E, "P": P, "D": D, "H": H, "A": A,
+        "S": S, "camera_hw": [ih, iw],
+        "shapes": {"encoder_input": [3, S, S], "encoder_layers": [enc["layers"], P, E], "fused": [P, E],
+                   "vision_tokens": [P, D], "first_velocity": [H, A], "normalized_actions": [H, A],
+                   "actions": [H, A]},
+        "sigmas": [float(v) for v in sched.sigmas], "timesteps": [float(v) for v in sched.timesteps],
+        "rope_split": list(ckpt.split),
+        "extra_runs": extras,
+    }
+    with open(os.path.join(out, "case.json"), "w") as f:
+        json.dump(case, f, indent=2)
+
+    # --- report: oracle self-consistency, scale of each stage, and the expected bf16 effect ---
+    ok = True
+    print(f"case {cfg['name']} -> {out}")
+    print(f"  E={E} D={D} heads={pr['heads']}x{pr['dim_head']} split={ckpt.split} depth={pr['depth']} "
+          f"P={P} grid={pr['grid_h']}x{pr['grid_w']} H={H} A={A} steps={ckpt.steps} fusion={pr['fusion']} "
+          f"enc_eps={ckpt.enc_eps:g}")
+    for s in ("first_velocity", "normalized_actions", "actions"):
+        e = rel(full[s], st[s])
+        print(f"  cached vs full-sequence {s:20s} rel err {e:.2e}")
+        ok &= e <= 1e-5
+    for s in ref.STAGES:
+        print(f"  {s:20s} max|x| {float(st[s].abs().max()):8.3f}  bf16-weight effect (rel) "
+              f"{rel(st_bf[s], st[s]):.2e}")
+    drift = st["normalized_actions"] - torch.from_numpy(noise)
+    print(f"  |x_final - noise| max {float(drift.abs().max()):.3f}, |noise| max {float(np.abs(noise).max()):.3f}")
+    if not ok:
+        print("FAIL: the oracle's cached and full-sequence paths disagree", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
