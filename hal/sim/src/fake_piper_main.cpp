@@ -1,0 +1,202 @@
+// lewam-fake-piper: one simulated Piper arm in its own process, on an inherited socketpair fd or a named unix
+// SOCK_SEQPACKET socket, driven by fault-injection text commands on stdin (protocol: fake_piper.h).
+#include <poll.h>
+#include <signal.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <memory>
+#include <string>
+
+#include "lewam/hal/fake_piper.h"
+#include "lewam/hal/seqpacket_transport.h"
+
+using namespace lewam::hal;
+
+namespace {
+
+const char* kUsage =
+    "usage: lewam-fake-piper (--fd N | --socket PATH) [options]\n"
+    "  --fd N                  use the inherited connected SOCK_SEQPACKET fd N (e.g. one end of a socketpair)\n"
+    "  --socket PATH           listen on a unix SOCK_SEQPACKET socket at PATH and serve the first connection\n"
+    "  --accept-timeout-ms T   give up if nobody connects to --socket within T ms (default 30000)\n"
+    "  --name left|right       arm name (snapshot, messages)\n"
+    "  --enable-delay-ms T     delay between 0x471 enable and the enable bits (default 0)\n"
+    "  --enable-one-by-one     joints enable one after another over the delay\n"
+    "  --never-enable          ignore enable requests\n"
+    "  --speed R               max joint speed in rad/s at 100 %% (default 3.0)\n"
+    "  --limit J:MIN:MAX       joint J (1..6) limits in degrees, reported in 0x473 (repeatable); MIN >= MAX is allowed\n"
+    "                          (degenerate firmware limits)\n"
+    "  --initial-q a,b,c,d,e,f initial joint angles in rad\n"
+    "  --gripper-max-m M       gripper stroke range in m (default 0.07)\n"
+    "  --firmware STR          firmware text answered to 0x4AF (default S-V1.8-2)\n"
+    "  --seed N                RNG seed for drop/torn injection\n"
+    "stdin: one command per line, one answer line each on stdout ('ok...' or 'error: ...'); see fake_piper.h.\n"
+    "Exits 0 on 'quit', stdin EOF or when the peer closes the link.\n";
+
+bool parse_double(const char* s, double& out) {
+  char* end = nullptr;
+  out = std::strtod(s, &end);
+  return end && end != s && *end == '\0';
+}
+
+bool write_line(const std::string& s) {
+  std::string line = s + "\n";
+  const char* p = line.data();
+  size_t left = line.size();
+  while (left > 0) {
+    const ssize_t w = ::write(STDOUT_FILENO, p, left);
+    if (w < 0 && errno == EINTR) continue;
+    if (w <= 0) return false;
+    p += w;
+    left -= static_cast<size_t>(w);
+  }
+  return true;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  ::signal(SIGPIPE, SIG_IGN);
+  FakePiperConfig cfg;
+  int fd = -1;
+  std::string socket_path;
+  long accept_timeout_ms = 30000;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto need = [&](const char* what) -> const char* {
+      if (i + 1 >= argc) {
+        std::fprintf(stderr, "lewam-fake-piper: %s needs %s\n%s", a.c_str(), what, kUsage);
+        std::exit(2);
+      }
+      return argv[++i];
+    };
+    auto fail = [&](const std::string& why) {
+      std::fprintf(stderr, "lewam-fake-piper: %s: %s\n", a.c_str(), why.c_str());
+      std::exit(2);
+    };
+    double d = 0;
+    if (a == "--fd") {
+      const char* v = need("a file descriptor");
+      char* end = nullptr;
+      fd = static_cast<int>(std::strtol(v, &end, 10));
+      if (!end || *end || fd < 0) fail("expected a non-negative integer");
+    } else if (a == "--socket") {
+      socket_path = need("a path");
+    } else if (a == "--accept-timeout-ms") {
+      if (!parse_double(need("milliseconds"), d) || d < 0) fail("expected milliseconds");
+      accept_timeout_ms = static_cast<long>(d);
+    } else if (a == "--name") {
+      cfg.name = need("a name");
+    } else if (a == "--enable-delay-ms") {
+      if (!parse_double(need("milliseconds"), d) || d < 0) fail("expected milliseconds");
+      cfg.enable_delay_ns = static_cast<int64_t>(d * 1e6);
+    } else if (a == "--enable-one-by-one") {
+      cfg.enable_one_by_one = true;
+    } else if (a == "--never-enable") {
+      cfg.never_enable = true;
+    } else if (a == "--speed") {
+      if (!parse_double(need("rad/s"), d) || d <= 0) fail("expected a positive speed in rad/s");
+      cfg.max_joint_speed_rad_s = d;
+    } else if (a == "--limit") {
+      const char* v = need("J:MIN:MAX");
+      int j = 0;
+      double lo = 0, hi = 0;
+      if (std::sscanf(v, "%d:%lf:%lf", &j, &lo, &hi) != 3 || j < 1 || j > 6) fail("expected J:MIN_DEG:MAX_DEG");
+      cfg.limits[j - 1].min_rad = lo * piper::kPi / 180.0;
+      cfg.limits[j - 1].max_rad = hi * piper::kPi / 180.0;
+    } else if (a == "--initial-q") {
+      const char* v = need("six angles");
+      auto& q = cfg.initial_q;
+      if (std::sscanf(v, "%lf,%lf,%lf,%lf,%lf,%lf", &q[0], &q[1], &q[2], &q[3], &q[4], &q[5]) != 6)
+        fail("expected six comma-separated angles in rad");
+    } else if (a == "--gripper-max-m") {
+      if (!parse_double(need("metres"), d) || d <= 0) fail("expected metres");
+      cfg.gripper_max_m = d;
+    } else if (a == "--firmware") {
+      cfg.firmware = need("a string");
+    } else if (a == "--seed") {
+      if (!parse_double(need("a number"), d) || d < 0) fail("expected a number");
+      cfg.seed = static_cast<uint64_t>(d);
+    } else if (a == "--help" || a == "-h") {
+      std::fputs(kUsage, stdout);
+      return 0;
+    } else {
+      fail(std::string("unknown option\n") + kUsage);
+    }
+  }
+  if ((fd < 0) == socket_path.empty()) {
+    std::fprintf(stderr, "lewam-fake-piper: give exactly one of --fd N or --socket PATH\n%s", kUsage);
+    return 2;
+  }
+
+  std::unique_ptr<SeqpacketListener> listener;
+  std::unique_ptr<SeqpacketTransport> link;
+  if (fd >= 0) {
+    auto t = SeqpacketTransport::adopt(fd, "fake-piper " + cfg.name);
+    if (!t) {
+      std::fprintf(stderr, "lewam-fake-piper: --fd %d: %s\n", fd, t.message().c_str());
+      return 1;
+    }
+    link = std::move(*t);
+  } else {
+    auto l = SeqpacketListener::listen(socket_path);
+    if (!l) {
+      std::fprintf(stderr, "lewam-fake-piper: %s\n", l.message().c_str());
+      return 1;
+    }
+    listener = std::move(*l);
+    auto t = listener->accept(static_cast<int64_t>(accept_timeout_ms) * 1'000'000);
+    if (!t) {
+      std::fprintf(stderr, "lewam-fake-piper: %s\n", t.message().c_str());
+      return 1;
+    }
+    link = std::move(*t);
+  }
+
+  FakePiperArm arm(*link, cfg);
+  arm.start();
+
+  std::string buf;
+  bool quit = false;
+  int rc = 0;
+  while (!quit) {
+    if (arm.peer_closed()) {
+      std::fprintf(stderr, "lewam-fake-piper %s: peer closed the link, exiting\n", cfg.name.c_str());
+      break;
+    }
+    pollfd p{STDIN_FILENO, POLLIN, 0};
+    const int n = ::poll(&p, 1, 20);
+    if (n < 0) {
+      if (errno == EINTR) continue;
+      rc = 1;
+      break;
+    }
+    if (n == 0) continue;
+    char chunk[4096];
+    const ssize_t r = ::read(STDIN_FILENO, chunk, sizeof chunk);
+    if (r < 0) {
+      if (errno == EINTR || errno == EAGAIN) continue;
+      rc = 1;
+      break;
+    }
+    if (r == 0) break;  // stdin EOF
+    buf.append(chunk, static_cast<size_t>(r));
+    size_t pos;
+    while (!quit && (pos = buf.find('\n')) != std::string::npos) {
+      std::string line = buf.substr(0, pos);
+      buf.erase(0, pos + 1);
+      if (!line.empty() && line.back() == '\r') line.pop_back();
+      if (!write_line(arm.handle_command(line, &quit))) {
+        quit = true;
+        rc = 1;
+      }
+    }
+  }
+  arm.stop();
+  link->shutdown();
+  return rc;
+}

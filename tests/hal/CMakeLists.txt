@@ -1,0 +1,43 @@
+# HAL core + simulated arm tests (engineer A). Labels: sanitize (all), tsan (threaded), arm64 (pure codec/transport).
+if(NOT TARGET lewam_hal_core)
+  return()
+endif()
+
+add_executable(hal_codec_test codec_test.cpp)
+target_link_libraries(hal_codec_test PRIVATE lewam_hal_core GTest::gtest_main)
+lewam_target_defaults(hal_codec_test)
+lewam_gtest(hal_codec_test "hal." "sanitize;arm64")
+
+add_executable(hal_transport_test transport_test.cpp)
+target_link_libraries(hal_transport_test PRIVATE lewam_hal_core GTest::gtest_main)
+lewam_target_defaults(hal_transport_test)
+lewam_gtest(hal_transport_test "hal." "sanitize;tsan;arm64")
+
+# Replaces global operator new (counting), so it is its own executable; not built under sanitizers (their runtimes
+# own operator new, so the counter would see nothing).
+if(NOT LEWAM_SANITIZE)
+  add_executable(hal_alloc_test alloc_test.cpp)
+  target_link_libraries(hal_alloc_test PRIVATE lewam_hal_core GTest::gtest_main)
+  lewam_target_defaults(hal_alloc_test)
+  lewam_gtest(hal_alloc_test "hal." "arm64")
+endif()
+
+if(TARGET lewam_fake_piper)
+  foreach(t fake_piper_test)
+    if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${t}.cpp)
+      add_executable(hal_${t} ${t}.cpp)
+      target_link_libraries(hal_${t} PRIVATE lewam_fake_piper GTest::gtest_main)
+      lewam_target_defaults(hal_${t})
+      lewam_gtest(hal_${t} "hal." "sanitize;tsan")
+    endif()
+  endforeach()
+  if(TARGET lewam-fake-piper AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/fake_piper_process_test.cpp)
+    add_executable(hal_fake_piper_process_test fake_piper_process_test.cpp)
+    target_link_libraries(hal_fake_piper_process_test PRIVATE lewam_fake_piper GTest::gtest_main)
+    target_compile_definitions(hal_fake_piper_process_test PRIVATE
+      LEWAM_FAKE_PIPER_EXE="$<TARGET_FILE:lewam-fake-piper>")
+    add_dependencies(hal_fake_piper_process_test lewam-fake-piper)
+    lewam_target_defaults(hal_fake_piper_process_test)
+    lewam_gtest(hal_fake_piper_process_test "hal." "sanitize;tsan")
+  endif()
+endif()
