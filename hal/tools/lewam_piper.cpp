@@ -1,0 +1,268 @@
+// lewam-piper: bring-up CLI for ONE Piper arm, on a real SocketCAN interface or an in-process simulated arm.
+//   lewam-piper [--can IF | --sim] status|enable|disable|home|rest|monitor [--seconds N] [options]
+// See `lewam-piper --help` and docs/hal.md.
+#include <signal.h>
+
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <memory>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "lewam/hal/fake_piper.h"
+#include "lewam/hal/piper_arm.h"
+#include "lewam/hal/piper_codec.h"
+#include "lewam/hal/seqpacket_transport.h"
+#include "lewam/hal/socketcan_transport.h"
+
+using namespace lewam;
+using namespace lewam::hal;
+
+namespace {
+
+const char kUsage[] =
+    "usage: lewam-piper [--can IF | --sim] COMMAND [options]\n"
+    "commands:\n"
+    "  status    listen, check status, query firmware + limits (0x4AF, 0x472/0x473); print everything; no motion\n"
+    "  enable    status + enable joints (0x471, confirmed by 0x26x bit6) and the gripper; leaves the arm powered\n"
+    "  disable   disable all joints (0x471 07 01, confirmed). THE ARM DROPS: support it first. Needs --yes on a\n"
+    "            real interface\n"
+    "  home      full start-up, move to the home pose (all joints 0) at --speed, hold\n"
+    "  rest      full start-up, then shutdown(rest): rest pose at low speed, gripper off, stays powered\n"
+    "            (--disable: also disable at the rest pose)\n"
+    "  monitor   listen and print feedback + per-ID frame rates once a second for --seconds N (default 5)\n"
+    "options:\n"
+    "  --can IF          SocketCAN interface (e.g. can_left; bring it up first: docs/hal.md)\n"
+    "  --sim             run against an in-process simulated arm (FakePiperArm over a socketpair)\n"
+    "  --sim-cmd LINE    (with --sim) send a fault-injection command to the simulator first (repeatable)\n"
+    "  --seconds N       monitor duration (default 5)\n"
+    "  --speed PCT       speed percentage for home (default 20)\n"
+    "  --gripper-max-mm M  gripper stroke limit in mm (default 70; 100 for the large gripper)\n"
+    "  --no-gripper      never command the gripper\n"
+    "  --yes             confirm a disable on a real interface\n";
+
+std::atomic<bool> g_stop{false};
+void on_signal(int) { g_stop.store(true); }
+
+double deg(double rad) { return rad * 180.0 / M_PI; }
+
+void print_limits(const char* what, const ArmLimits& l) {
+  std::printf("%s:", what);
+  for (int j = 0; j < kJointsPerArm; ++j) std::printf("  j%d [%.1f, %.1f] deg", j + 1, deg(l.lower[j]), deg(l.upper[j]));
+  std::printf("  gripper [%.1f, %.1f] mm\n", l.lower[6] * 1e3, l.upper[6] * 1e3);
+}
+
+const char* mode_name(uint8_t m) { return piper::to_string(static_cast<piper::ControlMode>(m)); }
+const char* status_name(uint8_t s) { return piper::to_string(static_cast<piper::ArmStatusCode>(s)); }
+
+void print_status(const PiperArm& arm) {
+  const ArmDiagnostics d = arm.diagnostics();
+  std::printf("arm %s on %s\n", arm.name().c_str(), const_cast<PiperArm&>(arm).transport().name());
+  std::printf("firmware: %s\n", d.firmware.empty() ? "(no 0x4AF reply)" : d.firmware.c_str());
+  std::printf("reported limits (0x473):");
+  for (int j = 0; j < kJointsPerArm; ++j) {
+    if (d.reported[j].valid)
+      std::printf("  j%d [%.1f, %.1f] deg v%.3f", j + 1, deg(d.reported[j].lower), deg(d.reported[j].upper),
+                  d.reported[j].max_speed);
+    else
+      std::printf("  j%d (none)", j + 1);
+  }
+  std::printf("\n");
+  print_limits("configured limits", arm.config().limits);
+  print_limits("effective limits ", arm.limits());
+  if (d.have_status)
+    std::printf("0x2A1: control mode 0x%02X (%s), status 0x%02X (%s), move mode 0x%02X, teach 0x%02X, motion %s, "
+                "error bits 0x%04X\n",
+                d.status.control_mode, mode_name(d.status.control_mode), d.status.arm_status,
+                status_name(d.status.arm_status), d.status.move_mode, d.status.teach_state,
+                d.status.motion_status == 0 ? "reached" : "not reached", d.status.error_bits);
+  else
+    std::printf("0x2A1: (none)\n");
+  std::printf("enable bits (0x261..0x266 bit6):");
+  for (int j = 0; j < kJointsPerArm; ++j) std::printf(" j%d=%d", j + 1, d.joint_enabled[j] ? 1 : 0);
+  std::printf("   gripper %s%s (0x2A8 status 0x%02X)\n", d.gripper_fitted ? "" : "not seen / ",
+              d.gripper_enabled ? "enabled" : "disabled", d.gripper_status);
+  std::printf("drivers:");
+  for (int j = 0; j < kJointsPerArm; ++j)
+    std::printf("  j%d %.1fV %.0f/%.0fC st 0x%02X", j + 1, d.driver_voltage[j], d.driver_temp[j], d.motor_temp[j],
+                d.driver_status[j]);
+  std::printf("\n");
+  std::printf("fault: %s (detail 0x%X)%s\n", to_string(d.fault.cause), d.fault.detail, d.degraded ? "  [degraded]" : "");
+  std::printf("counters: rx %llu, foreign 0x15x %llu, decode errors %llu, link events %llu, write failures %llu\n",
+              static_cast<unsigned long long>(d.frames_received), static_cast<unsigned long long>(d.foreign_frames),
+              static_cast<unsigned long long>(d.decode_errors), static_cast<unsigned long long>(d.link_events),
+              static_cast<unsigned long long>(d.write_failures));
+}
+
+void print_rates(const ArmDiagnostics& a, const ArmDiagnostics& b) {
+  const double dt = (b.taken_ns - a.taken_ns) / 1e9;
+  if (dt <= 0) return;
+  std::printf("rates (Hz):");
+  static const uint32_t kIds[] = {0x2A1, 0x2A5, 0x2A6, 0x2A7, 0x2A8, 0x251, 0x256, 0x261, 0x266};
+  for (uint32_t id : kIds) {
+    const size_t k = id - 0x250;
+    std::printf(" %03X=%.0f", id, static_cast<double>(b.per_id[k] - a.per_id[k]) / dt);
+  }
+  std::printf(" total=%.0f\n", static_cast<double>(b.frames_received - a.frames_received) / dt);
+}
+
+void print_feedback(const PiperArm& arm) {
+  ArmState s;
+  arm.read_state(s);
+  const ArmDiagnostics d = arm.diagnostics();
+  std::printf("q (deg):");
+  for (int j = 0; j < kJointsPerArm; ++j) std::printf(" %8.3f", deg(s.q[j]));
+  std::printf("  gripper %.2f mm  %s  mode 0x%02X status 0x%02X  enabled %s  fault %s\n", s.gripper_m * 1e3,
+              s.valid ? "valid" : "no-feedback", d.status.control_mode, d.status.arm_status, s.enabled ? "all" : "no",
+              to_string(s.fault.cause));
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::string iface, command;
+  bool sim = false, yes = false, no_gripper = false, also_disable = false;
+  double seconds = 5.0, gripper_max_mm = 70.0;
+  int speed = 20;
+  std::vector<std::string> sim_cmds;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto need = [&](const char* what) -> const char* {
+      if (i + 1 >= argc) {
+        std::fprintf(stderr, "lewam-piper: %s needs %s\n", a.c_str(), what);
+        std::exit(2);
+      }
+      return argv[++i];
+    };
+    if (a == "--can") iface = need("an interface name");
+    else if (a == "--sim") sim = true;
+    else if (a == "--sim-cmd") sim_cmds.push_back(need("a command line"));
+    else if (a == "--seconds") seconds = std::atof(need("a number"));
+    else if (a == "--speed") speed = std::atoi(need("a percentage"));
+    else if (a == "--gripper-max-mm") gripper_max_mm = std::atof(need("mm"));
+    else if (a == "--no-gripper") no_gripper = true;
+    else if (a == "--yes") yes = true;
+    else if (a == "--disable") also_disable = true;
+    else if (a == "--help" || a == "-h") {
+      std::fputs(kUsage, stdout);
+      return 0;
+    } else if (!a.empty() && a[0] != '-' && command.empty()) command = a;
+    else {
+      std::fprintf(stderr, "lewam-piper: unknown argument '%s'\n%s", a.c_str(), kUsage);
+      return 2;
+    }
+  }
+  static const char* const kCommands[] = {"status", "enable", "disable", "home", "rest", "monitor"};
+  bool known = false;
+  for (const char* c : kCommands) known = known || command == c;
+  if (!known || (sim == !iface.empty())) {
+    std::fprintf(stderr, "lewam-piper: give one of --can IF / --sim and one command\n%s", kUsage);
+    return 2;
+  }
+  if (command == "disable" && !sim && !yes) {
+    std::fprintf(stderr, "lewam-piper: disable cuts motor power and the arm DROPS. Support the arm, then add --yes.\n");
+    return 2;
+  }
+  if (speed < 1 || speed > 100) {
+    std::fprintf(stderr, "lewam-piper: --speed must be 1..100\n");
+    return 2;
+  }
+  ::signal(SIGINT, on_signal);
+  ::signal(SIGTERM, on_signal);
+
+  std::unique_ptr<CanTransport> link;
+  std::unique_ptr<SeqpacketTransport> sim_end;
+  std::unique_ptr<FakePiperArm> fake;
+  if (sim) {
+    auto pair = SeqpacketTransport::create_pair("sim");
+    if (!pair) {
+      std::fprintf(stderr, "lewam-piper: %s\n", pair.message().c_str());
+      return 1;
+    }
+    link = std::move(pair.value().first);
+    sim_end = std::move(pair.value().second);
+    FakePiperConfig fc;
+    fc.name = "sim";
+    fc.initial_q = {0.1, 0.4, -0.3, 0.0, 0.2, 0.0};
+    fake = std::make_unique<FakePiperArm>(*sim_end, fc);
+    fake->start();
+    for (const auto& c : sim_cmds) std::printf("sim> %s -> %s\n", c.c_str(), fake->handle_command(c).c_str());
+  } else {
+    SocketCanOptions o;
+    o.interface = iface;
+    auto t = SocketCanTransport::open(o);
+    if (!t) {
+      std::fprintf(stderr, "lewam-piper: %s\n", t.message().c_str());
+      return 1;
+    }
+    link = std::move(t).value();
+  }
+
+  PiperArmConfig cfg;
+  cfg.name = sim ? "sim" : iface;
+  cfg.limits.upper[kJointsPerArm] = gripper_max_mm * 1e-3;
+  if (no_gripper) cfg.gripper = GripperPolicy::absent;
+  auto arm = std::make_unique<PiperArm>(*link, cfg);
+  int rc = 0;
+  auto fail = [&](const Status& s) {
+    std::fprintf(stderr, "lewam-piper: %s\n", s.message().c_str());
+    rc = 1;
+  };
+
+  if (command == "status" || command == "monitor") {
+    Status s = arm->connect();
+    if (!s) fail(s);
+    if (command == "status") {
+      const ArmDiagnostics a = arm->diagnostics();
+      std::this_thread::sleep_for(std::chrono::milliseconds(500));
+      print_status(*arm);
+      print_rates(a, arm->diagnostics());
+    } else {
+      const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
+      while (std::chrono::steady_clock::now() < end && !g_stop.load()) {
+        const ArmDiagnostics a = arm->diagnostics();
+        std::this_thread::sleep_for(std::chrono::seconds(1));
+        print_feedback(*arm);
+        print_rates(a, arm->diagnostics());
+      }
+    }
+    (void)arm->shutdown(StopMode::hold);
+  } else if (command == "enable") {
+    Status s = arm->enable();
+    if (!s) fail(s);
+    print_status(*arm);
+    std::printf("%s\n", s ? "enabled; the arm stays powered and holds (exit leaves it enabled)" : "enable failed");
+  } else if (command == "disable") {
+    Status s = arm->connect();
+    if (s) s = arm->disable();
+    if (!s) fail(s);
+    else std::printf("disabled (all six 0x26x enable bits clear)\n");
+    (void)arm->shutdown(StopMode::hold);
+  } else if (command == "home" || command == "rest") {
+    Status s = arm->start();
+    if (!s) {
+      fail(s);
+    } else if (command == "home") {
+      s = arm->move_to(cfg.home_pose, static_cast<uint8_t>(speed), cfg.rest_timeout_ns);
+      if (!s) fail(s);
+      else std::printf("at home pose; holding\n");
+      (void)arm->shutdown(StopMode::hold);
+    } else {
+      s = arm->shutdown(also_disable ? StopMode::rest_disable : StopMode::rest);
+      if (!s) fail(s);
+      else std::printf("at rest pose; gripper off; %s\n", also_disable ? "disabled" : "holding (powered)");
+    }
+    print_feedback(*arm);
+  }
+  arm.reset();
+  if (fake) {
+    fake->stop();
+    sim_end->shutdown();
+  }
+  return rc;
+}
