@@ -1,0 +1,24 @@
+# lewam_control: the 30 Hz control loop, asynchronous chunked inference, safety layer, watchdogs, cameras,
+# telemetry. Depends only on the Policy / ArmSystem interfaces (headers); the implementations (lewam_model,
+# lewam_hal) are linked by the executables and tests that use them.
+add_library(lewam_control STATIC
+  src/realtime.cpp
+  src/doorbell.cpp
+  src/safety.cpp
+  src/watchdog.cpp
+  src/camera.cpp
+  src/telemetry.cpp
+  src/inference_worker.cpp
+  src/control_loop.cpp
+  src/rollout.cpp
+  src/fake_arm_system.cpp
+  src/bringup_policy.cpp
+)
+target_include_directories(lewam_control PUBLIC
+  ${CMAKE_CURRENT_SOURCE_DIR}/include
+  ${PROJECT_SOURCE_DIR}/runtime/model/include
+  ${PROJECT_SOURCE_DIR}/runtime/format/include
+  ${PROJECT_SOURCE_DIR}/hal/include)
+target_include_directories(lewam_control SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(lewam_control PUBLIC lewam_common Threads::Threads ${OpenCV_LIBS})
+lewam_target_defaults(lewam_control)

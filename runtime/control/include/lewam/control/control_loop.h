@@ -1,0 +1,71 @@
+// The 30 Hz control loop. run() executes on the calling thread (made SCHED_FIFO / pinned when permitted) and ticks
+// on absolute time. Each tick: read the newest arm state, switch to a newer chunk if one was published (delay
+// compensation: actions whose time has passed are skipped; a chunk with no future action left is dropped), take
+// this tick's action, evaluate the watchdogs, and pass the target through the SafetyLayer, the loop's only way to
+// command the arms. It requests the next inference when the active chunk runs out within the lead time
+// (inference p90 latency + margin). It never waits for the inference thread or a camera, takes no lock and does
+// not allocate (tested).
+#pragma once
+
+#include <atomic>
+#include <cstdint>
+
+#include "lewam/control/camera.h"
+#include "lewam/control/channel.h"
+#include "lewam/control/realtime.h"
+#include "lewam/control/safety.h"
+#include "lewam/control/telemetry.h"
+#include "lewam/control/watchdog.h"
+#include "lewam/hal/arm_system.h"
+
+namespace lewam::control {
+
+struct LoopConfig {
+  int64_t period_ns = 33'333'333;      // 30 Hz
+  double gripper_scale = 1.0;          // action units → metres of gripper stroke
+  int64_t lead_margin_ns = 50'000'000; // added to the inference p90 for the request lead time
+  int64_t default_latency_ns = 500'000'000;  // lead time before any latency is measured
+  int hal_refusal_stop_ticks = 3;      // consecutive refused commands (no fault reported) → stop
+  RtRequest rt{.fifo_priority = 80, .cpu = -1, .lock_memory = true, .nice = 0};
+  int64_t start_ns = 0;                // first tick (CLOCK_MONOTONIC); 0: one period after run() is called
+  const std::atomic<bool>* operator_stop = nullptr;   // raised by a signal handler
+  const std::atomic<int64_t>* operator_stop_ns = nullptr;
+  // Called on the loop thread at the start of every tick (tests: allocation counting, fault injection timing).
+  void (*tick_hook)(void* ctx, uint32_t tick) = nullptr;
+  void* tick_hook_ctx = nullptr;
+};
+
+struct LoopResult {
+  StopReason reason = StopReason::none;
+  WatchdogEvent stop_event{};
+  int64_t start_ns = 0, stop_ns = 0;
+  uint64_t ticks = 0, missed_ticks = 0;
+  uint64_t chunks_used = 0, chunks_skipped = 0, actions_executed = 0, actions_skipped = 0, hold_ticks = 0;
+  uint64_t requests = 0;
+  RtReport rt;
+};
+
+class ControlLoop {
+ public:
+  ControlLoop(SafetyLayer& safety, const hal::ArmSystem& arm, ChunkChannel& channel, const CameraRig* cameras,
+              Telemetry* telemetry, const WatchdogConfig& watchdog, const LoopConfig& config);
+
+  // Blocks until a watchdog stops the rollout; on return the arms are already holding (stop_streaming()).
+  // The caller then runs SafetyLayer::shutdown() from a non-real-time context.
+  LoopResult run() noexcept;
+
+  // Applies config.rt to the calling thread (run() does it too). Separate for callers that prepare a thread.
+  RtReport apply_rt() const;
+
+ private:
+  SafetyLayer& safety_;
+  const hal::ArmSystem& arm_;
+  ChunkChannel& channel_;
+  const CameraRig* cameras_;
+  Telemetry* telemetry_;
+  Watchdog watchdog_;
+  LoopConfig cfg_;
+  Chunk active_{};
+};
+
+}  // namespace lewam::control

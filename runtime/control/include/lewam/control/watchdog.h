@@ -1,0 +1,120 @@
+// Watchdog logic of the control loop, as a pure state machine over explicit timestamps (unit-tested with a fake
+// clock). Bounds and actions (docs/deployment.md §Watchdogs):
+//
+//   watchdog            trigger                                              action
+//   rollout cap         now − start >= rollout_cap                           stop (configured stop mode)
+//   duration            now − start >= duration (the planned rollout end)    stop (configured stop mode)
+//   operator stop       SIGINT / SIGTERM flag seen                           stop (configured stop mode)
+//   first chunk         no chunk within first_chunk_timeout of the start      stop (configured stop mode)
+//   inference overdue   no action for this tick (queue empty)                hold at once; stop after
+//                                                                            inference_stop_after
+//   arm feedback stale  newest joint feedback of either arm older than       hold both arms + stop (mode hold)
+//                       feedback_stale
+//   arm fault           HAL reports a fault on either arm                    hold both arms + stop (mode hold)
+//   camera stale        the oldest of the three newest frames is older than  no new inference (the worker checks
+//                       camera_stale                                         the same bound); hold when the queue
+//                                                                            drains, then the overdue stop
+// Each verdict reports the time of the underlying cause (reference_ns) so reaction times can be measured.
+#pragma once
+
+#include <array>
+#include <cstdint>
+
+#include "lewam/hal/arm_system.h"
+
+namespace lewam::control {
+
+enum class StopReason : uint8_t {
+  none = 0,
+  duration_elapsed,
+  rollout_cap,
+  operator_stop,
+  first_chunk_timeout,
+  inference_overdue,
+  camera_stale,       // inference overdue while the cameras were stale
+  feedback_stale,
+  arm_fault,
+  arm_not_running,    // the HAL refused commands (not streaming) without a fault
+};
+const char* to_string(StopReason r) noexcept;
+// Stops caused by the arms use StopMode::hold; the others the configured mode.
+bool is_arm_stop(StopReason r) noexcept;
+
+enum class WatchdogEventKind : uint8_t {
+  inference_hold = 0,  // queue ran empty → holding
+  inference_resumed,   // a chunk arrived after a hold
+  camera_stale,        // cameras went stale → inference paused
+  camera_fresh,
+  stop,                // any stop (reason in the event)
+};
+const char* to_string(WatchdogEventKind k) noexcept;
+
+struct WatchdogEvent {
+  WatchdogEventKind kind = WatchdogEventKind::stop;
+  StopReason reason = StopReason::none;
+  int64_t t_ns = 0;          // tick at which the loop reacted
+  int64_t reference_ns = 0;  // time of the cause (last feedback, queue empty since, cap instant, ...)
+  uint8_t arm = 0xff;        // arm index for arm causes
+  hal::FaultCause fault = hal::FaultCause::none;
+};
+
+struct WatchdogConfig {
+  int64_t duration_ns = 0;                       // 0: no planned end
+  int64_t rollout_cap_ns = 180'000'000'000;      // 3 min
+  int64_t first_chunk_timeout_ns = 10'000'000'000;
+  int64_t inference_stop_after_ns = 1'000'000'000;
+  int64_t feedback_stale_ns = 150'000'000;       // between the spec's "degraded" 50 ms and the HAL's 200 ms fault
+                                                 // (piper-can.md §12)
+  int64_t camera_stale_ns = 300'000'000;         // ~9 frames at 30 fps
+};
+
+struct WatchdogInputs {
+  int64_t now_ns = 0;
+  bool have_action = false;        // the queue has an action for this tick
+  bool any_chunk = false;          // at least one chunk was ever used
+  bool state_read = false;         // read_state() returned a snapshot
+  std::array<int64_t, 2> feedback_stamp_ns{};  // per arm joints_stamp_ns (0 = none yet)
+  std::array<hal::FaultCause, 2> fault{};
+  std::array<int64_t, 2> fault_since_ns{};
+  int64_t camera_oldest_stamp_ns = 0;  // min over cameras of the newest frame stamp (0 = no frame yet)
+  bool operator_stop = false;
+  int64_t operator_stop_ns = 0;        // when the flag was raised (0 = unknown: use now)
+};
+
+enum class Verdict : uint8_t { run, hold, stop };
+
+struct WatchdogResult {
+  Verdict verdict = Verdict::run;
+  StopReason reason = StopReason::none;
+  int64_t reference_ns = 0;
+  uint8_t arm = 0xff;
+  hal::FaultCause fault = hal::FaultCause::none;
+  bool camera_stale = false;
+  // Edge events produced by this evaluation (at most a few per tick).
+  std::array<WatchdogEvent, 4> events{};
+  int num_events = 0;
+};
+
+class Watchdog {
+ public:
+  explicit Watchdog(const WatchdogConfig& config = {}) : cfg_(config) {}
+  void start(int64_t start_ns) noexcept;
+  // Called once per tick; noexcept, no allocation. After a stop verdict it keeps returning that stop.
+  WatchdogResult evaluate(const WatchdogInputs& in) noexcept;
+  const WatchdogConfig& config() const noexcept { return cfg_; }
+  int64_t start_ns() const noexcept { return start_ns_; }
+
+ private:
+  void push(WatchdogResult& r, WatchdogEventKind k, int64_t now, int64_t ref, StopReason reason = StopReason::none)
+      const noexcept;
+
+  WatchdogConfig cfg_;
+  int64_t start_ns_ = 0;
+  int64_t empty_since_ns_ = 0;  // 0 = the queue is not empty
+  bool holding_ = false;
+  bool camera_stale_ = false;
+  WatchdogResult stopped_{};
+  bool is_stopped_ = false;
+};
+
+}  // namespace lewam::control

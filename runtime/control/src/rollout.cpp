@@ -1,0 +1,129 @@
+#include "lewam/control/rollout.h"
+
+#include <cstdio>
+#include <fstream>
+#include <thread>
+
+namespace lewam::control {
+
+Rollout::Rollout(Policy& policy, hal::ArmSystem& arm, CameraRig& cameras, const RolloutConfig& config)
+    : policy_(policy), arm_(arm), cameras_(cameras), cfg_(config), channel_(std::make_unique<ChunkChannel>()) {}
+
+Rollout::~Rollout() {
+  // A policy stuck inside infer() is joined here (after the caller released it); everything else ended in run().
+  worker_.reset();
+  telemetry_.reset();
+}
+
+Result<RolloutReport> Rollout::run() {
+  RolloutReport rep;
+  const int64_t period = cfg_.loop.period_ns;
+
+  // Arm state: the seed of the safety layer (never zeros).
+  hal::DualArmState st{};
+  const int64_t state_deadline = mono_ns() + 1'000'000'000;
+  while (!arm_.read_state(st) && mono_ns() < state_deadline) sleep_until_ns(mono_ns() + 5'000'000);
+  if (!st.arm[0].valid || !st.arm[1].valid) {
+    return Status::error(std::string("rollout: no joint feedback from the ") + (!st.arm[0].valid ? "left" : "right") +
+                         " arm within 1 s (is ArmSystem::start() done?)");
+  }
+  SafetyLayer safety(arm_, cfg_.safety);
+  if (Status s = safety.init(measured_vector(st)); !s) return s;
+
+  InferenceConfig icfg = cfg_.inference;
+  icfg.task_id = cfg_.task_id;
+  icfg.execute_steps = cfg_.execute_steps;
+  icfg.camera_stale_ns = cfg_.watchdog.camera_stale_ns;
+  TelemetryOptions topt;
+  topt.dir = cfg_.telemetry_dir;
+  topt.period_ns = period;
+  if (worker_) return Status::error("rollout: run() may be called once per Rollout");
+  telemetry_ = std::make_unique<Telemetry>(topt);
+  Telemetry& telemetry = *telemetry_;
+  worker_ = std::make_unique<InferenceWorker>(policy_, arm_, cameras_, *channel_, &telemetry, icfg);
+  if (Status s = worker_->check(); !s) return s;
+
+  // Process-wide memory lock before the clock starts (weights, arena, rings, stacks stay resident).
+  RtReport mem = apply_realtime(RtRequest{.fifo_priority = 0, .cpu = -1, .lock_memory = cfg_.loop.rt.lock_memory, .nice = 0});
+  if (cfg_.warm_up) {
+    auto w = worker_->warm_up();
+    if (!w) return w.status();
+    if (!cfg_.quiet) std::fprintf(stderr, "lewam: warm-up inference %.1f ms\n", static_cast<double>(*w) * 1e-6);
+  }
+
+  LoopConfig lcfg = cfg_.loop;
+  lcfg.rt.lock_memory = false;  // done above
+  lcfg.start_ns = mono_ns() + 2 * period;
+  if (Status s = telemetry.start(lcfg.start_ns); !s) return s;
+  if (Status s = worker_->start(); !s) {
+    telemetry.stop();
+    return s;
+  }
+  ControlLoop loop(safety, arm_, *channel_, &cameras_, &telemetry, cfg_.watchdog, lcfg);
+  RtReport loop_rt;
+  std::thread rt_thread([&] {
+    loop_rt = loop.apply_rt();
+    prefault_stack();
+    rep.loop = loop.run();
+  });
+  rt_thread.join();
+  rep.loop.rt = loop_rt;
+
+  if (cfg_.on_stopped) cfg_.on_stopped(rep.loop);
+  // Non-real-time part of the stop: the blocking shutdown sequence (arms already hold since the stop tick).
+  rep.shutdown_mode = is_arm_stop(rep.loop.reason) ? hal::StopMode::hold : cfg_.stop_mode;
+  const int64_t t_sd = mono_ns();
+  rep.shutdown_status = safety.shutdown(rep.shutdown_mode);
+  rep.shutdown_s = static_cast<double>(mono_ns() - t_sd) * 1e-9;
+  if (rep.loop.reason == StopReason::operator_stop) safety.latch_fault(hal::FaultCause::operator_stop);
+
+  rep.inference_thread_stuck = !worker_->stop(cfg_.worker_join_timeout_ns);
+  telemetry.stop();
+
+  Summary& s = rep.summary;
+  s.start_ns = rep.loop.start_ns;
+  s.duration_s = static_cast<double>(rep.loop.stop_ns - rep.loop.start_ns) * 1e-9;
+  s.ticks = rep.loop.ticks;
+  s.missed_ticks = rep.loop.missed_ticks;
+  s.late_ticks = telemetry.late();
+  s.lateness_ms = percentiles(telemetry.lateness_ms());
+  s.work_ms = percentiles(telemetry.work_ms());
+  s.inference_ms = percentiles(telemetry.inference_ms());
+  s.chunks_published = channel_->mailbox.published();
+  s.chunks_used = rep.loop.chunks_used;
+  s.chunks_skipped = rep.loop.chunks_skipped;
+  s.camera_skips = telemetry.camera_skips();
+  s.policy_errors = telemetry.policy_errors();
+  s.actions_executed = rep.loop.actions_executed;
+  s.actions_skipped = rep.loop.actions_skipped;
+  s.hold_ticks = rep.loop.hold_ticks;
+  const SafetyCounters sc = safety.counters();
+  s.safety_clamped = sc.clamped;
+  s.safety_rate_limited = sc.rate_limited;
+  s.safety_non_finite = sc.non_finite;
+  s.telemetry_dropped = telemetry.dropped();
+  s.stop_reason = rep.loop.reason;
+  s.stop_after_start_s = static_cast<double>(rep.loop.stop_event.t_ns - rep.loop.start_ns) * 1e-9;
+  s.events = telemetry.events();
+  std::string rt;
+  rt += std::string("  control thread      ") + (loop_rt.fifo ? "SCHED_FIFO " + std::to_string(loop_rt.priority) : std::string("SCHED_OTHER")) +
+        (loop_rt.pinned ? ", pinned" : "") + (mem.memory_locked ? ", memory locked" : ", memory not locked") + "\n";
+  rt += "  stop sequence       " + std::string(rep.shutdown_mode == hal::StopMode::hold ? "hold" :
+                                               rep.shutdown_mode == hal::StopMode::rest ? "rest" :
+                                               rep.shutdown_mode == hal::StopMode::rest_disable ? "rest_disable" : "estop") +
+        (rep.shutdown_status ? " ok" : " FAILED: " + rep.shutdown_status.message()) + " (" +
+        std::to_string(rep.shutdown_s) + " s)\n";
+  if (rep.inference_thread_stuck) rt += "  inference thread    still inside Policy::infer() at the end\n";
+  rt += mem.warnings + loop_rt.warnings + (rep.inference_thread_stuck ? std::string() : worker_->rt_report().warnings);
+  s.rt_report = rt;
+
+  if (!cfg_.telemetry_dir.empty()) {
+    if (Status ps = telemetry.write_plot(cfg_.telemetry_dir + "/timing.png"); !ps && !cfg_.quiet) {
+      std::fprintf(stderr, "%s\n", ps.message().c_str());
+    }
+    std::ofstream(cfg_.telemetry_dir + "/summary.txt") << s.to_text();
+  }
+  return rep;
+}
+
+}  // namespace lewam::control

@@ -1,0 +1,136 @@
+#include "lewam/control/watchdog.h"
+
+namespace lewam::control {
+
+const char* to_string(StopReason r) noexcept {
+  switch (r) {
+    case StopReason::none: return "none";
+    case StopReason::duration_elapsed: return "duration_elapsed";
+    case StopReason::rollout_cap: return "rollout_cap";
+    case StopReason::operator_stop: return "operator_stop";
+    case StopReason::first_chunk_timeout: return "first_chunk_timeout";
+    case StopReason::inference_overdue: return "inference_overdue";
+    case StopReason::camera_stale: return "camera_stale";
+    case StopReason::feedback_stale: return "feedback_stale";
+    case StopReason::arm_fault: return "arm_fault";
+    case StopReason::arm_not_running: return "arm_not_running";
+  }
+  return "unknown";
+}
+
+bool is_arm_stop(StopReason r) noexcept {
+  return r == StopReason::feedback_stale || r == StopReason::arm_fault || r == StopReason::arm_not_running;
+}
+
+const char* to_string(WatchdogEventKind k) noexcept {
+  switch (k) {
+    case WatchdogEventKind::inference_hold: return "inference_hold";
+    case WatchdogEventKind::inference_resumed: return "inference_resumed";
+    case WatchdogEventKind::camera_stale: return "camera_stale";
+    case WatchdogEventKind::camera_fresh: return "camera_fresh";
+    case WatchdogEventKind::stop: return "stop";
+  }
+  return "unknown";
+}
+
+void Watchdog::start(int64_t start_ns) noexcept {
+  start_ns_ = start_ns;
+  empty_since_ns_ = 0;
+  holding_ = false;
+  camera_stale_ = false;
+  is_stopped_ = false;
+  stopped_ = {};
+}
+
+void Watchdog::push(WatchdogResult& r, WatchdogEventKind k, int64_t now, int64_t ref, StopReason reason) const
+    noexcept {
+  if (r.num_events >= static_cast<int>(r.events.size())) return;
+  WatchdogEvent& e = r.events[static_cast<size_t>(r.num_events++)];
+  e = {};
+  e.kind = k;
+  e.reason = reason;
+  e.t_ns = now;
+  e.reference_ns = ref;
+}
+
+WatchdogResult Watchdog::evaluate(const WatchdogInputs& in) noexcept {
+  if (is_stopped_) {
+    WatchdogResult again = stopped_;
+    again.num_events = 0;
+    return again;
+  }
+  WatchdogResult r;
+  const int64_t now = in.now_ns;
+
+  // Cameras: edge events only; the stop comes through the inference-overdue path once the queue drains.
+  if (in.camera_oldest_stamp_ns >= 0 && cfg_.camera_stale_ns > 0) {
+    const int64_t ref = in.camera_oldest_stamp_ns > 0 ? in.camera_oldest_stamp_ns : start_ns_;
+    const bool stale = now - ref > cfg_.camera_stale_ns;
+    if (stale && !camera_stale_) push(r, WatchdogEventKind::camera_stale, now, ref);
+    if (!stale && camera_stale_) push(r, WatchdogEventKind::camera_fresh, now, ref);
+    camera_stale_ = stale;
+  }
+  r.camera_stale = camera_stale_;
+
+  auto stop = [&](StopReason reason, int64_t ref, uint8_t arm = 0xff, hal::FaultCause f = hal::FaultCause::none) {
+    r.verdict = Verdict::stop;
+    r.reason = reason;
+    r.reference_ns = ref;
+    r.arm = arm;
+    r.fault = f;
+    push(r, WatchdogEventKind::stop, now, ref, reason);
+    r.events[static_cast<size_t>(r.num_events - 1)].arm = arm;
+    r.events[static_cast<size_t>(r.num_events - 1)].fault = f;
+    is_stopped_ = true;
+    stopped_ = r;
+    return r;
+  };
+
+  if (in.operator_stop) return stop(StopReason::operator_stop, in.operator_stop_ns > 0 ? in.operator_stop_ns : now);
+  // Report the arm with the original cause (the other one may only carry FaultCause::other_arm).
+  for (int pass = 0; pass < 2; ++pass) {
+    for (uint8_t a = 0; a < 2; ++a) {
+      if (in.fault[a] == hal::FaultCause::none || (pass == 0 && in.fault[a] == hal::FaultCause::other_arm)) continue;
+      return stop(StopReason::arm_fault, in.fault_since_ns[a] > 0 ? in.fault_since_ns[a] : now, a, in.fault[a]);
+    }
+  }
+  if (cfg_.feedback_stale_ns > 0) {
+    for (uint8_t a = 0; a < 2; ++a) {
+      const int64_t stamp = in.state_read && in.feedback_stamp_ns[a] > 0 ? in.feedback_stamp_ns[a] : start_ns_;
+      if (now - stamp > cfg_.feedback_stale_ns) {
+        return stop(StopReason::feedback_stale, stamp, a, hal::FaultCause::feedback_stale);
+      }
+    }
+  }
+  if (cfg_.rollout_cap_ns > 0 && now - start_ns_ >= cfg_.rollout_cap_ns) {
+    return stop(StopReason::rollout_cap, start_ns_ + cfg_.rollout_cap_ns);
+  }
+  if (cfg_.duration_ns > 0 && now - start_ns_ >= cfg_.duration_ns) {
+    return stop(StopReason::duration_elapsed, start_ns_ + cfg_.duration_ns);
+  }
+  if (!in.any_chunk && cfg_.first_chunk_timeout_ns > 0 && now - start_ns_ >= cfg_.first_chunk_timeout_ns) {
+    return stop(StopReason::first_chunk_timeout, start_ns_ + cfg_.first_chunk_timeout_ns);
+  }
+
+  if (in.have_action) {
+    if (holding_) push(r, WatchdogEventKind::inference_resumed, now, empty_since_ns_);
+    holding_ = false;
+    empty_since_ns_ = 0;
+    r.verdict = Verdict::run;
+    return r;
+  }
+  // No action for this tick: hold the last target.
+  r.verdict = Verdict::hold;
+  if (!in.any_chunk) return r;  // still waiting for the first chunk (bounded by first_chunk_timeout)
+  if (empty_since_ns_ == 0) empty_since_ns_ = now;
+  if (!holding_) {
+    holding_ = true;
+    push(r, WatchdogEventKind::inference_hold, now, empty_since_ns_);
+  }
+  if (cfg_.inference_stop_after_ns > 0 && now - empty_since_ns_ >= cfg_.inference_stop_after_ns) {
+    return stop(camera_stale_ ? StopReason::camera_stale : StopReason::inference_overdue, empty_since_ns_);
+  }
+  return r;
+}
+
+}  // namespace lewam::control

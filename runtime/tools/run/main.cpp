@@ -1,0 +1,409 @@
+// lewam-run: the program that runs on the robot. Cameras → policy (asynchronous chunks) → 30 Hz control loop →
+// safety layer → two Piper arms, with watchdogs, telemetry and a clean stop on SIGINT/SIGTERM.
+// With no arguments: a 10 s rollout of the demo weights on two simulated arms with synthetic cameras.
+#include <pthread.h>
+#include <sched.h>
+#include <signal.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <memory>
+#include <optional>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "lewam/control/bringup_policy.h"
+#include "lewam/control/camera.h"
+#include "lewam/control/fake_arm_system.h"
+#include "lewam/control/rollout.h"
+#include "lewam/policy.h"
+#ifdef LEWAM_HAVE_HAL
+#include "lewam/hal/dual_arm.h"
+#endif
+
+using namespace lewam;
+using namespace lewam::control;
+
+namespace {
+
+std::atomic<bool> g_stop{false};
+std::atomic<int64_t> g_stop_ns{0};
+std::atomic<int> g_signal{0};
+static_assert(std::atomic<bool>::is_always_lock_free && std::atomic<int64_t>::is_always_lock_free);
+
+extern "C" void on_signal(int sig) {
+  // Async-signal-safe: lock-free atomic stores and clock_gettime only.
+  timespec ts{};
+  clock_gettime(CLOCK_MONOTONIC, &ts);
+  if (!g_stop.load(std::memory_order_relaxed)) {
+    g_stop_ns.store(static_cast<int64_t>(ts.tv_sec) * 1'000'000'000 + ts.tv_nsec, std::memory_order_relaxed);
+  }
+  g_signal.store(sig, std::memory_order_relaxed);
+  g_stop.store(true, std::memory_order_release);
+}
+
+const char* kUsage = R"(usage: lewam-run [options]
+
+Runs the LeWAM policy on two AgileX Piper arms at 30 Hz: cameras -> policy (asynchronous action chunks) ->
+control loop -> safety layer (limits, per-tick step limit, NaN/Inf rejection) -> arms. Without arguments it runs a
+10 s rollout of the demo weights on two simulated arms (separate lewam-fake-piper processes) with synthetic
+cameras and prints the summary. SIGINT/SIGTERM stop the rollout cleanly (the arms hold, then --stop-mode runs).
+
+Model
+  --weights FILE         .lwm weight file (default: $LEWAM_WEIGHTS, else <exe_dir>/../share/lewam/demo.lwm)
+  --policy model|bringup model (default) or the model-free bring-up policy (delta 0: hold the observed pose;
+                         --bringup-amplitude RAD makes the joints sway around it)
+  --bringup-amplitude R  sway amplitude of the bring-up policy, rad (default 0)
+  --task N               task id (0..num_tasks-1 of the file; default 0)
+  --threads N            policy worker threads incl. the inference thread (default: all CPUs)
+  --inference-cpu N      pin policy worker i to CPU N+i (default: not pinned)
+  --seed N               seed of the policy's noise generator (default 42)
+
+Robot
+  --robot sim|sim_thread|can|fake
+                         sim (default): two simulated Pipers in child processes over socketpairs;
+                         sim_thread: the same in this process; can: SocketCAN (the robot);
+                         fake: an in-process kinematic stand-in (no protocol)
+  --can-left IF          left arm's CAN interface (default can_left)
+  --can-right IF         right arm's CAN interface (default can_right)
+  --sim-initial-q Q      simulated arms' start pose, six comma-separated rad (default 0,0.5,-0.5,0,0,0)
+  --stop-mode M          hold (default) | rest | rest_disable: what the stop sequence does after the loop holds.
+                         Arm faults and stale feedback always stop with hold.
+  --gripper-scale X      gripper action units -> metres of stroke (default 1.0: the action is metres)
+  --max-step-scale X     multiply the arms' per-tick step limit (<= 1 tightens; default 1)
+
+Cameras (head, left wrist, right wrist)
+  --cameras synthetic    moving test patterns (default)
+  --cameras D1 D2 D3     three sources: V4L2 devices (/dev/videoN or N), video files or image folders
+  --head S, --left S, --right S   one source each (same forms)
+  --camera-size WxH      frame size every source must deliver (default 320x240, 4:3)
+  --camera-fps F         requested / replay rate (default 30)
+
+Timing and watchdogs
+  --duration S           planned rollout length, s (default 10; 0 = until the cap or a stop)
+  --rollout-cap S        hard cap, s (default 180): ends the rollout with the stop sequence
+  --execute-steps N      actions executed per chunk (default: the file's, 24 of 32)
+  --lead-margin MS       request the next chunk when the current one runs out within p90 latency + MS (default 50)
+  --inference-timeout S  queue empty this long -> stop (default 1.0; the arms hold meanwhile)
+  --first-chunk-timeout S  no first chunk within S -> stop (default 30)
+  --feedback-stale MS    arm feedback older than MS -> hold + stop (default 150; the HAL faults at 200)
+  --camera-stale MS      newest frame of a camera older than MS -> no new inference (default 300)
+  --rt-priority N        SCHED_FIFO priority of the control thread (default 80; 0 = SCHED_OTHER)
+  --cpu N                pin the control thread to CPU N (default: not pinned)
+  --hal-priority N       SCHED_FIFO priority inherited by the HAL's receive threads (and, for --robot sim, the
+                         simulator processes), set while the arms are created (default: --rt-priority - 10;
+                         0 = SCHED_OTHER). Starved feedback threads look like stale feedback to the watchdog.
+  --no-mlock             do not mlockall()
+
+Output
+  --telemetry DIR        write ticks.csv, chunks.csv, events.csv, summary.txt, timing.png to DIR
+  --print-sim-state      (simulated arms) print both simulators' state right after the stop and 100 ms later
+  --quiet                only the summary
+  --help                 this text
+
+Exit status: 0 = the rollout ended by duration, cap or operator stop; 3 = a watchdog stopped it;
+1 = a start-up error (the message names the part); 2 = bad arguments.
+)";
+
+struct Args {
+  std::string weights, policy = "model", robot = "sim", can_left = "can_left", can_right = "can_right";
+  std::string telemetry, stop_mode = "hold", sim_initial_q = "0,0.5,-0.5,0,0,0";
+  std::array<std::string, 3> cams{"synthetic", "synthetic", "synthetic"};
+  int width = 320, height = 240, task = 0, threads = 0, inference_cpu = -1, execute_steps = 0, rt_priority = 80, cpu = -1, hal_priority = -1;
+  double fps = 30, duration = 10, cap = 180, lead_ms = 50, inference_timeout = 1.0, first_chunk_timeout = 30;
+  double feedback_ms = 150, camera_ms = 300, gripper_scale = 1.0, max_step_scale = 1.0, amplitude = 0.0;
+  uint64_t seed = 42;
+  bool mlock = true, quiet = false, print_sim = false;
+};
+
+[[maybe_unused]] std::string exe_dir() {
+  char buf[4096];
+  const ssize_t n = readlink("/proc/self/exe", buf, sizeof(buf) - 1);
+  if (n <= 0) return ".";
+  buf[n] = 0;
+  std::string p(buf);
+  const size_t s = p.rfind('/');
+  return s == std::string::npos ? "." : p.substr(0, s);
+}
+
+[[noreturn]] void bad(const std::string& msg) {
+  std::fprintf(stderr, "lewam-run: %s (see --help)\n", msg.c_str());
+  std::exit(2);
+}
+
+double num(const char* opt, const char* v) {
+  char* end = nullptr;
+  const double d = std::strtod(v, &end);
+  if (!v[0] || *end) bad(std::string(opt) + ": expected a number, got '" + v + "'");
+  return d;
+}
+
+Args parse(int argc, char** argv) {
+  Args a;
+  for (int i = 1; i < argc; ++i) {
+    const std::string o = argv[i];
+    auto val = [&]() -> const char* {
+      if (i + 1 >= argc) bad(o + " needs a value");
+      return argv[++i];
+    };
+    if (o == "--help" || o == "-h") {
+      std::fputs(kUsage, stdout);
+      std::exit(0);
+    } else if (o == "--weights") a.weights = val();
+    else if (o == "--policy") a.policy = val();
+    else if (o == "--bringup-amplitude") a.amplitude = num(o.c_str(), val());
+    else if (o == "--task") a.task = static_cast<int>(num(o.c_str(), val()));
+    else if (o == "--threads") a.threads = static_cast<int>(num(o.c_str(), val()));
+    else if (o == "--inference-cpu") a.inference_cpu = static_cast<int>(num(o.c_str(), val()));
+    else if (o == "--seed") a.seed = static_cast<uint64_t>(num(o.c_str(), val()));
+    else if (o == "--robot") a.robot = val();
+    else if (o == "--can-left") a.can_left = val();
+    else if (o == "--can-right") a.can_right = val();
+    else if (o == "--sim-initial-q") a.sim_initial_q = val();
+    else if (o == "--stop-mode") a.stop_mode = val();
+    else if (o == "--gripper-scale") a.gripper_scale = num(o.c_str(), val());
+    else if (o == "--max-step-scale") a.max_step_scale = num(o.c_str(), val());
+    else if (o == "--cameras") {
+      const std::string first = val();
+      if (first == "synthetic") {
+        a.cams = {"synthetic", "synthetic", "synthetic"};
+      } else {
+        if (i + 2 >= argc) bad("--cameras needs 'synthetic' or three sources (head left right)");
+        a.cams = {first, argv[i + 1], argv[i + 2]};
+        i += 2;
+      }
+    } else if (o == "--head") a.cams[0] = val();
+    else if (o == "--left") a.cams[1] = val();
+    else if (o == "--right") a.cams[2] = val();
+    else if (o == "--camera-size") {
+      const char* v = val();
+      if (std::sscanf(v, "%dx%d", &a.width, &a.height) != 2) bad("--camera-size: expected WxH, got '" + std::string(v) + "'");
+    } else if (o == "--camera-fps") a.fps = num(o.c_str(), val());
+    else if (o == "--duration") a.duration = num(o.c_str(), val());
+    else if (o == "--rollout-cap") a.cap = num(o.c_str(), val());
+    else if (o == "--execute-steps") a.execute_steps = static_cast<int>(num(o.c_str(), val()));
+    else if (o == "--lead-margin") a.lead_ms = num(o.c_str(), val());
+    else if (o == "--inference-timeout") a.inference_timeout = num(o.c_str(), val());
+    else if (o == "--first-chunk-timeout") a.first_chunk_timeout = num(o.c_str(), val());
+    else if (o == "--feedback-stale") a.feedback_ms = num(o.c_str(), val());
+    else if (o == "--camera-stale") a.camera_ms = num(o.c_str(), val());
+    else if (o == "--rt-priority") a.rt_priority = static_cast<int>(num(o.c_str(), val()));
+    else if (o == "--hal-priority") a.hal_priority = static_cast<int>(num(o.c_str(), val()));
+    else if (o == "--cpu") a.cpu = static_cast<int>(num(o.c_str(), val()));
+    else if (o == "--no-mlock") a.mlock = false;
+    else if (o == "--telemetry") a.telemetry = val();
+    else if (o == "--quiet") a.quiet = true;
+    else if (o == "--print-sim-state") a.print_sim = true;
+    else bad("unknown option '" + o + "'");
+  }
+  if (a.policy != "model" && a.policy != "bringup") bad("--policy: expected model or bringup");
+  if (a.stop_mode != "hold" && a.stop_mode != "rest" && a.stop_mode != "rest_disable") bad("--stop-mode: expected hold, rest or rest_disable");
+  if (a.robot != "sim" && a.robot != "sim_thread" && a.robot != "can" && a.robot != "fake") bad("--robot: expected sim, sim_thread, can or fake");
+  if (a.duration < 0 || a.cap <= 0) bad("--duration must be >= 0 and --rollout-cap > 0");
+  if (a.rt_priority < 0 || a.rt_priority > 99) bad("--rt-priority: expected 0..99");
+  if (a.execute_steps < 0) bad("--execute-steps: expected >= 1");
+  if (a.hal_priority < 0) a.hal_priority = a.rt_priority > 10 ? a.rt_priority - 10 : 0;
+  if (a.hal_priority > 99) bad("--hal-priority: expected 0..99");
+  return a;
+}
+
+int64_t ns(double s) { return static_cast<int64_t>(s * 1e9); }
+
+bool stop_requested(const char* during) {
+  if (!g_stop.load()) return false;
+  std::fprintf(stderr, "lewam-run: stopped by signal %d during %s\n", g_signal.load(), during);
+  return true;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  const Args a = parse(argc, argv);
+  struct sigaction sa {};
+  sa.sa_handler = on_signal;
+  sigemptyset(&sa.sa_mask);
+  sa.sa_flags = SA_RESTART;
+  sigaction(SIGINT, &sa, nullptr);
+  sigaction(SIGTERM, &sa, nullptr);
+  auto say = [&](const std::string& s) {
+    if (!a.quiet) std::fprintf(stderr, "lewam: %s\n", s.c_str());
+  };
+
+  // 1. Policy.
+  std::unique_ptr<Policy> policy;
+  if (a.policy == "bringup") {
+    BringUpPolicyConfig bc;
+    bc.amplitude_rad = a.amplitude;
+    policy = std::make_unique<BringUpPolicy>(bc);
+    say("policy: bring-up (delta, amplitude " + std::to_string(a.amplitude) + " rad)");
+  } else {
+#ifdef LEWAM_HAVE_MODEL
+    std::string w = a.weights;
+    if (w.empty()) {
+      const char* env = std::getenv("LEWAM_WEIGHTS");
+      w = env && *env ? env : exe_dir() + "/../share/lewam/demo.lwm";
+    }
+    PolicyOptions po;
+    po.threads = a.threads > 0 ? a.threads : std::max(1u, std::thread::hardware_concurrency());
+    po.first_cpu = a.inference_cpu;
+    po.lock_memory = a.mlock;
+    po.noise_seed = a.seed;
+    auto p = Policy::create(w, po);
+    if (!p) {
+      std::fprintf(stderr, "lewam-run: cannot load the policy: %s\n", p.message().c_str());
+      if (a.weights.empty()) std::fprintf(stderr, "lewam-run: (build the demo weights with `cmake --build <build> --target demo-weights`, or pass --weights)\n");
+      return 1;
+    }
+    policy = std::move(p.value());
+    say("policy: " + w + " (horizon " + std::to_string(policy->horizon()) + ", execute_steps " +
+        std::to_string(policy->config().execute_steps) + ", " +
+        (policy->config().action_mode == ActionMode::delta_joints ? "delta" : "absolute") + " joints, " +
+        std::to_string(po.threads) + " threads)");
+#else
+    std::fprintf(stderr, "lewam-run: this build has no model runtime (lewam_model); use --policy bringup\n");
+    return 1;
+#endif
+  }
+  if (stop_requested("start-up")) return 0;
+
+  // 2. Cameras (geometry checked at open).
+  std::array<CameraSpec, 3> specs;
+  for (size_t i = 0; i < 3; ++i) specs[i] = CameraSpec{a.cams[i], a.width, a.height, a.fps};
+  auto rig = CameraRig::open(specs);
+  if (!rig) {
+    std::fprintf(stderr, "lewam-run: %s\n", rig.message().c_str());
+    return 1;
+  }
+  std::unique_ptr<CameraRig> cameras = std::move(rig.value());
+
+  // 3. Arms. Threads and processes the HAL creates inherit this thread's scheduling: SCHED_FIFO hal_priority
+  // (when permitted) while the arms are created and started, then this thread goes back to SCHED_OTHER.
+  sched_param keep{};
+  int keep_policy = SCHED_OTHER;
+  pthread_getschedparam(pthread_self(), &keep_policy, &keep);
+  if (a.hal_priority > 0) {
+    RtReport r = apply_realtime(RtRequest{.fifo_priority = a.hal_priority, .cpu = -1, .lock_memory = false, .nice = 0});
+    if (!r.fifo && !a.quiet) std::fputs(("lewam: HAL threads: " + r.warnings).c_str(), stderr);
+  }
+  std::unique_ptr<hal::ArmSystem> arms;
+#ifdef LEWAM_HAVE_HAL
+  hal::DualArm* dual = nullptr;
+#endif
+  if (a.robot == "fake") {
+    FakeArmConfig fc;
+    double q[6] = {0, 0.5, -0.5, 0, 0, 0};
+    std::sscanf(a.sim_initial_q.c_str(), "%lf,%lf,%lf,%lf,%lf,%lf", &q[0], &q[1], &q[2], &q[3], &q[4], &q[5]);
+    for (int s = 0; s < 2; ++s)
+      for (int j = 0; j < 6; ++j) fc.initial[static_cast<size_t>(s * 7 + j)] = q[j];
+    arms = std::make_unique<FakeArmSystem>(fc);
+  } else {
+#ifdef LEWAM_HAVE_HAL
+    hal::DualArmConfig dc;
+    dc.backend = a.robot == "can" ? hal::DualBackend::socketcan
+                 : a.robot == "sim_thread" ? hal::DualBackend::sim_thread : hal::DualBackend::sim_process;
+    dc.left_interface = a.can_left;
+    dc.right_interface = a.can_right;
+    if (a.robot == "sim") {
+      dc.sim_left_args = {"--initial-q", a.sim_initial_q};
+      dc.sim_right_args = {"--initial-q", a.sim_initial_q};
+    } else if (a.robot == "sim_thread") {
+      double q[6] = {0, 0.5, -0.5, 0, 0, 0};
+      std::sscanf(a.sim_initial_q.c_str(), "%lf,%lf,%lf,%lf,%lf,%lf", &q[0], &q[1], &q[2], &q[3], &q[4], &q[5]);
+      for (int j = 0; j < 6; ++j) dc.sim_left.initial_q[static_cast<size_t>(j)] = dc.sim_right.initial_q[static_cast<size_t>(j)] = q[j];
+    }
+    auto d = hal::DualArm::create(dc);  // (the simulator processes are spawned in start())
+    if (!d) {
+      pthread_setschedparam(pthread_self(), keep_policy, &keep);
+      std::fprintf(stderr, "lewam-run: arms: %s\n", d.message().c_str());
+      return 1;
+    }
+    dual = d.value().get();
+    arms = std::move(d.value());
+#else
+    std::fprintf(stderr, "lewam-run: this build has no HAL (lewam_hal); use --robot fake\n");
+    return 1;
+#endif
+  }
+  say("arms: starting (" + a.robot + ")");
+  Status started = arms->start();
+  pthread_setschedparam(pthread_self(), keep_policy, &keep);
+  if (Status s = std::move(started); !s) {
+    std::fprintf(stderr, "lewam-run: arm start-up failed: %s\n", s.message().c_str());
+    return 1;
+  }
+  if (stop_requested("arm start-up")) {
+    (void)arms->shutdown(hal::StopMode::hold);
+    return 0;
+  }
+  if (Status s = cameras->start(); !s) {
+    std::fprintf(stderr, "lewam-run: %s\n", s.message().c_str());
+    (void)arms->shutdown(hal::StopMode::hold);
+    return 1;
+  }
+  say("cameras: " + cameras->describe());
+
+  // 4. Rollout.
+  RolloutConfig rc;
+  rc.task_id = a.task;
+  rc.execute_steps = a.execute_steps;
+  rc.loop.gripper_scale = a.gripper_scale;
+  rc.loop.lead_margin_ns = ns(a.lead_ms * 1e-3);
+  rc.loop.rt = RtRequest{.fifo_priority = a.rt_priority, .cpu = a.cpu, .lock_memory = a.mlock, .nice = 0};
+  rc.loop.operator_stop = &g_stop;
+  rc.loop.operator_stop_ns = &g_stop_ns;
+  rc.watchdog.duration_ns = ns(a.duration);
+  rc.watchdog.rollout_cap_ns = ns(a.cap);
+  rc.watchdog.inference_stop_after_ns = ns(a.inference_timeout);
+  rc.watchdog.first_chunk_timeout_ns = ns(a.first_chunk_timeout);
+  rc.watchdog.feedback_stale_ns = ns(a.feedback_ms * 1e-3);
+  rc.watchdog.camera_stale_ns = ns(a.camera_ms * 1e-3);
+  rc.safety.max_step_scale = a.max_step_scale;
+  rc.stop_mode = a.stop_mode == "rest" ? hal::StopMode::rest
+                 : a.stop_mode == "rest_disable" ? hal::StopMode::rest_disable : hal::StopMode::hold;
+  rc.telemetry_dir = a.telemetry;
+  rc.quiet = a.quiet;
+  char line[256];
+  std::snprintf(line, sizeof(line), "rollout: %s, cap %.1f s, stop mode %s, task %d",
+                a.duration > 0 ? (std::to_string(a.duration).substr(0, std::to_string(a.duration).find('.') + 2) + " s").c_str()
+                               : "until stopped",
+                a.cap, a.stop_mode.c_str(), a.task);
+  say(line);
+  std::string sim_report;
+#ifdef LEWAM_HAVE_HAL
+  if (dual && dual->simulated() && a.print_sim) {
+    // The simulators' view right after the loop stopped: the arms must hold (no new target sets between the two
+    // snapshots). They are released by the shutdown sequence, so this is the last chance to look.
+    rc.on_stopped = [&](const LoopResult&) {
+      for (int pass = 0; pass < 2; ++pass) {
+        if (pass == 1) sleep_until_ns(mono_ns() + 100'000'000);
+        for (hal::Side s : {hal::Side::left, hal::Side::right}) {
+          std::string reply;
+          if (dual->sim_command(s, "snapshot", &reply).is_ok()) {
+            sim_report += std::string("  sim ") + (s == hal::Side::left ? "left " : "right") + " +" +
+                          (pass == 0 ? "0 ms  " : "100 ms") + " " + reply + "\n";
+          }
+        }
+      }
+    };
+  }
+#endif
+  Rollout rollout(*policy, *arms, *cameras, rc);
+  auto rep = rollout.run();
+  cameras->stop();
+  if (!rep) {
+    std::fprintf(stderr, "lewam-run: %s\n", rep.message().c_str());
+    (void)arms->shutdown(hal::StopMode::hold);
+    return 1;
+  }
+  std::fputs(rep->summary.to_text().c_str(), stdout);
+  std::fputs(sim_report.c_str(), stdout);
+  if (!a.telemetry.empty()) std::printf("  telemetry           %s/{ticks,chunks,events}.csv, summary.txt, timing.png\n", a.telemetry.c_str());
+  std::fflush(stdout);
+  if (!rep->shutdown_status) return 3;
+  const StopReason r = rep->loop.reason;
+  return (r == StopReason::duration_elapsed || r == StopReason::rollout_cap || r == StopReason::operator_stop) ? 0 : 3;
+}

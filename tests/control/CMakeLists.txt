@@ -1,0 +1,28 @@
+# Unit tests of the control runtime (lewam_control): primitives, delay compensation, safety, watchdogs (fake
+# clock), rollouts with a FakePolicy and an in-process FakeArmSystem, and the loop's zero-allocation check.
+if(NOT TARGET lewam_control)
+  return()
+endif()
+
+function(lewam_control_test name labels)
+  add_executable(${name} ${ARGN})
+  target_link_libraries(${name} PRIVATE lewam_control GTest::gtest_main)
+  target_include_directories(${name} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+  lewam_target_defaults(${name})
+  if(LEWAM_CONTROL_TEST_PROPS)
+    lewam_gtest(${name} "control." "${labels}" PROPERTIES ${LEWAM_CONTROL_TEST_PROPS})
+  else()
+    lewam_gtest(${name} "control." "${labels}")
+  endif()
+endfunction()
+
+lewam_control_test(test_control_primitives "control;sanitize;tsan" test_primitives.cpp)
+lewam_control_test(test_control_schedule "control;sanitize" test_chunk_schedule.cpp)
+lewam_control_test(test_control_safety "control;sanitize" test_safety.cpp)
+lewam_control_test(test_control_watchdog "control;sanitize" test_watchdog.cpp)
+# test_control_alloc replaces the global operator new: plain builds only (the sanitizers bring their own allocator).
+# Reaction-time bounds of tens of ms: keep other tests off the CPUs meanwhile.
+set(LEWAM_CONTROL_TEST_PROPS RUN_SERIAL TRUE)
+lewam_control_test(test_control_rollout "control;sanitize;tsan" test_rollout.cpp)
+lewam_control_test(test_control_alloc "control" test_loop_alloc.cpp)
+set(LEWAM_CONTROL_TEST_PROPS)

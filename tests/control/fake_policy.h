@@ -1,0 +1,121 @@
+// FakePolicy: a lewam::Policy test double for the control runtime. infer() writes a smooth, deterministic chunk
+// (a function of the call index) after a configurable latency, spent sleeping or burning CPU on `burn_threads`
+// threads (the caller plus helpers, like the real policy's worker pool). It can be told to stall (block inside
+// infer() until released) after N calls, or to emit NaN actions. Header-only; used by tests/control and tests/hil.
+#pragma once
+
+#include <array>
+#include <atomic>
+#include <cmath>
+#include <cstdint>
+#include <thread>
+#include <vector>
+
+#include "lewam/control/chunk.h"
+#include "lewam/control/realtime.h"
+#include "lewam/policy.h"
+
+namespace lewam::test {
+
+struct FakePolicyConfig {
+  int horizon = 32;
+  uint32_t execute_steps = 24;
+  ActionMode mode = ActionMode::absolute_joints;
+  int64_t latency_ns = 100'000'000;
+  int burn_threads = 0;       // 0: sleep for the latency; N >= 1: spin on N threads (caller + N-1 helpers)
+  double amplitude = 0.05;    // rad around the base pose (absolute) or per-action delta scale (delta)
+  hal::DualVector base = {0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.03, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.03};
+};
+
+class FakePolicy final : public Policy {
+ public:
+  explicit FakePolicy(const FakePolicyConfig& c = {}) : c_(c) {
+    cfg_.predictor.horizon = static_cast<uint32_t>(c.horizon);
+    cfg_.predictor.action_dim = 14;
+    cfg_.predictor.num_tasks = 50;
+    cfg_.execute_steps = c.execute_steps;
+    cfg_.action_mode = c.mode;
+    for (int i = 1; i < c.burn_threads; ++i) helpers_.emplace_back([this] { helper(); });
+  }
+  ~FakePolicy() override {
+    quit_.store(true);
+    release();
+    for (auto& t : helpers_) t.join();
+  }
+
+  const ModelConfig& config() const override { return cfg_; }
+
+  InferStatus infer(const ImageView& head, const ImageView& left, const ImageView& right, int task_id,
+                    const float* /*noise*/, float* out, StageCapture* /*capture*/) noexcept override {
+    const int64_t t0 = control::mono_ns();
+    if (!head.data || !left.data || !right.data) return InferStatus::bad_image;
+    if (task_id < 0 || task_id >= 50) return InferStatus::bad_task;
+    const uint64_t n = calls_.fetch_add(1);
+    if (stall_after_.load() >= 0 && static_cast<int64_t>(n) >= stall_after_.load()) {
+      stalled_.store(true);
+      while (!released_.load()) control::sleep_until_ns(control::mono_ns() + 1'000'000);
+      stalled_.store(false);
+    }
+    for (int k = 0; k < c_.horizon; ++k) {
+      for (int i = 0; i < 14; ++i) {
+        const double phase = 0.02 * static_cast<double>(n * 24 + static_cast<uint64_t>(k)) + 0.3 * i;
+        const bool grip = (i % 7) == 6;
+        double v;
+        if (c_.mode == ActionMode::absolute_joints) {
+          v = c_.base[static_cast<size_t>(i)] + (grip ? 0.01 : c_.amplitude) * std::sin(phase);
+        } else {
+          v = (grip ? 0.0 : c_.amplitude) * static_cast<double>(k) / c_.horizon;
+        }
+        out[k * 14 + i] = static_cast<float>(v);
+      }
+    }
+    if (nan_after_.load() >= 0 && static_cast<int64_t>(n) >= nan_after_.load()) {
+      for (int k = 0; k < c_.horizon; ++k) out[k * 14 + 3] = NAN;  // a policy that violates its contract
+    }
+    const int64_t until = t0 + c_.latency_ns;
+    if (c_.burn_threads <= 0) {
+      control::sleep_until_ns(until);
+    } else {
+      burning_.store(true);
+      volatile double sink = 0;
+      while (control::mono_ns() < until) {
+        for (int i = 0; i < 1000; ++i) sink = sink + 1e-9 * i;
+      }
+      burning_.store(false);
+    }
+    timings_.total_ns = control::mono_ns() - t0;
+    return InferStatus::ok;
+  }
+  void reseed_noise(uint64_t) noexcept override {}
+  const StageTimings& last_timings() const noexcept override { return timings_; }
+  size_t arena_bytes() const noexcept override { return 0; }
+  size_t weight_bytes() const noexcept override { return 0; }
+
+  void stall_after(int64_t calls) { stall_after_.store(calls); }
+  void nan_after(int64_t calls) { nan_after_.store(calls); }
+  void release() { released_.store(true); }
+  bool stalled() const { return stalled_.load(); }
+  uint64_t calls() const { return calls_.load(); }
+
+ private:
+  void helper() {
+    while (!quit_.load()) {
+      if (burning_.load()) {
+        volatile double sink = 0;
+        for (int i = 0; i < 10000; ++i) sink = sink + 1e-9 * i;
+      } else {
+        control::sleep_until_ns(control::mono_ns() + 200'000);
+      }
+    }
+  }
+
+  FakePolicyConfig c_;
+  ModelConfig cfg_;
+  StageTimings timings_;
+  std::atomic<uint64_t> calls_{0};
+  std::atomic<int64_t> stall_after_{-1}, nan_after_{-1};
+  std::atomic<bool> released_{false}, stalled_{false}, burning_{false}, quit_{false};
+  std::vector<std::thread> helpers_;
+};
+
+}  // namespace lewam::test

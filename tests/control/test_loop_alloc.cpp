@@ -1,0 +1,81 @@
+// The control loop thread allocates nothing after start-up: a global operator new override counts allocations
+// made on the loop thread (enabled from its first tick) while a full rollout runs.
+#include <gtest/gtest.h>
+
+#include <atomic>
+#include <cstdlib>
+#include <new>
+
+#include "lewam/control/fake_arm_system.h"
+#include "rollout_fixture.h"
+
+namespace {
+thread_local bool t_counting = false;
+std::atomic<uint64_t> g_loop_allocs{0};
+std::atomic<uint64_t> g_all_allocs{0};
+}  // namespace
+
+void* operator new(std::size_t n) {
+  g_all_allocs.fetch_add(1, std::memory_order_relaxed);
+  if (t_counting) g_loop_allocs.fetch_add(1, std::memory_order_relaxed);
+  if (void* p = std::malloc(n ? n : 1)) return p;
+  throw std::bad_alloc();
+}
+void* operator new[](std::size_t n) { return ::operator new(n); }
+void* operator new(std::size_t n, std::align_val_t a) {
+  g_all_allocs.fetch_add(1, std::memory_order_relaxed);
+  if (t_counting) g_loop_allocs.fetch_add(1, std::memory_order_relaxed);
+  void* p = nullptr;
+  if (posix_memalign(&p, std::max<std::size_t>(static_cast<std::size_t>(a), sizeof(void*)), n ? n : 1) != 0) throw std::bad_alloc();
+  return p;
+}
+void* operator new[](std::size_t n, std::align_val_t a) { return ::operator new(n, a); }
+void operator delete(void* p) noexcept { std::free(p); }
+void operator delete[](void* p) noexcept { std::free(p); }
+void operator delete(void* p, std::size_t) noexcept { std::free(p); }
+void operator delete[](void* p, std::size_t) noexcept { std::free(p); }
+void operator delete(void* p, std::align_val_t) noexcept { std::free(p); }
+void operator delete[](void* p, std::align_val_t) noexcept { std::free(p); }
+void operator delete(void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
+void operator delete[](void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
+
+using namespace lewam;
+using namespace lewam::control;
+using namespace lewam::test;
+
+namespace {
+std::atomic<uint32_t> g_ticks{0};
+void hook(void*, uint32_t tick) {
+  t_counting = true;  // from the first tick on, everything on this thread is counted
+  g_ticks.store(tick + 1, std::memory_order_relaxed);
+  if (tick == 3) {  // one deliberate allocation proves the counter sees this thread
+    int* volatile p = new int(3);
+    delete p;
+  }
+}
+}  // namespace
+
+TEST(LoopAllocations, NoneAfterStartUp) {
+  FakePolicyConfig pc;
+  pc.latency_ns = 100'000'000;
+  FakePolicy policy(pc);
+  FakeArmConfig ac;
+  ac.initial = pc.base;
+  FakeArmSystem arm(ac);
+  ASSERT_TRUE(arm.start().is_ok());
+  auto cams = synthetic_cameras();
+  ASSERT_TRUE(cams);
+  RolloutConfig cfg = short_config(2.0);
+  cfg.loop.tick_hook = &hook;
+  // Exercise every branch: chunks arrive, actions get clamped, a hold happens, and the stop path runs.
+  Rollout r(policy, arm, *cams, cfg);
+  const uint64_t before = g_all_allocs.load();
+  auto rep = run_with(r);
+  ASSERT_TRUE(rep.is_ok()) << rep.message();
+  EXPECT_GT(g_ticks.load(), 50u);
+  EXPECT_GE(rep->summary.chunks_used, 2u);
+  EXPECT_GT(g_all_allocs.load(), before);  // the counter works (start-up and the writer thread allocate)
+  EXPECT_EQ(g_loop_allocs.load(), 1u) << "the control loop thread allocated after its first tick (1 = the test's own)";
+  std::printf("loop thread allocations after start-up: %llu over %u ticks (1 is the test's deliberate one)\n",
+              static_cast<unsigned long long>(g_loop_allocs.load()), g_ticks.load());
+}

@@ -1,0 +1,41 @@
+# HIL timing tests: the control runtime against two simulated Piper arms in separate processes over socketpairs
+# (DualArm sim_process + lewam-fake-piper). Timing-sensitive, so RUN_SERIAL and not in the sanitizer presets.
+if(NOT (TARGET lewam_control AND TARGET lewam_hal AND TARGET lewam-fake-piper))
+  message(STATUS "tests/hil: lewam_control, lewam_hal or lewam-fake-piper missing; HIL tests not built")
+  return()
+endif()
+
+add_executable(test_hil test_hil.cpp)
+target_link_libraries(test_hil PRIVATE lewam_control lewam_hal GTest::gtest_main)
+target_compile_definitions(test_hil PRIVATE LEWAM_FAKE_PIPER_PATH="$<TARGET_FILE:lewam-fake-piper>")
+add_dependencies(test_hil lewam-fake-piper)
+lewam_target_defaults(test_hil)
+lewam_gtest(test_hil "hil." "hil" PROPERTIES RUN_SERIAL TRUE TIMEOUT 60)
+
+# lewam-run is created at the end of the configure (runtime/tools/run); its path is fixed.
+add_executable(test_hil_sigterm test_hil_sigterm.cpp)
+target_link_libraries(test_hil_sigterm PRIVATE lewam_control lewam_hal GTest::gtest_main)
+target_compile_definitions(test_hil_sigterm PRIVATE LEWAM_RUN_PATH="${CMAKE_RUNTIME_OUTPUT_DIRECTORY}/lewam-run"
+  LEWAM_FAKE_PIPER_PATH="$<TARGET_FILE:lewam-fake-piper>")
+add_dependencies(test_hil_sigterm lewam-run lewam-fake-piper)
+lewam_target_defaults(test_hil_sigterm)
+lewam_gtest(test_hil_sigterm "hil." "hil" PROPERTIES RUN_SERIAL TRUE TIMEOUT 60)
+
+# Soak (not in ctest): the full-size synthetic model for 10 minutes through lewam-run, same figures as the HIL
+# tests. Needs lewam-export (synthetic full-size weights) and the model runtime.
+set(LEWAM_SOAK_SECONDS 600 CACHE STRING "Duration of the soak target's rollout")
+set(_soak_weights ${CMAKE_BINARY_DIR}/soak/full-bf16.lwm)
+add_custom_target(soak
+  COMMAND ${CMAKE_COMMAND} -E make_directory ${CMAKE_BINARY_DIR}/soak
+  COMMAND sh -c "test -f '${_soak_weights}' || '${CMAKE_RUNTIME_OUTPUT_DIRECTORY}/lewam-export' --synthetic full --dtype bf16 --seed 1 -o '${_soak_weights}'"
+  # The full model may need longer than a chunk's 24 actions per inference on a small machine: its chunks are then
+  # all stale and the arms hold, so the overdue / first-chunk watchdogs are opened up to keep the timing soak going.
+  COMMAND ${CMAKE_RUNTIME_OUTPUT_DIRECTORY}/lewam-run --weights ${_soak_weights} --robot sim --duration ${LEWAM_SOAK_SECONDS}
+          --rollout-cap 100000 --inference-timeout 100000 --first-chunk-timeout 100000 --telemetry ${CMAKE_BINARY_DIR}/soak/telemetry
+  DEPENDS lewam-run
+  USES_TERMINAL
+  VERBATIM
+  COMMENT "soak: full-size synthetic model, ${LEWAM_SOAK_SECONDS} s rollout on two simulated arms")
+if(TARGET lewam-export)
+  add_dependencies(soak lewam-export)
+endif()
