@@ -18,5 +18,17 @@ run_preset() {
 run_preset release
 run_preset asan
 run_preset tsan
-if [[ $want_cross == 1 ]]; then run_preset aarch64; fi
+if [[ $want_cross == 1 ]]; then
+  # aarch64: cross build (toolchain/aarch64-linux-gnu.cmake, sysroot from install-cross.sh), the .deb (cpack), then
+  # the tests labelled arm64 under qemu-aarch64. They compare against build/release/arm64-ref, which the release
+  # preset's ctest (arm64ref.host_reference) wrote above. Emulated timings are not performance numbers.
+  t0=$SECONDS
+  echo "=== preset aarch64 ==="
+  cmake --preset aarch64 >/dev/null
+  cmake --build --preset aarch64 -j "$jobs"
+  echo "=== aarch64 build done in $((SECONDS - t0)) s ==="
+  cmake --build --preset aarch64-package
+  ctest --preset aarch64 -j "$jobs"
+  echo "=== preset aarch64 done in $((SECONDS - t0)) s ==="
+fi
 echo "all presets passed"
