@@ -15,6 +15,7 @@
 #include <cerrno>
 #include <chrono>
 #include <cstring>
+#include <atomic>
 #include <thread>
 #include <vector>
 #include <algorithm>
@@ -308,18 +309,19 @@ TEST_P(LinkSemantics, PeerCloseReadsAsLinkDownThenClosed) {
 
 TEST_P(LinkSemantics, ShutdownWakesABlockedReceiver) {
   RecvKind got = RecvKind::timeout;
-  int64_t waited = 0;
+  std::atomic<int64_t> returned_at{0};
   std::thread t([&] {
-    const int64_t t0 = monotonic_ns();
     got = b_->receive(-1).kind;
-    waited = monotonic_ns() - t0;
+    returned_at = monotonic_ns();
   });
   std::this_thread::sleep_for(std::chrono::milliseconds(30));
   const int64_t t0 = monotonic_ns();
   b_->shutdown();
   t.join();
   EXPECT_EQ(got, RecvKind::closed);
-  EXPECT_GE(waited, 25 * kMs);
+  // The receiver must have stayed blocked until the shutdown (a thread that starts late under load still
+  // satisfies this; one that returned on its own does not).
+  EXPECT_GE(returned_at.load(), t0) << "receive(-1) returned before shutdown()";
   EXPECT_LE(monotonic_ns() - t0, 500 * kMs) << "shutdown did not wake the receiver promptly";
   b_->shutdown();  // idempotent
 }
