@@ -5,7 +5,6 @@ set(_lewam_hal_sources
   src/watchdog.cpp
   src/piper_arm.cpp
   src/dual_arm.cpp
-  src/sim_process.cpp
 )
 set(_lewam_hal_existing)
 foreach(src ${_lewam_hal_sources})

@@ -1,5 +1,8 @@
 #include "lewam/hal/dual_arm.h"
 
+#include <unistd.h>
+
+#include <climits>
 #include <cmath>
 #include <thread>
 
@@ -7,6 +10,22 @@
 #include "lewam/hal/socketcan_transport.h"
 
 namespace lewam::hal {
+
+namespace {
+// lewam-fake-piper next to the running executable (/proc/self/exe), the build tree's and the package's layout.
+std::string default_fake_piper_path() {
+  char buf[PATH_MAX];
+  const ssize_t n = ::readlink("/proc/self/exe", buf, sizeof buf - 1);
+  std::string dir = ".";
+  if (n > 0) {
+    buf[n] = 0;
+    const std::string p(buf);
+    const size_t slash = p.rfind('/');
+    if (slash != std::string::npos) dir = p.substr(0, slash);
+  }
+  return dir + "/lewam-fake-piper";
+}
+}  // namespace
 
 const char* to_string(DualBackend b) noexcept {
   switch (b) {
@@ -62,10 +81,10 @@ Result<std::unique_ptr<DualArm>> DualArm::create(const DualArmConfig& config) {
         std::vector<std::string> args = {"--name", side == 0 ? "left" : "right"};
         const auto& extra = side == 0 ? c.sim_left_args : c.sim_right_args;
         args.insert(args.end(), extra.begin(), extra.end());
-        auto sp = SimProcess::spawn(path, side == 0 ? "left" : "right", args);
-        if (!sp) return sp.status();
-        d->sim_proc_[side] = std::move(sp.value().first);
-        tr = std::move(sp.value().second);
+        auto sp = FakePiperProcess::spawn(path, args);
+        if (!sp) return Status::error(std::string(side == 0 ? "left" : "right") + " simulator: " + sp.message());
+        d->sim_proc_[side] = std::move(sp).value();
+        tr = d->sim_proc_[side]->take_transport();
         break;
       }
     }
@@ -205,7 +224,7 @@ void DualArm::release_sims() {
       sim_fake_[s]->stop();
       if (sim_peer_[s]) sim_peer_[s]->shutdown();
     }
-    if (sim_proc_[s]) sim_proc_[s]->stop();
+    if (sim_proc_[s]) sim_proc_[s]->finish();
   }
 }
 
@@ -230,7 +249,11 @@ Status DualArm::sim_command(Side side, std::string_view line, std::string* reply
     if (r.rfind("error", 0) == 0) return Status::error("sim " + std::string(s == 0 ? "left" : "right") + ": " + r);
     return Status::ok();
   }
-  if (sim_proc_[s]) return sim_proc_[s]->command(line, reply);
+  if (sim_proc_[s]) {
+    auto r = sim_proc_[s]->command(std::string(line));
+    if (reply) *reply = r ? *r : r.message();
+    return r ? Status::ok() : r.status();
+  }
   return Status::error("sim_command: backend " + std::string(to_string(cfg_.backend)) + " has no simulator");
 }
 

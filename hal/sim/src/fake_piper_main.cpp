@@ -2,6 +2,7 @@
 // SOCK_SEQPACKET socket, driven by fault-injection text commands on stdin (protocol: fake_piper.h).
 #include <poll.h>
 #include <signal.h>
+#include <sys/prctl.h>
 #include <unistd.h>
 
 #include <cerrno>
@@ -136,6 +137,9 @@ int main(int argc, char** argv) {
   std::unique_ptr<SeqpacketListener> listener;
   std::unique_ptr<SeqpacketTransport> link;
   if (fd >= 0) {
+    // Spawned by a driver (FakePiperProcess): never outlive it. posix_spawn cannot set this for the child, so the
+    // child does; a parent that died before this line has already closed our link, which ends us below anyway.
+    ::prctl(PR_SET_PDEATHSIG, SIGKILL);
     auto t = SeqpacketTransport::adopt(fd, "fake-piper " + cfg.name);
     if (!t) {
       std::fprintf(stderr, "lewam-fake-piper: --fd %d: %s\n", fd, t.message().c_str());

@@ -69,6 +69,8 @@ Result<std::unique_ptr<FakePiperProcess>> FakePiperProcess::spawn(const std::str
   }
   std::unique_ptr<FakePiperProcess> p(new FakePiperProcess());
   p->pid_ = pid;
+  // A write to the stdin of a child that has died must come back as EPIPE, not kill this process.
+  ::signal(SIGPIPE, SIG_IGN);
   p->stdin_fd_ = in_pipe[1];
   p->stdout_fd_ = out_pipe[0];
   auto link = SeqpacketTransport::adopt(sp->first, "fake-piper pid " + std::to_string(pid));
@@ -84,6 +86,7 @@ FakePiperProcess::~FakePiperProcess() {
 
 Result<std::string> FakePiperProcess::command(const std::string& line, int64_t timeout_ns) {
   using R = Result<std::string>;
+  std::lock_guard<std::mutex> lk(mu_);
   if (stdin_fd_ < 0) return R::failure("fake-piper: stdin already closed");
   std::string l = line + "\n";
   size_t off = 0;
@@ -118,6 +121,11 @@ Result<std::string> FakePiperProcess::command(const std::string& line, int64_t t
 }
 
 bool FakePiperProcess::running() {
+  std::lock_guard<std::mutex> lk(mu_);
+  return running_locked();
+}
+
+bool FakePiperProcess::running_locked() {
   if (reaped_ || pid_ <= 0) return false;
   int st = 0;
   const pid_t r = ::waitpid(pid_, &st, WNOHANG);
@@ -130,13 +138,14 @@ bool FakePiperProcess::running() {
 }
 
 int FakePiperProcess::finish(int64_t timeout_ns) {
+  std::lock_guard<std::mutex> lk(mu_);
   if (stdin_fd_ >= 0) {
     ::close(stdin_fd_);
     stdin_fd_ = -1;
   }
   if (pid_ <= 0 || reaped_) return exit_status_;
   const int64_t deadline = monotonic_ns() + timeout_ns;
-  while (running()) {
+  while (running_locked()) {
     if (monotonic_ns() >= deadline) {
       ::kill(pid_, SIGKILL);
       int st = 0;

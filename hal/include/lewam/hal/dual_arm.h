@@ -18,7 +18,7 @@
 #include "lewam/hal/arm_system.h"
 #include "lewam/hal/fake_piper.h"
 #include "lewam/hal/piper_arm.h"
-#include "lewam/hal/sim_process.h"
+#include "lewam/hal/fake_piper_process.h"
 #include "lewam/status.h"
 
 namespace lewam::hal {
@@ -89,7 +89,7 @@ class DualArm final : public ArmSystem {
   // Declaration order = reverse destruction order: arms (and their transports) go before the simulators.
   std::array<std::unique_ptr<SeqpacketTransport>, 2> sim_peer_;  // sim_thread: the simulator's end
   std::array<std::unique_ptr<FakePiperArm>, 2> sim_fake_;
-  std::array<std::unique_ptr<SimProcess>, 2> sim_proc_;
+  std::array<std::unique_ptr<FakePiperProcess>, 2> sim_proc_;
   std::array<std::unique_ptr<PiperArm>, 2> arms_;
   bool shut_down_ = false;
 };

@@ -4,13 +4,15 @@
 //   auto p = FakePiperProcess::spawn(exe, {"--name", "left", "--enable-delay-ms", "300"});
 //   std::unique_ptr<SeqpacketTransport> link = p->take_transport();   // give it to the driver
 //   p->command("enable_loss 3");                                       // -> "ok" (or an error Status)
-// Destruction closes the child's stdin (it exits on EOF) and reaps it, killing it after 2 s.
+// Destruction closes the child's stdin (it exits on EOF) and reaps it, killing it after 2 s. The child also dies
+// with this process (it sets PR_SET_PDEATHSIG in --fd mode), so no orphan is left on a crash.
 #pragma once
 
 #include <sys/types.h>
 
 #include <cstdint>
 #include <memory>
+#include <mutex>
 #include <string>
 #include <vector>
 
@@ -33,7 +35,7 @@ class FakePiperProcess {
 
   // Send one command line and wait for its answer line. Ok(answer) if the answer starts with "ok" (the whole line
   // is returned, e.g. "ok name=left ..." for snapshot); an error Status with the child's "error: ..." text, or on
-  // timeout / child gone. Not thread-safe (one caller at a time).
+  // timeout / child gone. Thread-safe (one command at a time).
   Result<std::string> command(const std::string& line, int64_t timeout_ns = 2'000'000'000);
 
   // Close stdin and wait up to timeout_ns for the child to exit (SIGKILL after that). Returns the exit status
@@ -44,11 +46,13 @@ class FakePiperProcess {
 
  private:
   FakePiperProcess() = default;
+  bool running_locked();
   pid_t pid_ = -1;
   int stdin_fd_ = -1, stdout_fd_ = -1;
   int exit_status_ = -1;
   bool reaped_ = false;
   std::string out_buf_;
+  std::mutex mu_;  // command() / finish() / running() from several threads
   std::unique_ptr<SeqpacketTransport> link_;
 };
 
