@@ -1,6 +1,6 @@
 // lewam-bench: whole-model stage latencies on a .lwm (or the full-size synthetic model, exported on demand).
 //   lewam-bench [--weights M.lwm | --synthetic full|tiny] [--dtype f32|bf16] [--iterations N] [--warmup N]
-//               [--threads N] [--pin CPU] [--json] [--isa portable|avx512|avx512bf16|neon]
+//               [--threads N] [--pin CPU] [--json] [--isa portable|avx512|avx512bf16|neon] [--actions-out FILE]
 // Prints per-stage median latency and GFLOP/s (FLOPs counted from the config), peak RSS, arena, weights, load time.
 #include <sys/resource.h>
 #include <unistd.h>
@@ -27,6 +27,7 @@ namespace {
 const char* kUsage =
     "usage: lewam-bench [--weights M.lwm | --synthetic full|tiny] [--dtype f32|bf16] [--iterations N] [--warmup N]\n"
     "                   [--threads N] [--pin CPU] [--json] [--isa portable|avx512|avx512bf16|neon]\n"
+    "                   [--actions-out FILE]   (actions of the first call, as {\"actions\": [...]}, for parity checks)\n"
     "  --synthetic exports the seeded (seed 1) synthetic model to <build>/share/lewam/bench-<kind>-<dtype>.lwm once\n";
 
 double median(std::vector<double> v) {
@@ -67,8 +68,23 @@ std::string share_dir(const char* argv0) {
 
 }  // namespace
 
+// The first call's actions (fixed seeded images, the policy's built-in noise generator at its default seed), so
+// that two builds of lewam-bench (host and arm64 under qemu) can be compared on the same inputs.
+bool write_actions(const std::string& path, const std::vector<float>& a, int horizon, int dim) {
+  std::FILE* f = std::fopen(path.c_str(), "w");
+  if (!f) return false;
+  std::fputs("{\"actions\": [", f);
+  for (int h = 0; h < horizon; ++h) {
+    std::fputs(h ? ",\n [" : "\n [", f);
+    for (int d = 0; d < dim; ++d) std::fprintf(f, d ? ", %.9g" : "%.9g", static_cast<double>(a[size_t(h * dim + d)]));
+    std::fputs("]", f);
+  }
+  std::fputs("\n]}\n", f);
+  return std::fclose(f) == 0;
+}
+
 int main(int argc, char** argv) {
-  std::string weights, synthetic, dtype = "f32", isa;
+  std::string weights, synthetic, dtype = "f32", isa, actions_out;
   int iterations = 5, warmup = 1, threads = 2, pin = -1;
   bool json = false;
   for (int i = 1; i < argc; ++i) {
@@ -90,6 +106,7 @@ int main(int argc, char** argv) {
       else if (a == "--pin") pin = std::stoi(need());
       else if (a == "--isa") isa = need();
       else if (a == "--json") json = true;
+      else if (a == "--actions-out") actions_out = need();
       else if (a == "-h" || a == "--help") {
         std::cout << kUsage;
         return 0;
@@ -192,6 +209,10 @@ int main(int argc, char** argv) {
     const double c1 = cpu_ms_now();
     if (st != lewam::InferStatus::ok) {
       std::cerr << "lewam-bench: infer failed: " << lewam::to_string(st) << "\n";
+      return 1;
+    }
+    if (it == 0 && !actions_out.empty() && !write_actions(actions_out, out, p.horizon(), p.action_dim())) {
+      std::cerr << "lewam-bench: cannot write " << actions_out << "\n";
       return 1;
     }
     if (it < warmup) continue;
