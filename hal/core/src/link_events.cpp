@@ -1,5 +1,6 @@
 // Shared by every back end: errno classification, error-frame decoding (linux/can/error.h), counters, the clock.
 #include <linux/can.h>
+#include <sys/socket.h>
 #include <linux/can/error.h>
 
 #include <cerrno>
@@ -22,6 +23,19 @@ const char* to_string(SendStatus s) noexcept {
     case SendStatus::other_error: return "other_error";
   }
   return "?";
+}
+
+SendResult send_record(int fd, const void* record, size_t bytes, int flags) noexcept {
+  SendResult r;
+  for (;;) {
+    const ssize_t n = ::send(fd, record, bytes, MSG_DONTWAIT | flags);
+    if (n == static_cast<ssize_t>(bytes)) return r;
+    if (n < 0 && errno == EINTR) continue;
+    r.sys_errno = n < 0 ? errno : EIO;
+    r.status = classify_send_errno(r.sys_errno);
+    if (r.status == SendStatus::ok) r.status = SendStatus::other_error;
+    return r;
+  }
 }
 
 SendStatus classify_send_errno(int err) noexcept {

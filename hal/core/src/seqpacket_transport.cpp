@@ -126,15 +126,7 @@ SendResult SeqpacketTransport::send(const CanFrame& f) noexcept {
       r.status = static_cast<SendStatus>(inj_status_.load(std::memory_order_acquire));
       r.sys_errno = errno_for(r.status);
     } else {
-      for (;;) {
-        const ssize_t n = ::send(fd_, &f, sizeof f, MSG_DONTWAIT | MSG_NOSIGNAL);
-        if (n == static_cast<ssize_t>(sizeof f)) break;
-        if (n < 0 && errno == EINTR) continue;
-        r.sys_errno = n < 0 ? errno : EIO;
-        r.status = classify_send_errno(r.sys_errno);
-        if (r.status == SendStatus::ok) r.status = SendStatus::other_error;
-        break;
-      }
+      r = send_record(fd_, &f, sizeof f, MSG_NOSIGNAL);
     }
   }
   if (r.ok())

@@ -136,15 +136,7 @@ SendResult SocketCanTransport::send(const CanFrame& f) noexcept {
   } else if (f.len > 8 || f.is_error()) {
     r.status = SendStatus::invalid_frame;
   } else {
-    for (;;) {
-      const ssize_t n = ::send(fd_, &f, sizeof f, MSG_DONTWAIT);
-      if (n == static_cast<ssize_t>(sizeof f)) break;
-      if (n < 0 && errno == EINTR) continue;
-      r.sys_errno = n < 0 ? errno : EIO;
-      r.status = classify_send_errno(r.sys_errno);
-      if (r.status == SendStatus::ok) r.status = SendStatus::other_error;
-      break;
-    }
+    r = send_record(fd_, &f, sizeof f, 0);
   }
   if (r.ok())
     stats_.frames_sent.fetch_add(1, std::memory_order_relaxed);

@@ -53,6 +53,10 @@ struct SendResult {
 // Map an errno from write()/send() to a SendStatus (shared by all fd back ends; tested directly).
 SendStatus classify_send_errno(int err) noexcept;
 
+// One non-blocking send() of a whole record on an fd back end (retries EINTR; a short write or an errno becomes the
+// classified SendResult). flags are added to MSG_DONTWAIT.
+SendResult send_record(int fd, const void* record, size_t bytes, int flags) noexcept;
+
 // -------------------------------------------------------------------------------------------------------- events --
 // Link/error conditions. One error frame can carry several, so they are bits.
 enum LinkEventBits : uint32_t {
