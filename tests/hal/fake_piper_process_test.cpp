@@ -1,14 +1,17 @@
 // lewam-fake-piper as a separate process: CAN link over an inherited socketpair fd, fault injection over stdin,
-// exit on quit / stdin EOF / peer close; --socket mode.
+// exit on quit / stdin EOF / peer close; the caller's SIGPIPE disposition left alone; --socket mode.
 #include <gtest/gtest.h>
 
 #include <fcntl.h>
+#include <pthread.h>
 #include <signal.h>
 #include <spawn.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <cerrno>
 #include <cstdio>
+#include <cstring>
 #include <map>
 #include <tuple>
 #include <thread>
@@ -138,6 +141,50 @@ TEST(FakePiperProcess, ExitsWhenPeerClosesTheLink) {
   while ((*p)->running() && monotonic_ns() - t0 < 2000 * kMs) std::this_thread::sleep_for(std::chrono::milliseconds(2));
   EXPECT_FALSE((*p)->running());
   EXPECT_EQ((*p)->finish(), 0);
+}
+
+// Issue 10: spawn() once set SIGPIPE to SIG_IGN for the whole process, a library changing a process-wide signal
+// disposition. The test puts SIGPIPE at its default action and unblocked, so the process would die if the library
+// raised it: with the child killed, a command must come back as an EPIPE error, the disposition must still be the
+// default after spawn, command and the failed command, and no SIGPIPE may be pending.
+TEST(FakePiperProcess, LeavesSigpipeAloneAndADeadChildIsAnError) {
+  struct sigaction dfl {};
+  dfl.sa_handler = SIG_DFL;
+  sigemptyset(&dfl.sa_mask);
+  struct sigaction saved {};
+  ASSERT_EQ(::sigaction(SIGPIPE, &dfl, &saved), 0);
+  sigset_t pipe_only, saved_mask;
+  sigemptyset(&pipe_only);
+  sigaddset(&pipe_only, SIGPIPE);
+  ASSERT_EQ(::pthread_sigmask(SIG_UNBLOCK, &pipe_only, &saved_mask), 0);
+  auto disposition_is_default = [] {
+    struct sigaction now {};
+    return ::sigaction(SIGPIPE, nullptr, &now) == 0 && now.sa_handler == SIG_DFL && (now.sa_flags & SA_SIGINFO) == 0;
+  };
+  {
+    auto p = FakePiperProcess::spawn(kExe, {"--name", "left"});
+    ASSERT_TRUE(p.is_ok()) << p.message();
+    EXPECT_TRUE(disposition_is_default()) << "spawn() changed the SIGPIPE disposition";
+    ASSERT_TRUE((*p)->command("clear").is_ok());
+    EXPECT_TRUE(disposition_is_default()) << "command() changed the SIGPIPE disposition";
+
+    ASSERT_EQ(::kill((*p)->pid(), SIGKILL), 0);
+    const int64_t t0 = monotonic_ns();
+    while ((*p)->running() && monotonic_ns() - t0 < kWait) std::this_thread::sleep_for(std::chrono::milliseconds(2));
+    ASSERT_FALSE((*p)->running());  // reaped: nobody holds the other end of its stdin any more
+    auto r = (*p)->command("clear");  // the write itself fails: this process must survive it
+    ASSERT_FALSE(r.is_ok());
+    EXPECT_NE(r.message().find(std::strerror(EPIPE)), std::string::npos) << r.message();
+    EXPECT_NE(r.message().find("writing 'clear' failed"), std::string::npos) << r.message();
+    EXPECT_TRUE(disposition_is_default()) << "a failed command() changed the SIGPIPE disposition";
+    sigset_t pending;
+    sigemptyset(&pending);
+    ASSERT_EQ(::sigpending(&pending), 0);
+    EXPECT_EQ(::sigismember(&pending, SIGPIPE), 0);
+    EXPECT_EQ((*p)->finish(), 128 + SIGKILL);
+  }
+  ASSERT_EQ(::pthread_sigmask(SIG_SETMASK, &saved_mask, nullptr), 0);
+  ASSERT_EQ(::sigaction(SIGPIPE, &saved, nullptr), 0);
 }
 
 TEST(FakePiperProcess, NamedSocketMode) {

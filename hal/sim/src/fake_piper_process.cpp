@@ -4,6 +4,7 @@
 #include <poll.h>
 #include <signal.h>
 #include <spawn.h>
+#include <sys/socket.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -29,20 +30,23 @@ Result<std::unique_ptr<FakePiperProcess>> FakePiperProcess::spawn(const std::str
   using R = Result<std::unique_ptr<FakePiperProcess>>;
   auto sp = SeqpacketTransport::make_socketpair();
   if (!sp) return R::failure(sp.message());
-  int in_pipe[2], out_pipe[2];
-  if (::pipe2(in_pipe, O_CLOEXEC) != 0) {
+  // The child's stdin is a stream socket, not a pipe: command() writes it with send(MSG_NOSIGNAL), so a child that
+  // has died gives EPIPE without raising SIGPIPE, and this library never touches the process's signal dispositions.
+  // The child reads it with poll/read like any stdin. Its stdout stays a pipe: we only read from it.
+  int in_sock[2], out_pipe[2];
+  if (::socketpair(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0, in_sock) != 0) {
     ::close(sp->first);
     ::close(sp->second);
-    return R::failure(std::string("fake-piper: pipe failed: ") + std::strerror(errno));
+    return R::failure(std::string("fake-piper: socketpair for stdin failed: ") + std::strerror(errno));
   }
   if (::pipe2(out_pipe, O_CLOEXEC) != 0) {
     ::close(sp->first);
     ::close(sp->second);
-    ::close(in_pipe[0]);
-    ::close(in_pipe[1]);
+    ::close(in_sock[0]);
+    ::close(in_sock[1]);
     return R::failure(std::string("fake-piper: pipe failed: ") + std::strerror(errno));
   }
-  const int child_link = high_fd(sp->second), child_in = high_fd(in_pipe[0]), child_out = high_fd(out_pipe[1]);
+  const int child_link = high_fd(sp->second), child_in = high_fd(in_sock[0]), child_out = high_fd(out_pipe[1]);
 
   std::vector<std::string> argv_s{exe, "--fd", "3"};
   argv_s.insert(argv_s.end(), args.begin(), args.end());
@@ -63,15 +67,13 @@ Result<std::unique_ptr<FakePiperProcess>> FakePiperProcess::spawn(const std::str
   ::close(child_out);
   if (rc != 0) {
     ::close(sp->first);
-    ::close(in_pipe[1]);
+    ::close(in_sock[1]);
     ::close(out_pipe[0]);
     return R::failure("fake-piper: posix_spawn('" + exe + "') failed: " + std::strerror(rc));
   }
   std::unique_ptr<FakePiperProcess> p(new FakePiperProcess());
   p->pid_ = pid;
-  // A write to the stdin of a child that has died must come back as EPIPE, not kill this process.
-  ::signal(SIGPIPE, SIG_IGN);
-  p->stdin_fd_ = in_pipe[1];
+  p->stdin_fd_ = in_sock[1];
   p->stdout_fd_ = out_pipe[0];
   auto link = SeqpacketTransport::adopt(sp->first, "fake-piper pid " + std::to_string(pid));
   if (!link) return R::failure(link.message());
@@ -91,7 +93,8 @@ Result<std::string> FakePiperProcess::command(const std::string& line, int64_t t
   std::string l = line + "\n";
   size_t off = 0;
   while (off < l.size()) {
-    const ssize_t w = ::write(stdin_fd_, l.data() + off, l.size() - off);
+    // MSG_NOSIGNAL: a child that has died is EPIPE here, not a SIGPIPE that kills the caller.
+    const ssize_t w = ::send(stdin_fd_, l.data() + off, l.size() - off, MSG_NOSIGNAL);
     if (w < 0 && errno == EINTR) continue;
     if (w <= 0) return R::failure("fake-piper pid " + std::to_string(pid_) + ": writing '" + line +
                                   "' failed: " + std::strerror(errno));

@@ -1,6 +1,8 @@
 // FakePiperProcess: spawn `lewam-fake-piper` as a child process wired to this process by a socketpair (the CAN link,
-// passed as the child's fd 3: `--fd 3`) and two pipes (its stdin for fault-injection commands, its stdout for the
-// one-line answers). For HIL tests that run the arm and the driver in different processes (DualArm spawns two).
+// passed as the child's fd 3: `--fd 3`), a stream socket as its stdin (fault-injection commands, written with
+// MSG_NOSIGNAL) and a pipe as its stdout (the one-line answers). For HIL tests that run the arm and the driver in
+// different processes (DualArm spawns two). Nothing here changes a signal disposition of the calling process: a
+// command to a child that has died is an error Status ("Broken pipe"), never a SIGPIPE.
 //   auto p = FakePiperProcess::spawn(exe, {"--name", "left", "--enable-delay-ms", "300"});
 //   std::unique_ptr<SeqpacketTransport> link = p->take_transport();   // give it to the driver
 //   p->command("enable_loss 3");                                       // -> "ok" (or an error Status)
