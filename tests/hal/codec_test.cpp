@@ -1,5 +1,5 @@
-// Piper codec: golden vectors from spec piper-can.md §3/§4/§16, round trips for every frame, unknown enums,
-// decode rejections. Expected bytes come from the spec text, never from the encoder.
+// Piper codec: golden vectors from docs/piper-protocol.md §3/§4/§14, round trips for every frame, unknown enums,
+// decode rejections. Expected bytes come from the protocol text, never from the encoder.
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -148,7 +148,7 @@ TEST(CodecGolden, DriverHighSpeed251) {
   e.current_a = 0.5;
   e.position_raw = 1000;
   EXPECT_EQ(S(encode(e)), "251#FF9C01F4000003E8");
-  // negative current decodes signed (spec §17)
+  // negative current decodes signed (docs/piper-protocol.md §15.1)
   EXPECT_NEAR(decode_as<DriverHighSpeed>(F("256#0000FE0C00000000")).current_a, -0.500, 1e-12);
 }
 

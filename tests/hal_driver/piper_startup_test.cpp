@@ -1,4 +1,4 @@
-// Start-up (spec §9) and shutdown (spec §11) sequences of PiperArm against the simulated arm.
+// Start-up (docs/hal.md §2.1) and shutdown (docs/hal.md §4) sequences of PiperArm against the simulated arm.
 #include <gtest/gtest.h>
 
 #include "sim_fixture.h"

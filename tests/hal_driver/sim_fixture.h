@@ -62,7 +62,8 @@ class TapTransport final : public CanTransport {
   std::vector<Rx> frames_;
 };
 
-// Short timeouts so failing start-ups stay within a test's few seconds; watchdog thresholds are the spec defaults.
+// Short timeouts so failing start-ups stay within a test's few seconds; watchdog thresholds are the WatchdogConfig
+// defaults (docs/piper-protocol.md §10).
 inline PiperArmConfig fast_config() {
   PiperArmConfig c;
   c.name = "test";

@@ -270,7 +270,7 @@ static void handle_frame(PiperArm& arm, PiperArm::Impl& I, const RecvResult& r, 
     const int p = jf->pair;
     if (p < 0 || p > 2) return;
     if (std::abs(jf->raw[0]) > pc::kJointFeedbackAbsurdRaw || std::abs(jf->raw[1]) > pc::kJointFeedbackAbsurdRaw) {
-      ++I.diag.decode_errors;  // corrupt value filter (spec §4): not used, and not counted as fresh
+      ++I.diag.decode_errors;  // corrupt-value filter (docs/piper-protocol.md §4.2): unused, not counted as fresh
       return;
     }
     I.rx_snap.q[2 * p] = jf->rad[0];
@@ -939,7 +939,7 @@ Status PiperArm::shutdown(StopMode mode) {
   } else if ((mode == StopMode::rest || mode == StopMode::rest_disable) && !started) {
     result = Status::error(fmt("arm %s: not started; nothing moved", nm));
   }
-  // Gripper off frames (spec §11), unless the link is gone or this is an e-stop.
+  // Gripper off frames (docs/piper-protocol.md §9), unless the link is gone or this is an e-stop.
   if (mode != StopMode::estop && I.gripper_enabled_by_us.load() && !comm_fault && I.rx.joinable()) {
     pc::GripperCtrl off;  // all zero: stroke 0, effort 0, disabled
     I.gripper_monitor.store(false, std::memory_order_release);  // its enable bit is about to drop on purpose

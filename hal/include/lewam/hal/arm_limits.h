@@ -1,5 +1,6 @@
 // Joint and gripper limits of one Piper arm, the per-command step limit, and the clamp that the driver's send path
-// applies to every target (spec §5, §10). All values in SI units: rad for joints, m for the gripper stroke.
+// applies to every target (docs/piper-protocol.md §5, §8). All values in SI units: rad for joints, m for the gripper
+// stroke.
 #pragma once
 
 #include <array>
@@ -16,8 +17,8 @@ namespace lewam::hal {
 using ArmVector = std::array<double, kDofPerArm>;  // j1..j6 (rad), gripper stroke (m)
 
 struct ArmLimits {
-  // Defaults: the SDK column of spec §5 (inside every other source): J1 ±150°, J2 0..180°, J3 -170..0°, J4 ±100°,
-  // J5 ±70°, J6 ±120°; gripper 0..70 mm (small gripper; set 0.1 for the large one).
+  // Defaults: the SDK column of docs/piper-protocol.md §5 (inside every other source): J1 ±150°, J2 0..180°,
+  // J3 -170..0°, J4 ±100°, J5 ±70°, J6 ±120°; gripper 0..70 mm (small gripper; set 0.1 for the large one).
   ArmVector lower{-2.6179938779914944, 0.0, -2.9670597283903604, -1.7453292519943295, -1.2217304763960306,
                   -2.0943951023931953, 0.0};
   ArmVector upper{2.6179938779914944, 3.141592653589793, 0.0, 1.7453292519943295, 1.2217304763960306,
@@ -30,7 +31,8 @@ struct ArmLimits {
   Status validate(const char* what) const;
 };
 
-// A firmware-reported joint limit (0x473): angle range in rad and max speed (unit in doubt, spec §17; logged only).
+// A firmware-reported joint limit (0x473): angle range in rad and max speed (unit in doubt,
+// docs/piper-protocol.md §15.1; logged only).
 struct ReportedJointLimit {
   bool valid = false;
   double lower = 0.0, upper = 0.0, max_speed = 0.0;

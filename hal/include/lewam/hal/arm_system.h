@@ -22,7 +22,7 @@ enum class Side : uint8_t { left = 0, right = 1 };
 // Why an arm is faulted (first cause wins; never auto-reset).
 enum class FaultCause : uint8_t {
   none = 0,
-  feedback_stale,      // joint / status / driver feedback older than the spec §12 fault threshold
+  feedback_stale,      // joint / status / driver feedback older than its threshold (docs/piper-protocol.md §10)
   write_failed,        // ENOBUFS/EAGAIN/ENETDOWN 3× in a row or for > 100 ms
   bus_off,
   error_passive,       // persisted > 100 ms
@@ -77,7 +77,8 @@ enum class StopMode : uint8_t {
 class ArmSystem {
  public:
   virtual ~ArmSystem() = default;
-  // Blocking start-up of both arms (spec §9), each step confirmed with a timeout. Error names arm, step and cause.
+  // Blocking start-up of both arms (docs/hal.md §2.1), each step confirmed with a timeout. Error names arm, step
+  // and cause.
   virtual Status start() = 0;
   // Latest state snapshot; never blocks (seqlock / atomic copy). Returns false before the first feedback.
   virtual bool read_state(DualArmState& out) const noexcept = 0;
@@ -86,7 +87,7 @@ class ArmSystem {
   virtual CommandResult command(const DualVector& target) noexcept = 0;
   // Stop streaming new targets now (arms hold the last sent target). Non-blocking, idempotent.
   virtual void hold() noexcept = 0;
-  // Blocking shutdown sequence (spec §11) for both arms; bounded by its own timeouts.
+  // Blocking shutdown sequence (docs/hal.md §4) for both arms; bounded by its own timeouts.
   virtual Status shutdown(StopMode mode) = 0;
   virtual Limits limits() const = 0;
   // Latch an operator-initiated fault (e.g. SIGTERM) so every later command() is refused.

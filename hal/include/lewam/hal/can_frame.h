@@ -1,5 +1,6 @@
 // The classic CAN frame every transport carries: byte-for-byte the Linux `struct can_frame` (16 bytes, CAN_MTU), so a
-// SocketCAN read/write, a SOCK_SEQPACKET record and an in-memory queue entry are the same bytes (spec §15).
+// SocketCAN read/write, a SOCK_SEQPACKET record and an in-memory queue entry are the same bytes
+// (docs/piper-protocol.md §13.1, §14).
 //   id        u32 in HOST byte order: bit31 EFF (extended), bit30 RTR, bit29 ERR (error frame), low 11 bits = ID
 //   len       payload length 0..8 (formerly can_dlc)
 //   data[8]   payload; Piper fields inside it are big-endian (the codec handles that)
@@ -61,7 +62,8 @@ inline bool operator==(const CanFrame& a, const CanFrame& b) noexcept {
 // candump-style text "1A5#00112233": standard IDs as 3 hex digits, extended as 8, "R" for RTR. `out` needs 32 bytes.
 // Returns the number of characters written (without the NUL).
 size_t format_frame(const CanFrame& f, char* out, size_t cap) noexcept;
-// Parse "ID#HEXBYTES" (the spec's notation, e.g. "155#00002710FFFFEA84"). Returns false on malformed text.
+// Parse "ID#HEXBYTES" (cansend's notation, as in docs/piper-protocol.md, e.g. "155#00002710FFFFEA84"). Returns false
+// on malformed text.
 bool parse_frame(const char* text, CanFrame& out) noexcept;
 
 }  // namespace lewam::hal

@@ -1,7 +1,7 @@
 // What the kernel knows about a CAN network interface (rtnetlink RTM_GETLINK; works without AF_CAN and unprivileged):
 // exists / up, link kind ("can" for a real adapter, "vcan", "vxcan"), bitrate, controller state, restart-ms and the
-// error counters. For the start-up check of spec §9 step 1 ("iface UP, bitrate 1 Mbit/s, skip the bitrate on vcan")
-// and for bring-up diagnostics (the same facts as `ip -details -statistics link show canX`).
+// error counters. For the start-up check of docs/piper-protocol.md §7 step 1 ("iface UP, bitrate 1 Mbit/s, skip the
+// bitrate on vcan") and for bring-up diagnostics (the same facts as `ip -details -statistics link show canX`).
 #pragma once
 
 #include <cstddef>
@@ -36,8 +36,8 @@ Result<CanLinkInfo> query_can_link(const std::string& ifname);
 // Parse one RTM_NEWLINK message (nlmsghdr + ifinfomsg + attributes) into `out`. Pure; tested with synthetic
 // messages. Returns false if it is not a well-formed RTM_NEWLINK.
 bool parse_link_message(const void* msg, size_t len, CanLinkInfo& out) noexcept;
-// The spec §9 step-1 check: up, and for a real CAN device bitrate == expected (virtual devices skip the bitrate),
-// and not bus-off. Error message names the interface and what was found.
+// The start-up step-1 check (docs/piper-protocol.md §7): up, and for a real CAN device bitrate == expected (virtual
+// devices skip the bitrate), and not bus-off. Error message names the interface and what was found.
 Status check_can_link(const CanLinkInfo& info, uint32_t expected_bitrate = 1'000'000);
 
 }  // namespace lewam::hal

@@ -1,4 +1,4 @@
-// CanTransport: one classic-CAN link to ONE arm's bus (spec §15, §16). Back ends:
+// CanTransport: one classic-CAN link to ONE arm's bus (docs/piper-protocol.md §13, §14). Back ends:
 //   SocketCanTransport  (socketcan_transport.h)  the robot: PF_CAN/SOCK_RAW/CAN_RAW bound to one interface (or vcan)
 //   SeqpacketTransport  (seqpacket_transport.h)  socketpair / named unix SOCK_SEQPACKET carrying 16-byte can_frame
 //                                                records (tests, HIL, demo; the peer may be another process)
@@ -35,7 +35,7 @@ namespace lewam::hal {
 enum class SendStatus : uint8_t {
   ok = 0,
   would_block,      // EAGAIN/EWOULDBLOCK: socket buffer full (peer not draining)
-  no_buffer_space,  // ENOBUFS: CAN TX queue full, typically nobody ACKs (arm unpowered / cable off), spec §15
+  no_buffer_space,  // ENOBUFS: CAN TX queue full, typically nobody ACKs (arm off / cable off); piper-protocol §13.5
   link_down,        // ENETDOWN / ENXIO / ENODEV (interface down or gone), EPIPE/ECONNRESET (seqpacket peer closed)
   closed,           // shutdown() was called on this transport
   invalid_frame,    // len > 8 or an id this transport refuses (nothing was sent)

@@ -18,7 +18,7 @@
 //                MemoryTransport. Do not mix with start().
 // All public methods are thread-safe (one internal mutex); injection methods may be called while the thread runs.
 //
-// Model (spec §3, §4, §6):
+// Model (docs/piper-protocol.md §3, §4, §6):
 //   * Power-on: control mode standby, all joints disabled, status normal, q = initial_q, gripper disabled.
 //   * 0x471 motor 7 / 0xFF enable: after enable_delay_ns all six joints report bit6 in 0x261..0x266 (with
 //     enable_one_by_one, joint k (1..6) enables at t + enable_delay_ns * k / 6). Motor 1..6 enables one joint.
@@ -85,7 +85,7 @@ struct FakeJointLimit {
 struct FakePiperConfig {
   std::string name = "left";
   std::string firmware = "S-V1.8-2";
-  // Default limits: the SDK column of spec §5.
+  // Default limits: the SDK column of docs/piper-protocol.md §5.
   std::array<FakeJointLimit, 6> limits{{{-2.6179938779914944, 2.6179938779914944},
                                         {0.0, 3.141592653589793},
                                         {-2.9670597283903604, 0.0},

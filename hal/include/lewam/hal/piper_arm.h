@@ -1,4 +1,5 @@
-// PiperArm: one AgileX Piper arm on one CanTransport (spec §9 start-up, §10 streaming, §11 shutdown, §12 watchdog).
+// PiperArm: one AgileX Piper arm on one CanTransport (docs/piper-protocol.md §7 start-up, §8 streaming, §9 shutdown,
+// §10 watchdog; what this driver does in each: docs/hal.md §2-§4).
 //
 // Threads:
 //   - receive thread (one per arm, started by connect()/start()): drains the transport with a 5 ms receive timeout,
@@ -50,7 +51,7 @@ struct PiperArmConfig {
   OutOfRangePolicy out_of_range = OutOfRangePolicy::clamp;
   bool non_finite_latches_fault = true; // NaN/Inf target: also latch FaultCause::invalid_target (else only counted)
 
-  // Start-up (spec §9) timeouts.
+  // Start-up (docs/hal.md §2.1) timeouts.
   int64_t listen_timeout_ns = 1'000'000'000;        // step 2: fresh 0x2A1, 0x2A5-7, 0x261-6
   int64_t query_timeout_ns = 300'000'000;           // step 4: 0x473 replies, 0x4AF firmware
   int64_t enable_timeout_ns = 3'000'000'000;        // step 5
@@ -62,7 +63,7 @@ struct PiperArmConfig {
   // The measured pose must lie within the limits +- this margin, or the first command would jump (refuse to run).
   double seed_margin_rad = 0.05;
 
-  // Shutdown (spec §11).
+  // Shutdown (docs/hal.md §4).
   ArmVector rest_pose{0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0};  // folded pose, gripper closed
   ArmVector home_pose{0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0};
   uint8_t rest_speed_percent = 15;
@@ -120,7 +121,8 @@ class PiperArm {
   PiperArm(const PiperArm&) = delete;
   PiperArm& operator=(const PiperArm&) = delete;
 
-  // Steps 1-4 of spec §9: start the receive thread, listen, check status, query limits/firmware.
+  // Steps 1-4 of the start-up (docs/hal.md §2.1): start the receive thread, listen, check status, query
+  // limits/firmware.
   Status connect();
   // Steps 5-8 (connect() first if needed): enable, gripper enable, mode, seed. On success the arm streams.
   Status start();
@@ -141,7 +143,7 @@ class PiperArm {
   // Increases with every published feedback update (seqlock version).
   uint64_t state_version() const noexcept;
 
-  // Blocking shutdown per spec §11, bounded by the config timeouts. Stops the receive thread and the transport.
+  // Blocking shutdown per docs/hal.md §4, bounded by the config timeouts. Stops the receive thread and the transport.
   Status shutdown(StopMode mode);
   // Move to a pose with the host-side ramp (used by shutdown(rest) and the CLI "home"); blocking, bounded.
   Status move_to(const ArmVector& pose, uint8_t speed_percent, int64_t timeout_ns);

@@ -1,6 +1,7 @@
-// AgileX Piper CAN codec (spec piper-can.md §1-§4): typed frames in SI units <-> 8-byte classic CAN frames.
+// AgileX Piper CAN codec: typed frames in SI units <-> 8-byte classic CAN frames. The protocol is
+// docs/piper-protocol.md (§1-§4); every § below points into it.
 //  * Every frame is a standard 11-bit data frame with DLC 8, payload big-endian, signed fields two's complement.
-//  * Units at this API: rad, rad/s, rad/s^2, m, N*m, A, V, deg C. Wire units (spec §1):
+//  * Units at this API: rad, rad/s, rad/s^2, m, N*m, A, V, deg C. Wire units (§1):
 //      joint angle 0.001 deg (int32)          rad = raw * pi / 180000, raw = round(rad * 180000 / pi)
 //      gripper stroke / end pose xyz 0.001 mm m = raw * 1e-6
 //      gripper effort 0.001 N*m               (0x159 uint16, 0x2A8 int16)
@@ -10,9 +11,9 @@
 //  * Encoding rounds to the nearest wire unit and saturates at the field's range; NaN encodes as 0 (the driver rejects
 //    non-finite targets before they reach the codec; this is only a guarantee of defined output).
 //  * Decoding checks: data frame (not RTR, not extended, not error), DLC exactly 8, ID known. Enum fields whose value
-//    is not in the spec decode to the enum's `unknown` (the raw byte is kept next to it), never to an error.
+//    is not in the protocol decode to the enum's `unknown` (the raw byte is kept next to it), never to an error.
 //  * Everything here is noexcept and allocation-free (std::variant of trivially copyable structs).
-// Joint indices in this header are 1-based (1..6) where they mirror a wire field, as in the spec.
+// Joint indices in this header are 1-based (1..6) where they mirror a wire field, as on the wire.
 #pragma once
 
 #include <array>
@@ -48,7 +49,7 @@ constexpr uint32_t kJointFb56 = 0x2A7;
 constexpr uint32_t kGripperFb = 0x2A8;
 constexpr uint32_t kDriverHighBase = 0x250;  // 0x251..0x256 = joint 1..6
 constexpr uint32_t kDriverLowBase = 0x260;   // 0x261..0x266 = joint 1..6
-// The control block 0x150..0x15F: a frame from this range that we did not send means a foreign commander (§13).
+// The control block 0x150..0x15F: a frame from this range that we did not send means a foreign commander (§11).
 constexpr uint32_t kCommanderFirst = 0x150;
 constexpr uint32_t kCommanderLast = 0x15F;
 constexpr bool is_commander(uint32_t std_id) { return std_id >= kCommanderFirst && std_id <= kCommanderLast; }
@@ -138,7 +139,7 @@ struct GripperCtrl {  // 0x159
 };
 
 struct MotorEnable {  // 0x471
-  uint8_t motor = 7;  // 1..6 joint, 7 all joints, 0xFF all incl. gripper (spec §17 conflict)
+  uint8_t motor = 7;  // 1..6 joint, 7 all joints, 0xFF all incl. gripper (sources disagree, §15.1)
   EnableAction action = EnableAction::enable;
   uint8_t action_raw = 0;
   static MotorEnable enable_all() noexcept { return MotorEnable{7, EnableAction::enable, 0x02}; }
@@ -151,7 +152,7 @@ struct LimitQuery {  // 0x472
   uint8_t kind_raw = 0;
 };
 
-// ------------------------------------------------------------------------------------------ replies (§3, §4) --
+// -------------------------------------------------------------------------------------------- replies (§4.6) --
 struct JointLimitReply {  // 0x473
   uint8_t joint = 1;
   double max_rad = 0.0, min_rad = 0.0;  // int16 0.1 deg
@@ -205,7 +206,7 @@ struct JointFeedback {
   std::array<double, 2> rad{};
   std::array<int32_t, 2> raw{};
 };
-// The SDK drops joint feedback beyond 3,000,000 raw (3000 deg) as corrupt (spec §4).
+// The SDK drops joint feedback beyond 3,000,000 raw (3000 deg) as corrupt (§4.2).
 constexpr int32_t kJointFeedbackAbsurdRaw = 3000000;
 
 struct GripperFeedback {  // 0x2A8
@@ -223,7 +224,7 @@ struct DriverHighSpeed {  // 0x251..0x256
   uint8_t joint = 1;       // 1..6
   double speed_rad_s = 0;  // int16 0.001 rad/s
   double current_a = 0;    // int16 0.001 A (signed, as the SDK decodes it)
-  int32_t position_raw = 0;  // unit unconfirmed (spec §4); use 0x2A5-0x2A7 for position
+  int32_t position_raw = 0;  // unit unconfirmed (§4.4); use 0x2A5-0x2A7 for position
 };
 
 // 0x261..0x266 status bits (byte5)

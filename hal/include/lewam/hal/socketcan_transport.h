@@ -1,5 +1,5 @@
 // SocketCanTransport: the robot's link. One PF_CAN/SOCK_RAW/CAN_RAW socket per arm interface, used for both TX and
-// RX (spec §14, §15):
+// RX (docs/piper-protocol.md §12, §13):
 //   * bound to ONE interface by index (if_nametoindex); an empty/unknown name is an error, ifindex 0 (= all CAN
 //     interfaces, which would merge both arms' buses) is never used.
 //   * CAN_RAW_FILTER: standard data frames only (EFF|RTR in every mask) for 0x2A0-0x2AF, 0x250-0x25F, 0x260-0x26F,

@@ -1,6 +1,7 @@
-// Per-arm communication watchdog (spec §12). Pure logic on CLOCK_MONOTONIC nanoseconds: the arm driver feeds it
-// receive times, write results and bus error events, and asks check(now) for a verdict. Not thread-safe on its own:
-// PiperArm calls it only from its receive thread (write results arrive through atomics, see PiperArm).
+// Per-arm communication watchdog (docs/piper-protocol.md §10). Pure logic on CLOCK_MONOTONIC nanoseconds: the arm
+// driver feeds it receive times, write results and bus error events, and asks check(now) for a verdict. Not
+// thread-safe on its own: PiperArm calls it only from its receive thread (write results arrive through atomics, see
+// PiperArm).
 #pragma once
 
 #include <array>
