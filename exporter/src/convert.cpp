@@ -232,7 +232,7 @@ Result<ExportReport> export_model(Checkpoint& ck, const std::string& out_path, c
       const auto& a = ck.stats["action"]["default"][mean ? "global_mean" : "global_std"];
       for (size_t k = 0; k < logical.size(); ++k) {
         const double v = a[k].get<double>();
-        logical[k] = static_cast<float>(mean ? v : std::max(v, 1e-6));  // std clipped from below (spec §5.7)
+        logical[k] = static_cast<float>(mean ? v : std::max(v, 1e-6));  // std clipped from below (docs/model.md §9)
       }
       return Status::ok();
     }

@@ -60,7 +60,7 @@ Result<EulerSchedule> flow_match_euler_schedule(uint32_t steps, double shift, co
   s.sigmas[steps] = 0.0f;
   for (uint32_t i = 0; i < steps; ++i) {
     s.dt[i] = s.sigmas[i + 1] - s.sigmas[i];
-    // pipeline: normalized = timestep.to(fp32) / N; time = normalized * N  (fp32; spec §7.3: not bf16-rounded)
+    // pipeline: normalized = timestep.to(fp32) / N; time = normalized * N  (fp32, not bf16-rounded: docs/model.md §8.2)
     const float normalized = s.timesteps[i] / Nf;
     s.t[i] = normalized * Nf;
   }

@@ -81,7 +81,7 @@ class SyntheticSource final : public TensorSource {
 
  private:
   void generate(const std::string& name, const std::vector<uint64_t>& shape, uint64_t s, float* dst, uint64_t n) {
-    if (name == "embeddings.position_embeddings") {  // the fixed 2-D sin-cos table (lewam-vision.md §4.1)
+    if (name == "embeddings.position_embeddings") {  // the fixed 2-D sin-cos table (docs/model.md §4.2)
       const uint64_t E = shape[2], q = E / 4;
       for (uint64_t tok = 0; tok < shape[1]; ++tok) {
         const double r = double(tok / grid_), col = double(tok % grid_);

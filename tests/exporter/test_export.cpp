@@ -217,7 +217,7 @@ TEST_F(ExportTest, ScheduleAndTimeEmbeddingsMatchTheSpec) {
   Exported e = run(TinySpec{});
   ASSERT_TRUE(e.error.empty()) << e.error;
   const auto& f = *e.file;
-  // spec lewam-predictor.md §5.6, shift 1, 10 steps
+  // docs/model.md §8.1, shift 1, 10 steps
   const double sig[] = {1.0, 0.889, 0.778, 0.667, 0.556, 0.445, 0.334, 0.223, 0.112, 0.001, 0.0};
   const double ts[] = {1000, 889, 778, 667, 556, 445, 334, 223, 112, 1};
   const auto sigmas = logical(*f.find("sched.sigmas")), dt = logical(*f.find("sched.dt")), t = logical(*f.find("sched.t"));
@@ -229,7 +229,7 @@ TEST_F(ExportTest, ScheduleAndTimeEmbeddingsMatchTheSpec) {
     EXPECT_NEAR(t[i], ts[i], 1e-4) << i;
     EXPECT_EQ(dt[i], sigmas[i + 1] - sigmas[i]);
   }
-  EXPECT_NEAR(dt[6], -0.11099999, 1e-8);  // the fp32 value the spec lists for step 6
+  EXPECT_NEAR(dt[6], -0.11099999, 1e-8);  // the fp32 value docs/model.md §8.1 lists for step 6
   EXPECT_NEAR(dt[9], -0.001, 1e-9);
   // time.emb: row 0 = TimeEmb(0), row k+1 = TimeEmb(t_k)
   const uint32_t D = f.config().predictor.token_dim;
@@ -555,8 +555,8 @@ TEST(Synthetic, TinyExportsAndFullHasTheReleasedArchitecture) {
     for (auto d : t.shape) n *= d;
     enc += n;
   }
-  EXPECT_EQ(pred, 401939214u);  // lewam-predictor.md §1.1 parameter count
-  EXPECT_EQ(enc, 630762240u);   // lewam-vision.md §4
+  EXPECT_EQ(pred, 401939214u);  // docs/model.md §1.4 parameter count
+  EXPECT_EQ(enc, 630762240u);   // docs/model.md §1.4
 }
 
 }  // namespace

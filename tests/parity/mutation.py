@@ -8,7 +8,7 @@ Mutations (each against the unmodified case's expected/):
   predictor gate_msa of the last block (+0.2)      -> must fail, first diverging stage first_velocity
   encoder layer 0 query bias (+0.3)                -> must fail, first diverging stage encoder_layers
   AdaFuse post-norm bias (+0.2) (fusion cases)     -> must fail, first diverging stage fused
-  encoder layer 0 key bias (+1.0)                  -> must pass: softmax is invariant to it (spec section 9)
+  encoder layer 0 key bias (+1.0)                  -> must pass: softmax is invariant to it (docs/model.md section 10.3)
 """
 
 import argparse

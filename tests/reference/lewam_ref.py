@@ -1,7 +1,7 @@
 """LeWAM reference oracle in plain PyTorch (Debian python3-torch 1.13, CPU, fp32).
 
 Mirrors the upstream inference path module by module (XuejiFang/LeWAM @ b4ea61a8, transformers IJepaModel,
-diffusers FlowMatchEulerDiscreteScheduler), written out from the specs in /work/shared/spec and a reading of the
+diffusers FlowMatchEulerDiscreteScheduler), written out from docs/model.md and a reading of the
 upstream code; nothing here is copied. torch 1.13 has no nn.RMSNorm and no scaled_dot_product_attention: both are
 written out below, as are LayerNorm, exact GELU, rotate-half RoPE and the antialiased bilinear resize (the last one
 only to cross-check torch's F.interpolate, which the pipeline itself uses as upstream does).
@@ -10,7 +10,7 @@ Numerics: everything in fp32 (or fp64 when asked, to measure the oracle's own ro
 deployed bf16 reference, on purpose:
   * no bf16 rounding of the canvas, of the normalised pixels, of the latent x, or of the activations;
   * the model time fed to the TimestepEmbedder is the fp32 scheduler timestep sigma*1000 (upstream rounds it to bf16
-    first: 888/776/668/444 instead of 889/778/667/445, spec section 7.3).
+    first: 888/776/668/444 instead of 889/778/667/445, docs/model.md section 8.2).
 
 Entry points: load_checkpoint(dir) -> Checkpoint; run_pipeline(ckpt, head, left, right, task, noise, ...) -> stages.
 The optional `guidance=Guidance(...)` runs the Real-Time Chunking guided sampler (see the section "RTC guidance").
@@ -108,7 +108,7 @@ def read_safetensors(path: str) -> Dict[str, np.ndarray]:
 
 
 # ----------------------------------------------------------------------------------------------------------------
-# Primitive ops (spec section 3)
+# Primitive ops (docs/model.md section 2)
 # ----------------------------------------------------------------------------------------------------------------
 
 def layer_norm(x: torch.Tensor, eps: float, w: Optional[torch.Tensor] = None,
@@ -164,7 +164,7 @@ def modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch
 
 
 # ----------------------------------------------------------------------------------------------------------------
-# 3D RoPE (spec section 3.5)
+# 3D RoPE (docs/model.md section 7.4)
 # ----------------------------------------------------------------------------------------------------------------
 
 def rope_split(dim_head: int) -> Tuple[int, int, int]:
@@ -187,7 +187,8 @@ def rope_split(dim_head: int) -> Tuple[int, int, int]:
         else:
             raise ValueError(f"cannot make RoPE chunks even for dim_head={dim_head}")
     if dw % 2:
-        # Upstream's fix-up cannot repair an odd dim_head (spec section 9); it would fail later in rotate-half.
+        # Upstream's fix-up cannot repair an odd dim_head (docs/model.md section 7.4); it would fail later in
+        # rotate-half.
         raise ValueError(f"odd dim_head={dim_head} is not a valid LeWAM config")
     return dt, dh, dw
 
@@ -227,7 +228,8 @@ def rope_apply(x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor, split: Tup
 
 
 # ----------------------------------------------------------------------------------------------------------------
-# Antialiased bilinear resize (spec vision 3.1), written out; the pipeline uses torch's F.interpolate like upstream
+# Antialiased bilinear resize (docs/model.md section 3.2), written out; the pipeline uses torch's F.interpolate
+# like upstream
 # ----------------------------------------------------------------------------------------------------------------
 
 def _aa_weights(n_in: int, n_out: int) -> np.ndarray:
@@ -462,7 +464,7 @@ def time_embed(p: Dict[str, torch.Tensor], t: float, dtype) -> torch.Tensor:
 
 
 class Predictor:
-    """LeWAMModel action-only path: full-sequence (spec 4.5) and KV-cached (spec 5.4) forwards."""
+    """LeWAMModel action-only path: full-sequence (docs/model.md section 7.5) and KV-cached (section 7.6) forwards."""
 
     def __init__(self, ck: Checkpoint, dtype=torch.float32):
         self.ck = ck

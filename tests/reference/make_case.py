@@ -7,9 +7,9 @@ usage: /usr/bin/python3 make_case.py CONFIG.json OUTDIR [--seed N]
 OUTDIR/
   ckpt/model_index.json                                   diffusers pipeline index (infer_steps, action_dim, ...)
   ckpt/predictor/config.json                              LeWAMModel config (diffusers ConfigMixin style)
-  ckpt/predictor/diffusion_pytorch_model.safetensors      upstream key names (spec predictor section 2)
+  ckpt/predictor/diffusion_pytorch_model.safetensors      upstream key names (docs/format.md section 5)
   ckpt/vision_encoder/config.json                         HF IJepaConfig
-  ckpt/vision_encoder/model.safetensors                   HF IJepaModel key names (spec vision section 5)
+  ckpt/vision_encoder/model.safetensors                   HF IJepaModel key names (docs/format.md section 5)
   ckpt/scheduler/scheduler_config.json                    FlowMatchEulerDiscreteScheduler
   ckpt/stats/dataset_stats.json                           ["action"]["default"]["global_mean" / "global_std"]
   head.png left.png right.png                             8-bit RGB, 4:3

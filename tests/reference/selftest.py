@@ -73,7 +73,7 @@ def pieces() -> None:
             want[hh, i] = sum(pj * vd[hh, j] for pj, j in zip(p, idx))
     check("attention with boolean mask", maxabs(got, want), 1e-5)
 
-    print("FlowMatchEuler schedule, shift 1, 10 steps vs spec predictor section 5.6 / 7.3")
+    print("FlowMatchEuler schedule, shift 1, 10 steps vs docs/model.md sections 8.1 / 8.2")
     sc = ref.flow_match_schedule(10, 1.0)
     spec_sigmas = [1.0, 0.889, 0.778, 0.667, 0.556, 0.445, 0.334, 0.223, 0.112, 0.001, 0.0]
     spec_t = [1000, 889, 778, 667, 556, 445, 334, 223, 112, 1]
@@ -88,7 +88,8 @@ def pieces() -> None:
     sc4 = ref.flow_match_schedule(4, 1.0)
     check("4 steps: sigmas 1, 0.667, 0.334, 0.001, 0", maxabs(sc4.sigmas.numpy(), [1, 0.667, 0.334, 0.001, 0]), 1.2e-7)
     sc3 = ref.flow_match_schedule(3, 3.0)
-    # shift 3: sigma_min on the training grid is 3*0.001/(1+2*0.001); both ends are shifted twice (spec 8.3)
+    # shift 3: sigma_min on the training grid is 3*0.001/(1+2*0.001); both ends are shifted twice
+    # (docs/model.md section 8.1)
     smin = 3 * np.float32(0.001) / (1 + 2 * np.float32(0.001))
     mid = (1.0 + smin) / 2
     check("shift 3, 3 steps: middle sigma = s*m/(1+(s-1)*m)", abs(float(sc3.sigmas[1]) - 3 * mid / (1 + 2 * mid)),

@@ -1,4 +1,4 @@
-// lewam-infer: one inference from three PNGs (design.md CLI contract).
+// lewam-infer: one inference from three PNGs (the contract: docs/model.md §11).
 //   lewam-infer --weights MODEL.lwm --head H.png --left L.png --right R.png --task N
 //               [--noise NOISE.f32] [--output ACTIONS.json] [--threads N] [--dump-stages DIR]
 //               [--guide-target T.f32 --guide-delay D --guide-horizon S [--guide-max-weight B]]

@@ -87,7 +87,7 @@ Robot
   --gripper-scale X      gripper action units -> metres of stroke (default 1.0: the action is metres)
   --max-step-scale X     multiply the arms' per-tick step limit (<= 1 tightens; default 1)
   --safety FILE.json     safety geometry: workspace boxes, table height, arm-to-arm clearance, link radii, base
-                         poses, max consecutive rejections (docs/hal.md §Safety geometry; default: the AgileX
+                         poses, max consecutive rejections (docs/hal.md §7.2; default: the AgileX
                          dual-Piper platform). Every target is checked after the joint clamps; a violating one is
                          not sent (the arm holds) and too many in a row stop the rollout (hold).
   --workspace XMIN,XMAX,YMIN,YMAX,ZMIN,ZMAX

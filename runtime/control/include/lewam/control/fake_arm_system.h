@@ -20,7 +20,8 @@ struct FakeArmConfig {
   hal::DualVector rest{};         // pose for StopMode::rest
   double feedback_hz = 200.0;
   double joint_speed_rad_s = 3.0; // how fast the "arm" follows the target
-  static hal::Limits default_limits();  // Piper SDK limits (piper-can.md §5), gripper 0..0.07 m, 0.1 rad / 5 mm per tick
+  // Piper SDK limits (docs/piper-protocol.md §5), gripper 0..0.07 m, 0.1 rad / 5 mm per tick.
+  static hal::Limits default_limits();
 };
 
 class FakeArmSystem final : public hal::ArmSystem {

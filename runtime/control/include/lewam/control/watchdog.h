@@ -75,8 +75,8 @@ struct WatchdogConfig {
   int64_t rollout_cap_ns = 180'000'000'000;      // 3 min
   int64_t first_chunk_timeout_ns = 10'000'000'000;
   int64_t inference_stop_after_ns = 1'000'000'000;
-  int64_t feedback_stale_ns = 150'000'000;       // between the spec's "degraded" 50 ms and the HAL's 200 ms fault
-                                                 // (piper-can.md §12)
+  int64_t feedback_stale_ns = 150'000'000;       // between the protocol's "degraded" 50 ms and the HAL's 200 ms
+                                                 // fault (docs/piper-protocol.md §10)
   int64_t camera_stale_ns = 300'000'000;         // ~9 frames at 30 fps
   // Sync schedule: a wait for the requested chunk is legitimate (the arms hold) up to
   // max(inference_stop_after, sync_wait_p90_factor × p90 latency); longer means a stalled inference → stop.

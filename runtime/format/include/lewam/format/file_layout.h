@@ -72,7 +72,7 @@ std::vector<uint8_t> encode_config(const ModelConfig& cfg);
 // n must be >= kConfigBytesV1; trailing bytes are ignored.
 ModelConfig decode_config(const uint8_t* p, size_t n);
 
-// RoPE head-dim split of spec §3.5 (upstream split_head_dim_for_3d_rope); error for dim_head < 6 or odd.
+// RoPE head-dim split of docs/model.md §7.4 (upstream split_head_dim_for_3d_rope); error for dim_head < 6 or odd.
 struct RopeSplit {
   uint32_t t = 0, h = 0, w = 0;
 };

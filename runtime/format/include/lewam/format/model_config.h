@@ -88,7 +88,7 @@ struct PredictorConfig {
   uint32_t context_length = 256;   // P = grid_h · grid_w
   uint32_t grid_h = 16, grid_w = 16;
   float rope_theta = 10000.0f;
-  uint32_t rope_dt = 26, rope_dh = 26, rope_dw = 28;  // head-dim split (t | h | w), spec §3.5
+  uint32_t rope_dt = 26, rope_dh = 26, rope_dw = 28;  // head-dim split (t | h | w), docs/model.md §7.4
   uint32_t fusion_enabled = 1;
   uint32_t fusion_layers = 32;     // L, must equal EncoderConfig::layers when fusion is on
   uint32_t time_freq_dim = 256;

@@ -4,7 +4,7 @@
 //   - each moving link's capsule lies inside its arm's workspace box (an axis-aligned box in that arm's base frame),
 //   - the surface distance between any left-arm capsule and any right-arm capsule is >= clearance (world frame).
 // Pure computation on fixed-size Eigen types: no heap, no I/O, noexcept (the control thread calls it every tick).
-// Defaults: the AgileX dual-Piper platform (docs/hal.md §Safety geometry).
+// Defaults: the AgileX dual-Piper platform (docs/hal.md §7.2).
 #pragma once
 
 #include <array>

@@ -1,5 +1,5 @@
 // The safety-geometry config file (lewam-run --safety FILE.json) and the --workspace override. Start-up only
-// (allocates, throws nothing): every error names the field. Schema and defaults: docs/hal.md §Safety geometry.
+// (allocates, throws nothing): every error names the field. Schema and defaults: docs/hal.md §7.2.
 //
 // {
 //   "workspace": [XMIN, XMAX, YMIN, YMAX, ZMIN, ZMAX],        both arms, each in its own base frame (m)

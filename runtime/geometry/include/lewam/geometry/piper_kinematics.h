@@ -1,4 +1,4 @@
-// Forward kinematics of one AgileX Piper arm, from the vendor's published DH table (docs/hal.md §Kinematics;
+// Forward kinematics of one AgileX Piper arm, from the vendor's published DH table (docs/hal.md §7.1;
 // source: agilexrobotics/piper_sdk, piper_sdk/kinematics/piper_fk.py, dh_is_offset = 0x01, the SDK default).
 //
 // Convention: modified (Craig) DH, as in the SDK's __LinkTransformtion:

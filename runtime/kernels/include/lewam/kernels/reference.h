@@ -1,5 +1,6 @@
 // Scalar references for every kernel: straightforward loops in double precision on plain row-major data, written
-// from the math (spec §3) rather than from the fast code. Tests compare the dispatched kernels against these.
+// from the math (docs/model.md §2, §7.3, §7.4) rather than from the fast code. Tests compare the dispatched kernels
+// against these.
 #pragma once
 
 #include <cstddef>
@@ -18,7 +19,7 @@ void rmsnorm(const float* x, float* y, size_t rows, size_t n, float eps, const f
 float gelu(float x);
 float silu(float x);
 void softmax_rows(float* s, size_t rows, size_t n, float scale, size_t valid_base, size_t valid_step);
-// pos[i] = (t, h, w) of row i; applies the spec §3.5 rotation computing angles from theta directly.
+// pos[i] = (t, h, w) of row i; applies the docs/model.md §7.4 rotation computing angles from theta directly.
 void rope(float* x, size_t rows, size_t heads, size_t dh, const int (*pos)[3], float theta, size_t dt, size_t dhh,
           size_t dw);
 // q [tq][heads·dh], k/v [tk][heads·dh]; query i sees keys [0, causal_base + i] when causal_base > 0, else all.
