@@ -1,4 +1,5 @@
-// Scalar references for every kernel: straightforward loops in double precision on plain row-major data, written
+// Scalar references for the kernels (all but to_bf16_rows and the K/V packing, which the tests check against
+// f32_to_bf16 and through attention): straightforward loops in double precision on plain row-major data, written
 // from the math (docs/model.md §2, §7.3, §7.4) rather than from the fast code. Tests compare the dispatched kernels
 // against these.
 #pragma once
