@@ -11,12 +11,6 @@ target_link_libraries(lewam_exporter PUBLIC lewam_format lewam_kernels lewam_com
 # The precomputed tables mirror upstream fp32 arithmetic op by op; no FMA contraction.
 target_compile_options(lewam_exporter PRIVATE -ffp-contract=off)
 lewam_target_defaults(lewam_exporter)
-if(TARGET lewam_arena_plan)
-  target_link_libraries(lewam_exporter PRIVATE lewam_arena_plan)
-  target_compile_definitions(lewam_exporter PRIVATE LEWAM_HAVE_ARENA_PLAN=1)
-else()
-  message(WARNING "lewam_arena_plan not found: lewam-export writes arena_bytes = 0")
-endif()
 
 add_executable(lewam-export src/main.cpp)
 target_link_libraries(lewam-export PRIVATE lewam_exporter)

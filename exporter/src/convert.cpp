@@ -12,9 +12,6 @@
 #include "lewam/kernels/pack.h"
 #include "upstream.h"
 
-#ifdef LEWAM_HAVE_ARENA_PLAN
-#include "lewam/model/arena_plan.h"
-#endif
 
 namespace lewam::exporter {
 
@@ -57,10 +54,9 @@ Result<ExportReport> export_model(Checkpoint& ck, const std::string& out_path, c
   if (!sched) return R(sched.status());
 
   ExportReport rep;
-#ifdef LEWAM_HAVE_ARENA_PLAN
-  cfg.arena_bytes = model::plan_arena(cfg);
-  rep.arena_from_plan = true;
-#endif
+  // The file carries the logical model only: activation memory is each backend's own plan (docs/format.md,
+  // "arena_bytes"), so the exporter depends on no runtime library.
+  cfg.arena_bytes = 0;
   rep.config = cfg;
 
   auto writer_r = format::WeightFileWriter::create(out_path, cfg);

@@ -142,12 +142,11 @@ int main(int argc, char** argv) {
   const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const auto& c = rep->config;
   std::fprintf(stderr,
-               "lewam-export: wrote %s (%.3f GB, %s, %llu of %llu checkpoint parameters used, %u steps, shift %g, arena %llu bytes%s) in "
+               "lewam-export: wrote %s (%.3f GB, %s, %llu of %llu checkpoint parameters used, %u steps, shift %g) in "
                "%.1f s\n",
                output.c_str(), double(rep->file_bytes) / 1e9, c.weight_dtype == WeightDtype::bf16 ? "bf16" : "f32",
                static_cast<unsigned long long>(rep->parameters),
                static_cast<unsigned long long>(rep->checkpoint_parameters), c.schedule.steps, double(c.schedule.shift),
-               static_cast<unsigned long long>(c.arena_bytes), rep->arena_from_plan ? "" : " [no arena plan linked]",
                s);
   return 0;
 }

@@ -2,9 +2,6 @@
 add_executable(lewam_exporter_tests test_export.cpp test_safetensors.cpp tiny_checkpoint.cpp)
 target_link_libraries(lewam_exporter_tests PRIVATE lewam_exporter GTest::gtest_main)
 lewam_target_defaults(lewam_exporter_tests)
-if(TARGET lewam_arena_plan)
-  target_compile_definitions(lewam_exporter_tests PRIVATE LEWAM_TEST_EXPECT_ARENA=1)
-endif()
 lewam_gtest(lewam_exporter_tests "exporter." "exporter;sanitize;arm64")
 
 add_test(NAME exporter.cli_synthetic_tiny

@@ -185,9 +185,7 @@ TEST_F(ExportTest, F32RoundTripCopiesEveryTensorExactly) {
   EXPECT_EQ(c.schedule.steps, 10u);      // model_index.json infer_steps
   EXPECT_EQ(c.schedule.shift, 1.0f);     // not the scheduler config's stored 3.0: deployment passes 1.0
   EXPECT_EQ(c.execute_steps, 4u);        // min(24, horizon)
-#ifdef LEWAM_TEST_EXPECT_ARENA
-  EXPECT_GT(c.arena_bytes, 0u) << "arena plan not linked";
-#endif
+  EXPECT_EQ(c.arena_bytes, 0u) << "the file carries the logical model; memory plans are the backends'";
   for (const auto& [name, want] : expected_copies(e.ck, s)) {
     const auto* t = f.find(name);
     ASSERT_NE(t, nullptr) << name;

@@ -12,7 +12,7 @@
 #include "fuzz_support.h"
 #include "lewam/exporter/export.h"
 #include "lewam/format/weight_file.h"
-#include "lewam/model/arena_plan.h"
+#include "lewam/model/backend.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   using namespace lewam::exporter;
@@ -68,6 +68,8 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   } else {
     FUZZ_CHECK(!sched.message().empty(), "a refused schedule must say why");
   }
-  (void)lewam::model::plan_arena(*cfg);
+  // Every logical buffer of the graph is sized from the config alone (must not trap on any accepted config).
+  for (size_t b = 0; b < lewam::model::kBufCount; ++b)
+    (void)lewam::model::buffer_floats(*cfg, static_cast<lewam::model::Buf>(b));
   return 0;
 }

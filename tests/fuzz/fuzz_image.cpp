@@ -13,7 +13,7 @@
 #include "fuzz_support.h"
 #include "lewam/exporter/export.h"
 #include "lewam/image_io.h"
-#include "lewam/model/arena_layout.h"
+#include "lewam/model/limits.h"
 #include "lewam/policy.h"
 
 namespace {

@@ -1,4 +1,7 @@
-// fuzz-weight-file: bytes → WeightFile::open (header, config, directory, tensors, checksums) → Policy::create (bind).
+// fuzz-weight-file: bytes → WeightFile::open (header, config, directory, tensors, checksums) → the graph's binding
+// check (model::check_graph_bindings: what Policy::create verifies before it creates a backend). The backend's own
+// allocation is left out on purpose: it depends on the config alone (fuzz-checkpoint-config sizes every buffer) and
+// made each execution ~6x slower.
 // The input is resealed first (every CRC recomputed where its range lies in the input), so mutations reach the
 // structural and semantic checks instead of stopping at a checksum mismatch.
 // Invariants: an opened file's tensors all lie inside the mapping, start on the 4096 grid, hold at least the bytes
@@ -11,7 +14,7 @@
 #include "lewam/format/file_layout.h"
 #include "lewam/format/weight_file.h"
 #include "lewam/kernels/pack.h"
-#include "lewam/policy.h"
+#include "lewam/model/graph.h"
 
 namespace {
 
@@ -82,11 +85,9 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
       for (size_t d = 0; d < spec.shape.size(); ++d)
         FUZZ_CHECK(t->shape[d] == spec.shape[d], "tensor %s dim %zu", spec.name.c_str(), d);
     }
+    // Bind: the graph validates the config and binds every tensor it reads.
+    const lewam::Status bound = lewam::model::check_graph_bindings(w);
+    if (!bound) FUZZ_CHECK(!bound.message().empty(), "a refused bind must say why");
   }
-  // Bind: the policy maps the same bytes again, validates the config against its arena plan and binds every tensor.
-  lewam::PolicyOptions opt;
-  opt.threads = 1;
-  auto policy = lewam::Policy::create(file.path(), opt);
-  if (!policy) FUZZ_CHECK(!policy.message().empty(), "a refused bind must say why");
   return 0;
 }

@@ -1,38 +1,32 @@
 # Policy tests on a tiny synthetic model (exported in-process): zero allocations in infer(), bad inputs, determinism
 # across thread counts / task cache / capture, arena-size refusal.
-if(TARGET lewam_model AND TARGET lewam_exporter)
-  add_executable(lewam_policy_test policy_test.cpp)
-  target_link_libraries(lewam_policy_test PRIVATE lewam_model lewam_exporter GTest::gtest_main)
-  lewam_target_defaults(lewam_policy_test)
-  # Not "arm64": under qemu these take ~10 s each; the arm64 preset covers the model through the parity tests.
-  lewam_gtest(lewam_policy_test "model." "sanitize;tsan")
+add_executable(lewam_policy_test policy_test.cpp)
+target_link_libraries(lewam_policy_test PRIVATE lewam_model lewam_exporter GTest::gtest_main)
+lewam_target_defaults(lewam_policy_test)
+# Not "arm64": under qemu these take ~10 s each; the arm64 preset covers the model through the parity tests.
+lewam_gtest(lewam_policy_test "model." "sanitize;tsan")
 
-  # Hostile weight files (NaN/Inf that pass the checksums, bad action stats) and a file changing under a policy.
-  add_executable(lewam_hostile_weights_test hostile_weights_test.cpp ${PROJECT_SOURCE_DIR}/tests/format/tiny_file.cpp)
-  target_link_libraries(lewam_hostile_weights_test PRIVATE lewam_model lewam_exporter GTest::gtest_main)
-  lewam_target_defaults(lewam_hostile_weights_test)
-  lewam_gtest(lewam_hostile_weights_test "model." "sanitize")
-endif()
+# Hostile weight files (NaN/Inf that pass the checksums, bad action stats) and a file changing under a policy.
+add_executable(lewam_hostile_weights_test hostile_weights_test.cpp ${PROJECT_SOURCE_DIR}/tests/format/tiny_file.cpp)
+target_link_libraries(lewam_hostile_weights_test PRIVATE lewam_model lewam_exporter GTest::gtest_main)
+lewam_target_defaults(lewam_hostile_weights_test)
+lewam_gtest(lewam_hostile_weights_test "model." "sanitize")
 
 # Smoke run of the benchmark CLI on the demo weights (built by weights/); the real benchmark is not a ctest test.
-if(TARGET lewam-bench AND DEFINED LEWAM_SHARE_DIR)
-  add_test(NAME model.lewam_bench_smoke COMMAND lewam-bench --weights ${LEWAM_SHARE_DIR}/demo.lwm --iterations 1)
-  set_tests_properties(model.lewam_bench_smoke PROPERTIES LABELS "arm64" TIMEOUT 120)
-endif()
+add_test(NAME model.lewam_bench_smoke COMMAND lewam-bench --weights ${LEWAM_SHARE_DIR}/demo.lwm --iterations 1)
+set_tests_properties(model.lewam_bench_smoke PROPERTIES LABELS "arm64" TIMEOUT 120)
 # Strict numbers (issue 14): std::stoi took "2.7" as 2; the --isa list in the usage names what works.
-if(TARGET lewam-bench)
-  add_test(NAME model.lewam_bench_strict_iterations COMMAND lewam-bench --iterations 2.7)
-  set_tests_properties(model.lewam_bench_strict_iterations PROPERTIES LABELS "sanitize"
-    PASS_REGULAR_EXPRESSION "--iterations: expected an integer in \\[1, 1000000\\], got '2.7'")
-  add_test(NAME model.lewam_bench_strict_threads COMMAND lewam-bench --threads -3)
-  set_tests_properties(model.lewam_bench_strict_threads PROPERTIES LABELS "sanitize"
-    PASS_REGULAR_EXPRESSION "--threads: expected an integer in \\[1, 16\\], got '-3'")
-  add_test(NAME model.lewam_bench_usage_isa COMMAND lewam-bench --help)
-  set_tests_properties(model.lewam_bench_usage_isa PROPERTIES LABELS "sanitize"
-    PASS_REGULAR_EXPRESSION "--isa portable\\|avx2\\|avx512f\\|avx512bf16\\|neon")
-endif()
+add_test(NAME model.lewam_bench_strict_iterations COMMAND lewam-bench --iterations 2.7)
+set_tests_properties(model.lewam_bench_strict_iterations PROPERTIES LABELS "sanitize"
+  PASS_REGULAR_EXPRESSION "--iterations: expected an integer in \\[1, 1000000\\], got '2.7'")
+add_test(NAME model.lewam_bench_strict_threads COMMAND lewam-bench --threads -3)
+set_tests_properties(model.lewam_bench_strict_threads PROPERTIES LABELS "sanitize"
+  PASS_REGULAR_EXPRESSION "--threads: expected an integer in \\[1, 16\\], got '-3'")
+add_test(NAME model.lewam_bench_usage_isa COMMAND lewam-bench --help)
+set_tests_properties(model.lewam_bench_usage_isa PROPERTIES LABELS "sanitize"
+  PASS_REGULAR_EXPRESSION "--isa portable\\|avx2\\|avx512f\\|avx512bf16\\|neon")
 
-if(TARGET lewam-infer AND TARGET lewam_exporter AND NOT CMAKE_CROSSCOMPILING)
+if(NOT CMAKE_CROSSCOMPILING)
   add_executable(lewam_infer_cli_test infer_cli_test.cpp)
   target_link_libraries(lewam_infer_cli_test PRIVATE lewam_exporter ${OpenCV_LIBS} nlohmann_json::nlohmann_json
     GTest::gtest_main)
@@ -42,3 +36,11 @@ if(TARGET lewam-infer AND TARGET lewam_exporter AND NOT CMAKE_CROSSCOMPILING)
   lewam_target_defaults(lewam_infer_cli_test)
   lewam_gtest(lewam_infer_cli_test "model.infer_cli." "sanitize")
 endif()
+
+# The CPU backend against outputs saved from the code before the backend seam (bit for bit, every ISA path).
+add_executable(lewam_backend_golden_test test_backend_golden.cpp)
+target_link_libraries(lewam_backend_golden_test PRIVATE lewam_model lewam_exporter GTest::gtest)
+target_compile_definitions(lewam_backend_golden_test PRIVATE
+  LEWAM_GOLDEN_FILE="${CMAKE_CURRENT_SOURCE_DIR}/golden/cpu_before_seam.txt")
+lewam_target_defaults(lewam_backend_golden_test)
+lewam_gtest(lewam_backend_golden_test "model." "sanitize")

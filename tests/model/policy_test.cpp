@@ -1,6 +1,6 @@
 // Policy behaviour on a tiny synthetic model: repeated calls allocate nothing, bad inputs are refused with the right
 // status, results do not depend on the thread count or on the task-modulation cache, capture does not change results,
-// and create() refuses a file whose arena size disagrees with plan_arena().
+// and files that still carry an exporter's arena size load (the backends plan their own memory).
 // The replacement operators below forward to malloc/free by design.
 #pragma GCC diagnostic ignored "-Wmismatched-new-delete"
 
@@ -21,8 +21,7 @@
 
 #include "lewam/exporter/export.h"
 #include "lewam/format/weight_file.h"
-#include "lewam/model/arena_layout.h"
-#include "lewam/model/arena_plan.h"
+#include "lewam/model/backend.h"
 #include "lewam/policy.h"
 
 // ---- allocation counting: every operator new and (outside sanitizers) every malloc family call ----
@@ -124,9 +123,13 @@ std::vector<float> noise_for(const lewam::Policy& p, uint32_t seed) {
   return n;
 }
 
-std::unique_ptr<lewam::Policy> make_policy(lewam::WeightDtype dt, int threads = 2) {
+// min_parallel_work 0 pushes every region through the pool, so the partitioning is exercised on the tiny model.
+std::unique_ptr<lewam::Policy> make_policy(lewam::WeightDtype dt, int threads = 2,
+                                           size_t min_parallel_work = lewam::PolicyOptions{}.min_parallel_work) {
   lewam::PolicyOptions o;
+  o.backend = lewam::model::BackendKind::cpu;
   o.threads = threads;
+  o.min_parallel_work = min_parallel_work;
   auto r = lewam::Policy::create(tiny_model(dt), o);
   EXPECT_TRUE(r.is_ok()) << r.message();
   return r.is_ok() ? std::move(r.value()) : nullptr;
@@ -206,9 +209,7 @@ TEST(Policy, BadInputsAreRefused) {
 TEST(Policy, DeterministicAcrossThreadsTasksAndCapture) {
   for (auto dt : {lewam::WeightDtype::f32, lewam::WeightDtype::bf16}) {
     auto p1 = make_policy(dt, 1);
-    setenv("LEWAM_MIN_PARALLEL_WORK", "0", 1);  // every region on the pool, so the partitioning is exercised
-    auto p2 = make_policy(dt, 3);
-    unsetenv("LEWAM_MIN_PARALLEL_WORK");
+    auto p2 = make_policy(dt, 3, 0);  // every region on the pool, so the partitioning is exercised
     ASSERT_TRUE(p1 && p2);
     Images im(6);
     const auto noise = noise_for(*p1, 10);
@@ -249,29 +250,44 @@ TEST(Policy, DeterministicAcrossThreadsTasksAndCapture) {
     p1->reseed_noise(6);
     ASSERT_EQ(p1->infer(im.view(im.head), im.view(im.left), im.view(im.right), 0, nullptr, e.data()), lewam::InferStatus::ok);
     EXPECT_NE(a, e);
-    EXPECT_EQ(p1->arena_bytes(), lewam::model::plan_arena(p1->config()));
+    EXPECT_GT(p1->arena_bytes(), 0u);
+    EXPECT_EQ(p1->backend_name().rfind("cpu (", 0), 0u) << p1->backend_name();
     EXPECT_GT(p1->last_timings().total_ns, 0);
   }
 }
 
-TEST(Policy, CreateRefusesArenaMismatchAndBadOptions) {
+TEST(Policy, OldFilesWithAnArenaSizeLoadAndBadOptionsAreRefused) {
+  // Files written before the backend seam carry their exporter's CPU arena size in config.arena_bytes; it is no
+  // longer read, so such a file loads and runs exactly like a new one (arena_bytes = 0).
   const std::string& good = tiny_model(lewam::WeightDtype::f32);
   auto src = lewam::format::WeightFile::open(good);
   ASSERT_TRUE(src.is_ok()) << src.message();
   lewam::ModelConfig cfg = (*src)->config();
-  cfg.arena_bytes += 64;
-  const std::string bad = temp_path("arena.lwm");
-  auto w = lewam::format::WeightFileWriter::create(bad, cfg);
+  EXPECT_EQ(cfg.arena_bytes, 0u) << "the exporter writes the logical model only";
+  cfg.arena_bytes = 75u << 20;
+  const std::string old = temp_path("arena.lwm");
+  auto w = lewam::format::WeightFileWriter::create(old, cfg);
   ASSERT_TRUE(w.is_ok()) << w.message();
   for (const auto& t : (*src)->tensors()) {
     std::vector<uint64_t> shape(t.shape, t.shape + t.ndim);
     ASSERT_TRUE((*w)->add(t.name, t.dtype, t.layout, shape, t.data, t.nbytes).is_ok());
   }
   ASSERT_TRUE((*w)->finish().is_ok());
-  auto r = lewam::Policy::create(bad);
-  ASSERT_FALSE(r.is_ok());
-  EXPECT_NE(r.message().find("arena_bytes"), std::string::npos) << r.message();
-  std::remove(bad.c_str());
+  lewam::PolicyOptions po;
+  po.backend = lewam::model::BackendKind::cpu;
+  auto r_old = lewam::Policy::create(old, po);
+  auto r_new = lewam::Policy::create(good, po);
+  ASSERT_TRUE(r_old.is_ok()) << r_old.message();
+  ASSERT_TRUE(r_new.is_ok()) << r_new.message();
+  Images im(3);
+  const auto noise = noise_for(*r_new.value(), 4);
+  std::vector<float> a(noise.size()), b(noise.size());
+  ASSERT_EQ(r_old.value()->infer(im.view(im.head), im.view(im.left), im.view(im.right), 0, noise.data(), a.data()),
+            lewam::InferStatus::ok);
+  ASSERT_EQ(r_new.value()->infer(im.view(im.head), im.view(im.left), im.view(im.right), 0, noise.data(), b.data()),
+            lewam::InferStatus::ok);
+  EXPECT_EQ(a, b);
+  std::remove(old.c_str());
   lewam::PolicyOptions o;
   o.threads = 0;
   EXPECT_FALSE(lewam::Policy::create(good, o).is_ok());
@@ -467,9 +483,7 @@ TEST(PolicyGuidance, PullsTheCommittedRowsOntoTheTarget) {
 
 TEST(PolicyGuidance, ThreadCountAndAllocation) {
   auto p1 = make_policy(lewam::WeightDtype::f32, 1);
-  setenv("LEWAM_MIN_PARALLEL_WORK", "0", 1);
-  auto p2 = make_policy(lewam::WeightDtype::f32, 3);
-  unsetenv("LEWAM_MIN_PARALLEL_WORK");
+  auto p2 = make_policy(lewam::WeightDtype::f32, 3, 0);
   ASSERT_TRUE(p1 && p2);
   Images im(22);
   const size_t n = static_cast<size_t>(p1->horizon() * p1->action_dim());
@@ -493,27 +507,12 @@ TEST(PolicyGuidance, ThreadCountAndAllocation) {
   EXPECT_EQ(a, b) << "thread count changed the guided result";
 }
 
-TEST(PolicyGuidance, BuffersAliasTheCanvasSoTheArenaIsUnchanged) {
-  // Files written before the guidance existed keep loading: its buffers live inside the canvas (dead by then).
+TEST(PolicyGuidance, GuidanceBuffersAreLogicalBuffersOfTheGraph) {
   auto src = lewam::format::WeightFile::open(tiny_model(lewam::WeightDtype::f32));
   ASSERT_TRUE(src.is_ok());
-  lewam::ModelConfig cfg = (*src)->config();
-  const size_t HA = size_t{cfg.predictor.horizon} * cfg.predictor.action_dim;
-  const auto L = lewam::model::arena_layout(cfg);
-  EXPECT_EQ(L.guide_target.offset, L.canvas.offset);
-  EXPECT_EQ(L.guide_target.bytes, HA * sizeof(float));
-  EXPECT_GE(L.guide_weight.offset, L.guide_target.offset + L.guide_target.bytes);
-  EXPECT_LE(L.guide_weight.offset + L.guide_weight.bytes, L.canvas.offset + L.canvas.bytes);
-  EXPECT_EQ(L.total_bytes, cfg.arena_bytes) << "the file's arena size, written by the exporter, still matches";
-  // A (legal, odd) config whose canvas is too small gets slots of their own at the end instead.
-  lewam::ModelConfig small = cfg;
-  small.canvas.canvas_h = 2;
-  small.canvas.canvas_w = 2;
-  small.canvas.head_h = small.canvas.wrist_h = 1;
-  small.canvas.head_w = 2;
-  small.canvas.wrist_w = 1;
-  const auto S = lewam::model::arena_layout(small);
-  EXPECT_LT(S.canvas.bytes, HA * sizeof(float));
-  EXPECT_GE(S.guide_target.offset, S.thread_scratch.offset + S.thread_scratch.bytes);
-  EXPECT_LE(S.guide_weight.offset + S.guide_weight.bytes, S.total_bytes);
+  const lewam::ModelConfig cfg = (*src)->config();
+  const size_t H = cfg.predictor.horizon, A = cfg.predictor.action_dim;
+  EXPECT_EQ(lewam::model::buffer_floats(cfg, lewam::model::Buf::guide_target), H * A);
+  EXPECT_EQ(lewam::model::buffer_floats(cfg, lewam::model::Buf::guide_weight), H);
+  EXPECT_EQ(lewam::model::buffer_floats(cfg, lewam::model::Buf::act_x), H * A);
 }

@@ -333,7 +333,7 @@ Result<RecordData> read_record(const std::string& path) {
   r.infer_total_ns = g.v<int64_t>();
   for (double& x : r.state) x = g.v<double>();
   if (!g.ok) return bad("payload shorter than its fixed fields");
-  if (st < 0 || st > static_cast<int32_t>(InferStatus::bad_guidance)) return bad("infer_status " + std::to_string(st));
+  if (st < 0 || st > static_cast<int32_t>(InferStatus::backend_failed)) return bad("infer_status " + std::to_string(st));
   r.status = static_cast<InferStatus>(st);
   if (r.horizon < 1 || r.horizon > 4096 || r.action_dim < 1 || r.action_dim > 4096)
     return bad("horizon/action_dim outside 1..4096");

@@ -10,7 +10,7 @@
 #include <opencv2/imgproc.hpp>
 #include <vector>
 
-#include "lewam/model/arena_layout.h"
+#include "lewam/model/limits.h"
 
 namespace lewam::image {
 

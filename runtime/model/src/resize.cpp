@@ -42,4 +42,10 @@ bool build_axis_table(size_t in, size_t out, size_t taps, float* scratch, AxisTa
   return true;
 }
 
+size_t resize_taps_max(size_t in_max, size_t out) {
+  if (out == 0) return 1;
+  const size_t s = (in_max + out - 1) / out;
+  return 2 * std::max<size_t>(s, 1) + 3;
+}
+
 }  // namespace lewam::model

@@ -16,6 +16,10 @@ struct AxisTable {
   bool identity() const { return in == out; }
 };
 
+// Most taps an output index can need on an axis of input length <= in_max resized to out (support = max(in/out, 1);
+// taps <= 2·support + 2, plus one for the truncation at both ends of the window).
+size_t resize_taps_max(size_t in_max, size_t out);
+
 // Floats of scratch one table needs.
 inline size_t axis_table_floats(size_t out, size_t taps) { return out * (2 + taps); }
 // Builds the table in `scratch` (axis_table_floats(out, taps) floats). Returns false if a window exceeds taps.

@@ -20,15 +20,14 @@
 #include "lewam/kernels/kernels.h"
 #include "lewam/kernels/probe.h"
 #include "lewam/policy.h"
-#if defined(LEWAM_BENCH_HAVE_EXPORTER)
 #include "lewam/exporter/export.h"
-#endif
 
 namespace {
 
 const char* kUsage =
     "usage: lewam-bench [--weights M.lwm | --synthetic full|tiny] [--dtype f32|bf16] [--iterations N] [--warmup N]\n"
     "                   [--threads N] [--pin CPU] [--json] [--isa portable|avx2|avx512f|avx512bf16|neon]\n"
+    "                   [--backend cpu|gles|auto]  (default auto: GLES on a hardware GPU, else CPU)\n"
     "                   [--actions-out FILE]   (actions of the first call, as {\"actions\": [...]}, for parity checks)\n"
     "  --synthetic exports the seeded (seed 1) synthetic model to <build>/share/lewam/bench-<kind>-<dtype>.lwm once\n";
 
@@ -98,6 +97,7 @@ int main(int argc, char** argv) {
   std::string weights, synthetic, dtype = "f32", isa, actions_out;
   int iterations = 5, warmup = 1, threads = 2, pin = -1;
   bool json = false;
+  lewam::model::BackendKind backend = lewam::model::BackendKind::automatic;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto need = [&]() -> std::string {
@@ -126,6 +126,13 @@ int main(int argc, char** argv) {
       else if (a == "--threads") threads = integer(1, 16);  // model::kMaxThreads
       else if (a == "--pin") pin = integer(0, 1023);
       else if (a == "--isa") isa = need();
+      else if (a == "--backend") {
+        const std::string v = need();
+        if (!lewam::model::backend_kind_from_name(v, backend)) {
+          std::cerr << "lewam-bench: --backend: expected cpu, gles or auto, got '" << v << "'\n";
+          return 2;
+        }
+      }
       else if (a == "--json") json = true;
       else if (a == "--actions-out") actions_out = need();
       else if (a == "-h" || a == "--help") {
@@ -170,7 +177,6 @@ int main(int argc, char** argv) {
     const std::string dir = share_dir(argv[0]);
     weights = dir + "/bench-" + synthetic + "-" + dtype + ".lwm";
     if (!std::filesystem::exists(weights)) {
-#if defined(LEWAM_BENCH_HAVE_EXPORTER)
       std::filesystem::create_directories(dir);
       std::cerr << "lewam-bench: exporting synthetic " << synthetic << " (" << dtype << ") to " << weights << "\n";
       auto ck = lewam::exporter::make_synthetic_checkpoint(
@@ -183,17 +189,13 @@ int main(int argc, char** argv) {
         std::cerr << "lewam-bench: export failed: " << r.message() << "\n";
         return 1;
       }
-#else
-      std::cerr << "lewam-bench: " << weights << " does not exist; create it with lewam-export --synthetic "
-                << synthetic << " --seed 1 --dtype " << dtype << " -o " << weights << "\n";
-      return 1;
-#endif
     }
   }
 
   lewam::PolicyOptions opt;
   opt.threads = threads;
   opt.first_cpu = pin;
+  opt.backend = backend;
   const auto t0 = std::chrono::steady_clock::now();
   auto created = lewam::Policy::create(weights, opt);
   const double load_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
@@ -291,6 +293,7 @@ int main(int argc, char** argv) {
     j["dtype"] = cfg.weight_dtype == lewam::WeightDtype::bf16 ? "bf16" : "f32";
     j["threads"] = threads;
     j["isa"] = isa_used;
+    j["backend"] = p.backend_name();
     j["iterations"] = iterations;
     j["warmup"] = warmup;
     for (const auto& r : rows)
@@ -307,8 +310,9 @@ int main(int argc, char** argv) {
     std::cout << j.dump(1) << "\n";
     return 0;
   }
-  std::printf("lewam-bench: %s (%s weights), %d threads, kernels %s, %d iterations after %d warm-up\n", weights.c_str(),
-              cfg.weight_dtype == lewam::WeightDtype::bf16 ? "bf16" : "f32", threads, isa_used, iterations, warmup);
+  std::printf("lewam-bench: %s (%s weights), backend %s, %d threads, kernels %s, %d iterations after %d warm-up\n",
+              weights.c_str(), cfg.weight_dtype == lewam::WeightDtype::bf16 ? "bf16" : "f32", p.backend_name().c_str(),
+              threads, isa_used, iterations, warmup);
   std::printf("roofline probe (%d threads): %s peak %.1f GFLOP/s, streaming read %.1f GB/s; an Euler step streams "
               "%.3f GB of weights\n", threads, isa_used, peak, read_gbs, step_bytes / 1e9);
   std::printf("%-12s %12s %10s %10s %8s %s\n", "stage", "median ms", "GFLOP", "GFLOP/s", "% bound", "bound");

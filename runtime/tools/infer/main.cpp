@@ -2,6 +2,9 @@
 //   lewam-infer --weights MODEL.lwm --head H.png --left L.png --right R.png --task N
 //               [--noise NOISE.f32] [--output ACTIONS.json] [--threads N] [--dump-stages DIR]
 //               [--guide-target T.f32 --guide-delay D --guide-horizon S [--guide-max-weight B]]
+//               [--backend cpu|gles|auto] [--isa portable|avx2|avx512f|avx512bf16|neon]
+// --backend: which backend runs the graph (default auto: GLES on a hardware GPU, else CPU); the choice is printed
+// on stderr. --isa forces a CPU kernel path (parity tests run every path the CPU has).
 // --guide-*: RTC guidance toward committed actions (Policy ChunkGuidance); T.f32 holds float32 [rows][action_dim]
 // in policy units (what ACTIONS.json holds), 1 <= rows <= horizon.
 // Exit codes: 0 ok, 1 failure (file, image, model), 2 usage.
@@ -21,6 +24,7 @@
 
 #include "lewam/cli.h"
 #include "lewam/image_io.h"
+#include "lewam/kernels/kernels.h"
 #include "lewam/policy.h"
 
 namespace {
@@ -29,6 +33,9 @@ const char* kUsage =
     "usage: lewam-infer --weights MODEL.lwm --head H.png --left L.png --right R.png --task N\n"
     "                   [--noise NOISE.f32] [--output ACTIONS.json] [--threads N] [--dump-stages DIR]\n"
     "                   [--guide-target T.f32 --guide-delay D --guide-horizon S [--guide-max-weight B]]\n"
+    "                   [--backend cpu|gles|auto] [--isa portable|avx2|avx512f|avx512bf16|neon]\n"
+    "  --backend: what runs the graph (default auto: GLES on a hardware GPU, else CPU; printed on stderr)\n"
+    "  --isa: force a CPU kernel path (one this CPU supports)\n"
     "  --guide-target: float32 [rows][action_dim] actions (policy units) the chunk's rows 0..rows-1 are guided to\n"
     "  --guide-delay D: rows [0, D) get full weight; --guide-horizon S >= D: rows [D, S) a decaying weight\n"
     "  --guide-max-weight B: cap of the guidance weight (default 10)\n";
@@ -111,6 +118,7 @@ int main(int argc, char** argv) {
   bool have_task = false;
   long guide_delay = -1, guide_horizon = -1;
   double guide_beta = lewam::ChunkGuidance::kDefaultMaxGuidanceWeight;
+  lewam::model::BackendKind backend = lewam::model::BackendKind::automatic;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     if (a == "-h" || a == "--help") {
@@ -126,7 +134,18 @@ int main(int argc, char** argv) {
     else if (a == "--noise") noise_path = v;
     else if (a == "--output") output = v;
     else if (a == "--dump-stages") dump_dir = v;
-    else if (a == "--task") {
+    else if (a == "--backend") {
+      if (!lewam::model::backend_kind_from_name(v, backend))
+        return usage("--backend: expected cpu, gles or auto, got '" + v + "'");
+    } else if (a == "--isa") {
+      lewam::kernels::Isa isa;
+      if (!lewam::kernels::isa_from_name(v.c_str(), isa))
+        return usage("--isa: expected portable, avx2, avx512f, avx512bf16 or neon, got '" + v + "'");
+      bool supported = false;
+      for (lewam::kernels::Isa s : lewam::kernels::supported_isas()) supported = supported || s == isa;
+      if (!supported) return fail("--isa " + v + ": this CPU does not support it");
+      lewam::kernels::set_isa(isa);
+    } else if (a == "--task") {
       long long t = 0;
       std::string err;  // lewam/cli.h: a whole integer; the file's task count is checked after loading
       if (!lewam::cli::parse_int(a, v, 0, 65535, t, err)) return usage(err);
@@ -160,9 +179,12 @@ int main(int argc, char** argv) {
 
   lewam::PolicyOptions opt;
   opt.threads = static_cast<int>(threads);
+  opt.backend = backend;
   auto policy = lewam::Policy::create(weights, opt);
   if (!policy) return fail(policy.message());
   lewam::Policy& p = **policy;
+  std::cerr << "lewam-infer: backend " << p.backend_name() << " (--backend " << lewam::model::to_string(backend)
+            << ")\n";
   const auto& cfg = p.config();
   if (task < 0 || task >= static_cast<long>(cfg.predictor.num_tasks))
     return fail("--task " + std::to_string(task) + " is out of range: the model has " +
@@ -232,6 +254,8 @@ int main(int argc, char** argv) {
   const lewam::InferStatus st = p.infer(views[0], views[1], views[2], static_cast<int>(task),
                                         noise.empty() ? nullptr : noise.data(), actions.data(), dump ? &cap : nullptr,
                                         guide_path.empty() ? nullptr : &guide);
+  if (st == lewam::InferStatus::backend_failed)
+    return fail(std::string("inference failed: ") + lewam::to_string(st) + ": " + p.backend_failure());
   if (st != lewam::InferStatus::ok) return fail(std::string("inference failed: ") + lewam::to_string(st));
 
   if (dump) {

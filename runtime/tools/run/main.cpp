@@ -28,12 +28,8 @@
 #include "lewam/control/schedule.h"
 #include "lewam/geometry/geometry_config.h"
 #include "lewam/policy.h"
-#ifdef LEWAM_HAVE_MODEL
 #include "lewam/kernels/kernels.h"
-#endif
-#ifdef LEWAM_HAVE_HAL
-#include "lewam/hal/dual_arm.h"
-#endif
+#include "lewam/hal/sim_dual_arm.h"
 
 using namespace lewam;
 using namespace lewam::control;
@@ -70,6 +66,7 @@ Model
                          --bringup-amplitude RAD makes the joints sway around it)
   --bringup-amplitude R  sway amplitude of the bring-up policy, rad (default 0)
   --task N               task id (0..num_tasks-1 of the file; default 0)
+  --backend B            what runs the model: cpu, gles or auto (default: GLES on a hardware GPU, else CPU; printed)
   --threads N            policy worker threads incl. the inference thread (default: all CPUs)
   --inference-cpu N      pin policy worker i to CPU N+i (default: not pinned)
   --seed N               seed of the policy's noise generator (default 42)
@@ -149,6 +146,7 @@ struct Args {
   double feedback_ms = 150, camera_ms = 300, gripper_scale = 1.0, max_step_scale = 1.0, amplitude = 0.0;
   uint64_t seed = 42;
   std::string schedule = "auto", rtc = "on";
+  model::BackendKind backend = model::BackendKind::automatic;
   double settle_speed = 0.05, settle_max = 0.3, rtc_max_guidance = ChunkGuidance::kDefaultMaxGuidanceWeight;
   bool mlock = true, quiet = false, print_sim = false;
   std::string safety_file;                       // --safety (empty: platform defaults)
@@ -209,6 +207,10 @@ Args parse(int argc, char** argv) {
     else if (o == "--policy") a.policy = val();
     else if (o == "--bringup-amplitude") a.amplitude = real(0.0, 1.0);
     else if (o == "--task") a.task = static_cast<int>(integer(0, 65535));  // the file's range is checked at start
+    else if (o == "--backend") {
+      const std::string v = val();
+      if (!model::backend_kind_from_name(v, a.backend)) bad("--backend: expected cpu, gles or auto, got '" + v + "'");
+    }
     else if (o == "--threads") a.threads = static_cast<int>(integer(1, 16));  // model::kMaxThreads
     else if (o == "--inference-cpu") a.inference_cpu = static_cast<int>(integer(0, CPU_SETSIZE - 1));
     else if (o == "--seed") a.seed = static_cast<uint64_t>(integer(0, INT64_MAX));
@@ -327,7 +329,6 @@ int main(int argc, char** argv) {
     policy = std::make_unique<BringUpPolicy>(bc);
     say("policy: bring-up (delta, amplitude " + std::to_string(a.amplitude) + " rad)");
   } else {
-#ifdef LEWAM_HAVE_MODEL
     std::string w = a.weights;
     if (w.empty()) {
       const char* env = std::getenv("LEWAM_WEIGHTS");
@@ -338,6 +339,7 @@ int main(int argc, char** argv) {
     po.first_cpu = a.inference_cpu;
     po.lock_memory = a.mlock;
     po.noise_seed = a.seed;
+    po.backend = a.backend;
     auto p = Policy::create(w, po);
     if (!p) {
       std::fprintf(stderr, "lewam-run: cannot load the policy: %s\n", p.message().c_str());
@@ -350,11 +352,7 @@ int main(int argc, char** argv) {
     say("policy: " + w + " (horizon " + std::to_string(policy->horizon()) + ", execute_steps " +
         std::to_string(policy->config().execute_steps) + ", " +
         (policy->config().action_mode == ActionMode::delta_joints ? "delta" : "absolute") + " joints, " +
-        std::to_string(po.threads) + " threads)");
-#else
-    std::fprintf(stderr, "lewam-run: this build has no model runtime (lewam_model); use --policy bringup\n");
-    return 1;
-#endif
+        std::to_string(po.threads) + " threads, backend " + policy->backend_name() + ")");
   }
   if (stop_requested("start-up")) return 0;
 
@@ -378,9 +376,7 @@ int main(int argc, char** argv) {
     if (!r.fifo && !a.quiet) std::fputs(("lewam: HAL threads: " + r.warnings).c_str(), stderr);
   }
   std::unique_ptr<hal::ArmSystem> arms;
-#ifdef LEWAM_HAVE_HAL
   hal::DualArm* dual = nullptr;
-#endif
   if (a.robot == "fake") {
     FakeArmConfig fc;
     double q[6] = {0, 0.5, -0.5, 0, 0, 0};
@@ -389,8 +385,7 @@ int main(int argc, char** argv) {
       for (int j = 0; j < 6; ++j) fc.initial[static_cast<size_t>(s * 7 + j)] = q[j];
     arms = std::make_unique<FakeArmSystem>(fc);
   } else {
-#ifdef LEWAM_HAVE_HAL
-    hal::DualArmConfig dc;
+    hal::SimDualArmConfig dc;
     dc.backend = a.robot == "can" ? hal::DualBackend::socketcan
                  : a.robot == "sim_thread" ? hal::DualBackend::sim_thread : hal::DualBackend::sim_process;
     dc.left_interface = a.can_left;
@@ -403,7 +398,7 @@ int main(int argc, char** argv) {
       std::sscanf(a.sim_initial_q.c_str(), "%lf,%lf,%lf,%lf,%lf,%lf", &q[0], &q[1], &q[2], &q[3], &q[4], &q[5]);
       for (int j = 0; j < 6; ++j) dc.sim_left.initial_q[static_cast<size_t>(j)] = dc.sim_right.initial_q[static_cast<size_t>(j)] = q[j];
     }
-    auto d = hal::DualArm::create(dc);  // (the simulator processes are spawned in start())
+    auto d = hal::create_dual_arm(dc);
     if (!d) {
       pthread_setschedparam(pthread_self(), keep_policy, &keep);
       std::fprintf(stderr, "lewam-run: arms: %s\n", d.message().c_str());
@@ -411,10 +406,6 @@ int main(int argc, char** argv) {
     }
     dual = d.value().get();
     arms = std::move(d.value());
-#else
-    std::fprintf(stderr, "lewam-run: this build has no HAL (lewam_hal); use --robot fake\n");
-    return 1;
-#endif
   }
   say("arms: starting (" + a.robot + ")");
   Status started = arms->start();
@@ -475,9 +466,7 @@ int main(int argc, char** argv) {
       char resolved[PATH_MAX];
       m.weights_path = realpath(weights_used.c_str(), resolved) ? resolved : weights_used;
       m.build = recorder_build_version();
-#ifdef LEWAM_HAVE_MODEL
       m.isa = kernels::isa_name(kernels::active_isa());
-#endif
       m.threads = policy_threads;
       m.schedule = a.schedule;
       m.rtc = a.rtc == "on";
@@ -504,7 +493,6 @@ int main(int argc, char** argv) {
                 a.cap, a.stop_mode.c_str(), a.task, a.schedule.c_str(), a.rtc.c_str());
   say(line);
   std::string sim_report;
-#ifdef LEWAM_HAVE_HAL
   if (dual && dual->simulated() && a.print_sim) {
     // The simulators' view right after the loop stopped: the arms must hold (no new target sets between the two
     // snapshots). They are released by the shutdown sequence, so this is the last chance to look.
@@ -521,7 +509,6 @@ int main(int argc, char** argv) {
       }
     };
   }
-#endif
   Rollout rollout(*policy, *arms, *cameras, rc);
   auto rep = rollout.run();
   cameras->stop();

@@ -73,7 +73,6 @@ struct ExportReport {
   uint64_t parameters = 0;             // elements read from the source checkpoint (known-unused tensors excluded)
   uint64_t checkpoint_parameters = 0;  // all elements in the source checkpoint
   uint64_t file_bytes = 0;
-  bool arena_from_plan = false;
 };
 
 Result<ExportReport> export_model(Checkpoint& ck, const std::string& out_path, const ExportOptions& opt);

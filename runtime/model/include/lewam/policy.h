@@ -1,7 +1,9 @@
 // The LeWAM policy: one observation (three RGB camera images + task id) → one denormalised action chunk.
 //
-// create() maps the weight file, validates it, allocates the one activation arena and starts the worker pool.
-// infer() does no heap allocation, no file I/O and throws nothing; it is safe to call repeatedly from one thread.
+// create() reads the weight file, validates it, binds every tensor of the graph and creates the backend that runs it
+// (PolicyOptions::backend: the CPU kernels and worker pool, or the GLES compute backend), which plans and allocates
+// all its memory there. infer() does no heap allocation, no file I/O and throws nothing; it is safe to call
+// repeatedly from one thread.
 #pragma once
 
 #include <cstdint>
@@ -9,6 +11,7 @@
 #include <string>
 
 #include "lewam/format/model_config.h"
+#include "lewam/model/backend.h"
 #include "lewam/status.h"
 
 namespace lewam {
@@ -22,10 +25,15 @@ struct ImageView {
 };
 
 struct PolicyOptions {
-  int threads = 2;             // worker threads incl. the caller (1..model::kMaxThreads)
+  // cpu, gles, or automatic: GLES when a hardware GPU (not a software renderer) offers EGL + GLES 3.1, else CPU.
+  model::BackendKind backend = model::BackendKind::automatic;
+  int threads = 2;             // CPU worker threads incl. the caller (1..model::kMaxThreads)
   int first_cpu = -1;          // >= 0: pin worker i to CPU first_cpu + i (best effort)
-  bool lock_memory = false;    // mlock the mapped weights and the arena (best effort, reported)
+  bool lock_memory = false;    // mlock the weights and the CPU arena (best effort, reported)
   uint64_t noise_seed = 42;    // seed of the built-in N(0,1) generator (used when infer() gets no noise)
+  // CPU: a parallel region with less work (≈ multiply-adds) runs on the calling thread. Tests set 0 to push every
+  // region through the pool's partitioning on tiny models.
+  size_t min_parallel_work = size_t{1} << 18;
 };
 
 enum class InferStatus : uint8_t {
@@ -35,6 +43,7 @@ enum class InferStatus : uint8_t {
   non_finite,       // the output contains NaN/Inf (the chunk must not be used)
   bad_guidance,     // ChunkGuidance inconsistent: null target with rows > 0, rows > horizon, d < 0, s < d,
                     // non-finite target or weight cap (negative cap included)
+  backend_failed,   // the backend failed at run time (e.g. a lost GPU context); Policy::backend_failure() says why
 };
 const char* to_string(InferStatus s);
 
@@ -96,7 +105,12 @@ class Policy {
     for (int i = 0, n = horizon() * action_dim(); i < n; ++i) out[i] = 0.0f;
   }
   virtual const StageTimings& last_timings() const noexcept = 0;
+  // Activation memory of the backend's plan (CPU: arena + preprocessing buffers; GLES: GPU buffers).
   virtual size_t arena_bytes() const noexcept = 0;
+  // The backend that runs the graph, e.g. "cpu (avx512bf16, 2 threads)"; "none" for policies without one.
+  virtual std::string backend_name() const { return "none"; }
+  // Why the last infer() returned backend_failed (empty otherwise).
+  virtual std::string backend_failure() const { return {}; }
   virtual size_t weight_bytes() const noexcept = 0;
 };
 

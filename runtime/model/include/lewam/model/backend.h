@@ -1,0 +1,169 @@
+// The backend seam: the LeWAM graph (graph.cpp: preprocess → encoder + AdaFuse → vision_proj → prefill → Euler
+// loop, guided or not) is written once against this interface; a backend executes its ops on its own memory.
+//
+// Shape of the interface (after ggml's backend interface and ExecuTorch's kernel registry, at the grain the model
+// already has rather than per scalar op):
+// - The graph names activations by *logical buffer* (Buf) and a float offset / row stride inside it (View). Each
+//   buffer's logical size comes from the config (buffer_floats); where and how a backend stores it is its plan
+//   (the CPU backend: one arena with offsets, per-thread scratch, a bf16 staging buffer; a GPU backend: SSBOs).
+// - Weights are referenced by the TensorView of the weight file (stable for the file's life) plus a float offset
+//   (a row of a table). A backend binds or uploads them once in its create(); ops never look them up by name.
+// - Ops are enqueued in program order and may run asynchronously; download() and sync() are the only points where
+//   the host observes results. Ops take no locks, allocate nothing and throw nothing; a backend that fails at run
+//   time (a lost GPU context) reports it through sync()/download() returning false and failure() saying why.
+// - The backend also owns the vision K/V cache (its layout is a backend choice: kv_write / cached_attention).
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <memory>
+#include <string>
+
+#include "lewam/format/model_config.h"
+#include "lewam/format/weight_file.h"
+#include "lewam/status.h"
+
+namespace lewam {
+struct ImageView;
+}
+
+namespace lewam::model {
+
+// Logical activation buffers (f32) of the graph. Sizes in floats: buffer_floats().
+enum class Buf : uint8_t {
+  enc_input,     // [3][S][S]        pixel values after clamp / normalise / resize
+  patches,       // [Pe][3·ps·ps]    im2col of the patch embedding
+  enc_h,         // [Pe][E]          encoder residual stream
+  enc_a,         // [Pe][E]          LN output / attention output
+  enc_qkv,       // [Pe][3E]
+  enc_mlp,       // [Pe][Fe]
+  fuse_acc,      // [Pe][E]          AdaFuse running sum (0 floats without fusion)
+  fused,         // [Pe][E]          AdaFuse / plain-LN output
+  vis_x,         // [P][D]           Z0, then the vision residual stream
+  vis_n,         // [P][D]
+  vis_qkv,       // [P][3I]
+  vis_attn,      // [P][I]
+  vis_mlp,       // [P][max(F, 4D)]  (also vision_proj's hidden)
+  cond,          // [steps+1][D]     SiLU(time.emb[row] + task_embed[task])
+  mod,           // [depth][steps+1][6D] cached adaLN modulations of the current task
+  act_x,         // [H][A]           Euler state
+  act_v,         // [H][A]           velocity
+  act_h,         // [H][D]
+  act_n,         // [H][D]
+  act_qkv,       // [H][3I]
+  act_attn,      // [H][I]
+  act_mlp,       // [H][max(F, 4D)]
+  guide_target,  // [H][A]           RTC: normalised target
+  guide_weight,  // [H]              RTC: per-row weights
+  count
+};
+constexpr size_t kBufCount = static_cast<size_t>(Buf::count);
+const char* buf_name(Buf b);
+size_t buffer_floats(const ModelConfig& cfg, Buf b);
+
+// A row-major f32 matrix inside a logical buffer: element (r, c) at float offset + r·ld + c.
+struct View {
+  Buf buf = Buf::count;  // Buf::count = none (an absent optional operand)
+  size_t offset = 0;
+  size_t ld = 0;
+  bool present() const { return buf != Buf::count; }
+  View at(size_t floats) const { return View{buf, offset + floats, ld}; }
+  View row(size_t r) const { return View{buf, offset + r * ld, ld}; }
+};
+
+// A weight tensor of the file, from float `offset` on (null = absent).
+struct TensorRef {
+  const format::TensorView* t = nullptr;
+  size_t offset = 0;
+  bool present() const { return t != nullptr; }
+};
+
+enum class Epi : uint8_t {
+  store,      // y = acc + bias
+  gelu,       // y = GELU_erf(acc + bias)
+  add,        // y += acc + bias             (residual)
+  gated_add,  // y += gate[j] · (acc + bias) (gate broadcast over rows)
+};
+
+enum class BackendKind : uint8_t { cpu, gles, automatic };
+const char* to_string(BackendKind k);
+// "cpu" | "gles" | "auto"; false on anything else.
+bool backend_kind_from_name(const std::string& s, BackendKind& out);
+
+struct BackendOptions {
+  int threads = 2;              // CPU: workers incl. the caller
+  int first_cpu = -1;           // CPU: pin worker i to CPU first_cpu + i
+  bool lock_memory = false;     // CPU: mlock the arena
+  size_t min_parallel_work = size_t{1} << 18;  // CPU: regions with less work (≈ multiply-adds) run on the caller
+};
+
+class Backend {
+ public:
+  virtual ~Backend() = default;
+  virtual const char* name() const noexcept = 0;  // e.g. "cpu (avx512bf16, 2 threads)" or the GL renderer
+  virtual size_t memory_bytes() const noexcept = 0;  // activations + scratch + K/V cache of this backend's plan
+  virtual bool memory_locked() const noexcept { return false; }
+
+  // ---- host transfers ----
+  // dst/src hold rows × cols floats, row-major, contiguous.
+  virtual void upload(View dst, const float* src, size_t rows, size_t cols) noexcept = 0;
+  // Waits for every enqueued op; false (and failure() set) when the backend failed.
+  virtual bool download(float* dst, View src, size_t rows, size_t cols) noexcept = 0;
+  virtual bool sync() noexcept = 0;
+  virtual std::string failure() const = 0;  // empty while healthy
+
+  // ---- preprocessing ----
+  // The three camera images (already checked: 4:3, within kMaxCamera*, stride ok) → the [3][S][S] encoder input:
+  // triplet canvas (head on top, wrists below), clamp, (x − mean)/std with the bf16 round trips of the reference
+  // for bf16 files, antialiased bilinear resize to S×S.
+  virtual void preprocess(const ImageView& head, const ImageView& left, const ImageView& right,
+                          View enc_input) noexcept = 0;
+  // im2col: [3][S][S] → [Pe][3·ps·ps], patch flattened (c, ky, kx) like the conv weight.
+  virtual void patchify(View img, View patches) noexcept = 0;
+
+  // ---- dense ----
+  // y[m][n] = op(x[m][k] · Wᵀ + b), W = the PANEL16 linear weight w (n × k), b = bias (or absent).
+  virtual void linear(View x, size_t m, TensorRef w, TensorRef bias, Epi op, View gate, View y) noexcept = 0;
+  // y[r][c] += t[r·n + c] for r < rows, c < n (position embedding).
+  virtual void add_table(View y, size_t rows, size_t n, TensorRef t) noexcept = 0;
+  // LayerNorm (biased variance) of rows × n, then ·w + b when given, then ·(1 + scale) + shift when given (scale /
+  // shift rows broadcast over the rows). y may equal x.
+  virtual void layernorm(View x, View y, size_t rows, size_t n, float eps, TensorRef w, TensorRef b, View shift,
+                         View scale) noexcept = 0;
+  // AdaFuse, one layer: acc[r] (= if first, else +=) LN_eps(feat[r]) ⊙ w  (plain LN, no affine).
+  virtual void fuse_accumulate(View feat, View acc, size_t rows, size_t n, float eps, TensorRef w,
+                               bool first) noexcept = 0;
+  // cond[r][j] = SiLU(time[r·n + j] + task[j]) for r < rows.
+  virtual void cond_embed(View cond, size_t rows, size_t n, TensorRef time, TensorRef task) noexcept = 0;
+
+  // ---- attention ----
+  // Encoder self-attention over T tokens, heads × dh, qkv = [T][3·heads·dh] (q | k | v), out = [T][heads·dh];
+  // softmax(q·kᵀ·scale)·v, no mask.
+  virtual void self_attention(View qkv, size_t T, size_t heads, size_t dh, float scale, View out) noexcept = 0;
+  // Predictor: RMSNorm of q (weights qn) and k (weights kn) per token over heads·dh, then the 3-axis RoPE of both
+  // with table rows [tok0, tok0 + T) (rope.cos / rope.sin, dh/2 columns; split dt, dhh, dw).
+  virtual void qk_norm_rope(View qkv, size_t T, float eps, TensorRef qn, TensorRef kn, size_t tok0) noexcept = 0;
+  // Writes K and V of qkv's T tokens to cache slots [tok0, tok0 + T) of predictor layer `layer`.
+  virtual void kv_write(size_t layer, View qkv, size_t T, size_t tok0) noexcept = 0;
+  // Queries of qkv's T tokens (cache slots [tok0, tok0 + T)) against the cached keys [0, tok0 + T), scale
+  // 1/sqrt(dim_head): with tok0 = 0 (the vision prefix) every query sees all T keys; with tok0 > 0 (the action
+  // tokens) query i sees keys [0, tok0 + i] (all vision keys, causal over the actions).
+  virtual void cached_attention(size_t layer, View qkv, size_t T, size_t tok0, View out) noexcept = 0;
+
+  // ---- Euler ----
+  // x += dt · v over n floats.
+  virtual void axpy(View x, View v, size_t n, float dt) noexcept = 0;
+  // RTC guided step over rows × cols: for rows with w[r] == 0 the plain update; else
+  // x̂ = x − σ·v, v' = v − g·w[r]·(y − x̂), x += dt·v'.
+  virtual void guided_update(View x, View v, View y, View w, size_t rows, size_t cols, float sigma, float g,
+                             float dt) noexcept = 0;
+};
+
+// Creates the backend `kind` resolves to for this file (automatic: GLES on a hardware GPU, else CPU). The graph
+// has already checked every tensor it binds. The returned backend's plan covers every logical buffer.
+Result<std::unique_ptr<Backend>> create_backend(BackendKind kind, const ModelConfig& cfg,
+                                                const format::WeightFile& file, const BackendOptions& options);
+Result<std::unique_ptr<Backend>> create_cpu_backend(const ModelConfig& cfg, const format::WeightFile& file,
+                                                    const BackendOptions& options);
+
+}  // namespace lewam::model

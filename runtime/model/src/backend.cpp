@@ -1,0 +1,107 @@
+#include "lewam/model/backend.h"
+
+#include <algorithm>
+
+namespace lewam::model {
+
+const char* buf_name(Buf b) {
+  switch (b) {
+    case Buf::enc_input: return "enc_input";
+    case Buf::patches: return "patches";
+    case Buf::enc_h: return "enc_h";
+    case Buf::enc_a: return "enc_a";
+    case Buf::enc_qkv: return "enc_qkv";
+    case Buf::enc_mlp: return "enc_mlp";
+    case Buf::fuse_acc: return "fuse_acc";
+    case Buf::fused: return "fused";
+    case Buf::vis_x: return "vis_x";
+    case Buf::vis_n: return "vis_n";
+    case Buf::vis_qkv: return "vis_qkv";
+    case Buf::vis_attn: return "vis_attn";
+    case Buf::vis_mlp: return "vis_mlp";
+    case Buf::cond: return "cond";
+    case Buf::mod: return "mod";
+    case Buf::act_x: return "act_x";
+    case Buf::act_v: return "act_v";
+    case Buf::act_h: return "act_h";
+    case Buf::act_n: return "act_n";
+    case Buf::act_qkv: return "act_qkv";
+    case Buf::act_attn: return "act_attn";
+    case Buf::act_mlp: return "act_mlp";
+    case Buf::guide_target: return "guide_target";
+    case Buf::guide_weight: return "guide_weight";
+    case Buf::count: break;
+  }
+  return "none";
+}
+
+size_t buffer_floats(const ModelConfig& cfg, Buf b) {
+  const auto& e = cfg.encoder;
+  const auto& p = cfg.predictor;
+  const size_t S = e.image_size, ps = e.patch_size, ch = e.channels;
+  const size_t grid = ps ? S / ps : 0;
+  const size_t Pe = grid * grid, E = e.hidden, Fe = e.mlp;
+  const size_t D = p.token_dim, I = static_cast<size_t>(p.heads) * p.dim_head, F = p.mlp, Hd = 4 * D;
+  const size_t P = p.context_length, H = p.horizon, A = p.action_dim;
+  const size_t depth = p.depth, rows = size_t{cfg.schedule.steps} + 1;
+  const size_t Fmax = std::max(F, Hd);
+  switch (b) {
+    case Buf::enc_input: return ch * S * S;
+    case Buf::patches: return Pe * ch * ps * ps;
+    case Buf::enc_h:
+    case Buf::enc_a:
+    case Buf::fused: return Pe * E;
+    case Buf::enc_qkv: return Pe * 3 * E;
+    case Buf::enc_mlp: return Pe * Fe;
+    case Buf::fuse_acc: return p.fusion_enabled ? Pe * E : 0;
+    case Buf::vis_x:
+    case Buf::vis_n: return P * D;
+    case Buf::vis_qkv: return P * 3 * I;
+    case Buf::vis_attn: return P * I;
+    case Buf::vis_mlp: return P * Fmax;
+    case Buf::cond: return rows * D;
+    case Buf::mod: return depth * rows * 6 * D;
+    case Buf::act_x:
+    case Buf::act_v:
+    case Buf::guide_target: return H * A;
+    case Buf::act_h:
+    case Buf::act_n: return H * D;
+    case Buf::act_qkv: return H * 3 * I;
+    case Buf::act_attn: return H * I;
+    case Buf::act_mlp: return H * Fmax;
+    case Buf::guide_weight: return H;
+    case Buf::count: break;
+  }
+  return 0;
+}
+
+const char* to_string(BackendKind k) {
+  switch (k) {
+    case BackendKind::cpu: return "cpu";
+    case BackendKind::gles: return "gles";
+    case BackendKind::automatic: return "auto";
+  }
+  return "?";
+}
+
+bool backend_kind_from_name(const std::string& s, BackendKind& out) {
+  if (s == "cpu") out = BackendKind::cpu;
+  else if (s == "gles") out = BackendKind::gles;
+  else if (s == "auto") out = BackendKind::automatic;
+  else return false;
+  return true;
+}
+
+Result<std::unique_ptr<Backend>> create_backend(BackendKind kind, const ModelConfig& cfg,
+                                                const format::WeightFile& file, const BackendOptions& options) {
+  switch (kind) {
+    case BackendKind::cpu:
+    case BackendKind::automatic:
+      return create_cpu_backend(cfg, file, options);
+    case BackendKind::gles:
+      break;
+  }
+  return Result<std::unique_ptr<Backend>>::failure("backend 'gles': this build has no GLES backend yet");
+}
+
+}  // namespace lewam::model

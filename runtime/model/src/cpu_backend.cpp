@@ -1,0 +1,360 @@
+// CpuBackend: the graph's ops on the CPU kernels (runtime/kernels: AVX-512 / AVX-512-BF16 / AVX2 / NEON / portable,
+// chosen at run time) and a fixed worker pool. Every parallel region is one ThreadPool::run with a static partition
+// (results never depend on the thread count); regions below PolicyOptions::min_parallel_work run on the caller.
+// Memory: one 64-byte-aligned arena laid out by cpu_plan() (logical buffers, K/V cache, bf16 staging, per-thread
+// scratch) plus the image preprocessor's buffers, all allocated in create(). Ops run synchronously: sync() has
+// nothing to wait for and the CPU backend never fails at run time.
+#include <sys/mman.h>
+
+#include <cmath>
+#include <cstdlib>
+#include <cstring>
+#include <string>
+
+#include "cpu_plan.h"
+#include "lewam/kernels/kernels.h"
+#include "lewam/kernels/thread_pool.h"
+#include "lewam/model/backend.h"
+#include "lewam/policy.h"
+#include "preprocess.h"
+
+namespace lewam::model {
+
+namespace {
+
+using kernels::ThreadPool;
+
+static_assert(static_cast<int>(Epi::store) == static_cast<int>(kernels::Epi::store) &&
+              static_cast<int>(Epi::gelu) == static_cast<int>(kernels::Epi::gelu) &&
+              static_cast<int>(Epi::add) == static_cast<int>(kernels::Epi::add) &&
+              static_cast<int>(Epi::gated_add) == static_cast<int>(kernels::Epi::gated_add),
+              "model::Epi and kernels::Epi name the same epilogues in the same order");
+
+class CpuBackend final : public Backend {
+ public:
+  CpuBackend(const ModelConfig& cfg, const BackendOptions& opt) : cfg_(cfg), pre_(cfg) {
+    plan_ = cpu_plan(cfg);
+    min_work_ = opt.min_parallel_work;
+    bf16_ = cfg.weight_dtype == WeightDtype::bf16;
+    dh_ = cfg.predictor.dim_head;
+    heads_ = cfg.predictor.heads;
+    I_ = heads_ * dh_;
+    cap_ = size_t{cfg.predictor.context_length} + cfg.predictor.horizon;
+    name_ = std::string("cpu (") + kernels::isa_name(kernels::active_isa()) + ", " + std::to_string(opt.threads) +
+            (opt.threads == 1 ? " thread)" : " threads)");
+  }
+  ~CpuBackend() override {
+    pool_.reset();
+    if (arena_) {
+      if (locked_) munlock(arena_, plan_.total_bytes);
+      std::free(arena_);
+    }
+  }
+
+  Status allocate(const BackendOptions& opt) {
+    const size_t bytes = (plan_.total_bytes + 63) / 64 * 64;
+    arena_ = static_cast<uint8_t*>(std::aligned_alloc(64, bytes ? bytes : 64));
+    if (!arena_)
+      return Status::error("cannot allocate the CPU activation arena of " + std::to_string(plan_.total_bytes) +
+                           " bytes");
+    std::memset(arena_, 0, plan_.total_bytes);
+    if (opt.lock_memory) locked_ = mlock(arena_, plan_.total_bytes) == 0;
+    for (size_t b = 0; b < kBufCount; ++b) base_[b] = reinterpret_cast<float*>(arena_ + plan_.buf[b].offset);
+    pool_ = std::make_unique<ThreadPool>(opt.threads, opt.first_cpu);
+    return Status::ok();
+  }
+
+  const char* name() const noexcept override { return name_.c_str(); }
+  size_t memory_bytes() const noexcept override { return plan_.total_bytes + pre_.memory_bytes(); }
+  bool memory_locked() const noexcept override { return locked_; }
+
+  void upload(View dst, const float* src, size_t rows, size_t cols) noexcept override {
+    for (size_t r = 0; r < rows; ++r) std::memcpy(p(dst) + r * dst.ld, src + r * cols, cols * sizeof(float));
+  }
+  bool download(float* dst, View src, size_t rows, size_t cols) noexcept override {
+    for (size_t r = 0; r < rows; ++r) std::memcpy(dst + r * cols, p(src) + r * src.ld, cols * sizeof(float));
+    return true;
+  }
+  bool sync() noexcept override { return true; }
+  std::string failure() const override { return {}; }
+
+  void preprocess(const ImageView& head, const ImageView& left, const ImageView& right, View out) noexcept override {
+    pre_.run(head, left, right, p(out), pool_.get(), min_work_);
+  }
+
+  void patchify(View img_v, View patches_v) noexcept override {
+    const size_t S = cfg_.encoder.image_size, ps = cfg_.encoder.patch_size, grid = S / ps, Pe = grid * grid;
+    const size_t Kp = size_t{cfg_.encoder.channels} * ps * ps;
+    const float* img = p(img_v);
+    float* patches = p(patches_v);
+    par(Pe * Kp, [&](int tid, int nt) {
+      size_t p0, p1;
+      ThreadPool::split(Pe, tid, nt, 1, p0, p1);
+      for (size_t q = p0; q < p1; ++q) {
+        const size_t py = q / grid, px = q % grid;
+        float* dst = patches + q * patches_v.ld;
+        for (size_t c = 0; c < 3; ++c)
+          for (size_t ky = 0; ky < ps; ++ky)
+            std::memcpy(dst + (c * ps + ky) * ps, img + c * S * S + (py * ps + ky) * S + px * ps,
+                        ps * sizeof(float));
+      }
+    });
+  }
+
+  void linear(View xv, size_t m, TensorRef w, TensorRef bias, Epi op, View gate, View yv) noexcept override {
+    const size_t n = w.t->shape[0], k = w.t->shape[1];
+    const kernels::Panels panels =
+        kernels::weight_panels(w.t->data, bf16_ ? kernels::WType::bf16 : kernels::WType::f32, n, k);
+    const float* x = p(xv);
+    uint16_t* x16 = nullptr;
+    if (panels.type == kernels::WType::bf16) {
+      x16 = reinterpret_cast<uint16_t*>(arena_ + plan_.gemm_a16.offset);
+      const size_t ld16 = plan_.k16, ldx = xv.ld;
+      par(m * k * 4, [&](int tid, int nt) {
+        size_t r0, r1;
+        ThreadPool::split(m, tid, nt, 1, r0, r1);
+        kernels::to_bf16_rows(x, ldx, k, x16, ld16, r0, r1);
+      });
+    }
+    const kernels::Epilogue ep{static_cast<kernels::Epi>(op), f32(bias), gate.present() ? p(gate) : nullptr};
+    float* y = p(yv);
+    const size_t grain = n >= 64 ? 32 : 16, ldx = xv.ld, ldy = yv.ld, k16 = plan_.k16;
+    par(m * n * k, [&](int tid, int nt) {
+      size_t c0, c1;
+      ThreadPool::split(n, tid, nt, grain, c0, c1);
+      kernels::gemm(x, ldx, x16, k16, m, panels, ep, y, ldy, c0, c1);
+    });
+  }
+
+  void add_table(View yv, size_t rows, size_t n, TensorRef t) noexcept override {
+    float* y = p(yv);
+    const float* tab = f32(t);
+    const size_t ld = yv.ld;
+    par(rows * n, [&](int tid, int nt) {
+      size_t r0, r1;
+      ThreadPool::split(rows, tid, nt, 1, r0, r1);
+      for (size_t r = r0; r < r1; ++r)
+        for (size_t j = 0; j < n; ++j) y[r * ld + j] += tab[r * n + j];
+    });
+  }
+
+  void layernorm(View xv, View yv, size_t rows, size_t n, float eps, TensorRef w, TensorRef b, View shift,
+                 View scale) noexcept override {
+    const float *x = p(xv), *wp = f32(w), *bp = f32(b);
+    const float* sh = shift.present() ? p(shift) : nullptr;
+    const float* sc = scale.present() ? p(scale) : nullptr;
+    float* y = p(yv);
+    const size_t ldx = xv.ld, ldy = yv.ld;
+    par(rows * n * 8, [&](int tid, int nt) {
+      size_t r0, r1;
+      ThreadPool::split(rows, tid, nt, 1, r0, r1);
+      kernels::layernorm(x, ldx, y, ldy, n, eps, wp, bp, sh, sc, r0, r1);
+    });
+  }
+
+  void fuse_accumulate(View featv, View accv, size_t rows, size_t n, float eps, TensorRef w,
+                       bool first) noexcept override {
+    const float* feat = p(featv);
+    const float* wl = f32(w);
+    float* acc = p(accv);
+    const size_t ldf = featv.ld, lda = accv.ld;
+    par(rows * n * 10, [&](int tid, int nt) {
+      size_t r0, r1;
+      ThreadPool::split(rows, tid, nt, 1, r0, r1);
+      float* row = scratch(tid) + plan_.ts_row;
+      for (size_t r = r0; r < r1; ++r) {
+        kernels::layernorm(feat + r * ldf, n, row, n, n, eps, nullptr, nullptr, nullptr, nullptr, 0, 1);
+        float* ar = acc + r * lda;
+        if (first)
+          for (size_t j = 0; j < n; ++j) ar[j] = row[j] * wl[j];
+        else
+          for (size_t j = 0; j < n; ++j) ar[j] = ar[j] + row[j] * wl[j];
+      }
+    });
+  }
+
+  void cond_embed(View condv, size_t rows, size_t n, TensorRef time, TensorRef task) noexcept override {
+    float* cond = p(condv);
+    const float *te = f32(time), *tk = f32(task);
+    for (size_t r = 0; r < rows; ++r) {
+      float* c = cond + r * condv.ld;
+      for (size_t j = 0; j < n; ++j) c[j] = te[r * n + j] + tk[j];
+      kernels::silu(c, n);
+    }
+  }
+
+  void self_attention(View qkvv, size_t T, size_t heads, size_t dh, float scale, View outv) noexcept override {
+    const float* qkv = p(qkvv);
+    float* out = p(outv);
+    const size_t E = heads * dh, ldq = qkvv.ld, ldo = outv.ld;
+    par(2 * T * T * E, [&](int tid, int nt) {
+      size_t h0, h1;
+      ThreadPool::split(heads, tid, nt, 1, h0, h1);
+      float* ts = scratch(tid);
+      float* kp = ts + plan_.ts_enc_k;
+      float* vp = ts + plan_.ts_enc_v;
+      for (size_t hd = h0; hd < h1; ++hd) {
+        kernels::pack_k(qkv + E, ldq, hd, dh, kp, 0, T);
+        kernels::pack_v(qkv + 2 * E, ldq, hd, dh, vp, T, 0, T);
+        kernels::Attention at;
+        at.q = qkv;
+        at.ldq = ldq;
+        at.dh = dh;
+        at.kpack = kp;
+        at.vpack = vp;
+        at.cap = T;
+        at.tk = T;
+        at.out = out;
+        at.ldo = ldo;
+        at.scale = scale;
+        kernels::attention(at, hd, 0, T, ts + plan_.ts_scores);
+      }
+    });
+  }
+
+  void qk_norm_rope(View qkvv, size_t T, float eps, TensorRef qn, TensorRef kn, size_t tok0) noexcept override {
+    const auto& pc = cfg_.predictor;
+    float* qkv = p(qkvv);
+    const size_t ld = qkvv.ld, I = I_, half = dh_ / 2;
+    const float *qw = f32(qn), *kw = f32(kn);
+    const float* rc = rope_cos_ + tok0 * half;
+    const float* rs = rope_sin_ + tok0 * half;
+    par(T * I * 16, [&](int tid, int nt) {
+      size_t r0, r1;
+      ThreadPool::split(T, tid, nt, 1, r0, r1);
+      kernels::rmsnorm(qkv, ld, qkv, ld, I, eps, qw, r0, r1);
+      kernels::rmsnorm(qkv + I, ld, qkv + I, ld, I, eps, kw, r0, r1);
+      kernels::rope(qkv, ld, heads_, dh_, rc, rs, half, pc.rope_dt, pc.rope_dh, pc.rope_dw, r0, r1);
+      kernels::rope(qkv + I, ld, heads_, dh_, rc, rs, half, pc.rope_dt, pc.rope_dh, pc.rope_dw, r0, r1);
+    });
+  }
+
+  void kv_write(size_t layer, View qkvv, size_t T, size_t tok0) noexcept override {
+    const float* qkv = p(qkvv);
+    const size_t ld = qkvv.ld, I = I_;
+    float* kv_layer = kv(layer);
+    par(2 * T * I, [&](int tid, int nt) {
+      size_t h0, h1;
+      ThreadPool::split(heads_, tid, nt, 1, h0, h1);
+      for (size_t hd = h0; hd < h1; ++hd) {
+        float* kp = kv_layer + hd * plan_.kv_head_floats;
+        float* vp = kp + plan_.kv_k_floats;
+        kernels::pack_k(qkv + I, ld, hd, dh_, kp, tok0, tok0 + T);
+        kernels::pack_v(qkv + 2 * I, ld, hd, dh_, vp, cap_, tok0, tok0 + T);
+      }
+    });
+  }
+
+  void cached_attention(size_t layer, View qkvv, size_t T, size_t tok0, View outv) noexcept override {
+    const float* qkv = p(qkvv);
+    float* out = p(outv);
+    const size_t ldq = qkvv.ld, ldo = outv.ld;
+    float* kv_layer = kv(layer);
+    const float scale = 1.0f / std::sqrt(static_cast<float>(dh_));
+    par(2 * T * (tok0 + T) * I_, [&](int tid, int nt) {
+      size_t h0, h1;
+      ThreadPool::split(heads_, tid, nt, 1, h0, h1);
+      for (size_t hd = h0; hd < h1; ++hd) {
+        const float* kp = kv_layer + hd * plan_.kv_head_floats;
+        kernels::Attention at;
+        at.q = qkv;
+        at.ldq = ldq;
+        at.dh = dh_;
+        at.kpack = kp;
+        at.vpack = kp + plan_.kv_k_floats;
+        at.cap = cap_;
+        at.tk = tok0 + T;
+        at.causal_base = tok0;  // 0 for the vision prefix (full attention)
+        at.out = out;
+        at.ldo = ldo;
+        at.scale = scale;
+        kernels::attention(at, hd, 0, T, scratch(tid) + plan_.ts_scores);
+      }
+    });
+  }
+
+  void axpy(View xv, View vv, size_t n, float dt) noexcept override {
+    float* x = p(xv);
+    const float* v = p(vv);
+    for (size_t i = 0; i < n; ++i) x[i] = x[i] + dt * v[i];
+  }
+
+  void guided_update(View xv, View vv, View yv, View wv, size_t rows, size_t cols, float sigma, float g,
+                     float dt) noexcept override {
+    const float *v = p(vv), *y = p(yv), *w = p(wv);
+    float* xs = p(xv);
+    for (size_t r = 0; r < rows; ++r) {
+      float* xr = xs + r * xv.ld;
+      const float* vr = v + r * vv.ld;
+      if (w[r] == 0.0f) {
+        for (size_t j = 0; j < cols; ++j) xr[j] = xr[j] + dt * vr[j];
+        continue;
+      }
+      const float* yr = y + r * yv.ld;
+      const float gw = g * w[r];
+      for (size_t j = 0; j < cols; ++j) {
+        const float xhat = xr[j] - sigma * vr[j];
+        const float vg = vr[j] - gw * (yr[j] - xhat);
+        xr[j] = xr[j] + dt * vg;
+      }
+    }
+  }
+
+  void set_rope(const float* cos_t, const float* sin_t) {
+    rope_cos_ = cos_t;
+    rope_sin_ = sin_t;
+  }
+
+ private:
+  float* p(View v) const { return base_[static_cast<size_t>(v.buf)] + v.offset; }
+  static const float* f32(TensorRef t) { return t.t ? t.t->f32() + t.offset : nullptr; }
+  float* scratch(int tid) const {
+    return reinterpret_cast<float*>(arena_ + plan_.thread_scratch.offset +
+                                    static_cast<size_t>(tid) * plan_.thread_scratch_stride);
+  }
+  float* kv(size_t layer) const {
+    return reinterpret_cast<float*>(arena_ + plan_.kv.offset) + layer * heads_ * plan_.kv_head_floats;
+  }
+  // Runs fn(tid, nthreads) on the pool, or inline on the caller when the work (≈ multiply-adds) is too small to
+  // pay for a fork-join.
+  template <class F>
+  void par(size_t work, F fn) {
+    if (work < min_work_ || pool_->size() == 1)
+      fn(0, 1);
+    else
+      pool_->run(fn);
+  }
+
+  ModelConfig cfg_;
+  CpuPlan plan_{};
+  CpuPreprocessor pre_;
+  std::unique_ptr<ThreadPool> pool_;
+  uint8_t* arena_ = nullptr;
+  bool locked_ = false;
+  float* base_[kBufCount] = {};
+  size_t min_work_ = 0;
+  bool bf16_ = false;
+  size_t dh_ = 0, heads_ = 0, I_ = 0, cap_ = 0;
+  const float *rope_cos_ = nullptr, *rope_sin_ = nullptr;
+  std::string name_;
+};
+
+}  // namespace
+
+Result<std::unique_ptr<Backend>> create_cpu_backend(const ModelConfig& cfg, const format::WeightFile& file,
+                                                    const BackendOptions& options) {
+  using R = Result<std::unique_ptr<Backend>>;
+  if (options.threads < 1 || options.threads > kMaxThreads)
+    return R::failure("threads = " + std::to_string(options.threads) + ", expected 1.." +
+                      std::to_string(kMaxThreads));
+  const format::TensorView* rc = file.find("rope.cos");
+  const format::TensorView* rs = file.find("rope.sin");
+  if (!rc || !rs || rc->dtype != format::DType::f32 || rs->dtype != format::DType::f32)
+    return R::failure("missing or mistyped tensors: rope.cos / rope.sin");
+  auto b = std::make_unique<CpuBackend>(cfg, options);
+  if (Status s = b->allocate(options); !s) return R(s);
+  b->set_rope(rc->f32(), rs->f32());
+  return R(std::unique_ptr<Backend>(std::move(b)));
+}
+
+}  // namespace lewam::model

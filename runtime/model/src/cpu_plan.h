@@ -1,0 +1,39 @@
+// The CPU backend's memory plan: where each logical buffer (backend.h Buf) and each CPU-only scratch buffer lives
+// inside its one 64-byte-aligned arena. The plan is the CPU backend's alone: the weight file carries the logical
+// model, and another backend plans its own memory.
+#pragma once
+
+#include <cstddef>
+
+#include "lewam/format/model_config.h"
+#include "lewam/model/backend.h"
+#include "lewam/model/limits.h"
+
+namespace lewam::model {
+
+// One buffer: byte offset from the arena base and size in bytes (offsets are 64-byte aligned).
+struct Slot {
+  size_t offset = 0;
+  size_t bytes = 0;
+};
+
+struct CpuPlan {
+  Slot buf[kBufCount];   // every logical buffer (buffer_floats(cfg, b) floats)
+  // vision + action K/V cache: per layer, per head, a K pack then a V pack (kernels.h layouts, capacity P+H tokens);
+  // tokens 0..P-1 = vision (written once by the prefill), P.. = action tokens (every step)
+  Slot kv;
+  size_t kv_head_floats = 0;   // floats per (layer, head): k_pack + v_pack
+  size_t kv_k_floats = 0;      // floats of the K pack inside it
+  // GEMM operand staging (bf16 copy of the activation matrix for the bf16 kernels), u16 [Mmax][Kmax_even]
+  Slot gemm_a16;
+  size_t k16 = 0;              // its row stride (elements)
+  // per-thread scratch (kMaxThreads copies): encoder K/V packs, attention scores, one row temporary
+  Slot thread_scratch;
+  size_t thread_scratch_stride = 0;  // bytes per thread
+  size_t ts_enc_k = 0, ts_enc_v = 0, ts_scores = 0, ts_row = 0;  // float offsets inside one thread's scratch
+  size_t total_bytes = 0;
+};
+
+CpuPlan cpu_plan(const ModelConfig& cfg);
+
+}  // namespace lewam::model

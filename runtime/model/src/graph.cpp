@@ -1,0 +1,554 @@
+// The LeWAM graph (docs/model.md), written once against the Backend interface (lewam/model/backend.h): the Policy.
+//
+// Stage order inside infer(): preprocess (triplet canvas → clamp/normalise → encoder resize) → patchify → I-JEPA
+// encoder (AdaFuse accumulated layer by layer) → vision_proj → prefill (vision K/V cache per layer) → Euler steps
+// over the action tokens only (RTC-guided or plain) → de-normalisation on the host. The graph binds every tensor by
+// name once in create() and never allocates in infer(); the backend owns memory and execution.
+#include "lewam/policy.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdlib>
+#include <cstring>
+#include <limits>
+#include <numbers>
+#include <string>
+#include <vector>
+
+#include "lewam/format/weight_file.h"
+#include "lewam/kernels/pack.h"
+#include "lewam/model/backend.h"
+#include "lewam/model/graph.h"
+#include "lewam/model/limits.h"
+#include "noise.h"
+
+namespace lewam {
+
+const char* to_string(InferStatus s) {
+  switch (s) {
+    case InferStatus::ok: return "ok";
+    case InferStatus::bad_image: return "bad_image (null data, not 4:3, too small/large, or stride too short)";
+    case InferStatus::bad_task: return "bad_task (task id outside [0, num_tasks))";
+    case InferStatus::non_finite: return "non_finite (the action chunk contains NaN/Inf)";
+    case InferStatus::bad_guidance:
+      return "bad_guidance (ChunkGuidance: null target with target_rows > 0, target_rows outside [0, horizon], "
+             "delay < 0, execution_horizon < delay, or a non-finite target / negative or non-finite "
+             "max_guidance_weight)";
+    case InferStatus::backend_failed: return "backend_failed (the backend failed at run time; see backend_failure())";
+  }
+  return "unknown";
+}
+
+namespace {
+
+using model::Buf;
+using model::Epi;
+using model::TensorRef;
+using model::View;
+using Clock = std::chrono::steady_clock;
+
+int64_t ns_since(Clock::time_point t0) {
+  return std::chrono::duration_cast<std::chrono::nanoseconds>(Clock::now() - t0).count();
+}
+
+// ---- Real-Time Chunking guidance (Black, Galliker, Levine 2025, arXiv 2506.07339, §4; identity-Jacobian variant) ----
+
+// A structurally valid ChunkGuidance for a horizon × action_dim model: delay >= 0, execution_horizon >= delay,
+// target_rows in [0, horizon], a finite cap >= 0; with target_rows > 0 also a non-null target whose valid rows are
+// finite. Only rows [0, target_rows) of the target are ever read.
+bool guidance_valid(const ChunkGuidance& g, size_t H, size_t A) {
+  if (g.target_rows < 0 || static_cast<size_t>(g.target_rows) > H) return false;
+  if (g.delay < 0 || g.execution_horizon < g.delay) return false;
+  if (!std::isfinite(g.max_guidance_weight) || g.max_guidance_weight < 0.0f) return false;
+  if (g.target_rows == 0) return true;
+  if (!g.target) return false;
+  const size_t n = static_cast<size_t>(g.target_rows) * A;
+  for (size_t i = 0; i < n; ++i)
+    if (!std::isfinite(g.target[i])) return false;
+  return true;
+}
+
+// The paper's soft mask (eq. 5), written with LeWAM's s = end of the guided overlap (the paper's H − s):
+//   W_k = 1                                   for k < d
+//   W_k = c_k · (e^{c_k} − 1) / (e − 1),       c_k = (s − k) / (s − d + 1),   for d <= k < s
+//   W_k = 0                                   for k >= s,
+// and 0 past the rows the caller supplied (k >= target_rows). c_k falls linearly from (s−d)/(s−d+1) at k = d to
+// 1/(s−d+1) at k = s−1 (the interior of a linspace(1, 0) over the s−d rows, as LeRobot's EXP schedule).
+float rtc_row_weight(int k, const ChunkGuidance& g) {
+  if (k >= g.target_rows || k >= g.execution_horizon) return 0.0f;
+  if (k < g.delay) return 1.0f;
+  const double c = (static_cast<double>(g.execution_horizon) - k) /
+                   (static_cast<double>(g.execution_horizon) - g.delay + 1.0);
+  return static_cast<float>(c * std::expm1(c) / (std::numbers::e - 1.0));
+}
+
+// Guidance weight g = min(β, (1−τ)/τ · 1/r_τ²), r_τ² = (1−τ)² / (τ² + (1−τ)²) (paper eq. 2–4: ΠGDM for a
+// rectified flow, τ = 0 at noise, 1 at data). LeWAM integrates σ from 1 (noise) down to 0 with x_σ = σ·noise +
+// (1−σ)·a, so τ = 1 − σ and
+//   g(σ) = min(β, σ/(1−σ) · (σ² + (1−σ)²)/σ²) = min(β, (σ² + (1−σ)²) / (σ(1−σ)))
+// (the expression is symmetric in σ ↔ τ). At σ = 1 (the first step) and σ → 0 the quotient is +inf, i.e. β, as
+// LeRobot's nan_to_num(posinf = β); it is never below 2 (σ = ½).
+float rtc_guidance_weight(float sigma, float beta) {
+  const double s = sigma, den = s * (1.0 - s);
+  if (!(den > 0.0)) return beta;
+  const double q = (s * s + (1.0 - s) * (1.0 - s)) / den;
+  return q < beta ? static_cast<float>(q) : beta;
+}
+
+struct Linear {
+  TensorRef w, b;
+};
+
+struct EncLayer {
+  TensorRef ln1_w, ln1_b, ln2_w, ln2_b;
+  Linear qkv, proj, fc1, fc2;
+};
+
+struct PredLayer {
+  Linear ada, qkv, out, fc1, fc2;
+  TensorRef attn_ln_w, attn_ln_b, q_norm, k_norm;
+};
+
+// A whole logical buffer as a matrix of row stride ld.
+View whole(Buf b, size_t ld) { return View{b, 0, ld}; }
+const View kNone{};
+
+class PolicyImpl final : public Policy {
+ public:
+  ~PolicyImpl() override {
+    be_.reset();  // before the file whose tensors it references
+  }
+
+  static Result<std::unique_ptr<Policy>> make(const std::string& path, const PolicyOptions& opt);
+  static Status check(const format::WeightFile& f) {
+    PolicyImpl p;
+    p.cfg_ = f.config();
+    if (Status s = format::validate_config(p.cfg_); !s) return s;
+    return p.bind(f);
+  }
+
+  const ModelConfig& config() const override { return cfg_; }
+  InferStatus infer(const ImageView& head, const ImageView& left, const ImageView& right, int task_id,
+                    const float* noise, float* out_actions, StageCapture* capture,
+                    const ChunkGuidance* guidance) noexcept override;
+  void reseed_noise(uint64_t seed) noexcept override { rng_.reseed(seed); }
+  void draw_noise(float* out) noexcept override { rng_.fill(out, H_ * A_); }
+  const StageTimings& last_timings() const noexcept override { return timings_; }
+  size_t arena_bytes() const noexcept override { return be_->memory_bytes(); }
+  size_t weight_bytes() const noexcept override { return file_->file_bytes(); }
+  std::string backend_name() const override { return be_->name(); }
+  std::string backend_failure() const override { return be_->failure(); }
+
+ private:
+  PolicyImpl() = default;
+  Status bind(const format::WeightFile& f);
+  void lin(View x, size_t m, const Linear& l, Epi op, View y, View gate = kNone) {
+    be_->linear(x, m, l.w, l.b, op, gate, y);
+  }
+  void ln(View x, View y, size_t rows, size_t n, float eps, TensorRef w = {}, TensorRef b = {}, View shift = kNone,
+          View scale = kNone) {
+    be_->layernorm(x, y, rows, n, eps, w, b, shift, scale);
+  }
+  int64_t stage_end(Clock::time_point t0) {
+    be_->sync();
+    return ns_since(t0);
+  }
+
+  bool check_image(const ImageView& im) const;
+  void encoder(StageCapture* cap);
+  void update_task(int task);
+  void prefill();
+  void predictor_block(size_t layer, size_t mod_row, Buf x, Buf n, Buf qkv, Buf attn, Buf mlp, size_t T,
+                       size_t tok0, bool need_residual);
+  void euler(StageCapture* cap, const ChunkGuidance* guidance);
+
+  ModelConfig cfg_{};
+  std::unique_ptr<format::WeightFile> file_;
+  std::unique_ptr<model::Backend> be_;
+  model::NormalGenerator rng_;
+  StageTimings timings_{};
+  int cached_task_ = -1;
+  std::vector<float> host_x_, host_y_, host_w_;  // [H][A] state / guidance target, [H] guidance weights
+
+  // derived sizes
+  size_t S_ = 0, ps_ = 0, grid_e_ = 0, Pe_ = 0, E_ = 0, Fe_ = 0, He_ = 0, dhe_ = 0, Kpatch_ = 0;
+  size_t D_ = 0, I_ = 0, F_ = 0, Hd_ = 0, P_ = 0, H_ = 0, A_ = 0, heads_ = 0, dh_ = 0, depth_ = 0, steps_ = 0;
+  size_t Fmax_ = 0;
+
+  // weights
+  Linear patch_;
+  TensorRef pos_, enc_ln_w_, enc_ln_b_;
+  std::vector<EncLayer> enc_;
+  TensorRef fuse_w_, fuse_post_w_, fuse_post_b_;
+  Linear vproj1_, vproj2_, aproj1_, aproj2_, ahead1_, ahead2_;
+  TensorRef task_embed_, time_emb_;
+  std::vector<PredLayer> pred_;
+  TensorRef pred_norm_w_, pred_norm_b_;
+  const float *sched_dt_ = nullptr, *sched_sigma_ = nullptr;
+  const float *act_mean_ = nullptr, *act_std_ = nullptr;
+};
+
+Result<std::unique_ptr<Policy>> PolicyImpl::make(const std::string& path, const PolicyOptions& opt) {
+  using R = Result<std::unique_ptr<Policy>>;
+  if (opt.threads < 1 || opt.threads > model::kMaxThreads)
+    return R::failure("PolicyOptions.threads = " + std::to_string(opt.threads) + ", expected 1.." +
+                      std::to_string(model::kMaxThreads));
+  format::OpenOptions oo;
+  oo.lock_memory = opt.lock_memory;
+  auto file = format::WeightFile::open(path, oo);
+  if (!file) return R(file.status());
+  std::unique_ptr<PolicyImpl> p(new PolicyImpl());
+  p->file_ = std::move(file.value());
+  p->cfg_ = p->file_->config();
+  if (Status s = format::validate_config(p->cfg_); !s) return R::failure(path + ": " + s.message());
+  // config.arena_bytes is not read: files written before the backend seam carry their exporter's CPU arena size,
+  // newer files 0; each backend plans its own memory (docs/format.md).
+  if (Status s = p->bind(*p->file_); !s) return R::failure(path + ": " + s.message());
+  model::BackendOptions bo;
+  bo.threads = opt.threads;
+  bo.first_cpu = opt.first_cpu;
+  bo.lock_memory = opt.lock_memory;
+  bo.min_parallel_work = opt.min_parallel_work;
+  auto be = model::create_backend(opt.backend, p->cfg_, *p->file_, bo);
+  if (!be) return R::failure(path + ": backend " + model::to_string(opt.backend) + ": " + be.message());
+  p->be_ = std::move(be.value());
+  p->rng_.reseed(opt.noise_seed);
+  p->host_x_.assign(p->H_ * p->A_, 0.0f);
+  p->host_y_.assign(p->H_ * p->A_, 0.0f);
+  p->host_w_.assign(p->H_, 0.0f);
+  return R(std::unique_ptr<Policy>(std::move(p)));
+}
+
+Status PolicyImpl::bind(const format::WeightFile& f) {
+  const auto& e = cfg_.encoder;
+  const auto& pc = cfg_.predictor;
+  S_ = e.image_size;
+  ps_ = e.patch_size;
+  grid_e_ = S_ / ps_;
+  Pe_ = grid_e_ * grid_e_;
+  E_ = e.hidden;
+  Fe_ = e.mlp;
+  He_ = e.heads;
+  dhe_ = E_ / He_;
+  Kpatch_ = e.channels * ps_ * ps_;
+  D_ = pc.token_dim;
+  heads_ = pc.heads;
+  dh_ = pc.dim_head;
+  I_ = heads_ * dh_;
+  F_ = pc.mlp;
+  Hd_ = 4 * D_;
+  Fmax_ = std::max(F_, Hd_);
+  P_ = pc.context_length;
+  H_ = pc.horizon;
+  A_ = pc.action_dim;
+  depth_ = pc.depth;
+  steps_ = cfg_.schedule.steps;
+  if (Pe_ != P_)
+    return Status::error("predictor.context_length = " + std::to_string(P_) + " but the encoder yields " +
+                         std::to_string(Pe_) + " patch tokens ((image_size/patch_size)^2)");
+  if (pc.rope_dt + pc.rope_dh + pc.rope_dw != dh_ || pc.rope_dt % 2 || pc.rope_dh % 2 || pc.rope_dw % 2)
+    return Status::error("rope split (" + std::to_string(pc.rope_dt) + "," + std::to_string(pc.rope_dh) + "," +
+                         std::to_string(pc.rope_dw) + ") must be even chunks summing to dim_head");
+  if (pc.fusion_enabled && pc.fusion_layers != e.layers)
+    return Status::error("predictor.fusion_layers must equal encoder.layers");
+
+  std::string missing;
+  auto t32 = [&](const std::string& name) -> TensorRef {
+    const format::TensorView* v = f.find(name);
+    if (!v || v->dtype != format::DType::f32) {
+      missing += " " + name;
+      return {};
+    }
+    return TensorRef{v, 0};
+  };
+  const format::DType wdt = cfg_.weight_dtype == WeightDtype::bf16 ? format::DType::bf16 : format::DType::f32;
+  auto lin = [&](const std::string& base, size_t n, size_t k, bool bias) {
+    Linear l;
+    const format::TensorView* v = f.find(base + ".w");
+    if (!v || v->layout != kernels::Layout::panel16 || v->dtype != wdt || v->ndim != 2 || v->shape[0] != n ||
+        v->shape[1] != k) {
+      missing += " " + base + ".w";
+      return l;
+    }
+    l.w = TensorRef{v, 0};
+    if (bias) l.b = t32(base + ".b");
+    return l;
+  };
+  patch_ = lin("enc.patch", E_, Kpatch_, true);
+  pos_ = t32("enc.pos");
+  enc_.resize(e.layers);
+  for (size_t l = 0; l < e.layers; ++l) {
+    const std::string b = "enc." + std::to_string(l) + ".";
+    EncLayer& L = enc_[l];
+    L.ln1_w = t32(b + "ln1.w");
+    L.ln1_b = t32(b + "ln1.b");
+    L.ln2_w = t32(b + "ln2.w");
+    L.ln2_b = t32(b + "ln2.b");
+    L.qkv = lin(b + "qkv", 3 * E_, E_, true);
+    L.proj = lin(b + "proj", E_, E_, true);
+    L.fc1 = lin(b + "fc1", Fe_, E_, true);
+    L.fc2 = lin(b + "fc2", E_, Fe_, true);
+  }
+  enc_ln_w_ = t32("enc.ln.w");
+  enc_ln_b_ = t32("enc.ln.b");
+  if (pc.fusion_enabled) {
+    fuse_w_ = t32("fuse.weights");
+    fuse_post_w_ = t32("fuse.post.w");
+    fuse_post_b_ = t32("fuse.post.b");
+  }
+  vproj1_ = lin("vproj.fc1", Hd_, E_, true);
+  vproj2_ = lin("vproj.fc2", D_, Hd_, true);
+  aproj1_ = lin("aproj.fc1", Hd_, A_, true);
+  aproj2_ = lin("aproj.fc2", D_, Hd_, true);
+  ahead1_ = lin("ahead.fc1", Hd_, D_, true);
+  ahead2_ = lin("ahead.fc2", A_, Hd_, true);
+  task_embed_ = t32("task_embed");
+  time_emb_ = t32("time.emb");
+  pred_.resize(depth_);
+  for (size_t i = 0; i < depth_; ++i) {
+    const std::string b = "pred." + std::to_string(i) + ".";
+    PredLayer& L = pred_[i];
+    L.ada = lin(b + "ada", 6 * D_, D_, true);
+    L.attn_ln_w = t32(b + "attn_ln.w");
+    L.attn_ln_b = t32(b + "attn_ln.b");
+    L.qkv = lin(b + "qkv", 3 * I_, D_, false);
+    L.q_norm = t32(b + "q_norm.w");
+    L.k_norm = t32(b + "k_norm.w");
+    L.out = lin(b + "out", D_, I_, true);
+    L.fc1 = lin(b + "fc1", F_, D_, true);
+    L.fc2 = lin(b + "fc2", D_, F_, true);
+  }
+  pred_norm_w_ = t32("pred.norm.w");
+  pred_norm_b_ = t32("pred.norm.b");
+  (void)t32("rope.cos");  // read by the backends (qk_norm_rope); checked here with the rest
+  (void)t32("rope.sin");
+  // host-side tables (the Euler schedule and the de-normalisation run on the host)
+  auto host = [&](const std::string& name) -> const float* {
+    const TensorRef r = t32(name);
+    return r.t ? r.t->f32() : nullptr;
+  };
+  sched_dt_ = host("sched.dt");
+  sched_sigma_ = host("sched.sigmas");
+  act_mean_ = host("action.mean");
+  act_std_ = host("action.std");
+  if (!missing.empty()) return Status::error("missing or mistyped tensors:" + missing);
+  return Status::ok();
+}
+
+bool PolicyImpl::check_image(const ImageView& im) const {
+  if (!im.data || im.width < 4 || im.height < 3) return false;
+  if (static_cast<int64_t>(im.width) * 3 != static_cast<int64_t>(im.height) * 4) return false;
+  if (im.width > model::kMaxCameraWidth || im.height > model::kMaxCameraHeight) return false;
+  if (im.stride_bytes < 3 * im.width) return false;
+  return true;
+}
+
+void PolicyImpl::encoder(StageCapture* cap) {
+  const size_t Pe = Pe_, E = E_;
+  const auto& pc = cfg_.predictor;
+  const float ln_eps = cfg_.encoder.ln_eps, fuse_eps = pc.fuse_eps;
+  const bool fusion = pc.fusion_enabled != 0;
+  const View img = whole(Buf::enc_input, S_), patches = whole(Buf::patches, Kpatch_);
+  const View h = whole(Buf::enc_h, E), a = whole(Buf::enc_a, E), qkv = whole(Buf::enc_qkv, 3 * E);
+  const View mlp = whole(Buf::enc_mlp, Fe_), acc = whole(Buf::fuse_acc, E), fused = whole(Buf::fused, E);
+  int64_t fuse_ns = 0;
+
+  // patch embedding as a GEMM over the im2col matrix (patch flattened c, ky, kx like the conv weight)
+  be_->patchify(img, patches);
+  lin(patches, Pe, patch_, Epi::store, h);
+  be_->add_table(h, Pe, E, pos_);
+
+  const size_t L = enc_.size();
+  const float scale = 1.0f / std::sqrt(static_cast<float>(dhe_));
+  for (size_t l = 0; l < L; ++l) {
+    const EncLayer& W = enc_[l];
+    ln(h, a, Pe, E, ln_eps, W.ln1_w, W.ln1_b);
+    lin(a, Pe, W.qkv, Epi::store, qkv);
+    be_->self_attention(qkv, Pe, He_, dhe_, scale, a);
+    lin(a, Pe, W.proj, Epi::add, h);
+    ln(h, a, Pe, E, ln_eps, W.ln2_w, W.ln2_b);
+    lin(a, Pe, W.fc1, Epi::gelu, mlp);
+    lin(mlp, Pe, W.fc2, Epi::add, h);
+
+    // capture: block outputs, the last one replaced by the final LN (docs/model.md, encoder)
+    const bool last = l + 1 == L;
+    View feat = h;
+    if (last) {
+      ln(h, a, Pe, E, ln_eps, enc_ln_w_, enc_ln_b_);
+      feat = a;
+    }
+    if (cap && cap->encoder_layers) be_->download(cap->encoder_layers + l * Pe * E, feat, Pe, E);
+    be_->sync();
+    const auto tf = Clock::now();
+    if (fusion) {
+      be_->fuse_accumulate(feat, acc, Pe, E, fuse_eps, TensorRef{fuse_w_.t, l * E}, l == 0);
+      if (last) ln(acc, fused, Pe, E, fuse_eps, fuse_post_w_, fuse_post_b_);
+    } else if (last) {
+      ln(feat, fused, Pe, E, fuse_eps);
+    }
+    fuse_ns += stage_end(tf);
+  }
+  timings_.adafuse_ns = fuse_ns;
+  if (cap && cap->fused) be_->download(cap->fused, fused, Pe, E);
+}
+
+void PolicyImpl::update_task(int task) {
+  // c_r = SiLU(TimeEmb(row r) + task_embed[task]); the block modulations depend only on (task, row): cache them.
+  const size_t rows = steps_ + 1, D = D_;
+  be_->cond_embed(whole(Buf::cond, D), rows, D, time_emb_, TensorRef{task_embed_.t, static_cast<size_t>(task) * D});
+  for (size_t i = 0; i < depth_; ++i)
+    lin(whole(Buf::cond, D), rows, pred_[i].ada, Epi::store, View{Buf::mod, i * rows * 6 * D, 6 * D});
+  cached_task_ = task;
+}
+
+// One ConditionalBlock (docs/model.md, predictor block) over T tokens whose K/V go to cache slots [tok0, tok0 + T).
+// Vision tokens (tok0 = 0) attend to themselves; action tokens (tok0 = P) to all vision keys and causally to action
+// keys.
+void PolicyImpl::predictor_block(size_t layer, size_t mod_row, Buf xb, Buf nb, Buf qkvb, Buf attnb, Buf mlpb,
+                                 size_t T, size_t tok0, bool need_residual) {
+  const PredLayer& W = pred_[layer];
+  const auto& pc = cfg_.predictor;
+  const size_t D = D_, I = I_;
+  const View m{Buf::mod, (layer * (steps_ + 1) + mod_row) * 6 * D, 6 * D};
+  const View shift_msa = m, scale_msa = m.at(D), gate_msa = m.at(2 * D);
+  const View shift_mlp = m.at(3 * D), scale_mlp = m.at(4 * D), gate_mlp = m.at(5 * D);
+  const View x = whole(xb, D), n = whole(nb, D), qkv = whole(qkvb, 3 * I), attn = whole(attnb, I);
+  const View mlp = whole(mlpb, F_);
+  ln(x, n, T, D, pc.norm_eps, {}, {}, shift_msa, scale_msa);
+  ln(n, n, T, D, pc.attn_ln_eps, W.attn_ln_w, W.attn_ln_b);
+  lin(n, T, W.qkv, Epi::store, qkv);
+  be_->qk_norm_rope(qkv, T, pc.qk_norm_eps, W.q_norm, W.k_norm, tok0);
+  be_->kv_write(layer, qkv, T, tok0);
+  if (!need_residual) return;
+  be_->cached_attention(layer, qkv, T, tok0, attn);
+  lin(attn, T, W.out, Epi::gated_add, x, gate_msa);
+  ln(x, n, T, D, pc.norm_eps, {}, {}, shift_mlp, scale_mlp);
+  lin(n, T, W.fc1, Epi::gelu, mlp);
+  lin(mlp, T, W.fc2, Epi::gated_add, x, gate_mlp);
+}
+
+void PolicyImpl::prefill() {
+  for (size_t i = 0; i < depth_; ++i)
+    // The last block's vision outputs are never read (only its K/V are), so its attention and FFN are skipped.
+    predictor_block(i, 0, Buf::vis_x, Buf::vis_n, Buf::vis_qkv, Buf::vis_attn, Buf::vis_mlp, P_, 0, i + 1 < depth_);
+}
+
+// guidance: null = the plain sampler; otherwise the normalised target and row weights are already in
+// Buf::guide_target / guide_weight (infer() uploads them).
+void PolicyImpl::euler(StageCapture* cap, const ChunkGuidance* guidance) {
+  const View xs = whole(Buf::act_x, A_), v = whole(Buf::act_v, A_), h = whole(Buf::act_h, D_);
+  const View n = whole(Buf::act_n, D_), mlp4 = whole(Buf::act_mlp, Hd_);
+  const auto& pc = cfg_.predictor;
+  for (size_t k = 0; k < steps_; ++k) {
+    const auto t0 = Clock::now();
+    lin(xs, H_, aproj1_, Epi::gelu, mlp4);
+    lin(mlp4, H_, aproj2_, Epi::store, h);
+    for (size_t i = 0; i < depth_; ++i)
+      predictor_block(i, k + 1, Buf::act_h, Buf::act_n, Buf::act_qkv, Buf::act_attn, Buf::act_mlp, H_, P_, true);
+    ln(h, n, H_, D_, pc.final_ln_eps, pred_norm_w_, pred_norm_b_);
+    lin(n, H_, ahead1_, Epi::gelu, mlp4);
+    lin(mlp4, H_, ahead2_, Epi::store, v);
+    if (k == 0 && cap && cap->first_velocity) be_->download(cap->first_velocity, v, H_, A_);
+    const float dt = sched_dt_[k];
+    if (!guidance) {
+      be_->axpy(xs, v, H_ * A_, dt);
+    } else {
+      // Guided step, identity Jacobian (no backward pass): x̂ = x − σ·v is the model's clean-sample estimate
+      // (v = noise − a), e = W ⊙ (Y − x̂), and v' = v − g·e. The paper's velocity is −v (it integrates τ = 1 − σ
+      // upwards), so its v_paper + g·Jᵀe with J = I is −v'; x += dt·v' with dt < 0 moves x by |dt|·g·e toward Y.
+      // Rows of weight 0 take the plain update (bit for bit).
+      const float sigma = sched_sigma_[k];
+      const float g = rtc_guidance_weight(sigma, guidance->max_guidance_weight);
+      be_->guided_update(xs, v, whole(Buf::guide_target, A_), whole(Buf::guide_weight, 1), H_, A_, sigma, g, dt);
+    }
+    const int64_t ns = stage_end(t0);
+    if (k < 64) timings_.step_ns[k] = ns;
+    timings_.steps_ns += ns;
+  }
+}
+
+InferStatus PolicyImpl::infer(const ImageView& head, const ImageView& left, const ImageView& right, int task_id,
+                              const float* noise, float* out_actions, StageCapture* capture,
+                              const ChunkGuidance* guidance) noexcept {
+  if (!check_image(head) || !check_image(left) || !check_image(right) || !out_actions) return InferStatus::bad_image;
+  if (task_id < 0 || static_cast<uint32_t>(task_id) >= cfg_.predictor.num_tasks) return InferStatus::bad_task;
+  if (guidance && !guidance_valid(*guidance, H_, A_)) return InferStatus::bad_guidance;
+  // target_rows == 0 is "no guidance": the plain sampler, bit-identical to a null guidance.
+  const ChunkGuidance* guide = guidance && guidance->target_rows > 0 ? guidance : nullptr;
+  timings_ = StageTimings{};
+  const auto t_start = Clock::now();
+
+  auto t = Clock::now();
+  const View img = whole(Buf::enc_input, S_);
+  be_->preprocess(head, left, right, img);
+  if (capture && capture->encoder_input) be_->download(capture->encoder_input, img, 3 * S_, S_);
+  timings_.preprocess_ns = stage_end(t);
+
+  t = Clock::now();
+  encoder(capture);
+  timings_.encoder_ns = stage_end(t) - timings_.adafuse_ns;
+
+  t = Clock::now();
+  const View vx = whole(Buf::vis_x, D_), vmlp = whole(Buf::vis_mlp, Hd_);
+  lin(whole(Buf::fused, E_), P_, vproj1_, Epi::gelu, vmlp);
+  lin(vmlp, P_, vproj2_, Epi::store, vx);
+  if (capture && capture->vision_tokens) be_->download(capture->vision_tokens, vx, P_, D_);
+  timings_.vision_proj_ns = stage_end(t);
+
+  t = Clock::now();
+  if (task_id != cached_task_) update_task(task_id);
+  prefill();
+  timings_.prefill_ns = stage_end(t);
+
+  float* xs = host_x_.data();
+  if (noise)
+    std::memcpy(xs, noise, H_ * A_ * sizeof(float));
+  else
+    rng_.fill(xs, H_ * A_);
+  be_->upload(whole(Buf::act_x, A_), xs, H_, A_);
+  if (guide) {
+    // Normalised target (a − mean)/std, the inverse of the de-normalisation below; rows >= target_rows are never
+    // read (weight 0, zero-filled).
+    float* y = host_y_.data();
+    float* w = host_w_.data();
+    const size_t rows = static_cast<size_t>(guide->target_rows);
+    for (size_t i = 0; i < H_; ++i) {
+      w[i] = rtc_row_weight(static_cast<int>(i), *guide);
+      for (size_t j = 0; j < A_; ++j)
+        y[i * A_ + j] = i < rows ? (guide->target[i * A_ + j] - act_mean_[j]) / act_std_[j] : 0.0f;
+    }
+    be_->upload(whole(Buf::guide_target, A_), y, H_, A_);
+    be_->upload(whole(Buf::guide_weight, 1), w, H_, 1);
+  }
+  euler(capture, guide);
+
+  if (!be_->download(xs, whole(Buf::act_x, A_), H_, A_)) {
+    // Nothing of this chunk is usable: hand back NaN so a caller that ignores the status cannot execute it.
+    for (size_t i = 0; i < H_ * A_; ++i) out_actions[i] = std::numeric_limits<float>::quiet_NaN();
+    timings_.total_ns = ns_since(t_start);
+    return InferStatus::backend_failed;
+  }
+  if (capture && capture->normalized_actions) std::memcpy(capture->normalized_actions, xs, H_ * A_ * sizeof(float));
+  bool finite = true;
+  for (size_t i = 0; i < H_; ++i)
+    for (size_t j = 0; j < A_; ++j) {
+      const float a = xs[i * A_ + j] * act_std_[j] + act_mean_[j];
+      out_actions[i * A_ + j] = a;
+      finite = finite && std::isfinite(a);
+    }
+  timings_.total_ns = ns_since(t_start);
+  return finite ? InferStatus::ok : InferStatus::non_finite;
+}
+
+}  // namespace
+
+namespace model {
+Status check_graph_bindings(const format::WeightFile& file) { return PolicyImpl::check(file); }
+}  // namespace model
+
+Result<std::unique_ptr<Policy>> Policy::create(const std::string& weights_path, const PolicyOptions& options) {
+  return PolicyImpl::make(weights_path, options);
+}
+
+}  // namespace lewam
