@@ -1,0 +1,1049 @@
+// GlesBackend: the graph's ops as GLES 3.1 compute dispatches (docs/gles.md).
+//
+// GPU memory, all created in create():
+//   act      one storage buffer holding every logical activation buffer (Buf) at a 64-float-aligned offset
+//   kv       the K/V cache: per predictor layer K [heads][P+H][dh] then V [heads][P+H][dh]
+//   scores   attention probabilities, [heads][Tq][Tk] for the largest attention of the graph
+//   params   every f32 row-major tensor of the weight file (biases, norms, embeddings, tables), 16-float aligned
+//   weights  one buffer per PANEL16 tensor, the file's bytes as they are (f32, or bf16 pairs read as uints)
+// An op resolves its Views and TensorRefs to float offsets (checked against the buffer sizes), sets the kernel's
+// uniforms and dispatches it, followed by a storage barrier. Nothing in an op allocates or creates a GL object.
+#include "gles_backend.h"
+
+#include <GLES2/gl2ext.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdarg>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <string>
+#include <vector>
+
+#include "gles_shaders.h"
+#include "lewam/kernels/thread_pool.h"
+#include "lewam/model/limits.h"
+#include "lewam/policy.h"
+#include "preprocess.h"
+
+namespace lewam::model {
+
+namespace gles {
+
+const char* stage_name(Stage s) {
+  switch (s) {
+    case Stage::preprocess: return "preprocess";
+    case Stage::encoder: return "encoder";
+    case Stage::adafuse: return "adafuse";
+    case Stage::vision_proj: return "vision_proj";
+    case Stage::conditioning: return "conditioning";
+    case Stage::prefill: return "prefill";
+    case Stage::steps: return "steps";
+    case Stage::count: break;
+  }
+  return "?";
+}
+
+const char* timing_mode_name(TimingMode m) {
+  switch (m) {
+    case TimingMode::off: return "off";
+    case TimingMode::query: return "timer queries (GL_EXT_disjoint_timer_query)";
+    case TimingMode::finish: return "glFinish per stage (host clock)";
+  }
+  return "?";
+}
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+constexpr size_t kAlign = 64;  // floats between logical buffers in `act`
+constexpr int kMaxSegments = 512;
+
+size_t round_up(size_t n, size_t a) { return (n + a - 1) / a * a; }
+
+const char* gl_error_name(GLenum e) {
+  switch (e) {
+    case GL_NO_ERROR: return "GL_NO_ERROR";
+    case GL_INVALID_ENUM: return "GL_INVALID_ENUM";
+    case GL_INVALID_VALUE: return "GL_INVALID_VALUE";
+    case GL_INVALID_OPERATION: return "GL_INVALID_OPERATION";
+    case GL_INVALID_FRAMEBUFFER_OPERATION: return "GL_INVALID_FRAMEBUFFER_OPERATION";
+    case GL_OUT_OF_MEMORY: return "GL_OUT_OF_MEMORY";
+    case GL_CONTEXT_LOST_KHR: return "GL_CONTEXT_LOST";
+    default: break;
+  }
+  return "GL error";
+}
+
+const char* reset_name(GLenum r) {
+  switch (r) {
+    case GL_GUILTY_CONTEXT_RESET_KHR: return "a reset caused by this context (GL_GUILTY_CONTEXT_RESET)";
+    case GL_INNOCENT_CONTEXT_RESET_KHR: return "a reset caused by another context (GL_INNOCENT_CONTEXT_RESET)";
+    case GL_UNKNOWN_CONTEXT_RESET_KHR: return "a reset of unknown cause (GL_UNKNOWN_CONTEXT_RESET)";
+    default: break;
+  }
+  return "a reset";
+}
+
+class GlesBackendImpl final : public GlesBackend {
+ public:
+  GlesBackendImpl(const ModelConfig& cfg, const format::WeightFile& file, const BackendOptions& opt,
+                  const TestHooks& hooks)
+      : cfg_(cfg), file_(&file), opt_(opt), hooks_(hooks) {}
+  ~GlesBackendImpl() override;
+
+  Status init();
+
+  // ---- Backend ----
+  const char* name() const noexcept override { return name_.c_str(); }
+  size_t memory_bytes() const noexcept override {
+    return (act_floats_ + kv_floats_ + scores_floats_) * sizeof(float) + (pre_ ? pre_->memory_bytes() : 0) +
+           pre_out_.size() * sizeof(float);
+  }
+  void upload(View dst, const float* src, size_t rows, size_t cols) noexcept override;
+  bool download(float* dst, View src, size_t rows, size_t cols) noexcept override;
+  bool sync() noexcept override;
+  std::string failure() const override { return failed_ ? std::string(failure_) : std::string(); }
+  void preprocess(const ImageView& head, const ImageView& left, const ImageView& right, View enc_input) noexcept override;
+  void patchify(View img, View patches) noexcept override;
+  void linear(View x, size_t m, TensorRef w, TensorRef bias, Epi op, View gate, View y) noexcept override;
+  void add_table(View y, size_t rows, size_t n, TensorRef t) noexcept override;
+  void layernorm(View x, View y, size_t rows, size_t n, float eps, TensorRef w, TensorRef b, View shift,
+                 View scale) noexcept override;
+  void fuse_accumulate(View feat, View acc, size_t rows, size_t n, float eps, TensorRef w, bool first) noexcept override;
+  void cond_embed(View cond, size_t rows, size_t n, TensorRef time, TensorRef task) noexcept override;
+  void self_attention(View qkv, size_t T, size_t heads, size_t dh, float scale, View out) noexcept override;
+  void qk_norm_rope(View qkv, size_t T, float eps, TensorRef qn, TensorRef kn, size_t tok0) noexcept override;
+  void kv_write(size_t layer, View qkv, size_t T, size_t tok0) noexcept override;
+  void cached_attention(size_t layer, View qkv, size_t T, size_t tok0, View out) noexcept override;
+  void axpy(View x, View v, size_t n, float dt) noexcept override;
+  void guided_update(View x, View v, View y, View w, size_t rows, size_t cols, float sigma, float g,
+                     float dt) noexcept override;
+
+  // ---- GlesBackend ----
+  const Capabilities& capabilities() const noexcept override { return ctx_->caps(); }
+  bool set_timing(TimingMode mode) noexcept override;
+  TimingMode timing() const noexcept override { return timing_; }
+  const StageTimes& collect_timings() noexcept override;
+  void simulate_context_reset() noexcept override { simulated_reset_ = true; }
+  Status compile_kernel_for_test(const char* name, const char* source) override;
+  Status allocate_buffer_for_test(const char* what, int64_t bytes) override;
+
+ private:
+  struct Program {
+    GLuint id = 0;
+    GLint loc_u = -1, loc_f = -1;
+  };
+
+  // ---- create() helpers ----
+  Status compile(const char* name, const char* defines, const char* body, Program& out);
+  Status make_buffer(const char* what, size_t bytes, const void* data, GLenum usage, GLuint& out);
+  int64_t max_buffer_bytes() const {
+    const int64_t dev = ctx_->caps().max_ssbo_bytes;
+    return hooks_.max_buffer_bytes > 0 ? std::min(dev, hooks_.max_buffer_bytes) : dev;
+  }
+  Status zero(GLuint buf, size_t floats);
+
+  // ---- op helpers ----
+  void fail(const char* fmt, ...) noexcept __attribute__((format(printf, 2, 3)));
+  // Acquires the context for an op of `stage` (and times it); false when the backend has failed.
+  bool begin(Stage s) noexcept;
+  bool ready() noexcept;
+  // Float offset of v's element (0, 0) in `act`, after checking rows × cols with row stride v.ld fit its buffer.
+  bool view(View v, size_t rows, size_t cols, const char* op, const char* operand, uint32_t& off) noexcept;
+  // Float offset of a row-major f32 tensor (from t.offset on, `floats` of it) in `params`; kNone when absent.
+  bool param(TensorRef t, size_t floats, const char* op, uint32_t& off) noexcept;
+  int tensor_index(const format::TensorView* t) const noexcept;
+  void bind(unsigned slot, GLuint buf) noexcept;
+  void dispatch(Kernel k, const uint32_t* u, int nu, const float* f, int nf, GLuint gx, GLuint gy,
+                GLuint gz) noexcept;
+  void dispatch_1d(Kernel k, const uint32_t* u, int nu, const float* f, int nf, size_t groups) noexcept;
+  void attention(size_t heads, size_t tq, size_t tk, size_t dh, uint32_t q_off, size_t ldq, GLuint kv_buf,
+                 uint32_t k_off, size_t ldk, size_t kh, uint32_t v_off, size_t ldv, size_t vh, uint32_t o_off,
+                 size_t ldo, size_t vb, size_t vs, float scale) noexcept;
+  bool check_health(const char* where) noexcept;
+
+  // ---- timing ----
+  void enter_stage(Stage s) noexcept;
+  void end_segment() noexcept;
+  void resolve_segments() noexcept;
+
+  ModelConfig cfg_;
+  const format::WeightFile* file_;
+  BackendOptions opt_;
+  TestHooks hooks_;
+  std::unique_ptr<GlesContext> ctx_;
+  std::string name_;
+  Program prog_[kKernelCount];
+  GLuint act_ = 0, kv_ = 0, scores_ = 0, params_ = 0;
+  size_t act_floats_ = 0, kv_floats_ = 0, scores_floats_ = 0, params_floats_ = 0;
+  size_t base_[kBufCount] = {}, size_[kBufCount] = {};
+  std::vector<GLuint> weight_buf_;     // per tensor of the file (0: not a PANEL16 tensor)
+  std::vector<uint32_t> param_off_;    // per tensor of the file (kNone: not in params)
+  GLuint bound_[kBindings] = {};
+  GLuint cur_prog_ = 0;
+  size_t heads_ = 0, dh_ = 0, I_ = 0, cap_ = 0, depth_ = 0;
+  uint32_t rope_cos_ = kNone, rope_sin_ = kNone, rope_ld_ = 0;
+  size_t rope_rows_ = 0;
+
+  std::unique_ptr<CpuPreprocessor> pre_;
+  std::unique_ptr<kernels::ThreadPool> pool_;
+  std::vector<float> pre_out_;
+
+  bool failed_ = false;
+  bool simulated_reset_ = false;
+  char failure_[768] = {};
+
+  TimingMode timing_ = TimingMode::off;
+  GLuint queries_[kMaxSegments] = {};
+  bool have_queries_ = false;
+  Stage seg_stage_[kMaxSegments] = {};
+  int16_t seg_step_[kMaxSegments] = {};
+  double seg_ms_[kMaxSegments] = {};  // finish mode: measured on the host
+  int nseg_ = 0;
+  bool query_open_ = false;
+  Stage cur_stage_ = Stage::count;
+  int cur_step_ = -1;
+  int step_counter_ = 0;
+  Clock::time_point seg_start_{};
+  double pre_host_ms_ = 0.0;
+  StageTimes last_{};
+};
+
+// ------------------------------------------------------------------------------------------------------------------
+// create
+
+Status GlesBackendImpl::compile(const char* name, const char* defines, const char* body, Program& out) {
+  const auto& caps = ctx_->caps();
+  // GLSL ES 3.20 allows barrier() in uniform control flow (the GEMM K loop); 3.10 compilers accept it in practice.
+  const char* version = (caps.gles_major > 3 || caps.gles_minor >= 2) ? "#version 320 es\n" : "#version 310 es\n";
+  const char* parts[4] = {version, defines, kernel_common(), body};
+  GLuint sh = create_shader(GL_COMPUTE_SHADER);
+  if (!sh) return Status::error(std::string("GLES backend: glCreateShader failed for kernel '") + name + "'");
+  glShaderSource(sh, 4, parts, nullptr);
+  glCompileShader(sh);
+  GLint ok = 0;
+  glGetShaderiv(sh, GL_COMPILE_STATUS, &ok);
+  auto info_log = [](GLuint obj, bool shader) {
+    GLint len = 0;
+    if (shader)
+      glGetShaderiv(obj, GL_INFO_LOG_LENGTH, &len);
+    else
+      glGetProgramiv(obj, GL_INFO_LOG_LENGTH, &len);
+    std::string log(static_cast<size_t>(std::max(len, 1)), '\0');
+    GLsizei got = 0;
+    if (shader)
+      glGetShaderInfoLog(obj, len, &got, log.data());
+    else
+      glGetProgramInfoLog(obj, len, &got, log.data());
+    log.resize(static_cast<size_t>(std::max(got, 0)));
+    while (!log.empty() && (log.back() == '\n' || log.back() == '\0')) log.pop_back();
+    return log.empty() ? std::string("(the driver gave no info log)") : log;
+  };
+  if (!ok) {
+    const std::string log = info_log(sh, true);
+    glDeleteShader(sh);
+    return Status::error(std::string("GLES backend: compute shader '") + name + "' failed to compile on " +
+                         caps.gl_renderer + ":\n" + log);
+  }
+  GLuint prog = create_program();
+  glAttachShader(prog, sh);
+  glLinkProgram(prog);
+  glDeleteShader(sh);  // flagged; freed with the program
+  glGetProgramiv(prog, GL_LINK_STATUS, &ok);
+  if (!ok) {
+    const std::string log = info_log(prog, false);
+    glDeleteProgram(prog);
+    return Status::error(std::string("GLES backend: compute program '") + name + "' failed to link on " +
+                         caps.gl_renderer + ":\n" + log);
+  }
+  out.id = prog;
+  out.loc_u = glGetUniformLocation(prog, "u");
+  out.loc_f = glGetUniformLocation(prog, "uf");
+  return Status::ok();
+}
+
+Status GlesBackendImpl::make_buffer(const char* what, size_t bytes, const void* data, GLenum usage, GLuint& out) {
+  const auto& caps = ctx_->caps();
+  const size_t alloc = std::max<size_t>(bytes, 16);
+  const int64_t limit = max_buffer_bytes();
+  if (static_cast<int64_t>(alloc) > limit || alloc > static_cast<size_t>(INT64_MAX))
+    return Status::error("GLES backend: out of GPU memory: " + std::string(what) + " needs " +
+                         std::to_string(bytes) + " bytes, more than the largest storage buffer of " +
+                         caps.gl_renderer + " (GL_MAX_SHADER_STORAGE_BLOCK_SIZE = " + std::to_string(limit) +
+                         " bytes)");
+  while (glGetError() != GL_NO_ERROR) {
+  }
+  GLuint b = gen_buffer();
+  if (!b) return Status::error("GLES backend: glGenBuffers failed for " + std::string(what));
+  glBindBuffer(GL_SHADER_STORAGE_BUFFER, b);
+  glBufferData(GL_SHADER_STORAGE_BUFFER, static_cast<GLsizeiptr>(alloc), data, usage);
+  const GLenum err = glGetError();
+  glBindBuffer(GL_SHADER_STORAGE_BUFFER, 0);
+  if (err != GL_NO_ERROR) {
+    glDeleteBuffers(1, &b);
+    if (err == GL_OUT_OF_MEMORY)
+      return Status::error("GLES backend: out of GPU memory: allocating " + std::string(what) + " (" +
+                           std::to_string(bytes) + " bytes) on " + caps.gl_renderer + " failed with GL_OUT_OF_MEMORY");
+    return Status::error("GLES backend: glBufferData for " + std::string(what) + " (" + std::to_string(bytes) +
+                         " bytes) failed with " + gl_error_name(err));
+  }
+  out = b;
+  return Status::ok();
+}
+
+Status GlesBackendImpl::zero(GLuint buf, size_t floats) {
+  if (floats == 0) return Status::ok();
+  const uint32_t u[2] = {static_cast<uint32_t>(floats), 0};
+  const float f[1] = {0.0f};
+  bind(kBindAct, buf);
+  dispatch_1d(Kernel::fill, u, 2, f, 1, (floats + kElemThreads - 1) / kElemThreads);
+  return Status::ok();
+}
+
+Status GlesBackendImpl::init() {
+  auto c = GlesContext::create();
+  if (!c) return c.status();
+  ctx_ = std::move(c.value());
+  if (!ctx_->acquire()) return Status::error("GLES backend: cannot make the new context current");
+  const auto& caps = ctx_->caps();
+  Requirements req;
+  req.shared_bytes = static_cast<int64_t>(kMaxSharedBytes);
+  req.invocations = static_cast<int>(kElemThreads);
+  req.group_x = static_cast<int>(kElemThreads);
+  req.group_y = 16;
+  req.ssbo_blocks = kMaxBlocksPerKernel;
+  if (Status s = ctx_->check_requirements(req); !s) return s;
+  if (opt_.threads < 1 || opt_.threads > kMaxThreads)
+    return Status::error("threads = " + std::to_string(opt_.threads) + ", expected 1.." + std::to_string(kMaxThreads));
+
+  const auto& pc = cfg_.predictor;
+  heads_ = pc.heads;
+  dh_ = pc.dim_head;
+  I_ = heads_ * dh_;
+  cap_ = size_t{pc.context_length} + pc.horizon;
+  depth_ = pc.depth;
+
+  // kernels
+  for (size_t k = 0; k < kKernelCount; ++k) {
+    const KernelSource& src = kernel_source(static_cast<Kernel>(k));
+    if (Status s = compile(src.name, src.defines, src.body, prog_[k]); !s) return s;
+  }
+
+  // activations: every logical buffer in one storage buffer
+  size_t off = 0;
+  for (size_t b = 0; b < kBufCount; ++b) {
+    base_[b] = off;
+    size_[b] = buffer_floats(cfg_, static_cast<Buf>(b));
+    off += round_up(size_[b], kAlign);
+  }
+  act_floats_ = off;
+  // K/V cache and the attention scores of the largest attention (encoder self-attention, vision prefill, actions)
+  kv_floats_ = depth_ * 2 * heads_ * cap_ * dh_;
+  const size_t S = cfg_.encoder.image_size, ps = cfg_.encoder.patch_size, grid = ps ? S / ps : 0;
+  const size_t Pe = grid * grid, He = cfg_.encoder.heads, P = pc.context_length, H = pc.horizon;
+  scores_floats_ = std::max({He * Pe * Pe, heads_ * P * P, heads_ * H * cap_});
+  if (Status s = make_buffer("the activation buffer", act_floats_ * 4, nullptr, GL_DYNAMIC_COPY, act_); !s) return s;
+  if (Status s = make_buffer("the K/V cache", kv_floats_ * 4, nullptr, GL_DYNAMIC_COPY, kv_); !s) return s;
+  if (Status s = make_buffer("the attention scores", scores_floats_ * 4, nullptr, GL_DYNAMIC_COPY, scores_); !s)
+    return s;
+  if (act_floats_ >= kNone || kv_floats_ >= kNone || scores_floats_ >= kNone)
+    return Status::error("GLES backend: out of GPU memory: a buffer exceeds 2^32 floats");
+
+  // weights: PANEL16 tensors one buffer each; row-major f32 tensors packed into `params`
+  const auto& tensors = file_->tensors();
+  weight_buf_.assign(tensors.size(), 0);
+  param_off_.assign(tensors.size(), kNone);
+  size_t poff = 0;
+  for (size_t i = 0; i < tensors.size(); ++i) {
+    const auto& t = tensors[i];
+    if (t.layout == format::Layout::panel16) continue;
+    if (t.dtype != format::DType::f32)
+      return Status::error("GLES backend: tensor '" + t.name + "' is row-major but not f32");
+    param_off_[i] = static_cast<uint32_t>(poff);
+    poff += round_up(static_cast<size_t>(t.elements()), 16);
+    if (poff >= kNone) return Status::error("GLES backend: out of GPU memory: the f32 tensors exceed 2^32 floats");
+  }
+  params_floats_ = poff;
+  if (Status s = make_buffer("the f32 tensors (biases, norms, tables)", params_floats_ * 4, nullptr, GL_STATIC_DRAW,
+                             params_);
+      !s)
+    return s;
+  glBindBuffer(GL_COPY_WRITE_BUFFER, params_);
+  for (size_t i = 0; i < tensors.size(); ++i) {
+    const auto& t = tensors[i];
+    if (param_off_[i] == kNone) continue;
+    glBufferSubData(GL_COPY_WRITE_BUFFER, static_cast<GLintptr>(param_off_[i]) * 4,
+                    static_cast<GLsizeiptr>(t.elements() * 4), t.data);
+  }
+  glBindBuffer(GL_COPY_WRITE_BUFFER, 0);
+  for (size_t i = 0; i < tensors.size(); ++i) {
+    const auto& t = tensors[i];
+    if (t.layout != format::Layout::panel16) continue;
+    const std::string what = "weight '" + t.name + "'";
+    if (Status s = make_buffer(what.c_str(), static_cast<size_t>(t.nbytes), t.data, GL_STATIC_DRAW, weight_buf_[i]); !s)
+      return s;
+  }
+  const format::TensorView* rc = file_->find("rope.cos");
+  const format::TensorView* rs = file_->find("rope.sin");
+  if (!rc || !rs || rc->layout != format::Layout::row_major || rs->layout != format::Layout::row_major ||
+      rc->shape[1] * 2 != dh_ || rs->shape[1] * 2 != dh_)
+    return Status::error("GLES backend: missing or mistyped tensors: rope.cos / rope.sin");
+  rope_cos_ = param_off_[static_cast<size_t>(tensor_index(rc))];
+  rope_sin_ = param_off_[static_cast<size_t>(tensor_index(rs))];
+  rope_ld_ = static_cast<uint32_t>(rc->shape[1]);
+  rope_rows_ = static_cast<size_t>(rc->shape[0]);
+
+  // zero the activations and the cache (as the CPU arena), then check that everything landed
+  if (Status s = zero(act_, act_floats_); !s) return s;
+  if (Status s = zero(kv_, kv_floats_); !s) return s;
+  if (Status s = zero(scores_, scores_floats_); !s) return s;
+  glFinish();
+  if (const GLenum err = glGetError(); err != GL_NO_ERROR)
+    return Status::error(std::string("GLES backend: uploading the weights and zeroing the buffers failed with ") +
+                         gl_error_name(err) + (err == GL_OUT_OF_MEMORY ? " (out of GPU memory)" : ""));
+
+  if (caps.timer_query) {
+    gen_queries(kMaxSegments, queries_);
+    have_queries_ = true;
+    timing_ = TimingMode::query;
+  }
+  if (const char* env = std::getenv("LEWAM_GLES_TIMING"); env && *env) {
+    const std::string m = env;
+    if (m == "off")
+      timing_ = TimingMode::off;
+    else if (m == "finish")
+      timing_ = TimingMode::finish;
+    else if (m == "query") {
+      if (!have_queries_)
+        return Status::error("LEWAM_GLES_TIMING=query, but " + caps.gl_renderer +
+                             " has no GL_EXT_disjoint_timer_query");
+      timing_ = TimingMode::query;
+    } else {
+      return Status::error("LEWAM_GLES_TIMING = '" + m + "', expected off, query or finish");
+    }
+  }
+
+  // CPU preprocessing (cheap next to the GPU work; docs/gles.md) into a host buffer, uploaded to enc_input
+  pre_ = std::make_unique<CpuPreprocessor>(cfg_);
+  pre_out_.assign(buffer_floats(cfg_, Buf::enc_input), 0.0f);
+  if (opt_.threads > 1) pool_ = std::make_unique<kernels::ThreadPool>(opt_.threads, opt_.first_cpu);
+
+  name_ = "gles (" + caps.gl_renderer + ", " + caps.gl_version + ")";
+  ctx_->release();
+  return Status::ok();
+}
+
+GlesBackendImpl::~GlesBackendImpl() {
+  pool_.reset();
+  if (!ctx_ || !ctx_->acquire()) return;  // a context current elsewhere: destroying it frees its objects
+  for (auto& p : prog_)
+    if (p.id) glDeleteProgram(p.id);
+  for (GLuint b : weight_buf_)
+    if (b) glDeleteBuffers(1, &b);
+  for (GLuint b : {act_, kv_, scores_, params_})
+    if (b) glDeleteBuffers(1, &b);
+  if (have_queries_ && ctx_->ext().delete_queries) {
+    if (query_open_) ctx_->ext().end_query(GL_TIME_ELAPSED_EXT);
+    ctx_->ext().delete_queries(kMaxSegments, queries_);
+  }
+  ctx_->release();
+}
+
+Status GlesBackendImpl::compile_kernel_for_test(const char* name, const char* source) {
+  if (!ctx_->acquire()) return Status::error("GLES backend: cannot make the context current");
+  Program p;
+  Status s = compile(name, "", source, p);
+  if (p.id) glDeleteProgram(p.id);
+  ctx_->release();
+  return s;
+}
+
+Status GlesBackendImpl::allocate_buffer_for_test(const char* what, int64_t bytes) {
+  if (!ctx_->acquire()) return Status::error("GLES backend: cannot make the context current");
+  GLuint b = 0;
+  Status s = bytes < 0 ? Status::error("negative size") : make_buffer(what, static_cast<size_t>(bytes), nullptr,
+                                                                      GL_DYNAMIC_COPY, b);
+  if (b) glDeleteBuffers(1, &b);
+  ctx_->release();
+  return s;
+}
+
+// ------------------------------------------------------------------------------------------------------------------
+// op plumbing
+
+void GlesBackendImpl::fail(const char* fmt, ...) noexcept {
+  if (failed_) return;
+  failed_ = true;
+  va_list ap;
+  va_start(ap, fmt);
+  std::vsnprintf(failure_, sizeof failure_, fmt, ap);
+  va_end(ap);
+}
+
+bool GlesBackendImpl::ready() noexcept {
+  if (failed_) return false;
+  if (!ctx_->acquire()) {
+    fail("GLES backend: cannot make the GLES context current on this thread (eglMakeCurrent failed; is it current "
+         "on another thread?)");
+    return false;
+  }
+  return true;
+}
+
+bool GlesBackendImpl::begin(Stage s) noexcept {
+  if (!ready()) return false;
+  if (timing_ != TimingMode::off) enter_stage(s);
+  return true;
+}
+
+int GlesBackendImpl::tensor_index(const format::TensorView* t) const noexcept {
+  const auto& ts = file_->tensors();
+  if (!t || ts.empty() || t < ts.data() || t >= ts.data() + ts.size()) return -1;
+  return static_cast<int>(t - ts.data());
+}
+
+bool GlesBackendImpl::view(View v, size_t rows, size_t cols, const char* op, const char* operand,
+                           uint32_t& off) noexcept {
+  if (!v.present() || static_cast<size_t>(v.buf) >= kBufCount) {
+    fail("GLES backend: %s: operand %s is absent", op, operand);
+    return false;
+  }
+  const size_t b = static_cast<size_t>(v.buf);
+  if (rows > 1 && v.ld < cols) {
+    fail("GLES backend: %s: operand %s (%s) has row stride %zu < %zu columns", op, operand, buf_name(v.buf), v.ld,
+         cols);
+    return false;
+  }
+  const size_t end = rows == 0 || cols == 0 ? v.offset : v.offset + (rows - 1) * v.ld + cols;
+  if (end > size_[b]) {
+    fail("GLES backend: %s: operand %s reaches float %zu of %s, which holds %zu", op, operand, end, buf_name(v.buf),
+         size_[b]);
+    return false;
+  }
+  off = static_cast<uint32_t>(base_[b] + v.offset);
+  return true;
+}
+
+bool GlesBackendImpl::param(TensorRef t, size_t floats, const char* op, uint32_t& off) noexcept {
+  if (!t.present()) {
+    off = kNone;
+    return true;
+  }
+  const int i = tensor_index(t.t);
+  if (i < 0 || param_off_[static_cast<size_t>(i)] == kNone) {
+    fail("GLES backend: %s: tensor '%s' is not an f32 row-major tensor of this weight file", op,
+         t.t->name.c_str());
+    return false;
+  }
+  if (t.offset + floats > t.t->elements()) {
+    fail("GLES backend: %s: tensor '%s' has %llu elements, the op reads up to %zu", op, t.t->name.c_str(),
+         static_cast<unsigned long long>(t.t->elements()), t.offset + floats);
+    return false;
+  }
+  off = param_off_[static_cast<size_t>(i)] + static_cast<uint32_t>(t.offset);
+  return true;
+}
+
+void GlesBackendImpl::bind(unsigned slot, GLuint buf) noexcept {
+  if (bound_[slot] == buf) return;
+  glBindBufferBase(GL_SHADER_STORAGE_BUFFER, slot, buf);
+  bound_[slot] = buf;
+}
+
+void GlesBackendImpl::dispatch(Kernel k, const uint32_t* u, int nu, const float* f, int nf, GLuint gx, GLuint gy,
+                               GLuint gz) noexcept {
+  if (gx == 0 || gy == 0 || gz == 0) return;
+  const Program& p = prog_[static_cast<size_t>(k)];
+  if (cur_prog_ != p.id) {
+    glUseProgram(p.id);
+    cur_prog_ = p.id;
+  }
+  if (nu) glUniform1uiv(p.loc_u, nu, u);
+  if (nf) glUniform1fv(p.loc_f, nf, f);
+  glDispatchCompute(gx, gy, gz);
+  glMemoryBarrier(GL_SHADER_STORAGE_BARRIER_BIT);
+}
+
+void GlesBackendImpl::dispatch_1d(Kernel k, const uint32_t* u, int nu, const float* f, int nf,
+                                  size_t groups) noexcept {
+  if (groups == 0) return;
+  const size_t gx = std::min<size_t>(groups, 65535);
+  const size_t gy = (groups + gx - 1) / gx;
+  dispatch(k, u, nu, f, nf, static_cast<GLuint>(gx), static_cast<GLuint>(gy), 1);
+}
+
+bool GlesBackendImpl::check_health(const char* where) noexcept {
+  if (failed_) return false;
+  GLenum reset = GL_NO_ERROR;
+  if (simulated_reset_)
+    reset = GL_UNKNOWN_CONTEXT_RESET_KHR;
+  else if (ctx_->ext().get_graphics_reset_status)
+    reset = ctx_->ext().get_graphics_reset_status();
+  if (reset != GL_NO_ERROR) {
+    fail("GLES backend: GPU context lost at %s: glGetGraphicsResetStatus reports %s%s; the backend must be "
+         "recreated",
+         where, reset_name(reset), simulated_reset_ ? " (simulated by the test hook)" : "");
+    return false;
+  }
+  if (const GLenum err = glGetError(); err != GL_NO_ERROR) {
+    fail("GLES backend: %s (0x%04x) from the ops before %s%s", gl_error_name(err), static_cast<unsigned>(err), where,
+         err == GL_OUT_OF_MEMORY ? " (out of GPU memory)" : "");
+    return false;
+  }
+  return true;
+}
+
+// ------------------------------------------------------------------------------------------------------------------
+// timing
+
+void GlesBackendImpl::end_segment() noexcept {
+  if (nseg_ == 0 || cur_stage_ == Stage::count) return;
+  if (timing_ == TimingMode::query && query_open_) {
+    ctx_->ext().end_query(GL_TIME_ELAPSED_EXT);
+    query_open_ = false;
+  } else if (timing_ == TimingMode::finish) {
+    glFinish();
+    const auto now = Clock::now();
+    seg_ms_[nseg_ - 1] += std::chrono::duration<double, std::milli>(now - seg_start_).count();
+  }
+}
+
+void GlesBackendImpl::resolve_segments() noexcept {
+  end_segment();
+  StageTimes r;
+  r.mode = timing_;
+  r.valid = nseg_ > 0;
+  if (timing_ == TimingMode::query && have_queries_) {
+    GLint disjoint = 0;
+    for (int i = 0; i < nseg_; ++i) {
+      GLuint64 ns = 0;
+      ctx_->ext().get_query_objectui64v(queries_[i], GL_QUERY_RESULT_EXT, &ns);  // waits for the result
+      seg_ms_[i] = static_cast<double>(ns) * 1e-6;
+    }
+    glGetIntegerv(GL_GPU_DISJOINT_EXT, &disjoint);
+    if (disjoint) r.valid = false;
+  }
+  for (int i = 0; i < nseg_; ++i) {
+    const size_t s = static_cast<size_t>(seg_stage_[i]);
+    r.ms[s] += seg_ms_[i];
+    if (seg_stage_[i] == Stage::steps && seg_step_[i] >= 0 && seg_step_[i] < kMaxTimedSteps) {
+      r.step_ms[seg_step_[i]] += seg_ms_[i];
+      r.steps = std::max(r.steps, seg_step_[i] + 1);
+    }
+  }
+  // preprocessing runs on the CPU: a query holds only its upload, so the host time of the CPU part is added
+  if (timing_ == TimingMode::query) r.ms[static_cast<size_t>(Stage::preprocess)] += pre_host_ms_;
+  pre_host_ms_ = 0.0;
+  for (double v : r.ms) r.total_ms += v;
+  if (r.valid || nseg_ > 0) last_ = r;
+  nseg_ = 0;
+  cur_stage_ = Stage::count;
+  cur_step_ = -1;
+}
+
+void GlesBackendImpl::enter_stage(Stage s) noexcept {
+  const int step = s == Stage::steps ? step_counter_ : -1;
+  if (s == cur_stage_ && step == cur_step_) return;
+  const bool late = cur_stage_ == Stage::vision_proj || cur_stage_ == Stage::conditioning ||
+                    cur_stage_ == Stage::prefill || cur_stage_ == Stage::steps;
+  const bool new_inference = (s == Stage::preprocess && cur_stage_ != Stage::preprocess) ||
+                             ((s == Stage::encoder || s == Stage::adafuse) && late);
+  if (new_inference) {
+    if (nseg_ > 0) resolve_segments();
+    step_counter_ = 0;
+  } else {
+    end_segment();
+  }
+  cur_stage_ = s;
+  cur_step_ = step;
+  if (nseg_ >= kMaxSegments) {  // out of segments: the rest of the inference is added to the last one
+    nseg_ = kMaxSegments;
+    return;
+  }
+  seg_stage_[nseg_] = s;
+  seg_step_[nseg_] = static_cast<int16_t>(step);
+  seg_ms_[nseg_] = 0.0;
+  ++nseg_;
+  if (timing_ == TimingMode::query) {
+    ctx_->ext().begin_query(GL_TIME_ELAPSED_EXT, queries_[nseg_ - 1]);
+    query_open_ = true;
+  } else {
+    seg_start_ = Clock::now();
+  }
+}
+
+bool GlesBackendImpl::set_timing(TimingMode mode) noexcept {
+  if (mode == TimingMode::query && !have_queries_) return false;
+  if (mode == timing_) return true;
+  if (ready()) resolve_segments();
+  timing_ = mode;
+  return true;
+}
+
+const StageTimes& GlesBackendImpl::collect_timings() noexcept {
+  if (timing_ != TimingMode::off && ready()) resolve_segments();
+  return last_;
+}
+
+// ------------------------------------------------------------------------------------------------------------------
+// host transfers
+
+void GlesBackendImpl::upload(View dst, const float* src, size_t rows, size_t cols) noexcept {
+  if (!ready()) return;
+  uint32_t off = 0;
+  if (!view(dst, rows, cols, "upload", "dst", off) || rows == 0 || cols == 0) return;
+  glMemoryBarrier(GL_BUFFER_UPDATE_BARRIER_BIT);  // after the shader writes to the same floats
+  glBindBuffer(GL_COPY_WRITE_BUFFER, act_);
+  if (rows == 1 || dst.ld == cols) {
+    glBufferSubData(GL_COPY_WRITE_BUFFER, static_cast<GLintptr>(off) * 4, static_cast<GLsizeiptr>(rows * cols * 4),
+                    src);
+  } else {
+    for (size_t r = 0; r < rows; ++r)
+      glBufferSubData(GL_COPY_WRITE_BUFFER, static_cast<GLintptr>(off + r * dst.ld) * 4,
+                      static_cast<GLsizeiptr>(cols * 4), src + r * cols);
+  }
+  glBindBuffer(GL_COPY_WRITE_BUFFER, 0);
+}
+
+bool GlesBackendImpl::download(float* dst, View src, size_t rows, size_t cols) noexcept {
+  if (!ready()) return false;
+  uint32_t off = 0;
+  if (!view(src, rows, cols, "download", "src", off)) return false;
+  if (rows > 0 && cols > 0) {
+    const size_t span = (rows - 1) * src.ld + cols;
+    glMemoryBarrier(GL_BUFFER_UPDATE_BARRIER_BIT);
+    glBindBuffer(GL_COPY_READ_BUFFER, act_);
+    const void* mapped = glMapBufferRange(GL_COPY_READ_BUFFER, static_cast<GLintptr>(off) * 4,
+                                          static_cast<GLsizeiptr>(span * 4), GL_MAP_READ_BIT);
+    if (mapped) {
+      const float* p = static_cast<const float*>(mapped);
+      for (size_t r = 0; r < rows; ++r) std::memcpy(dst + r * cols, p + r * src.ld, cols * sizeof(float));
+      glUnmapBuffer(GL_COPY_READ_BUFFER);
+    }
+    glBindBuffer(GL_COPY_READ_BUFFER, 0);
+    if (!check_health("download")) return false;
+    if (!mapped) {
+      fail("GLES backend: download: glMapBufferRange of %zu floats of %s failed", span, buf_name(src.buf));
+      return false;
+    }
+  } else if (!check_health("download")) {
+    return false;
+  }
+  ctx_->release();
+  return true;
+}
+
+bool GlesBackendImpl::sync() noexcept {
+  if (!ready()) return false;
+  glFinish();
+  if (!check_health("sync")) return false;
+  ctx_->release();
+  return true;
+}
+
+// ------------------------------------------------------------------------------------------------------------------
+// ops
+
+void GlesBackendImpl::preprocess(const ImageView& head, const ImageView& left, const ImageView& right,
+                                 View enc_input) noexcept {
+  if (!begin(Stage::preprocess)) return;
+  const auto t0 = Clock::now();
+  pre_->run(head, left, right, pre_out_.data(), pool_.get(), opt_.min_parallel_work);
+  if (timing_ == TimingMode::query) pre_host_ms_ += std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+  upload(enc_input, pre_out_.data(), 1, pre_out_.size());
+}
+
+void GlesBackendImpl::patchify(View img, View patches) noexcept {
+  if (!begin(Stage::encoder)) return;
+  const size_t S = cfg_.encoder.image_size, ps = cfg_.encoder.patch_size, ch = cfg_.encoder.channels;
+  const size_t grid = S / ps, Pe = grid * grid, Kp = ch * ps * ps;
+  uint32_t io = 0, po = 0;
+  if (!view(img, 1, ch * S * S, "patchify", "img", io) || !view(patches, Pe, Kp, "patchify", "patches", po)) return;
+  const uint32_t u[7] = {static_cast<uint32_t>(S), static_cast<uint32_t>(ps), static_cast<uint32_t>(grid), io, po,
+                         static_cast<uint32_t>(patches.ld), static_cast<uint32_t>(ch)};
+  bind(kBindAct, act_);
+  dispatch_1d(Kernel::patchify, u, 7, nullptr, 0, (Pe * Kp + kElemThreads - 1) / kElemThreads);
+}
+
+Stage stage_of(Buf b) {
+  switch (b) {
+    case Buf::enc_input: return Stage::preprocess;
+    case Buf::patches:
+    case Buf::enc_h:
+    case Buf::enc_a:
+    case Buf::enc_qkv:
+    case Buf::enc_mlp: return Stage::encoder;
+    case Buf::fuse_acc:
+    case Buf::fused: return Stage::adafuse;
+    case Buf::vis_x:
+    case Buf::vis_n:
+    case Buf::vis_qkv:
+    case Buf::vis_attn:
+    case Buf::vis_mlp: return Stage::prefill;
+    case Buf::cond:
+    case Buf::mod: return Stage::conditioning;
+    default: break;
+  }
+  return Stage::steps;
+}
+
+void GlesBackendImpl::linear(View x, size_t m, TensorRef w, TensorRef bias, Epi op, View gate, View y) noexcept {
+  // vision_proj: the two GEMMs from `fused` to the vision tokens (the prefill writes vis_x only through residuals)
+  Stage st = stage_of(y.buf);
+  if (x.buf == Buf::fused || (y.buf == Buf::vis_x && op == Epi::store)) st = Stage::vision_proj;
+  if (!begin(st)) return;
+  const int wi = tensor_index(w.t);
+  if (wi < 0 || weight_buf_[static_cast<size_t>(wi)] == 0) {
+    fail("GLES backend: linear: weight '%s' is not a PANEL16 tensor of this weight file", w.t ? w.t->name.c_str() : "(null)");
+    return;
+  }
+  const size_t n = w.t->shape[0], k = w.t->shape[1], kp = (k + 1) / 2 * 2;
+  uint32_t xo = 0, yo = 0, go = kNone, bo = kNone;
+  if (!view(x, m, k, "linear", "x", xo) || !view(y, m, n, "linear", "y", yo)) return;
+  if (op == Epi::gated_add && !view(gate, 1, n, "linear", "gate", go)) return;
+  if (!param(bias, n, "linear", bo)) return;
+  const bool bf16 = w.t->dtype == format::DType::bf16;
+  const bool small = m <= 16;
+  const Kernel kern = bf16 ? (small ? Kernel::gemm_bf16_m16 : Kernel::gemm_bf16_m64)
+                           : (small ? Kernel::gemm_f32_m16 : Kernel::gemm_f32_m64);
+  const size_t tm = small ? 16 : 64;
+  const uint32_t u[11] = {static_cast<uint32_t>(m), static_cast<uint32_t>(n), static_cast<uint32_t>(k),
+                          static_cast<uint32_t>(kp), xo, static_cast<uint32_t>(x.ld), yo,
+                          static_cast<uint32_t>(y.ld), go, bo, static_cast<uint32_t>(op)};
+  bind(kBindAct, act_);
+  bind(kBindSrc, weight_buf_[static_cast<size_t>(wi)]);
+  bind(kBindParams, params_);
+  dispatch(kern, u, 11, nullptr, 0, static_cast<GLuint>((n + kGemmTn - 1) / kGemmTn),
+           static_cast<GLuint>((m + tm - 1) / tm), 1);
+}
+
+void GlesBackendImpl::add_table(View y, size_t rows, size_t n, TensorRef t) noexcept {
+  if (!begin(stage_of(y.buf))) return;
+  uint32_t yo = 0, to = 0;
+  if (!view(y, rows, n, "add_table", "y", yo) || !param(t, rows * n, "add_table", to)) return;
+  if (to == kNone) {
+    fail("GLES backend: add_table: no table");
+    return;
+  }
+  const uint32_t u[5] = {static_cast<uint32_t>(rows), static_cast<uint32_t>(n), yo, static_cast<uint32_t>(y.ld), to};
+  bind(kBindAct, act_);
+  bind(kBindParams, params_);
+  dispatch_1d(Kernel::add_table, u, 5, nullptr, 0, (rows * n + kElemThreads - 1) / kElemThreads);
+}
+
+void GlesBackendImpl::layernorm(View x, View y, size_t rows, size_t n, float eps, TensorRef w, TensorRef b,
+                                View shift, View scale) noexcept {
+  if (!begin(stage_of(y.buf))) return;
+  uint32_t xo = 0, yo = 0, wo = kNone, bo = kNone, so = kNone, co = kNone;
+  if (!view(x, rows, n, "layernorm", "x", xo) || !view(y, rows, n, "layernorm", "y", yo)) return;
+  if (!param(w, n, "layernorm", wo) || !param(b, n, "layernorm", bo)) return;
+  if (shift.present() && !view(shift, 1, n, "layernorm", "shift", so)) return;
+  if (scale.present() && !view(scale, 1, n, "layernorm", "scale", co)) return;
+  if (rows == 0 || n == 0) return;
+  const uint32_t u[10] = {static_cast<uint32_t>(rows), static_cast<uint32_t>(n), xo, static_cast<uint32_t>(x.ld),
+                          yo, static_cast<uint32_t>(y.ld), wo, bo, so, co};
+  const float f[1] = {eps};
+  bind(kBindAct, act_);
+  bind(kBindParams, params_);
+  dispatch_1d(Kernel::layernorm, u, 10, f, 1, std::min<size_t>(rows, 65535));
+}
+
+void GlesBackendImpl::fuse_accumulate(View feat, View acc, size_t rows, size_t n, float eps, TensorRef w,
+                                      bool first) noexcept {
+  if (!begin(Stage::adafuse)) return;
+  uint32_t fo = 0, ao = 0, wo = kNone;
+  if (!view(feat, rows, n, "fuse_accumulate", "feat", fo) || !view(acc, rows, n, "fuse_accumulate", "acc", ao) ||
+      !param(w, n, "fuse_accumulate", wo))
+    return;
+  if (wo == kNone) {
+    fail("GLES backend: fuse_accumulate: no layer weights");
+    return;
+  }
+  if (rows == 0 || n == 0) return;
+  const uint32_t u[8] = {static_cast<uint32_t>(rows), static_cast<uint32_t>(n), fo, static_cast<uint32_t>(feat.ld),
+                         ao, static_cast<uint32_t>(acc.ld), wo, first ? 1u : 0u};
+  const float f[1] = {eps};
+  bind(kBindAct, act_);
+  bind(kBindParams, params_);
+  dispatch_1d(Kernel::fuse_accumulate, u, 8, f, 1, std::min<size_t>(rows, 65535));
+}
+
+void GlesBackendImpl::cond_embed(View cond, size_t rows, size_t n, TensorRef time, TensorRef task) noexcept {
+  if (!begin(Stage::conditioning)) return;
+  uint32_t co = 0, to = kNone, ko = kNone;
+  if (!view(cond, rows, n, "cond_embed", "cond", co) || !param(time, rows * n, "cond_embed", to) ||
+      !param(task, n, "cond_embed", ko))
+    return;
+  if (to == kNone || ko == kNone) {
+    fail("GLES backend: cond_embed: missing time or task table");
+    return;
+  }
+  const uint32_t u[6] = {static_cast<uint32_t>(rows), static_cast<uint32_t>(n), co, static_cast<uint32_t>(cond.ld),
+                         to, ko};
+  bind(kBindAct, act_);
+  bind(kBindParams, params_);
+  dispatch_1d(Kernel::cond_embed, u, 6, nullptr, 0, (rows * n + kElemThreads - 1) / kElemThreads);
+}
+
+void GlesBackendImpl::attention(size_t heads, size_t tq, size_t tk, size_t dh, uint32_t q_off, size_t ldq,
+                                GLuint kv_buf, uint32_t k_off, size_t ldk, size_t kh, uint32_t v_off, size_t ldv,
+                                size_t vh, uint32_t o_off, size_t ldo, size_t vb, size_t vs, float scale) noexcept {
+  if (heads * tq * tk > scores_floats_) {
+    fail("GLES backend: attention of %zu heads × %zu queries × %zu keys exceeds the planned scores buffer (%zu)",
+         heads, tq, tk, scores_floats_);
+    return;
+  }
+  if (tq == 0 || tk == 0 || heads == 0) return;
+  const uint32_t s_ld = static_cast<uint32_t>(tk), s_h = static_cast<uint32_t>(tq * tk);
+  bind(kBindAct, act_);
+  bind(kBindSrc, kv_buf);
+  bind(kBindAux, scores_);
+  const uint32_t us[11] = {static_cast<uint32_t>(tq), static_cast<uint32_t>(tk), static_cast<uint32_t>(dh), q_off,
+                           static_cast<uint32_t>(ldq), static_cast<uint32_t>(dh), k_off, static_cast<uint32_t>(ldk),
+                           static_cast<uint32_t>(kh), s_ld, s_h};
+  dispatch(Kernel::attn_scores, us, 11, nullptr, 0, static_cast<GLuint>((tk + kAttnTile - 1) / kAttnTile),
+           static_cast<GLuint>((tq + kAttnTile - 1) / kAttnTile), static_cast<GLuint>(heads));
+  const uint32_t um[7] = {static_cast<uint32_t>(heads * tq), static_cast<uint32_t>(tq), static_cast<uint32_t>(tk),
+                          s_ld, s_h, static_cast<uint32_t>(vb), static_cast<uint32_t>(vs)};
+  const float f[1] = {scale};
+  dispatch_1d(Kernel::softmax, um, 7, f, 1, std::min<size_t>(heads * tq, 65535));
+  const uint32_t up[13] = {static_cast<uint32_t>(tq), static_cast<uint32_t>(tk), static_cast<uint32_t>(dh), o_off,
+                           static_cast<uint32_t>(ldo), static_cast<uint32_t>(dh), v_off, static_cast<uint32_t>(ldv),
+                           static_cast<uint32_t>(vh), s_ld, s_h, static_cast<uint32_t>(vb), static_cast<uint32_t>(vs)};
+  dispatch(Kernel::attn_pv, up, 13, nullptr, 0, static_cast<GLuint>((dh + kAttnTile - 1) / kAttnTile),
+           static_cast<GLuint>((tq + kAttnTile - 1) / kAttnTile), static_cast<GLuint>(heads));
+}
+
+void GlesBackendImpl::self_attention(View qkv, size_t T, size_t heads, size_t dh, float scale, View out) noexcept {
+  if (!begin(Stage::encoder)) return;
+  const size_t E = heads * dh;
+  uint32_t qo = 0, oo = 0;
+  if (!view(qkv, T, 3 * E, "self_attention", "qkv", qo) || !view(out, T, E, "self_attention", "out", oo)) return;
+  attention(heads, T, T, dh, qo, qkv.ld, act_, qo + static_cast<uint32_t>(E), qkv.ld, dh,
+            qo + static_cast<uint32_t>(2 * E), qkv.ld, dh, oo, out.ld, T, 0, scale);
+}
+
+void GlesBackendImpl::qk_norm_rope(View qkv, size_t T, float eps, TensorRef qn, TensorRef kn, size_t tok0) noexcept {
+  if (!begin(tok0 == 0 ? Stage::prefill : Stage::steps)) return;
+  uint32_t qo = 0, qwo = kNone, kwo = kNone;
+  if (!view(qkv, T, 2 * I_, "qk_norm_rope", "qkv", qo) || !param(qn, I_, "qk_norm_rope", qwo) ||
+      !param(kn, I_, "qk_norm_rope", kwo))
+    return;
+  if (qwo == kNone || kwo == kNone) {
+    fail("GLES backend: qk_norm_rope: missing q_norm / k_norm weights");
+    return;
+  }
+  if (tok0 + T > rope_rows_) {
+    fail("GLES backend: qk_norm_rope: tokens [%zu, %zu) past the %zu RoPE table rows", tok0, tok0 + T, rope_rows_);
+    return;
+  }
+  if (T == 0) return;
+  const auto& pc = cfg_.predictor;
+  const float f[1] = {eps};
+  bind(kBindAct, act_);
+  bind(kBindParams, params_);
+  for (size_t r0 = 0; r0 < T; r0 += 65535) {  // one work group per (token, q|k)
+    const size_t rows = std::min<size_t>(T - r0, 65535);
+    const uint32_t u[15] = {static_cast<uint32_t>(rows), static_cast<uint32_t>(I_), static_cast<uint32_t>(heads_),
+                            static_cast<uint32_t>(dh_), qo + static_cast<uint32_t>(r0 * qkv.ld),
+                            static_cast<uint32_t>(qkv.ld), qwo, kwo, rope_cos_, rope_sin_,
+                            static_cast<uint32_t>(tok0 + r0), pc.rope_dt, pc.rope_dh, pc.rope_dw, rope_ld_};
+    dispatch(Kernel::qk_norm_rope, u, 15, f, 1, static_cast<GLuint>(rows), 2, 1);
+  }
+}
+
+void GlesBackendImpl::kv_write(size_t layer, View qkv, size_t T, size_t tok0) noexcept {
+  if (!begin(tok0 == 0 ? Stage::prefill : Stage::steps)) return;
+  uint32_t qo = 0;
+  if (!view(qkv, T, 3 * I_, "kv_write", "qkv", qo)) return;
+  if (layer >= depth_ || tok0 + T > cap_) {
+    fail("GLES backend: kv_write: layer %zu / tokens [%zu, %zu) outside the cache (%zu layers, %zu slots)", layer,
+         tok0, tok0 + T, depth_, cap_);
+    return;
+  }
+  const uint32_t u[9] = {static_cast<uint32_t>(T), static_cast<uint32_t>(I_), static_cast<uint32_t>(dh_), qo,
+                         static_cast<uint32_t>(qkv.ld), static_cast<uint32_t>(layer * 2 * heads_ * cap_ * dh_),
+                         static_cast<uint32_t>(cap_), static_cast<uint32_t>(tok0), static_cast<uint32_t>(heads_)};
+  bind(kBindAct, act_);
+  bind(kBindAux, kv_);
+  dispatch_1d(Kernel::kv_write, u, 9, nullptr, 0, (2 * T * I_ + kElemThreads - 1) / kElemThreads);
+}
+
+void GlesBackendImpl::cached_attention(size_t layer, View qkv, size_t T, size_t tok0, View out) noexcept {
+  if (!begin(tok0 == 0 ? Stage::prefill : Stage::steps)) return;
+  uint32_t qo = 0, oo = 0;
+  if (!view(qkv, T, I_, "cached_attention", "qkv", qo) || !view(out, T, I_, "cached_attention", "out", oo)) return;
+  if (layer >= depth_ || tok0 + T > cap_) {
+    fail("GLES backend: cached_attention: layer %zu / tokens [%zu, %zu) outside the cache", layer, tok0, tok0 + T);
+    return;
+  }
+  const size_t tk = tok0 + T;
+  const uint32_t k_off = static_cast<uint32_t>(layer * 2 * heads_ * cap_ * dh_);
+  const uint32_t v_off = k_off + static_cast<uint32_t>(heads_ * cap_ * dh_);
+  // tok0 = 0: every query sees all T keys; else query i sees keys [0, tok0 + i] (kernels::attention causal_base)
+  const size_t vb = tok0 == 0 ? tk : tok0 + 1, vs = tok0 == 0 ? 0 : 1;
+  const float scale = 1.0f / std::sqrt(static_cast<float>(dh_));
+  attention(heads_, T, tk, dh_, qo, qkv.ld, kv_, k_off, dh_, cap_ * dh_, v_off, dh_, cap_ * dh_, oo, out.ld, vb, vs,
+            scale);
+}
+
+void GlesBackendImpl::axpy(View x, View v, size_t n, float dt) noexcept {
+  if (!begin(Stage::steps)) return;
+  uint32_t xo = 0, vo = 0;
+  if (!view(x, 1, n, "axpy", "x", xo) || !view(v, 1, n, "axpy", "v", vo)) return;
+  const uint32_t u[3] = {static_cast<uint32_t>(n), xo, vo};
+  const float f[1] = {dt};
+  bind(kBindAct, act_);
+  dispatch_1d(Kernel::axpy, u, 3, f, 1, (n + kElemThreads - 1) / kElemThreads);
+  ++step_counter_;
+}
+
+void GlesBackendImpl::guided_update(View x, View v, View y, View w, size_t rows, size_t cols, float sigma, float g,
+                                    float dt) noexcept {
+  if (!begin(Stage::steps)) return;
+  uint32_t xo = 0, vo = 0, yo = 0, wo = 0;
+  if (!view(x, rows, cols, "guided_update", "x", xo) || !view(v, rows, cols, "guided_update", "v", vo) ||
+      !view(y, rows, cols, "guided_update", "y", yo) || !view(w, 1, rows, "guided_update", "w", wo))
+    return;
+  const uint32_t u[9] = {static_cast<uint32_t>(rows), static_cast<uint32_t>(cols), xo, static_cast<uint32_t>(x.ld),
+                         vo, static_cast<uint32_t>(v.ld), yo, static_cast<uint32_t>(y.ld), wo};
+  const float f[3] = {sigma, g, dt};
+  bind(kBindAct, act_);
+  dispatch_1d(Kernel::guided_update, u, 9, f, 3, (rows * cols + kElemThreads - 1) / kElemThreads);
+  ++step_counter_;
+}
+
+}  // namespace
+
+Result<std::unique_ptr<GlesBackend>> create(const ModelConfig& cfg, const format::WeightFile& file,
+                                            const BackendOptions& options, const TestHooks& hooks) {
+  using R = Result<std::unique_ptr<GlesBackend>>;
+  auto b = std::make_unique<GlesBackendImpl>(cfg, file, options, hooks);
+  if (Status s = b->init(); !s) return R(s);
+  return R(std::unique_ptr<GlesBackend>(std::move(b)));
+}
+
+}  // namespace gles
+
+Result<std::unique_ptr<Backend>> create_gles_backend(const ModelConfig& cfg, const format::WeightFile& file,
+                                                     const BackendOptions& options) {
+  using R = Result<std::unique_ptr<Backend>>;
+  auto r = gles::create(cfg, file, options);
+  if (!r) return R(r.status());
+  return R(std::unique_ptr<Backend>(std::move(r.value())));
+}
+
+bool gles_hardware_gpu_available() noexcept {
+  try {
+    auto c = gles::GlesContext::create();
+    return c && !c.value()->caps().software;
+  } catch (...) {
+    return false;
+  }
+}
+
+}  // namespace lewam::model

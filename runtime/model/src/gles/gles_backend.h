@@ -1,0 +1,81 @@
+// The GLES backend: the graph's ops as OpenGL ES 3.1 compute shaders on an EGL context without a surface
+// (docs/gles.md). create() finds the device, checks its limits, compiles every kernel, uploads every weight once
+// into storage buffers and allocates every activation buffer and the K/V cache; the ops only enqueue dispatches, and
+// download()/sync() are where the host waits. A lost context (GL_KHR_robustness reset) or a GL error makes
+// sync()/download() return false with failure() saying why; the ops after it do nothing.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+
+#include "gles_context.h"
+#include "lewam/model/backend.h"
+
+namespace lewam::model {
+
+Result<std::unique_ptr<Backend>> create_gles_backend(const ModelConfig& cfg, const format::WeightFile& file,
+                                                     const BackendOptions& options);
+// True when an EGL display offers a GLES 3.1 context whose renderer is a hardware GPU (not llvmpipe / softpipe /
+// swrast / SwiftShader, nor Mesa's software EGL device). Creates and destroys a probe context.
+bool gles_hardware_gpu_available() noexcept;
+
+namespace gles {
+
+// Where the GPU time of an inference goes, by the graph stage each op belongs to (read from the buffer it writes):
+// preprocess (CPU image preprocessing + upload, host wall time), encoder (patch embedding + I-JEPA blocks + final
+// LN), adafuse (fuse_accumulate + the post-fusion / plain LN), vision_proj, conditioning (cond_embed + the adaLN
+// modulation GEMMs, only when the task changes), prefill (vision tokens), steps (each Euler step).
+enum class Stage : uint8_t { preprocess, encoder, adafuse, vision_proj, conditioning, prefill, steps, count };
+constexpr size_t kStageCount = static_cast<size_t>(Stage::count);
+const char* stage_name(Stage s);
+constexpr int kMaxTimedSteps = 64;
+
+enum class TimingMode : uint8_t {
+  off,
+  query,   // GL_EXT_disjoint_timer_query: a GL_TIME_ELAPSED query per stage segment, no stall (the default)
+  finish,  // glFinish at every stage change and host clock (a stall per segment; for drivers without the query)
+};
+const char* timing_mode_name(TimingMode m);
+
+struct StageTimes {
+  bool valid = false;            // false: timing off, nothing collected yet, or a disjoint GPU event
+  TimingMode mode = TimingMode::off;
+  double ms[kStageCount] = {};   // per stage, summed over its segments
+  double step_ms[kMaxTimedSteps] = {};
+  int steps = 0;                 // Euler steps timed
+  double total_ms = 0;           // sum of the stages
+};
+
+struct TestHooks {
+  // > 0: use min(this, GL_MAX_SHADER_STORAGE_BLOCK_SIZE) as the largest storage buffer (provokes the
+  // out-of-GPU-memory refusal with a tiny model).
+  int64_t max_buffer_bytes = 0;
+};
+
+class GlesBackend : public Backend {
+ public:
+  virtual const Capabilities& capabilities() const noexcept = 0;
+  // false when the mode cannot be used here (query without GL_EXT_disjoint_timer_query).
+  virtual bool set_timing(TimingMode mode) noexcept = 0;
+  virtual TimingMode timing() const noexcept = 0;
+  // The per-stage GPU times of the last inference: completes the open segment, waits for its query results.
+  // Allocation-free; call it after download()/sync().
+  virtual const StageTimes& collect_timings() noexcept = 0;
+
+  // ---- test hooks ----
+  // The next sync()/download() sees a context reset, as glGetGraphicsResetStatus would report one (llvmpipe
+  // never resets).
+  virtual void simulate_context_reset() noexcept = 0;
+  // Compiles and links `source` (a compute shader body after the common prelude) exactly as create() compiles its
+  // kernels; the error carries the driver's info log.
+  virtual Status compile_kernel_for_test(const char* name, const char* source) = 0;
+  // Creates (and deletes again) a storage buffer of `bytes` through create()'s allocation path (limits,
+  // GL_OUT_OF_MEMORY).
+  virtual Status allocate_buffer_for_test(const char* what, int64_t bytes) = 0;
+};
+
+Result<std::unique_ptr<GlesBackend>> create(const ModelConfig& cfg, const format::WeightFile& file,
+                                            const BackendOptions& options, const TestHooks& hooks = {});
+
+}  // namespace gles
+}  // namespace lewam::model
