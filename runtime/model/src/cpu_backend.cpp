@@ -32,8 +32,8 @@ static_assert(static_cast<int>(Epi::store) == static_cast<int>(kernels::Epi::sto
 
 class CpuBackend final : public Backend {
  public:
-  CpuBackend(const ModelConfig& cfg, const BackendOptions& opt) : cfg_(cfg), pre_(cfg) {
-    plan_ = cpu_plan(cfg);
+  CpuBackend(const ModelConfig& cfg, const BackendOptions& opt) : cfg_(cfg), pre_(cfg, opt.threads) {
+    plan_ = cpu_plan(cfg, opt.threads);
     min_work_ = opt.min_parallel_work;
     bf16_ = cfg.weight_dtype == WeightDtype::bf16;
     dh_ = cfg.predictor.dim_head;

@@ -1,6 +1,7 @@
 // The CPU backend's memory plan: where each logical buffer (backend.h Buf) and each CPU-only scratch buffer lives
 // inside its one 64-byte-aligned arena. The plan is the CPU backend's alone: the weight file carries the logical
-// model, and another backend plans its own memory.
+// model, and another backend plans its own memory. Buffers whose lifetimes do not overlap share memory: the encoder's,
+// the prefill's and the Euler loop's working buffers are overlaid (cpu_plan.cpp says which live across phases).
 #pragma once
 
 #include <cstddef>
@@ -27,13 +28,13 @@ struct CpuPlan {
   // GEMM operand staging (bf16 copy of the activation matrix for the bf16 kernels), u16 [Mmax][Kmax_even]
   Slot gemm_a16;
   size_t k16 = 0;              // its row stride (elements)
-  // per-thread scratch (kMaxThreads copies): encoder K/V packs, attention scores, one row temporary
+  // per-thread scratch (one per pool thread): encoder K/V packs, attention scores, one row temporary
   Slot thread_scratch;
   size_t thread_scratch_stride = 0;  // bytes per thread
   size_t ts_enc_k = 0, ts_enc_v = 0, ts_scores = 0, ts_row = 0;  // float offsets inside one thread's scratch
   size_t total_bytes = 0;
 };
 
-CpuPlan cpu_plan(const ModelConfig& cfg);
+CpuPlan cpu_plan(const ModelConfig& cfg, int threads);
 
 }  // namespace lewam::model

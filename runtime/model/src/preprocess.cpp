@@ -17,7 +17,8 @@ namespace {
 size_t r16(size_t n) { return (n + 15) / 16 * 16; }
 }  // namespace
 
-CpuPreprocessor::CpuPreprocessor(const ModelConfig& cfg) : cfg_(cfg) {
+CpuPreprocessor::CpuPreprocessor(const ModelConfig& cfg, int threads)
+    : cfg_(cfg), threads_(std::clamp(threads, 1, kMaxThreads)) {
   const auto& c = cfg.canvas;
   const size_t S = cfg.encoder.image_size;
   auto axis = [](size_t in_max, size_t out) { return out * (2 + resize_taps_max(in_max, out)); };
@@ -32,7 +33,7 @@ CpuPreprocessor::CpuPreprocessor(const ModelConfig& cfg) : cfg_(cfg) {
   // ring rows, then the row tags (int64 each = 2 floats)
   ring_stride_ = r16(ring_rows_ * ring_width_) + r16(2 * ring_rows_);
   ring_offset_ = canvas + tables;
-  floats_ = ring_offset_ + ring_stride_ * static_cast<size_t>(kMaxThreads);
+  floats_ = ring_offset_ + ring_stride_ * static_cast<size_t>(threads_);
   scratch_.reset(new float[floats_]());
   canvas_ = scratch_.get();
   tables_ = scratch_.get() + canvas;
@@ -41,7 +42,7 @@ CpuPreprocessor::CpuPreprocessor(const ModelConfig& cfg) : cfg_(cfg) {
 
 template <class F>
 void CpuPreprocessor::par(size_t work, F fn) {
-  if (!pool_ || work < min_work_ || pool_->size() == 1)
+  if (!pool_ || work < min_work_ || pool_->size() == 1 || pool_->size() > threads_)
     fn(0, 1);
   else
     pool_->run(fn);

@@ -22,7 +22,8 @@ namespace lewam::model {
 
 class CpuPreprocessor {
  public:
-  explicit CpuPreprocessor(const ModelConfig& cfg);
+  // threads: the most threads of the pool run() will be given (one resize ring each).
+  explicit CpuPreprocessor(const ModelConfig& cfg, int threads = 1);
   // Images already checked (4:3, ≤ kMaxCamera*, stride ≥ 3·width). out: 3·S·S floats. pool may be null (the
   // caller's thread only); a region with less than min_parallel_work multiply-adds runs on the caller.
   void run(const ImageView& head, const ImageView& left, const ImageView& right, float* out,
@@ -36,6 +37,7 @@ class CpuPreprocessor {
   float* ring(int tid) const { return scratch_.get() + ring_offset_ + static_cast<size_t>(tid) * ring_stride_; }
 
   ModelConfig cfg_;
+  int threads_ = 1;
   size_t floats_ = 0;
   std::unique_ptr<float[]> scratch_;
   float* canvas_ = nullptr;
