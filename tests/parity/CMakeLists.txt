@@ -6,7 +6,8 @@
 #   parity.C.generate            make_case.py (fixture setup)                         labels: reference
 #   parity.C.oracle_consistency  cached vs full-sequence oracle, fp32 vs fp64         labels: reference
 #   parity.C.sensitivity         every used tensor / adaLN chunk / stat moves a stage labels: reference
-#   parity.C.f32 / parity.C.bf16 export -> infer --dump-stages -> compare.py           labels: parity;arm64
+#   parity.C.f32 / parity.C.bf16 export -> infer --dump-stages -> compare.py, once per CPU kernel path this
+#                                machine has (--isa all: portable, avx2, avx512f, avx512bf16 / neon) labels: parity;arm64
 #   parity.C.export_{f32,bf16}   lewam-export alone: .lwm weights + tables vs oracle    labels: parity
 #   parity.{a,c}.mutation        mutated gate/query/fuse bias must fail at the right stage, key bias must pass
 #   parity.a_fuse_4x4.f32_steps3_shift2  export --steps 3 --shift 2.0 -> infer -> compare  labels: parity
@@ -33,12 +34,6 @@ set(py ${LEWAM_REFERENCE_PYTHON})
 add_test(NAME parity.oracle_crosscheck COMMAND ${py} ${LEWAM_REF_DIR}/selftest.py)
 set_tests_properties(parity.oracle_crosscheck PROPERTIES LABELS "reference" TIMEOUT 120)
 
-set(have_tools OFF)
-if(TARGET lewam-export AND TARGET lewam-infer)
-  set(have_tools ON)
-else()
-  message(STATUS "parity: lewam-export / lewam-infer are not targets of this build; only the oracle tests are registered")
-endif()
 set(emulator_arg "")
 if(CMAKE_CROSSCOMPILING_EMULATOR)
   list(JOIN CMAKE_CROSSCOMPILING_EMULATOR " " emu)
@@ -57,64 +52,61 @@ foreach(cfg IN LISTS LEWAM_PARITY_CONFIGS)
   set_tests_properties(parity.${cfg}.oracle_consistency parity.${cfg}.sensitivity PROPERTIES
                        FIXTURES_REQUIRED parity_case_${cfg} LABELS "reference" TIMEOUT 120)
 
-  if(TARGET lewam-export)  # exporter alone: every weight and precomputed table of the .lwm vs the oracle
-    foreach(dtype f32 bf16)
-      add_test(NAME parity.${cfg}.export_${dtype}
-               COMMAND ${py} ${LEWAM_REF_DIR}/lwm_check.py ${case_dir} ${case_dir}/run/check_${dtype}.lwm
-                       --export $<TARGET_FILE:lewam-export> --dtype ${dtype} ${emulator_arg})
-      set_tests_properties(parity.${cfg}.export_${dtype} PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
-                           LABELS "parity" TIMEOUT 120)
-    endforeach()
-    if(cfg STREQUAL "a_fuse_4x4")  # exporter overrides --steps 3 --shift 2.0
-      add_test(NAME parity.${cfg}.export_steps3_shift2
-               COMMAND ${py} ${LEWAM_REF_DIR}/lwm_check.py ${case_dir} ${case_dir}/run/check_steps3_shift2.lwm
-                       --export $<TARGET_FILE:lewam-export> --steps 3 --shift 2.0 ${emulator_arg})
-      set_tests_properties(parity.${cfg}.export_steps3_shift2 PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
-                           LABELS "parity" TIMEOUT 120)
-    endif()
+  # exporter alone: every weight and precomputed table of the .lwm vs the oracle
+  foreach(dtype f32 bf16)
+    add_test(NAME parity.${cfg}.export_${dtype}
+             COMMAND ${py} ${LEWAM_REF_DIR}/lwm_check.py ${case_dir} ${case_dir}/run/check_${dtype}.lwm
+                     --export $<TARGET_FILE:lewam-export> --dtype ${dtype} ${emulator_arg})
+    set_tests_properties(parity.${cfg}.export_${dtype} PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
+                         LABELS "parity" TIMEOUT 120)
+  endforeach()
+  if(cfg STREQUAL "a_fuse_4x4")  # exporter overrides --steps 3 --shift 2.0
+    add_test(NAME parity.${cfg}.export_steps3_shift2
+             COMMAND ${py} ${LEWAM_REF_DIR}/lwm_check.py ${case_dir} ${case_dir}/run/check_steps3_shift2.lwm
+                     --export $<TARGET_FILE:lewam-export> --steps 3 --shift 2.0 ${emulator_arg})
+    set_tests_properties(parity.${cfg}.export_steps3_shift2 PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
+                         LABELS "parity" TIMEOUT 120)
   endif()
-  if(have_tools)
-    foreach(dtype f32 bf16)
-      add_test(NAME parity.${cfg}.${dtype}
-               COMMAND ${py} ${CMAKE_CURRENT_SOURCE_DIR}/run_case.py --case ${case_dir}
-                       --export $<TARGET_FILE:lewam-export> --infer $<TARGET_FILE:lewam-infer>
-                       --dtype ${dtype} --work ${case_dir}/run ${emulator_arg})
-      set_tests_properties(parity.${cfg}.${dtype} PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
-                           LABELS "parity;arm64" TIMEOUT 300)
-    endforeach()
-    if(cfg STREQUAL "a_fuse_4x4" OR cfg STREQUAL "c_nofuse_patch7")  # end to end, a mutated tensor must fail
-      add_test(NAME parity.${cfg}.mutation
-               COMMAND ${py} ${CMAKE_CURRENT_SOURCE_DIR}/mutation.py --case ${case_dir}
-                       --export $<TARGET_FILE:lewam-export> --infer $<TARGET_FILE:lewam-infer>
-                       --work ${case_dir}/mutation ${emulator_arg})
-      set_tests_properties(parity.${cfg}.mutation PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
-                           LABELS "parity" TIMEOUT 300)
-    endif()
-    # RTC-guided runs named in the config (guided_runs[].name)
-    file(READ ${LEWAM_REF_DIR}/configs/${cfg}.json cfg_json)
-    set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${LEWAM_REF_DIR}/configs/${cfg}.json)
-    string(JSON n_guided ERROR_VARIABLE no_guided LENGTH "${cfg_json}" guided_runs)
-    if(NOT no_guided AND n_guided GREATER 0)
-      math(EXPR last_guided "${n_guided} - 1")
-      foreach(gi RANGE ${last_guided})
-        string(JSON gname GET "${cfg_json}" guided_runs ${gi} name)
-        foreach(dtype f32 bf16)
-          add_test(NAME parity.${cfg}.${gname}.${dtype}
-                   COMMAND ${py} ${CMAKE_CURRENT_SOURCE_DIR}/run_case.py --case ${case_dir}
-                           --export $<TARGET_FILE:lewam-export> --infer $<TARGET_FILE:lewam-infer>
-                           --dtype ${dtype} --guided ${gname} --work ${case_dir}/run ${emulator_arg})
-          set_tests_properties(parity.${cfg}.${gname}.${dtype} PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
-                               LABELS "parity;arm64" TIMEOUT 300)
-        endforeach()
+  foreach(dtype f32 bf16)
+    add_test(NAME parity.${cfg}.${dtype}
+             COMMAND ${py} ${CMAKE_CURRENT_SOURCE_DIR}/run_case.py --case ${case_dir}
+                     --export $<TARGET_FILE:lewam-export> --infer $<TARGET_FILE:lewam-infer>
+                     --dtype ${dtype} --work ${case_dir}/run ${emulator_arg} --isa all)
+    set_tests_properties(parity.${cfg}.${dtype} PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
+                         LABELS "parity;arm64" TIMEOUT 300)
+  endforeach()
+  if(cfg STREQUAL "a_fuse_4x4" OR cfg STREQUAL "c_nofuse_patch7")  # end to end, a mutated tensor must fail
+    add_test(NAME parity.${cfg}.mutation
+             COMMAND ${py} ${CMAKE_CURRENT_SOURCE_DIR}/mutation.py --case ${case_dir}
+                     --export $<TARGET_FILE:lewam-export> --infer $<TARGET_FILE:lewam-infer>
+                     --work ${case_dir}/mutation ${emulator_arg})
+    set_tests_properties(parity.${cfg}.mutation PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
+                         LABELS "parity" TIMEOUT 300)
+  endif()
+  # RTC-guided runs named in the config (guided_runs[].name)
+  file(READ ${LEWAM_REF_DIR}/configs/${cfg}.json cfg_json)
+  set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${LEWAM_REF_DIR}/configs/${cfg}.json)
+  string(JSON n_guided ERROR_VARIABLE no_guided LENGTH "${cfg_json}" guided_runs)
+  if(NOT no_guided AND n_guided GREATER 0)
+    math(EXPR last_guided "${n_guided} - 1")
+    foreach(gi RANGE ${last_guided})
+      string(JSON gname GET "${cfg_json}" guided_runs ${gi} name)
+      foreach(dtype f32 bf16)
+        add_test(NAME parity.${cfg}.${gname}.${dtype}
+                 COMMAND ${py} ${CMAKE_CURRENT_SOURCE_DIR}/run_case.py --case ${case_dir}
+                         --export $<TARGET_FILE:lewam-export> --infer $<TARGET_FILE:lewam-infer>
+                         --dtype ${dtype} --guided ${gname} --work ${case_dir}/run ${emulator_arg})
+        set_tests_properties(parity.${cfg}.${gname}.${dtype} PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
+                             LABELS "parity;arm64" TIMEOUT 300)
       endforeach()
-    endif()
-    if(cfg STREQUAL "a_fuse_4x4")  # exporter overrides: lewam-export --steps 3 --shift 2.0 vs the oracle's schedule
-      add_test(NAME parity.${cfg}.f32_steps3_shift2
-               COMMAND ${py} ${CMAKE_CURRENT_SOURCE_DIR}/run_case.py --case ${case_dir}
-                       --export $<TARGET_FILE:lewam-export> --infer $<TARGET_FILE:lewam-infer>
-                       --dtype f32 --extra steps3_shift2 --work ${case_dir}/run ${emulator_arg})
-      set_tests_properties(parity.${cfg}.f32_steps3_shift2 PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
-                           LABELS "parity" TIMEOUT 300)
-    endif()
+    endforeach()
+  endif()
+  if(cfg STREQUAL "a_fuse_4x4")  # exporter overrides: lewam-export --steps 3 --shift 2.0 vs the oracle's schedule
+    add_test(NAME parity.${cfg}.f32_steps3_shift2
+             COMMAND ${py} ${CMAKE_CURRENT_SOURCE_DIR}/run_case.py --case ${case_dir}
+                     --export $<TARGET_FILE:lewam-export> --infer $<TARGET_FILE:lewam-infer>
+                     --dtype f32 --extra steps3_shift2 --work ${case_dir}/run ${emulator_arg})
+    set_tests_properties(parity.${cfg}.f32_steps3_shift2 PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
+                         LABELS "parity" TIMEOUT 300)
   endif()
 endforeach()

@@ -6,6 +6,9 @@ usage: run_case.py --case CASE_DIR --export LEWAM_EXPORT --infer LEWAM_INFER --d
                    [--extra NAME]   (export with case.json extra_runs[NAME] overrides, compare with expected_NAME/)
                    [--guided NAME]  (RTC-guided inference of case.json guided_runs[NAME]: its noise and target,
                                      lewam-infer --guide-*, compare with expected_NAME/)
+                   [--isa NAME|all] (lewam-infer --isa: one CPU kernel path, or every path this CPU has, each
+                                     compared with the oracle; default: the path lewam-infer picks)
+                   [--backend NAME] (lewam-infer --backend cpu|gles|auto; default cpu)
 
 --model skips the export and uses an existing .lwm (e.g. one exported on the host, for a cross-built lewam-infer).
 Standard library only.
@@ -53,6 +56,8 @@ def main():
                     help="an extra_runs entry of case.json: export with its overrides, compare with expected_<extra>")
     ap.add_argument("--guided", default=None,
                     help="a guided_runs entry of case.json: RTC-guided inference, compare with expected_<guided>")
+    ap.add_argument("--isa", default=None, help="portable|avx2|avx512f|avx512bf16|neon, or all")
+    ap.add_argument("--backend", default="cpu", help="cpu|gles|auto")
     args = ap.parse_args()
     if args.extra and args.guided:
         print("run_case: --extra and --guided are exclusive")
@@ -88,25 +93,47 @@ def main():
         if not run(emu + [args.export, os.path.join(case, "ckpt"), "-o", model, "--dtype", args.dtype] + export_extra,
                    "lewam-export"):
             return 1
-    dump = os.path.join(args.work, f"dump_{tag}")
-    os.makedirs(dump, exist_ok=True)
-    for f in os.listdir(dump):
-        os.remove(os.path.join(dump, f))
-    actions = os.path.join(args.work, f"ACTIONS_{tag}.json")
-    if os.path.exists(actions):
-        os.remove(actions)
-    cmd = emu + [args.infer, "--weights", model, "--head", os.path.join(case, "head.png"),
-                 "--left", os.path.join(case, "left.png"), "--right", os.path.join(case, "right.png"),
-                 "--task", task, "--noise", noise, "--output", actions,
-                 "--dump-stages", dump] + guide_args
-    if args.threads:
-        cmd += ["--threads", str(args.threads)]
-    if not run(cmd, "lewam-infer"):
+    isas = [args.isa] if args.isa and args.isa != "all" else [None]
+    if args.isa == "all":
+        isas = ["portable", "avx2", "avx512f", "avx512bf16", "neon"]
+    compared = 0
+    for isa in isas:
+        sub = tag + (f"_{isa}" if isa else "") + (f"_{args.backend}" if args.backend != "cpu" else "")
+        dump = os.path.join(args.work, f"dump_{sub}")
+        os.makedirs(dump, exist_ok=True)
+        for f in os.listdir(dump):
+            os.remove(os.path.join(dump, f))
+        actions = os.path.join(args.work, f"ACTIONS_{sub}.json")
+        if os.path.exists(actions):
+            os.remove(actions)
+        cmd = emu + [args.infer, "--weights", model, "--head", os.path.join(case, "head.png"),
+                     "--left", os.path.join(case, "left.png"), "--right", os.path.join(case, "right.png"),
+                     "--task", task, "--noise", noise, "--output", actions,
+                     "--dump-stages", dump, "--backend", args.backend] + guide_args
+        if args.threads:
+            cmd += ["--threads", str(args.threads)]
+        if isa:
+            cmd += ["--isa", isa]
+        if isa and args.isa == "all":
+            # a path this CPU lacks is skipped (lewam-infer says so and exits 1 before loading anything)
+            probe = subprocess.run(emu + [args.infer, "--isa", isa, "--help"], stdout=subprocess.PIPE,
+                                   stderr=subprocess.STDOUT)
+            if b"does not support" in probe.stdout:
+                print(f"--isa {isa}: not supported by this CPU, skipped")
+                continue
+        print(f"=== {sub}", flush=True)
+        if not run(cmd, "lewam-infer"):
+            return 1
+        r = subprocess.run([sys.executable, os.path.join(HERE, "compare.py"), case, dump, "--actions", actions,
+                            "--mode", args.dtype, "--expected", expected])
+        if r.returncode != 0:
+            print(f"compare FAILED for {sub}")
+            return r.returncode
+        compared += 1
+    if compared == 0:
+        print("run_case: no kernel path was compared")
         return 1
-    r = subprocess.run([sys.executable, os.path.join(HERE, "compare.py"), case, dump, "--actions", actions,
-                        "--mode", args.dtype, "--expected", expected])
-    return r.returncode
-
+    return 0
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -57,8 +57,9 @@ Result<int64_t> InferenceWorker::warm_up() {
   const InferStatus st = policy_.infer(views[0], views[1], views[2], cfg_.task_id, nullptr, c.actions.data());
   const int64_t dt = mono_ns() - t0;
   if (st != InferStatus::ok) {
-    return Status::error(std::string("warm-up inference failed: ") + (st == InferStatus::bad_image ? "bad_image" :
-                         st == InferStatus::bad_task ? "bad_task" : st == InferStatus::non_finite ? "non_finite" : "?"));
+    std::string why = to_string(st);
+    if (st == InferStatus::backend_failed) why += ": " + policy_.backend_failure();
+    return Status::error("warm-up inference failed: " + why);
   }
   note_latency(dt);
   return dt;

@@ -1,4 +1,4 @@
-// The LeWAM graph (docs/model.md), written once against the Backend interface (lewam/model/backend.h): the Policy.
+// The LeWAM graph (docs/model.md §3–§9), written once against the Backend interface (lewam/model/backend.h): the Policy.
 //
 // Stage order inside infer(): preprocess (triplet canvas → clamp/normalise → encoder resize) → patchify → I-JEPA
 // encoder (AdaFuse accumulated layer by layer) → vision_proj → prefill (vision K/V cache per layer) → Euler steps
@@ -371,7 +371,7 @@ void PolicyImpl::encoder(StageCapture* cap) {
     lin(a, Pe, W.fc1, Epi::gelu, mlp);
     lin(mlp, Pe, W.fc2, Epi::add, h);
 
-    // capture: block outputs, the last one replaced by the final LN (docs/model.md, encoder)
+    // capture: block outputs, the last one replaced by the final LN (docs/model.md §4.4)
     const bool last = l + 1 == L;
     View feat = h;
     if (last) {
@@ -402,7 +402,7 @@ void PolicyImpl::update_task(int task) {
   cached_task_ = task;
 }
 
-// One ConditionalBlock (docs/model.md, predictor block) over T tokens whose K/V go to cache slots [tok0, tok0 + T).
+// One ConditionalBlock (docs/model.md §7.2) over T tokens whose K/V go to cache slots [tok0, tok0 + T).
 // Vision tokens (tok0 = 0) attend to themselves; action tokens (tok0 = P) to all vision keys and causally to action
 // keys.
 void PolicyImpl::predictor_block(size_t layer, size_t mod_row, Buf xb, Buf nb, Buf qkvb, Buf attnb, Buf mlpb,

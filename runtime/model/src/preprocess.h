@@ -1,4 +1,4 @@
-// CPU image preprocessing shared by the backends (docs/model.md, preprocessing): the three RGB8 camera images →
+// CPU image preprocessing shared by the backends (docs/model.md §3): the three RGB8 camera images →
 // the [3][S][S] f32 encoder input. Triplet canvas (head on top, the two wrists side by side below, each resized with
 // PyTorch's antialiased bilinear resize), clamp to [0, 1], (x − mean)/std with the bf16 round trips of the reference
 // for bf16 weight files, then the antialiased resize of the canvas to S×S.

@@ -1,5 +1,5 @@
 // PyTorch's antialiased bilinear resize (interpolate(mode="bilinear", align_corners=False, antialias=True)) on the
-// CPU in fp32, reproduced op by op (lewam-vision.md §3.1 and §12): scale, centre, support and weights in fp32,
+// CPU in fp32, reproduced op by op (docs/model.md §3.2): scale, centre, support and weights in fp32,
 // separable with the width pass first, an axis whose size does not change is skipped.
 #pragma once
 
