@@ -11,6 +11,7 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 pkgs=(
   build-essential cmake ninja-build pkg-config git
   libeigen3-dev libopencv-dev nlohmann-json3-dev libegl-dev libgles-dev
+  libegl-mesa0 libgl1-mesa-dri  # the GLES backend's tests without a GPU: Mesa's EGL and its llvmpipe (software GLES 3.2)
   libgtest-dev libgmock-dev libbenchmark-dev
   clang libclang-rt-14-dev  # preset fuzz: clang++ and its libFuzzer/ASan/UBSan runtimes (only recommended by clang)
   python3 python3-torch python3-numpy python3-pil

@@ -23,6 +23,7 @@
 #include <vector>
 
 #include "gles_shaders.h"
+#include "lewam/kernels/pack.h"
 #include "lewam/kernels/thread_pool.h"
 #include "lewam/model/limits.h"
 #include "lewam/policy.h"
@@ -195,6 +196,7 @@ class GlesBackendImpl final : public GlesBackend {
 
   bool failed_ = false;
   bool simulated_reset_ = false;
+  long reset_after_ = 0, health_checks_ = 0;  // LEWAM_GLES_TEST_RESET_AFTER
   char failure_[768] = {};
 
   TimingMode timing_ = TimingMode::off;
@@ -360,7 +362,7 @@ Status GlesBackendImpl::init() {
   size_t poff = 0;
   for (size_t i = 0; i < tensors.size(); ++i) {
     const auto& t = tensors[i];
-    if (t.layout == format::Layout::panel16) continue;
+    if (t.layout == kernels::Layout::panel16) continue;
     if (t.dtype != format::DType::f32)
       return Status::error("GLES backend: tensor '" + t.name + "' is row-major but not f32");
     param_off_[i] = static_cast<uint32_t>(poff);
@@ -382,14 +384,14 @@ Status GlesBackendImpl::init() {
   glBindBuffer(GL_COPY_WRITE_BUFFER, 0);
   for (size_t i = 0; i < tensors.size(); ++i) {
     const auto& t = tensors[i];
-    if (t.layout != format::Layout::panel16) continue;
+    if (t.layout != kernels::Layout::panel16) continue;
     const std::string what = "weight '" + t.name + "'";
     if (Status s = make_buffer(what.c_str(), static_cast<size_t>(t.nbytes), t.data, GL_STATIC_DRAW, weight_buf_[i]); !s)
       return s;
   }
   const format::TensorView* rc = file_->find("rope.cos");
   const format::TensorView* rs = file_->find("rope.sin");
-  if (!rc || !rs || rc->layout != format::Layout::row_major || rs->layout != format::Layout::row_major ||
+  if (!rc || !rs || rc->layout != kernels::Layout::row_major || rs->layout != kernels::Layout::row_major ||
       rc->shape[1] * 2 != dh_ || rs->shape[1] * 2 != dh_)
     return Status::error("GLES backend: missing or mistyped tensors: rope.cos / rope.sin");
   rope_cos_ = param_off_[static_cast<size_t>(tensor_index(rc))];
@@ -425,6 +427,16 @@ Status GlesBackendImpl::init() {
     } else {
       return Status::error("LEWAM_GLES_TIMING = '" + m + "', expected off, query or finish");
     }
+  }
+
+  // Test hook: LEWAM_GLES_TEST_RESET_AFTER=N simulates a context reset at the N-th sync()/download(), for tests
+  // of what a policy or the control loop does when the GPU is lost (llvmpipe never loses a context).
+  if (const char* env = std::getenv("LEWAM_GLES_TEST_RESET_AFTER"); env && *env) {
+    char* end = nullptr;
+    const long n = std::strtol(env, &end, 10);
+    if (*end != '\0' || n < 1)
+      return Status::error("LEWAM_GLES_TEST_RESET_AFTER = '" + std::string(env) + "', expected a count >= 1");
+    reset_after_ = n;
   }
 
   // CPU preprocessing (cheap next to the GPU work; docs/gles.md) into a host buffer, uploaded to enc_input
@@ -579,6 +591,7 @@ void GlesBackendImpl::dispatch_1d(Kernel k, const uint32_t* u, int nu, const flo
 bool GlesBackendImpl::check_health(const char* where) noexcept {
   if (failed_) return false;
   GLenum reset = GL_NO_ERROR;
+  if (reset_after_ > 0 && ++health_checks_ >= reset_after_) simulated_reset_ = true;
   if (simulated_reset_)
     reset = GL_UNKNOWN_CONTEXT_RESET_KHR;
   else if (ctx_->ext().get_graphics_reset_status)
@@ -643,6 +656,7 @@ void GlesBackendImpl::resolve_segments() noexcept {
   nseg_ = 0;
   cur_stage_ = Stage::count;
   cur_step_ = -1;
+  step_counter_ = 0;
 }
 
 void GlesBackendImpl::enter_stage(Stage s) noexcept {
@@ -740,9 +754,9 @@ bool GlesBackendImpl::download(float* dst, View src, size_t rows, size_t cols) n
 bool GlesBackendImpl::sync() noexcept {
   if (!ready()) return false;
   glFinish();
-  if (!check_health("sync")) return false;
-  ctx_->release();
-  return true;
+  // The context stays current (the graph syncs after every stage); download() releases it, so the next inference
+  // may run on another thread.
+  return check_health("sync");
 }
 
 // ------------------------------------------------------------------------------------------------------------------
@@ -1038,12 +1052,15 @@ Result<std::unique_ptr<Backend>> create_gles_backend(const ModelConfig& cfg, con
 }
 
 bool gles_hardware_gpu_available() noexcept {
-  try {
-    auto c = gles::GlesContext::create();
-    return c && !c.value()->caps().software;
-  } catch (...) {
-    return false;
-  }
+  // The answer cannot change while the process runs: probe once (a context costs tens of milliseconds).
+  static const bool available = [] {
+    try {
+      return gles::probe_hardware_gpu();
+    } catch (...) {
+      return false;
+    }
+  }();
+  return available;
 }
 
 }  // namespace lewam::model

@@ -106,6 +106,23 @@ bool is_software_renderer(const std::string& renderer) {
   return false;
 }
 
+bool probe_hardware_gpu() {
+  const char* client = eglQueryString(EGL_NO_DISPLAY, EGL_EXTENSIONS);
+  auto query_devices = proc<PFNEGLQUERYDEVICESEXTPROC>("eglQueryDevicesEXT");
+  auto query_device_string = proc<PFNEGLQUERYDEVICESTRINGEXTPROC>("eglQueryDeviceStringEXT");
+  if (has_word(client, "EGL_EXT_platform_device") && query_devices && query_device_string) {
+    EGLDeviceEXT devices[32];
+    EGLint n = 0;
+    if (!query_devices(32, devices, &n)) n = 0;
+    bool any_hardware = false;
+    for (EGLint i = 0; i < n; ++i)
+      if (!has_word(query_device_string(devices[i], EGL_EXTENSIONS), "EGL_MESA_device_software")) any_hardware = true;
+    if (!any_hardware) return false;
+  }
+  auto c = GlesContext::create();
+  return c && !c.value()->caps().software;
+}
+
 std::string Capabilities::summary() const {
   char buf[512];
   std::snprintf(buf, sizeof buf,

@@ -104,4 +104,9 @@ class GlesContext {
 // True when the renderer string names a software rasteriser (llvmpipe, softpipe, swrast, SwiftShader).
 bool is_software_renderer(const std::string& renderer);
 
+// True when a GLES 3.1 context on a hardware GPU can be created. When EGL_EXT_platform_device lists only Mesa's
+// software device (EGL_MESA_device_software), it answers false without initialising a display (no driver is loaded);
+// otherwise it creates a context as GlesContext::create() and checks the renderer.
+bool probe_hardware_gpu();
+
 }  // namespace lewam::model::gles

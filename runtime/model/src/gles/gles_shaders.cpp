@@ -8,6 +8,10 @@ namespace {
 
 // Helpers shared by every kernel.
 //
+// Every barrier() is preceded by memoryBarrierShared(): in GLSL ES, barrier() orders execution, and the shared
+// memory writes before it are guaranteed visible after it only with the memory barrier (Mesa's llvmpipe really does
+// reorder: a reduction read a stale partial sum without it).
+//
 // bf16_round: round to nearest even through bf16 (kernels::f32_to_bf16 then back), NaN stays a quiet NaN.
 //
 // one_plus_erf(x) = 1 + erf(x) for exact-erf GELU; GLSL ES has no erf. Three pieces, fitted (least squares on a
@@ -147,7 +151,7 @@ void main() {
       ws[kk * uint(TN) + c] = w;
     }
 #endif
-    barrier();
+    memoryBarrierShared(); barrier();
     for (int kk = 0; kk < TK; ++kk) {
       float b[4];
       for (int j = 0; j < 4; ++j) b[j] = ws[kk * TN + int(tx) + 16 * j];
@@ -156,7 +160,7 @@ void main() {
         for (int j = 0; j < 4; ++j) acc[i * 4 + j] += a * b[j];
       }
     }
-    barrier();
+    memoryBarrierShared(); barrier();
   }
   for (int i = 0; i < RM; ++i) {
     uint row = row0 + ty + 16u * uint(i);
@@ -182,25 +186,25 @@ void main() {
   "float block_sum(float v) {\n"                                                    \
   "  uint t = gl_LocalInvocationID.x;\n"                                            \
   "  red[t] = v;\n"                                                                 \
-  "  barrier();\n"                                                                  \
+  "  memoryBarrierShared(); barrier();\n"                                                                  \
   "  for (uint s = 64u; s > 0u; s >>= 1) {\n"                                       \
   "    if (t < s) red[t] += red[t + s];\n"                                          \
-  "    barrier();\n"                                                                \
+  "    memoryBarrierShared(); barrier();\n"                                                                \
   "  }\n"                                                                           \
   "  float r = red[0];\n"                                                           \
-  "  barrier();\n"                                                                  \
+  "  memoryBarrierShared(); barrier();\n"                                                                  \
   "  return r;\n"                                                                   \
   "}\n"                                                                             \
   "float block_max(float v) {\n"                                                    \
   "  uint t = gl_LocalInvocationID.x;\n"                                            \
   "  red[t] = v;\n"                                                                 \
-  "  barrier();\n"                                                                  \
+  "  memoryBarrierShared(); barrier();\n"                                                                  \
   "  for (uint s = 64u; s > 0u; s >>= 1) {\n"                                       \
   "    if (t < s) red[t] = max(red[t], red[t + s]);\n"                              \
-  "    barrier();\n"                                                                \
+  "    memoryBarrierShared(); barrier();\n"                                                                \
   "  }\n"                                                                           \
   "  float r = red[0];\n"                                                           \
-  "  barrier();\n"                                                                  \
+  "  memoryBarrierShared(); barrier();\n"                                                                  \
   "  return r;\n"                                                                   \
   "}\n"
 
@@ -247,7 +251,7 @@ void main() {
     if (SHIFT_OFF != NONE) v = v + act[SHIFT_OFF + j];
     act[yo + j] = v;
   }
-  barrier();
+  memoryBarrierShared(); barrier();
   }
 }
 )GLSL";
@@ -287,7 +291,7 @@ void main() {
     float v = (act[fo + j] - mean) * rstd;
     act[ao + j] = FIRST != 0u ? v * par[W_OFF + j] : act[ao + j] + v * par[W_OFF + j];
   }
-  barrier();
+  memoryBarrierShared(); barrier();
   }
 }
 )GLSL";
@@ -390,7 +394,7 @@ void main() {
       qs[cc * 32u + r] = (i < TQ && c < DH) ? act[Q_OFF + i * LDQ + z * QH + c] : 0.0;
       ks[cc * 32u + r] = (j < TK && c < DH) ? src[K_OFF + z * KH + j * LDK + c] : 0.0;
     }
-    barrier();
+    memoryBarrierShared(); barrier();
     for (uint cc = 0u; cc < 16u; ++cc) {
       float a0 = qs[cc * 32u + ty], a1 = qs[cc * 32u + ty + 16u];
       float b0 = ks[cc * 32u + tx], b1 = ks[cc * 32u + tx + 16u];
@@ -399,7 +403,7 @@ void main() {
       acc[2] += a1 * b0;
       acc[3] += a1 * b1;
     }
-    barrier();
+    memoryBarrierShared(); barrier();
   }
   for (uint a = 0u; a < 2u; ++a)
     for (uint b = 0u; b < 2u; ++b) {
@@ -438,7 +442,7 @@ void main() {
   for (uint j = t; j < valid; j += 128u) s += exp(sc[base + j] * SCALE - m);
   float inv = 1.0 / block_sum(s);
   for (uint j = t; j < TK; j += 128u) sc[base + j] = j < valid ? exp(sc[base + j] * SCALE - m) * inv : 0.0;
-  barrier();
+  memoryBarrierShared(); barrier();
   }
 }
 )GLSL";
@@ -482,7 +486,7 @@ void main() {
       uint jv = j0 + e / 32u;
       vs[(e / 32u) * 32u + (e % 32u)] = (jv < jend && c < DH) ? src[V_OFF + z * VH + jv * LDV + c] : 0.0;
     }
-    barrier();
+    memoryBarrierShared(); barrier();
     for (uint jj = 0u; jj < 16u; ++jj) {
       float a0 = ps[jj * 32u + ty], a1 = ps[jj * 32u + ty + 16u];
       float b0 = vs[jj * 32u + tx], b1 = vs[jj * 32u + tx + 16u];
@@ -491,7 +495,7 @@ void main() {
       acc[2] += a1 * b0;
       acc[3] += a1 * b1;
     }
-    barrier();
+    memoryBarrierShared(); barrier();
   }
   for (uint a = 0u; a < 2u; ++a)
     for (uint b = 0u; b < 2u; ++b) {

@@ -1,0 +1,31 @@
+# GLES backend tests (label "gles"; docs/gles.md): op-by-op parity against the CPU backend with f32 and bf16 weight
+# files, the error cases, zero host allocations and no GL object creation per inference. Without a GPU they run on
+# Mesa's llvmpipe (software GLES 3.2 through EGL_EXT_platform_device).
+if(NOT TARGET lewam_model OR NOT TARGET lewam_exporter)
+  return()
+endif()
+
+add_library(lewam_gles_test_util STATIC gles_test_util.cpp)
+target_link_libraries(lewam_gles_test_util PUBLIC lewam_model lewam_exporter GTest::gtest)
+target_include_directories(lewam_gles_test_util PUBLIC ${PROJECT_SOURCE_DIR}/runtime/model/src)
+lewam_target_defaults(lewam_gles_test_util)
+
+add_executable(lewam_gles_test gles_ops_test.cpp gles_errors_test.cpp)
+target_link_libraries(lewam_gles_test PRIVATE lewam_gles_test_util GTest::gtest_main)
+lewam_target_defaults(lewam_gles_test)
+lewam_gtest(lewam_gles_test "gles." "gles" PROPERTIES TIMEOUT 120)
+
+# Provoked environments: glvnd finds no EGL vendor library (no EGL display at all), and Mesa caps GLES at 3.0.
+add_test(NAME gles.env.no_egl_display COMMAND lewam_gles_test --gtest_filter=GlesEnvironment.NoEglDisplay)
+set_tests_properties(gles.env.no_egl_display PROPERTIES LABELS "gles" TIMEOUT 120
+  ENVIRONMENT "LEWAM_GLES_EXPECT=no_display;__EGL_VENDOR_LIBRARY_FILENAMES=/nonexistent/lewam-no-vendor.json"
+  FAIL_REGULAR_EXPRESSION "SKIPPED")
+add_test(NAME gles.env.no_gles31 COMMAND lewam_gles_test --gtest_filter=GlesEnvironment.NoGles31)
+set_tests_properties(gles.env.no_gles31 PROPERTIES LABELS "gles" TIMEOUT 120
+  ENVIRONMENT "LEWAM_GLES_EXPECT=no_gles31;MESA_GLES_VERSION_OVERRIDE=3.0")
+
+# Zero allocations (a replaced operator new counts every call) and no glGen*/glCreate* per inference.
+add_executable(lewam_gles_alloc_test gles_alloc_test.cpp)
+target_link_libraries(lewam_gles_alloc_test PRIVATE lewam_gles_test_util GTest::gtest_main)
+lewam_target_defaults(lewam_gles_alloc_test)
+lewam_gtest(lewam_gles_alloc_test "gles." "gles" PROPERTIES TIMEOUT 120)

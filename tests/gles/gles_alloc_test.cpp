@@ -1,0 +1,177 @@
+// Zero host allocations and no GL object creation once the GLES backend exists: every global operator new of this
+// executable is replaced by a counting one, and the backend counts its glGen* / glCreate* calls
+// (gles::gl_objects_created). Checked for every op of the Backend interface called directly, in every timing mode.
+//
+// What a driver does inside its own library (Mesa's C code calls malloc) is not an operator new of this program and
+// is not counted. The replacement operators forward to malloc/free by design.
+#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
+
+#include <gtest/gtest.h>
+
+#include <atomic>
+#include <cstdlib>
+#include <new>
+#include <string>
+#include <vector>
+
+#include "gles/gles_backend.h"
+#include "gles_test_util.h"
+#include "lewam/exporter/export.h"
+#include "lewam/model/backend.h"
+#include "lewam/policy.h"
+
+namespace {
+std::atomic<bool> g_counting{false};
+std::atomic<uint64_t> g_news{0};
+void* counted_alloc(std::size_t n) {
+  if (g_counting.load(std::memory_order_relaxed)) g_news.fetch_add(1, std::memory_order_relaxed);
+  return std::malloc(n ? n : 1);
+}
+void* counted_aligned(std::size_t n, std::size_t a) {
+  if (g_counting.load(std::memory_order_relaxed)) g_news.fetch_add(1, std::memory_order_relaxed);
+  return std::aligned_alloc(a, (n + a - 1) / a * a);
+}
+}  // namespace
+
+void* operator new(std::size_t n) {
+  if (void* p = counted_alloc(n)) return p;
+  throw std::bad_alloc();
+}
+void* operator new[](std::size_t n) {
+  if (void* p = counted_alloc(n)) return p;
+  throw std::bad_alloc();
+}
+void* operator new(std::size_t n, const std::nothrow_t&) noexcept { return counted_alloc(n); }
+void* operator new[](std::size_t n, const std::nothrow_t&) noexcept { return counted_alloc(n); }
+void* operator new(std::size_t n, std::align_val_t a) {
+  if (void* p = counted_aligned(n, static_cast<std::size_t>(a))) return p;
+  throw std::bad_alloc();
+}
+void* operator new[](std::size_t n, std::align_val_t a) {
+  if (void* p = counted_aligned(n, static_cast<std::size_t>(a))) return p;
+  throw std::bad_alloc();
+}
+void operator delete(void* p) noexcept { std::free(p); }
+void operator delete[](void* p) noexcept { std::free(p); }
+void operator delete(void* p, std::size_t) noexcept { std::free(p); }
+void operator delete[](void* p, std::size_t) noexcept { std::free(p); }
+void operator delete(void* p, std::align_val_t) noexcept { std::free(p); }
+void operator delete[](void* p, std::align_val_t) noexcept { std::free(p); }
+void operator delete(void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
+void operator delete[](void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
+
+namespace {
+
+using lewam::WeightDtype;
+using lewam::model::Backend;
+using lewam::model::Buf;
+using lewam::model::Epi;
+using lewam::model::TensorRef;
+using lewam::model::View;
+namespace gles = lewam::model::gles;
+namespace gt = lewam::gles_test;
+
+struct Counting {
+  Counting() {
+    g_news = 0;
+    objects = gles::gl_objects_created();
+    g_counting = true;
+  }
+  ~Counting() { g_counting = false; }
+  uint64_t news() const { return g_news.load(); }
+  uint64_t new_objects() const { return gles::gl_objects_created() - objects; }
+  uint64_t objects = 0;
+};
+
+TEST(GlesAlloc, CounterCountsAndObjectCounterCounts) {
+  {
+    Counting c;
+    auto* p = new std::vector<int>(3);
+    delete p;
+    EXPECT_GE(c.news(), 1u) << "the replaced operator new is not in effect";
+  }
+  auto model = gt::tiny_model(WeightDtype::f32);
+  ASSERT_TRUE(model.file);
+  const uint64_t before = gles::gl_objects_created();
+  auto g = gles::create(model.file->config(), *model.file, {});
+  ASSERT_TRUE(g.is_ok()) << g.message();
+  EXPECT_GT(gles::gl_objects_created(), before + 20) << "create() makes programs and buffers through the counter";
+}
+
+void run_every_op(Backend& be, const lewam::format::WeightFile& f, const std::vector<uint8_t>& img, float* out,
+                  size_t out_n) {
+  const auto& c = f.config();
+  const auto& e = c.encoder;
+  const auto& p = c.predictor;
+  const size_t S = e.image_size, ps = e.patch_size, Pe = (S / ps) * (S / ps), E = e.hidden, Fe = e.mlp;
+  const size_t D = p.token_dim, I = size_t{p.heads} * p.dim_head, H = p.horizon, A = p.action_dim, P = p.context_length;
+  auto t = [&](const char* name, size_t off = 0) { return TensorRef{f.find(name), off}; };
+  const lewam::ImageView im{img.data(), 64, 48, 64 * 3};
+  be.preprocess(im, im, im, View{Buf::enc_input, 0, S});
+  be.patchify(View{Buf::enc_input, 0, S}, View{Buf::patches, 0, 3 * ps * ps});
+  be.linear(View{Buf::patches, 0, 3 * ps * ps}, Pe, t("enc.patch.w"), t("enc.patch.b"), Epi::store, View{},
+            View{Buf::enc_h, 0, E});
+  be.add_table(View{Buf::enc_h, 0, E}, Pe, E, t("enc.pos"));
+  be.layernorm(View{Buf::enc_h, 0, E}, View{Buf::enc_a, 0, E}, Pe, E, e.ln_eps, t("enc.0.ln1.w"), t("enc.0.ln1.b"),
+               View{}, View{});
+  be.linear(View{Buf::enc_a, 0, E}, Pe, t("enc.0.qkv.w"), t("enc.0.qkv.b"), Epi::store, View{},
+            View{Buf::enc_qkv, 0, 3 * E});
+  be.self_attention(View{Buf::enc_qkv, 0, 3 * E}, Pe, e.heads, E / e.heads, 0.25f, View{Buf::enc_a, 0, E});
+  be.linear(View{Buf::enc_a, 0, E}, Pe, t("enc.0.fc1.w"), t("enc.0.fc1.b"), Epi::gelu, View{},
+            View{Buf::enc_mlp, 0, Fe});
+  be.linear(View{Buf::enc_mlp, 0, Fe}, Pe, t("enc.0.fc2.w"), t("enc.0.fc2.b"), Epi::add, View{},
+            View{Buf::enc_h, 0, E});
+  be.fuse_accumulate(View{Buf::enc_h, 0, E}, View{Buf::fuse_acc, 0, E}, Pe, E, p.fuse_eps, t("fuse.weights"), true);
+  be.layernorm(View{Buf::fuse_acc, 0, E}, View{Buf::fused, 0, E}, Pe, E, p.fuse_eps, t("fuse.post.w"),
+               t("fuse.post.b"), View{}, View{});
+  be.linear(View{Buf::fused, 0, E}, P, t("vproj.fc1.w"), t("vproj.fc1.b"), Epi::gelu, View{},
+            View{Buf::vis_mlp, 0, 4 * D});
+  be.cond_embed(View{Buf::cond, 0, D}, c.schedule.steps + 1u, D, t("time.emb"), t("task_embed"));
+  be.linear(View{Buf::cond, 0, D}, c.schedule.steps + 1u, t("pred.0.ada.w"), t("pred.0.ada.b"), Epi::store, View{},
+            View{Buf::mod, 0, 6 * D});
+  be.layernorm(View{Buf::act_h, 0, D}, View{Buf::act_n, 0, D}, H, D, p.norm_eps, TensorRef{}, TensorRef{},
+               View{Buf::mod, 0, 0}, View{Buf::mod, D, 0});
+  be.linear(View{Buf::act_n, 0, D}, H, t("pred.0.qkv.w"), TensorRef{}, Epi::store, View{}, View{Buf::act_qkv, 0, 3 * I});
+  be.qk_norm_rope(View{Buf::act_qkv, 0, 3 * I}, H, p.qk_norm_eps, t("pred.0.q_norm.w"), t("pred.0.k_norm.w"), P);
+  be.kv_write(0, View{Buf::act_qkv, 0, 3 * I}, H, P);
+  be.cached_attention(0, View{Buf::act_qkv, 0, 3 * I}, H, P, View{Buf::act_attn, 0, I});
+  be.linear(View{Buf::act_attn, 0, I}, H, t("pred.0.out.w"), t("pred.0.out.b"), Epi::gated_add,
+            View{Buf::mod, 2 * D, 0}, View{Buf::act_h, 0, D});
+  be.axpy(View{Buf::act_x, 0, A}, View{Buf::act_v, 0, A}, H * A, -0.1f);
+  be.guided_update(View{Buf::act_x, 0, A}, View{Buf::act_v, 0, A}, View{Buf::guide_target, 0, A},
+                   View{Buf::guide_weight, 0, 1}, H, A, 0.5f, 2.0f, -0.1f);
+  be.upload(View{Buf::act_v, 0, A}, out, H, A);
+  (void)be.sync();
+  (void)be.download(out, View{Buf::act_x, 0, A}, H, A);
+  (void)out_n;
+}
+
+TEST(GlesAlloc, EveryOpAllocatesNothingAndCreatesNoGlObject) {
+  for (WeightDtype dt : {WeightDtype::f32, WeightDtype::bf16}) {
+    auto model = gt::tiny_model(dt);
+    ASSERT_TRUE(model.file);
+    auto g = gles::create(model.file->config(), *model.file, {});
+    ASSERT_TRUE(g.is_ok()) << g.message();
+    auto& be = *g.value();
+    const auto& p = model.file->config().predictor;
+    std::vector<float> out(size_t{p.horizon} * p.action_dim, 0.0f);
+    std::vector<uint8_t> img(64 * 48 * 3, 77);
+    run_every_op(be, *model.file, img, out.data(), out.size());  // warm-up
+    ASSERT_EQ(be.failure(), "");
+    for (auto mode : {gles::TimingMode::off, gles::TimingMode::query, gles::TimingMode::finish}) {
+      if (!be.set_timing(mode)) continue;
+      run_every_op(be, *model.file, img, out.data(), out.size());
+      (void)be.collect_timings();
+      Counting c;
+      for (int i = 0; i < 3; ++i) {
+        run_every_op(be, *model.file, img, out.data(), out.size());
+        (void)be.collect_timings();
+      }
+      EXPECT_EQ(c.news(), 0u) << "operator new calls with timing " << gles::timing_mode_name(mode);
+      EXPECT_EQ(c.new_objects(), 0u) << "GL objects created with timing " << gles::timing_mode_name(mode);
+    }
+    EXPECT_EQ(be.failure(), "");
+  }
+}
+
+}  // namespace
