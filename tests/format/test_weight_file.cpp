@@ -77,8 +77,8 @@ TEST_F(WeightFileTest, Bf16FileRoundTrips) {
   const TensorView* t = (*r)->find("enc.0.qkv.w");
   ASSERT_NE(t, nullptr);
   EXPECT_EQ(t->dtype, DType::bf16);
-  EXPECT_EQ(t->layout, kernels::Layout::panel16);
-  EXPECT_EQ(t->nbytes, kernels::packed_bytes(48, 16, 2));
+  EXPECT_EQ(t->layout, Layout::panel16);
+  EXPECT_EQ(t->nbytes, packed_bytes(48, 16, 2));
   EXPECT_EQ((*r)->find("enc.0.qkv.b")->dtype, DType::f32);  // 1-D tensors stay f32
   std::remove(p.c_str());
 }
@@ -410,14 +410,14 @@ TEST(WeightFileWriter, RejectsWrongTensorsAndIncompleteFiles) {
   auto w = WeightFileWriter::create(p, tiny_config());
   ASSERT_TRUE(w.is_ok()) << w.message();
   std::vector<uint8_t> buf(1 << 16);
-  Status s = (*w)->add("not.a.tensor", DType::f32, kernels::Layout::row_major, {4}, buf.data(), 16);
+  Status s = (*w)->add("not.a.tensor", DType::f32, Layout::row_major, {4}, buf.data(), 16);
   EXPECT_NE(s.message().find("not part of this config"), std::string::npos);
-  s = (*w)->add("enc.pos", DType::f32, kernels::Layout::row_major, {5, 16}, buf.data(), 5 * 16 * 4);
+  s = (*w)->add("enc.pos", DType::f32, Layout::row_major, {5, 16}, buf.data(), 5 * 16 * 4);
   EXPECT_NE(s.message().find("expected dtype 0 layout 0 shape [4,16]"), std::string::npos) << s.message();
-  s = (*w)->add("enc.pos", DType::f32, kernels::Layout::row_major, {4, 16}, buf.data(), 4 * 16 * 4 - 4);
+  s = (*w)->add("enc.pos", DType::f32, Layout::row_major, {4, 16}, buf.data(), 4 * 16 * 4 - 4);
   EXPECT_NE(s.message().find("nbytes"), std::string::npos) << s.message();
-  EXPECT_TRUE((*w)->add("enc.ln.w", DType::f32, kernels::Layout::row_major, {16}, buf.data(), 64).is_ok());
-  s = (*w)->add("enc.ln.w", DType::f32, kernels::Layout::row_major, {16}, buf.data(), 64);
+  EXPECT_TRUE((*w)->add("enc.ln.w", DType::f32, Layout::row_major, {16}, buf.data(), 64).is_ok());
+  s = (*w)->add("enc.ln.w", DType::f32, Layout::row_major, {16}, buf.data(), 64);
   EXPECT_NE(s.message().find("written twice"), std::string::npos);
   s = (*w)->finish();
   EXPECT_NE(s.message().find("never written"), std::string::npos);
@@ -585,7 +585,7 @@ TEST(ExpectedTensors, ReleasedArchitectureTable) {
   ASSERT_NE(find("enc.patch.w"), nullptr);
   EXPECT_EQ(find("enc.patch.w")->shape, (std::vector<uint64_t>{1280, 588}));
   EXPECT_EQ(find("enc.31.qkv.w")->shape, (std::vector<uint64_t>{3840, 1280}));
-  EXPECT_EQ(find("enc.31.qkv.w")->layout, kernels::Layout::panel16);
+  EXPECT_EQ(find("enc.31.qkv.w")->layout, Layout::panel16);
   EXPECT_EQ(find("pred.11.qkv.w")->shape, (std::vector<uint64_t>{3840, 1280}));
   EXPECT_EQ(find("rope.cos")->shape, (std::vector<uint64_t>{288, 40}));
   EXPECT_EQ(find("time.emb")->shape, (std::vector<uint64_t>{11, 1280}));
@@ -597,7 +597,7 @@ TEST(ExpectedTensors, ReleasedArchitectureTable) {
   ModelConfig b = c;
   b.weight_dtype = WeightDtype::bf16;
   for (const auto& s : expected_tensors(b))
-    EXPECT_EQ(s.dtype == DType::bf16, s.layout == kernels::Layout::panel16) << s.name;
+    EXPECT_EQ(s.dtype == DType::bf16, s.layout == Layout::panel16) << s.name;
 }
 
 TEST(RopeSplit, SpecTable) {
@@ -632,4 +632,34 @@ TEST(ConfigCodec, EveryFieldSurvivesAndEncodingIsLittleEndian) {
 }
 
 }  // namespace
+// view_bytes(): open()'s validation on bytes in memory. Same verdicts and messages (with the given name), tensor data
+// pointing into the caller's bytes, and the caller's bytes untouched.
+TEST_F(WeightFileTest, ViewBytesValidatesLikeOpen) {
+  auto r = WeightFile::view_bytes(bytes_.data(), bytes_.size(), "in-memory.lwm");
+  ASSERT_TRUE(r.is_ok()) << r.message();
+  const WeightFile& f = **r;
+  EXPECT_EQ(f.path(), "in-memory.lwm");
+  EXPECT_EQ(f.file_bytes(), bytes_.size());
+  for (const auto& [name, data] : written_) {
+    const TensorView* t = f.find(name);
+    ASSERT_NE(t, nullptr) << name;
+    EXPECT_EQ(static_cast<const uint8_t*>(t->data), bytes_.data() + t->offset) << name;
+    EXPECT_EQ(std::memcmp(t->data, data.data(), data.size()), 0) << name;
+  }
+  // A corrupted copy: the same error as open() gives for the same bytes, only the name differs.
+  auto b = bytes_;
+  const uint32_t i = entry_index(b, "pred.0.fc1.w");
+  b[load_u64(b.data() + entry_offset(b, i) + ent::offset) + 3] ^= 0x01;
+  const std::string from_file = open_error(b);
+  auto v = WeightFile::view_bytes(b.data(), b.size(), bad_);
+  ASSERT_FALSE(v.is_ok());
+  EXPECT_EQ(v.message(), from_file);
+  for (size_t cut : {size_t{0}, size_t{100}, b.size() / 2}) {
+    auto t = WeightFile::view_bytes(b.data(), cut, "cut.lwm");
+    ASSERT_FALSE(t.is_ok()) << cut;
+    EXPECT_NE(t.message().find("truncated"), std::string::npos) << cut << ": " << t.message();
+  }
+  EXPECT_FALSE(WeightFile::view_bytes(nullptr, 4096, "null.lwm").is_ok());
+}
+
 }  // namespace lewam::format

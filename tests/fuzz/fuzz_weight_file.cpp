@@ -1,4 +1,5 @@
-// fuzz-weight-file: bytes → WeightFile::open (header, config, directory, tensors, checksums) → the graph's binding
+// fuzz-weight-file: bytes → WeightFile::view_bytes (the validation of WeightFile::open — header, config, directory,
+// tensors, checksums — on the input in memory; open() only adds the file-type check and the read) → the graph's binding
 // check (model::check_graph_bindings: what Policy::create verifies before it creates a backend). The backend's own
 // allocation is left out on purpose: it depends on the config alone (fuzz-checkpoint-config sizes every buffer) and
 // made each execution ~6x slower.
@@ -51,11 +52,13 @@ uint64_t needed_bytes(const TensorView& t) {
 }  // namespace
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
-  std::vector<uint8_t> bytes(data, data + size);
+  // One buffer reused across executions: a file round trip per input (memfd write, then open()'s read into fresh
+  // pages) cost most of each execution. Validation does not depend on the buffer's alignment.
+  static std::vector<uint8_t> bytes;
+  bytes.assign(data, data + size);
   reseal(bytes);
-  lewam::fuzz::MemFile file(bytes.data(), bytes.size(), "fuzz.lwm");
   {
-    auto wf = WeightFile::open(file.path());
+    auto wf = WeightFile::view_bytes(bytes.data(), bytes.size(), "fuzz.lwm");
     if (!wf) {
       FUZZ_CHECK(!wf.message().empty(), "a refused file must say why");
       return 0;
@@ -73,7 +76,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
                  static_cast<unsigned long long>(t.nbytes), static_cast<unsigned long long>(needed_bytes(t)));
       const uint8_t* b = static_cast<const uint8_t*>(t.data) - t.offset;
       if (!base) base = b;
-      FUZZ_CHECK(b == base, "tensor %s data pointer is not mapping + offset", t.name.c_str());
+      FUZZ_CHECK(b == base && b == bytes.data(), "tensor %s data pointer is not the input + offset", t.name.c_str());
       FUZZ_CHECK(std::memcmp(t.data, bytes.data() + t.offset, t.nbytes) == 0, "tensor %s bytes differ from the file",
                  t.name.c_str());
     }

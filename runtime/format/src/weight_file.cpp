@@ -33,14 +33,14 @@ std::string shape_str(const uint64_t* s, uint32_t n) {
 std::string shape_str(const std::vector<uint64_t>& s) { return shape_str(s.data(), static_cast<uint32_t>(s.size())); }
 
 const char* dtype_name(DType d) { return d == DType::bf16 ? "bf16" : "f32"; }
-const char* layout_name(kernels::Layout l) { return l == kernels::Layout::panel16 ? "panel16" : "row_major"; }
+const char* layout_name(Layout l) { return l == Layout::panel16 ? "panel16" : "row_major"; }
 
 // Stored bytes implied by a directory entry's dtype, layout and logical shape; 0 when the combination is invalid.
-uint64_t stored_bytes(DType dt, kernels::Layout layout, const uint64_t* shape, uint32_t ndim) {
+uint64_t stored_bytes(DType dt, Layout layout, const uint64_t* shape, uint32_t ndim) {
   const uint64_t eb = dtype_bytes(dt);
-  if (layout == kernels::Layout::panel16) {
+  if (layout == Layout::panel16) {
     if (ndim != 2) return 0;
-    return kernels::packed_bytes(shape[0], shape[1], eb);
+    return packed_bytes(shape[0], shape[1], eb);
   }
   uint64_t n = eb;
   for (uint32_t i = 0; i < ndim; ++i) n *= shape[i];
@@ -50,7 +50,7 @@ uint64_t stored_bytes(DType dt, kernels::Layout layout, const uint64_t* shape, u
 }  // namespace
 
 WeightFile::~WeightFile() {
-  if (map_) {
+  if (map_ && owned_) {
     if (locked_) munlock(map_, size_);
     munmap(map_, size_);
   }
@@ -123,7 +123,31 @@ Result<std::unique_ptr<WeightFile>> WeightFile::open(const std::string& path, co
   wf->path_ = path;
   wf->map_ = map;
   wf->size_ = size;
-  const uint8_t* base = static_cast<const uint8_t*>(map);
+  return parse(std::move(wf), options);
+}
+
+Result<std::unique_ptr<WeightFile>> WeightFile::view_bytes(const void* data, size_t size, const std::string& name,
+                                                           const OpenOptions& options) {
+  using R = Result<std::unique_ptr<WeightFile>>;
+  if (!data || size < kHeaderBytes)
+    return R::failure(name + ": truncated header: " + std::to_string(size) + " bytes, the header alone needs " +
+                      std::to_string(kHeaderBytes));
+  std::unique_ptr<WeightFile> wf(new WeightFile());
+  wf->path_ = name;
+  wf->map_ = const_cast<void*>(data);  // never written: the borrowed bytes are only read
+  wf->size_ = size;
+  wf->owned_ = false;
+  OpenOptions o = options;
+  o.lock_memory = false;  // the caller owns (and locks, if it wants) its bytes
+  return parse(std::move(wf), o);
+}
+
+Result<std::unique_ptr<WeightFile>> WeightFile::parse(std::unique_ptr<WeightFile> wf, const OpenOptions& options) {
+  using R = Result<std::unique_ptr<WeightFile>>;
+  const std::string where = wf->path_ + ": ";
+  auto fail = [&](const std::string& m) { return R::failure(where + m); };
+  const uint64_t size = wf->size_;
+  const uint8_t* base = static_cast<const uint8_t*>(wf->map_);
   const uint8_t* h = base;
 
   // --- header ---
@@ -233,7 +257,7 @@ Result<std::unique_ptr<WeightFile>> WeightFile::open(const std::string& path, co
     if (dt > 1) return fail(tn + ": dtype code " + std::to_string(dt) + ", expected 0 (f32) or 1 (bf16)");
     if (lay > 1) return fail(tn + ": layout code " + std::to_string(lay) + ", expected 0 (row_major) or 1 (panel16)");
     t.dtype = static_cast<DType>(dt);
-    t.layout = static_cast<kernels::Layout>(lay);
+    t.layout = static_cast<Layout>(lay);
     t.ndim = load_u32(e + ent::ndim);
     if (t.ndim < 1 || t.ndim > kMaxDims) return fail(tn + ": ndim = " + std::to_string(t.ndim) + ", expected 1..4");
     for (uint32_t d = 0; d < kMaxDims; ++d) {
@@ -354,7 +378,7 @@ Result<std::unique_ptr<WeightFile>> WeightFile::open(const std::string& path, co
     }
   }
 
-  if (options.lock_memory) wf->locked_ = mlock(map, size) == 0;
+  if (options.lock_memory) wf->locked_ = mlock(wf->map_, size) == 0;
   return R(std::move(wf));
 }
 

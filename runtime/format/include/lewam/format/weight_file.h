@@ -13,7 +13,7 @@
 #include <vector>
 
 #include "lewam/format/model_config.h"
-#include "lewam/kernels/pack.h"
+#include "lewam/format/panel16.h"
 #include "lewam/status.h"
 
 namespace lewam::format {
@@ -27,7 +27,7 @@ constexpr uint32_t kMaxDims = 4;
 struct TensorView {
   std::string name;
   DType dtype = DType::f32;
-  kernels::Layout layout = kernels::Layout::row_major;
+  Layout layout = Layout::row_major;
   uint32_t ndim = 0;
   uint64_t shape[kMaxDims] = {1, 1, 1, 1};
   uint64_t offset = 0;   // from the start of the file, multiple of 4096
@@ -45,7 +45,7 @@ struct TensorView {
 struct TensorSpec {
   std::string name;
   DType dtype;
-  kernels::Layout layout;
+  Layout layout;
   std::vector<uint64_t> shape;
 };
 std::vector<TensorSpec> expected_tensors(const ModelConfig& cfg);
@@ -62,6 +62,12 @@ struct OpenOptions {
 class WeightFile {
  public:
   static Result<std::unique_ptr<WeightFile>> open(const std::string& path, const OpenOptions& options = {});
+  // The same validation on bytes already in memory, without reading or copying them (the fuzzer's path; also for
+  // weights embedded in a program). The bytes are borrowed: they must stay valid and unchanged for the WeightFile's
+  // life, and tensor data points into them (4096-byte aligned bytes keep every tensor aligned, as open()'s copy).
+  // name stands for the path in messages. lock_memory is ignored.
+  static Result<std::unique_ptr<WeightFile>> view_bytes(const void* data, size_t size, const std::string& name,
+                                                        const OpenOptions& options = {});
   ~WeightFile();
   WeightFile(const WeightFile&) = delete;
   WeightFile& operator=(const WeightFile&) = delete;
@@ -82,9 +88,11 @@ class WeightFile {
   ModelConfig config_{};
   uint16_t major_ = 0, minor_ = 0;
   std::vector<TensorView> tensors_;
+  static Result<std::unique_ptr<WeightFile>> parse(std::unique_ptr<WeightFile> wf, const OpenOptions& options);
   void* map_ = nullptr;
   size_t size_ = 0;
   bool locked_ = false;
+  bool owned_ = true;  // false: view_bytes() borrowed the caller's bytes
 };
 
 // Streaming writer: tensors are written in the order given, each aligned to 4096 bytes, then the directory and the
@@ -96,7 +104,7 @@ class WeightFileWriter {
   static Result<std::unique_ptr<WeightFileWriter>> create(const std::string& path, const ModelConfig& cfg);
   ~WeightFileWriter();
   // data holds nbytes in the stored layout (already packed / converted by the caller).
-  Status add(const std::string& name, DType dtype, kernels::Layout layout, const std::vector<uint64_t>& shape,
+  Status add(const std::string& name, DType dtype, Layout layout, const std::vector<uint64_t>& shape,
              const void* data, uint64_t nbytes);
   // Checks that exactly expected_tensors(cfg) was written, writes directory + header + file checksum, closes.
   Status finish();
