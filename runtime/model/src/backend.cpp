@@ -2,6 +2,8 @@
 
 #include <algorithm>
 
+#include "gles/gles_backend.h"
+
 namespace lewam::model {
 
 const char* buf_name(Buf b) {
@@ -96,12 +98,23 @@ Result<std::unique_ptr<Backend>> create_backend(BackendKind kind, const ModelCon
                                                 const format::WeightFile& file, const BackendOptions& options) {
   switch (kind) {
     case BackendKind::cpu:
-    case BackendKind::automatic:
       return create_cpu_backend(cfg, file, options);
     case BackendKind::gles:
-      break;
+      return create_gles_backend(cfg, file, options);
+    case BackendKind::automatic:
+      // GLES only on a hardware GPU: a software renderer (llvmpipe) is far slower than the CPU kernels. A hardware
+      // GPU that then fails to create the backend (out of memory, a missing capability) falls back to the CPU with
+      // the reason in the backend's name, so the robot still runs; asking for gles explicitly gets the error.
+      if (gles_hardware_gpu_available()) {
+        auto g = create_gles_backend(cfg, file, options);
+        if (g) return g;
+        auto c = create_cpu_backend(cfg, file, options);
+        if (c) c.value()->set_note("GLES unavailable: " + g.message());
+        return c;
+      }
+      return create_cpu_backend(cfg, file, options);
   }
-  return Result<std::unique_ptr<Backend>>::failure("backend 'gles': this build has no GLES backend yet");
+  return Result<std::unique_ptr<Backend>>::failure("unknown backend kind");
 }
 
 }  // namespace lewam::model

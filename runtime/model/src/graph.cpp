@@ -137,7 +137,9 @@ class PolicyImpl final : public Policy {
   const StageTimings& last_timings() const noexcept override { return timings_; }
   size_t arena_bytes() const noexcept override { return be_->memory_bytes(); }
   size_t weight_bytes() const noexcept override { return file_->file_bytes(); }
-  std::string backend_name() const override { return be_->name(); }
+  std::string backend_name() const override {
+    return be_->note().empty() ? std::string(be_->name()) : std::string(be_->name()) + "; " + be_->note();
+  }
   std::string backend_failure() const override { return be_->failure(); }
 
  private:

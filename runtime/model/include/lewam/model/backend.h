@@ -18,6 +18,7 @@
 #include <cstdint>
 #include <memory>
 #include <string>
+#include <utility>
 
 #include "lewam/format/model_config.h"
 #include "lewam/format/weight_file.h"
@@ -103,6 +104,9 @@ class Backend {
   virtual const char* name() const noexcept = 0;  // e.g. "cpu (avx512bf16, 2 threads)" or the GL renderer
   virtual size_t memory_bytes() const noexcept = 0;  // activations + scratch + K/V cache of this backend's plan
   virtual bool memory_locked() const noexcept { return false; }
+  // Why this backend runs instead of the one asked for (automatic's fallback to the CPU), or empty.
+  const std::string& note() const noexcept { return note_; }
+  void set_note(std::string n) { note_ = std::move(n); }
 
   // ---- host transfers ----
   // dst/src hold rows × cols floats, row-major, contiguous.
@@ -157,6 +161,9 @@ class Backend {
   // x̂ = x − σ·v, v' = v − g·w[r]·(y − x̂), x += dt·v'.
   virtual void guided_update(View x, View v, View y, View w, size_t rows, size_t cols, float sigma, float g,
                              float dt) noexcept = 0;
+
+ private:
+  std::string note_;
 };
 
 // Creates the backend `kind` resolves to for this file (automatic: GLES on a hardware GPU, else CPU). The graph
