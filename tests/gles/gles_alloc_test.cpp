@@ -1,6 +1,7 @@
 // Zero host allocations and no GL object creation once the GLES backend exists: every global operator new of this
 // executable is replaced by a counting one, and the backend counts its glGen* / glCreate* calls
-// (gles::gl_objects_created). Checked for every op of the Backend interface called directly, in every timing mode.
+// (gles::gl_objects_created). Checked for every op of the Backend interface called directly, in every timing mode,
+// and for whole inferences of a Policy on the GLES backend (plain, guided, with stage capture).
 //
 // What a driver does inside its own library (Mesa's C code calls malloc) is not an operator new of this program and
 // is not counted. The replacement operators forward to malloc/free by design.
@@ -171,6 +172,45 @@ TEST(GlesAlloc, EveryOpAllocatesNothingAndCreatesNoGlObject) {
       EXPECT_EQ(c.new_objects(), 0u) << "GL objects created with timing " << gles::timing_mode_name(mode);
     }
     EXPECT_EQ(be.failure(), "");
+  }
+}
+
+TEST(GlesAlloc, PolicyInferenceAllocatesNothingAndCreatesNoGlObject) {
+  for (WeightDtype dt : {WeightDtype::f32, WeightDtype::bf16}) {
+    const std::string path = gt::temp_path("alloc.lwm");
+    auto ck = lewam::exporter::make_synthetic_checkpoint(lewam::exporter::SyntheticKind::tiny, 2);
+    lewam::exporter::ExportOptions eo;
+    eo.dtype = dt;
+    ASSERT_TRUE(lewam::exporter::export_model(ck, path, eo).is_ok());
+    lewam::PolicyOptions po;
+    po.backend = lewam::model::BackendKind::gles;
+    auto pr = lewam::Policy::create(path, po);
+    std::remove(path.c_str());
+    ASSERT_TRUE(pr.is_ok()) << pr.message();
+    auto& pol = *pr.value();
+    ASSERT_NE(pol.backend_name().find("gles"), std::string::npos) << pol.backend_name();
+    const int H = pol.horizon(), A = pol.action_dim();
+    std::vector<uint8_t> img(80 * 60 * 3, 90);
+    const lewam::ImageView im{img.data(), 80, 60, 80 * 3};
+    std::vector<float> out(static_cast<size_t>(H * A)), target(out.size(), 0.1f), noise(out.size(), 0.3f);
+    std::vector<float> first_v(out.size()), normalized(out.size());
+    lewam::ChunkGuidance guide;
+    guide.target = target.data();
+    guide.target_rows = H;
+    guide.delay = 2;
+    guide.execution_horizon = H / 2;
+    lewam::StageCapture cap;
+    cap.first_velocity = first_v.data();
+    cap.normalized_actions = normalized.data();
+    for (int i = 0; i < 2; ++i) ASSERT_EQ(pol.infer(im, im, im, i, nullptr, out.data()), lewam::InferStatus::ok);
+    ASSERT_EQ(pol.infer(im, im, im, 1, noise.data(), out.data(), &cap, &guide), lewam::InferStatus::ok);
+    Counting c;
+    for (int i = 0; i < 2; ++i) {
+      EXPECT_EQ(pol.infer(im, im, im, 1, nullptr, out.data()), lewam::InferStatus::ok);
+      EXPECT_EQ(pol.infer(im, im, im, 0, noise.data(), out.data(), &cap, &guide), lewam::InferStatus::ok);
+    }
+    EXPECT_EQ(c.news(), 0u) << "operator new calls during GLES inference";
+    EXPECT_EQ(c.new_objects(), 0u) << "GL objects created during GLES inference";
   }
 }
 

@@ -126,6 +126,33 @@ TEST_F(GlesErrors, LostContextFailsSyncAndDownloadAndStopsTheOps) {
   EXPECT_TRUE(contains(g->failure(), "GPU context lost at sync")) << g->failure();
 }
 
+TEST_F(GlesErrors, PolicyReportsALostContextAsBackendFailed) {
+  // The reset hook through the environment reaches a backend the policy owns: the inference reports
+  // backend_failed and says why (lewam-run then holds and stops as for any inference failure).
+  const std::string path = gt::temp_path("policy.lwm");
+  {
+    auto ck = lewam::exporter::make_synthetic_checkpoint(lewam::exporter::SyntheticKind::tiny, 1);
+    ASSERT_TRUE(lewam::exporter::export_model(ck, path, {}).is_ok());
+  }
+  ::setenv("LEWAM_GLES_TEST_RESET_AFTER", "2", 1);
+  lewam::PolicyOptions po;
+  po.backend = lewam::model::BackendKind::gles;
+  auto p = lewam::Policy::create(path, po);
+  ::unsetenv("LEWAM_GLES_TEST_RESET_AFTER");
+  std::remove(path.c_str());
+  ASSERT_TRUE(p.is_ok()) << p.message();
+  auto& pol = *p.value();
+  const int H = pol.horizon(), A = pol.action_dim();
+  std::vector<uint8_t> img(64 * 48 * 3, 128);
+  const lewam::ImageView im{img.data(), 64, 48, 64 * 3};
+  std::vector<float> out(static_cast<size_t>(H * A));
+  lewam::InferStatus s = lewam::InferStatus::ok;
+  for (int i = 0; i < 40 && s == lewam::InferStatus::ok; ++i) s = pol.infer(im, im, im, 0, nullptr, out.data());
+  EXPECT_EQ(s, lewam::InferStatus::backend_failed);
+  EXPECT_TRUE(contains(pol.backend_failure(), "GPU context lost")) << pol.backend_failure();
+  EXPECT_EQ(pol.infer(im, im, im, 0, nullptr, out.data()), lewam::InferStatus::backend_failed);
+}
+
 TEST_F(GlesErrors, CapabilitiesAreCheckedAndReported) {
   auto g = make();
   ASSERT_TRUE(g);
@@ -151,6 +178,33 @@ TEST_F(GlesErrors, HardwareProbeAgreesWithTheRenderer) {
   EXPECT_TRUE(gles::is_software_renderer("llvmpipe (LLVM 15.0.6, 256 bits)"));
   EXPECT_FALSE(gles::is_software_renderer("NVIDIA H100 PCIe/PCIe/SSE2"));
   EXPECT_FALSE(gles::is_software_renderer("Mali-G610"));
+}
+
+TEST_F(GlesErrors, TimingReportAtDestruction) {
+  // LEWAM_GLES_TIMING_REPORT=1: the backend keeps every inference's stage times and prints their medians when it
+  // is destroyed (how toolchain/gpu-check.sh shows GPU times through lewam-bench).
+  ::setenv("LEWAM_GLES_TIMING_REPORT", "1", 1);
+  auto g = make();
+  ::unsetenv("LEWAM_GLES_TIMING_REPORT");
+  ASSERT_TRUE(g);
+  if (!g->set_timing(gles::TimingMode::query)) {
+    ASSERT_TRUE(g->set_timing(gles::TimingMode::finish));
+  }
+  const auto& c = model_.file->config();
+  const size_t S = c.encoder.image_size, ps = c.encoder.patch_size, A = c.predictor.action_dim, H = c.predictor.horizon;
+  for (int inference = 0; inference < 3; ++inference) {
+    g->patchify(View{Buf::enc_input, 0, S}, View{Buf::patches, 0, 3 * ps * ps});
+    for (int k = 0; k < 2; ++k) g->axpy(View{Buf::act_x, 0, A}, View{Buf::act_v, 0, A}, H * A, 0.1f);
+    std::vector<float> x(H * A);
+    ASSERT_TRUE(g->download(x.data(), View{Buf::act_x, 0, A}, H, A)) << g->failure();
+  }
+  ::testing::internal::CaptureStderr();
+  g.reset();
+  const std::string out = ::testing::internal::GetCapturedStderr();
+  std::printf("%s", out.c_str());
+  EXPECT_TRUE(contains(out, "lewam-gles: GPU time per stage, median of 3 inferences")) << out;
+  EXPECT_TRUE(contains(out, "encoder")) << out;
+  EXPECT_TRUE(contains(out, "euler steps (ms each): ")) << out;
 }
 
 TEST_F(GlesErrors, CreatedOnOneThreadRunOnAnother) {
@@ -185,6 +239,20 @@ TEST(GlesEnvironment, NoEglDisplay) {
   std::printf("%s\n", r.message().c_str());
   EXPECT_TRUE(contains(r.message(), "GLES backend: no EGL display")) << r.message();
   EXPECT_FALSE(lewam::model::gles_hardware_gpu_available());
+  // the policy refuses the explicit choice and names the cause; automatic falls back to the CPU
+  const std::string path = gt::temp_path("nodisplay.lwm");
+  auto ck = lewam::exporter::make_synthetic_checkpoint(lewam::exporter::SyntheticKind::tiny, 1);
+  ASSERT_TRUE(lewam::exporter::export_model(ck, path, {}).is_ok());
+  lewam::PolicyOptions po;
+  po.backend = lewam::model::BackendKind::gles;
+  auto p = lewam::Policy::create(path, po);
+  EXPECT_FALSE(p.is_ok());
+  EXPECT_TRUE(contains(p.message(), "no EGL display")) << p.message();
+  po.backend = lewam::model::BackendKind::automatic;
+  auto q = lewam::Policy::create(path, po);
+  std::remove(path.c_str());
+  ASSERT_TRUE(q.is_ok()) << q.message();
+  EXPECT_TRUE(contains(q.value()->backend_name(), "cpu")) << q.value()->backend_name();
 }
 
 TEST(GlesEnvironment, NoGles31) {

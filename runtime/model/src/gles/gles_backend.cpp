@@ -213,6 +213,9 @@ class GlesBackendImpl final : public GlesBackend {
   Clock::time_point seg_start_{};
   double pre_host_ms_ = 0.0;
   StageTimes last_{};
+  bool report_ = false;              // LEWAM_GLES_TIMING_REPORT: print the medians when the backend is destroyed
+  std::vector<StageTimes> history_;  // capacity reserved in create()
+  void print_report() noexcept;
 };
 
 // ------------------------------------------------------------------------------------------------------------------
@@ -429,6 +432,10 @@ Status GlesBackendImpl::init() {
     }
   }
 
+  if (const char* env = std::getenv("LEWAM_GLES_TIMING_REPORT"); env && *env && std::string(env) != "0") {
+    report_ = true;
+    history_.reserve(4096);
+  }
   // Test hook: LEWAM_GLES_TEST_RESET_AFTER=N simulates a context reset at the N-th sync()/download(), for tests
   // of what a policy or the control loop does when the GPU is lost (llvmpipe never loses a context).
   if (const char* env = std::getenv("LEWAM_GLES_TEST_RESET_AFTER"); env && *env) {
@@ -449,9 +456,33 @@ Status GlesBackendImpl::init() {
   return Status::ok();
 }
 
+void GlesBackendImpl::print_report() noexcept {
+  if (timing_ != TimingMode::off && !failed_) resolve_segments();
+  const size_t n = history_.size();
+  std::fprintf(stderr, "lewam-gles: GPU time per stage, median of %zu inferences, %s, %s\n", n,
+               timing_mode_name(last_.mode), ctx_->caps().gl_renderer.c_str());
+  if (n == 0) return;
+  std::vector<double> v(n);
+  auto median = [&](auto get) {
+    for (size_t i = 0; i < n; ++i) v[i] = get(history_[i]);
+    std::sort(v.begin(), v.end());
+    return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
+  };
+  for (size_t s = 0; s < kStageCount; ++s)
+    std::fprintf(stderr, "lewam-gles:   %-13s %10.4f ms%s\n", stage_name(static_cast<Stage>(s)),
+                 median([&](const StageTimes& t) { return t.ms[s]; }),
+                 s == static_cast<size_t>(Stage::preprocess) ? "  (CPU preprocessing + upload)" : "");
+  std::fprintf(stderr, "lewam-gles:   %-13s %10.4f ms\n", "total", median([](const StageTimes& t) { return t.total_ms; }));
+  std::fprintf(stderr, "lewam-gles:   euler steps (ms each):");
+  for (int k = 0; k < history_.back().steps && k < kMaxTimedSteps; ++k)
+    std::fprintf(stderr, " %.4f", median([&](const StageTimes& t) { return t.step_ms[k]; }));
+  std::fprintf(stderr, "\n");
+}
+
 GlesBackendImpl::~GlesBackendImpl() {
   pool_.reset();
   if (!ctx_ || !ctx_->acquire()) return;  // a context current elsewhere: destroying it frees its objects
+  if (report_) print_report();
   for (auto& p : prog_)
     if (p.id) glDeleteProgram(p.id);
   for (GLuint b : weight_buf_)
@@ -653,6 +684,7 @@ void GlesBackendImpl::resolve_segments() noexcept {
   pre_host_ms_ = 0.0;
   for (double v : r.ms) r.total_ms += v;
   if (r.valid || nseg_ > 0) last_ = r;
+  if (report_ && r.valid && history_.size() < history_.capacity()) history_.push_back(r);  // reserved: no allocation
   nseg_ = 0;
   cur_stage_ = Stage::count;
   cur_step_ = -1;
