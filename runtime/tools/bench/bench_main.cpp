@@ -281,12 +281,26 @@ int main(int argc, char** argv) {
   const double peak = lewam::kernels::probe_peak_gflops(lewam::kernels::active_isa(), wt, threads);
   const double read_gbs = lewam::kernels::probe_read_gbs(size_t{512} << 20, threads);
   const double step_bytes = step_weight_bytes(cfg);
-  // % of the bound that applies: compute for the GEMM-heavy stages, weight streaming for an Euler step.
+  // % of the bound that applies: compute for the GEMM-heavy stages; for an Euler step the larger of its two bounds,
+  // streaming its weights once (read) and its FLOPs at the peak (compute): with 32 action rows the bf16 step's
+  // FLOPs take longer at the probed peak than its weight bytes at the probed bandwidth on this class of CPU.
+  // The probes measure the CPU: for another backend no bound is printed.
+  const bool cpu_backend = p.backend_name().rfind("cpu", 0) == 0;
+  double step_flops = 0;
+  for (const auto& r : rows)
+    if (std::string(r.name) == "euler_step") step_flops = r.flops;
+  const double step_read_ms = read_gbs > 0 ? step_bytes / (read_gbs * 1e9) * 1e3 : 0;
+  const double step_compute_ms = peak > 0 ? step_flops / (peak * 1e9) * 1e3 : 0;
+  const bool step_read_bound = step_read_ms >= step_compute_ms;
   auto bound_pct = [&](const Row& r) -> double {
-    if (std::string(r.name) == "euler_step") return r.ms > 0 && read_gbs > 0 ? 100.0 * (step_bytes / (read_gbs * 1e9)) / (r.ms * 1e-3) : 0;
+    if (!cpu_backend) return 0;
+    if (std::string(r.name) == "euler_step") return r.ms > 0 ? 100.0 * std::max(step_read_ms, step_compute_ms) / r.ms : 0;
     if (r.flops <= 0 || peak <= 0 || std::string(r.name) == "total") return 0;
     return 100.0 * gflops(r.flops, r.ms) / peak;
   };
+  double step_ms = 0;
+  for (const auto& r : rows)
+    if (std::string(r.name) == "euler_step") step_ms = r.ms;
   if (json) {
     nlohmann::json j;
     j["weights"] = weights;
@@ -300,6 +314,9 @@ int main(int argc, char** argv) {
       j["stages"][r.name] = {{"median_ms", r.ms}, {"gflop", r.flops / 1e9}, {"gflops", gflops(r.flops, r.ms)},
                              {"pct_of_bound", bound_pct(r)}};
     j["probe"] = {{"peak_gflops", peak}, {"read_gbs", read_gbs}, {"step_weight_bytes", step_bytes}};
+    j["euler_step_bounds_ms"] = {{"read", step_read_ms}, {"compute", step_compute_ms},
+                                 {"pct_of_read_bound", step_ms > 0 ? 100.0 * step_read_ms / step_ms : 0.0},
+                                 {"pct_of_compute_bound", step_ms > 0 ? 100.0 * step_compute_ms / step_ms : 0.0}};
     for (size_t k = 0; k < steps; ++k) j["euler_steps_median_ms"].push_back(median(per_step[k]));
     j["cpu_ms_per_chunk"] = median(cpu);
     j["load_average_1min"] = load1;
@@ -315,10 +332,16 @@ int main(int argc, char** argv) {
               threads, isa_used, iterations, warmup);
   std::printf("roofline probe (%d threads): %s peak %.1f GFLOP/s, streaming read %.1f GB/s; an Euler step streams "
               "%.3f GB of weights\n", threads, isa_used, peak, read_gbs, step_bytes / 1e9);
+  std::printf("euler step bounds: read %.2f ms (%.1f%% reached), compute %.2f ms (%.1f%% reached): %s-bound\n",
+              step_read_ms, step_ms > 0 ? 100.0 * step_read_ms / step_ms : 0.0, step_compute_ms,
+              step_ms > 0 ? 100.0 * step_compute_ms / step_ms : 0.0, step_read_bound ? "read" : "compute");
+  if (!cpu_backend) std::printf("(backend %s: the probes measure the CPU, so no %% of bound is printed)\n",
+                                p.backend_name().c_str());
   std::printf("%-12s %12s %10s %10s %8s %s\n", "stage", "median ms", "GFLOP", "GFLOP/s", "% bound", "bound");
   for (const auto& r : rows) {
     const double pct = bound_pct(r);
-    const char* kind = std::string(r.name) == "euler_step" ? "read" : pct > 0 ? "compute" : "";
+    const char* kind = std::string(r.name) == "euler_step" ? (step_read_bound ? "read" : "compute")
+                       : pct > 0 ? "compute" : "";
     if (r.flops > 0 && pct > 0)
       std::printf("%-12s %12.3f %10.2f %10.1f %7.1f%% %s\n", r.name, r.ms, r.flops / 1e9, gflops(r.flops, r.ms), pct, kind);
     else if (r.flops > 0)
