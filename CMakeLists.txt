@@ -36,11 +36,22 @@ if(LEWAM_BUILD_BENCH)
   find_package(benchmark REQUIRED)
 endif()
 
-# Each component owns its CMakeLists; the order follows the data flow (format → kernels → model → exporter → hal → control).
-foreach(dir runtime exporter hal weights tests)
-  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${dir}/CMakeLists.txt)
-    add_subdirectory(${dir})
-  endif()
-endforeach()
+# Each component owns its CMakeLists. They are added in dependency order, each after everything it links
+# (docs/architecture.md, "Targets and dependencies"): common → format → kernels → model → {image, geometry, exporter,
+# hal (core → driver → sim → tools)} → control → the CLIs (which may use everything) → the demo weights. Then the
+# install layout and the .deb, then the tests, which check all of it.
+add_subdirectory(runtime/common)
+add_subdirectory(runtime/format)
+add_subdirectory(runtime/kernels)
+add_subdirectory(runtime/model)
+add_subdirectory(runtime/image)
+add_subdirectory(runtime/geometry)
+add_subdirectory(exporter)
+add_subdirectory(hal)
+add_subdirectory(runtime/control)
+add_subdirectory(runtime/tools)
+add_subdirectory(weights)
 
-include(LewamPackaging OPTIONAL)
+include(LewamPackaging)    # install layout of the CLIs, LEWAM_STATIC_CLIS, the .deb
+
+add_subdirectory(tests)

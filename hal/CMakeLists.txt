@@ -1,6 +1,7 @@
-# hal/: transports + codec + simulated arm (core, sim), arm driver + dual arm (driver), CLIs (tools).
-foreach(dir core sim driver tools)
-  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${dir}/CMakeLists.txt)
-    add_subdirectory(${dir})
-  endif()
-endforeach()
+# hal/, in dependency order: core (CAN frames, transports, Piper codec), driver (PiperArm, DualArm on SocketCAN or
+# on given transports: lewam_hal, no simulator), sim (the simulated arm, lewam-fake-piper, and lewam_hal_sim: DualArm
+# with simulated arms), tools (lewam-piper).
+add_subdirectory(core)
+add_subdirectory(driver)
+add_subdirectory(sim)
+add_subdirectory(tools)

@@ -1,6 +1,6 @@
 # lewam_control: the 30 Hz control loop, asynchronous chunked inference, safety layer, watchdogs, cameras,
-# telemetry. Depends only on the Policy / ArmSystem interfaces (headers); the implementations (lewam_model,
-# lewam_hal) are linked by the executables and tests that use them.
+# telemetry, flight recorder. Works on the Policy / ArmSystem interfaces (a FakePolicy, a FakeArmSystem or the real
+# ones); it links the libraries that define them (lewam_model, lewam_hal), the layers below it.
 add_library(lewam_control STATIC
   src/realtime.cpp
   src/doorbell.cpp
@@ -16,13 +16,10 @@ add_library(lewam_control STATIC
   src/bringup_policy.cpp
   src/recorder.cpp
 )
-target_include_directories(lewam_control PUBLIC
-  ${CMAKE_CURRENT_SOURCE_DIR}/include
-  ${PROJECT_SOURCE_DIR}/runtime/model/include
-  ${PROJECT_SOURCE_DIR}/runtime/format/include
-  ${PROJECT_SOURCE_DIR}/hal/include)
+target_include_directories(lewam_control PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_include_directories(lewam_control SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
-target_link_libraries(lewam_control PUBLIC lewam_common lewam_geometry Threads::Threads ${OpenCV_LIBS})
+target_link_libraries(lewam_control PUBLIC lewam_model lewam_hal lewam_geometry lewam_format lewam_common
+  Threads::Threads ${OpenCV_LIBS})
 lewam_target_defaults(lewam_control)
 # The flight recorder's manifest names the build: git describe at configure time (re-run cmake to refresh it).
 execute_process(COMMAND git describe --always --dirty --tags WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}
@@ -32,4 +29,3 @@ if(NOT LEWAM_GIT_DESCRIBE)
 endif()
 set_source_files_properties(src/recorder.cpp PROPERTIES
   COMPILE_DEFINITIONS "LEWAM_BUILD_VERSION=\"${PROJECT_VERSION}-${LEWAM_GIT_DESCRIBE}\"")
-target_link_libraries(lewam_control PUBLIC lewam_format)  # crc32c + the .lwm header layout (recorder)

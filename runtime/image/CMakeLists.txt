@@ -1,8 +1,5 @@
 # lewam_image: camera images from encoded bytes (PNG) to RGB ImageViews, with the checks lewam-infer applies.
 # Shared by lewam-infer and the fuzz-image target so the fuzzer exercises exactly the CLI's decode path.
-if(NOT TARGET lewam_model)
-  return()
-endif()
 add_library(lewam_image STATIC src/image_io.cpp)
 target_include_directories(lewam_image PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_include_directories(lewam_image SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})

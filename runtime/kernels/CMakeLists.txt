@@ -1,8 +1,7 @@
-# lewam_kernels: PANEL16 packing (shared with the exporter), the kernel interface, the thread pool.
+# lewam_kernels: the kernel interface, the thread pool, the scalar references, on the PANEL16 layout of lewam_format.
 # The AVX-512 code is compiled with per-function target attributes and chosen at run time, so the portable build
 # (no -march=native) still uses it; nothing x86-only is built for aarch64 (the sources are guarded).
 add_library(lewam_kernels STATIC
-  src/pack.cpp
   src/kernels.cpp
   src/portable.cpp
   src/x86_avx512.cpp
@@ -12,5 +11,5 @@ add_library(lewam_kernels STATIC
   src/thread_pool.cpp
   src/reference.cpp)
 target_include_directories(lewam_kernels PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
-target_link_libraries(lewam_kernels PUBLIC Threads::Threads)
+target_link_libraries(lewam_kernels PUBLIC lewam_format Threads::Threads)
 lewam_target_defaults(lewam_kernels)

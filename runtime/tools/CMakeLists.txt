@@ -1,6 +1,6 @@
-# One folder per CLI: infer (lewam-infer), bench (lewam-bench), run (lewam-run), replay (lewam-replay).
-foreach(dir infer bench run replay)
-  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${dir}/CMakeLists.txt)
-    add_subdirectory(${dir})
-  endif()
-endforeach()
+# One folder per CLI: infer (lewam-infer), bench (lewam-bench, lewam-kernel-bench), run (lewam-run), replay
+# (lewam-replay). Added after every library they link.
+add_subdirectory(infer)
+add_subdirectory(bench)
+add_subdirectory(run)
+add_subdirectory(replay)

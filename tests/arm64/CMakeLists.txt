@@ -22,16 +22,10 @@ set(check ${CMAKE_CURRENT_SOURCE_DIR}/arm64_check.py)
 set(demo ${LEWAM_SHARE_DIR}/demo.lwm)
 
 if(NOT CMAKE_CROSSCOMPILING)
-  if(TARGET lewam-infer AND TARGET demo-weights)
-    set(bench_arg "")
-    if(TARGET lewam-bench)
-      set(bench_arg --bench $<TARGET_FILE:lewam-bench>)
-    endif()
-    add_test(NAME arm64ref.host_reference
-             COMMAND ${LEWAM_HOST_PYTHON} ${check} host-reference --infer $<TARGET_FILE:lewam-infer> ${bench_arg}
-                     --weights ${demo} --out ${CMAKE_BINARY_DIR}/arm64-ref)
-    set_tests_properties(arm64ref.host_reference PROPERTIES TIMEOUT 120)
-  endif()
+  add_test(NAME arm64ref.host_reference
+           COMMAND ${LEWAM_HOST_PYTHON} ${check} host-reference --infer $<TARGET_FILE:lewam-infer>
+                   --bench $<TARGET_FILE:lewam-bench> --weights ${demo} --out ${CMAKE_BINARY_DIR}/arm64-ref)
+  set_tests_properties(arm64ref.host_reference PROPERTIES TIMEOUT 120)
   return()
 endif()
 
@@ -40,33 +34,23 @@ set(LEWAM_HOST_REFERENCE_DIR ${PROJECT_SOURCE_DIR}/build/release/arm64-ref CACHE
 list(JOIN CMAKE_CROSSCOMPILING_EMULATOR " " emu)
 set(ref ${LEWAM_HOST_REFERENCE_DIR})
 
-if(TARGET lewam-infer)
-  add_test(NAME arm64.infer_host_weights
-           COMMAND ${LEWAM_HOST_PYTHON} ${check} infer --ref ${ref} --infer $<TARGET_FILE:lewam-infer>
-                   --emulator ${emu} --what "lewam-infer, arm64 vs host, host-exported weights")
-  set_tests_properties(arm64.infer_host_weights PROPERTIES LABELS "arm64" TIMEOUT 300)
-  if(TARGET demo-weights)
-    add_test(NAME arm64.infer_arm64_weights
-             COMMAND ${LEWAM_HOST_PYTHON} ${check} infer --ref ${ref} --infer $<TARGET_FILE:lewam-infer>
-                     --weights ${demo} --emulator ${emu} --what "lewam-infer, arm64 vs host, arm64-exported weights")
-    set_tests_properties(arm64.infer_arm64_weights PROPERTIES LABELS "arm64" TIMEOUT 300)
-  endif()
-endif()
+add_test(NAME arm64.infer_host_weights
+         COMMAND ${LEWAM_HOST_PYTHON} ${check} infer --ref ${ref} --infer $<TARGET_FILE:lewam-infer>
+                 --emulator ${emu} --what "lewam-infer, arm64 vs host, host-exported weights")
+set_tests_properties(arm64.infer_host_weights PROPERTIES LABELS "arm64" TIMEOUT 300)
+add_test(NAME arm64.infer_arm64_weights
+         COMMAND ${LEWAM_HOST_PYTHON} ${check} infer --ref ${ref} --infer $<TARGET_FILE:lewam-infer>
+                 --weights ${demo} --emulator ${emu} --what "lewam-infer, arm64 vs host, arm64-exported weights")
+set_tests_properties(arm64.infer_arm64_weights PROPERTIES LABELS "arm64" TIMEOUT 300)
 
-if(TARGET lewam-bench)
-  add_test(NAME arm64.bench
-           COMMAND ${LEWAM_HOST_PYTHON} ${check} bench --ref ${ref} --bench $<TARGET_FILE:lewam-bench>
-                   --emulator ${emu})
-  set_tests_properties(arm64.bench PROPERTIES LABELS "arm64" TIMEOUT 300)
-endif()
+add_test(NAME arm64.bench
+         COMMAND ${LEWAM_HOST_PYTHON} ${check} bench --ref ${ref} --bench $<TARGET_FILE:lewam-bench>
+                 --emulator ${emu})
+set_tests_properties(arm64.bench PROPERTIES LABELS "arm64" TIMEOUT 300)
 
-# The package is built by `cmake --build <dir> --target package` (cpack) before ctest; every CLI that exists in
-# this build must be in it. TARGET_EXISTS is evaluated at generate time: lewam-run is created by a deferred call
-# at the end of the configure, after this directory.
-set(pkg_bins "")
-foreach(cli lewam-run lewam-infer lewam-export lewam-bench lewam-piper lewam-fake-piper)
-  list(APPEND pkg_bins "$<$<TARGET_EXISTS:${cli}>:${cli}>")
-endforeach()
+# The package is built by `cmake --build <dir> --target package` (cpack) before ctest: every CLI must be in it
+# (LEWAM_CLI_TARGETS, LewamPackaging.cmake).
 add_test(NAME arm64.package_deb
-         COMMAND ${LEWAM_HOST_PYTHON} ${check} deb --dir ${CMAKE_BINARY_DIR}/package --arch arm64 --bins ${pkg_bins})
+         COMMAND ${LEWAM_HOST_PYTHON} ${check} deb --dir ${CMAKE_BINARY_DIR}/package --arch arm64
+                 --bins ${LEWAM_CLI_TARGETS})
 set_tests_properties(arm64.package_deb PROPERTIES LABELS "arm64" TIMEOUT 60)

@@ -1,9 +1,6 @@
 # Unit tests of the control runtime (lewam_control): primitives, delay compensation, safety, watchdogs (fake
 # clock), scheduling rules and RTC targets, rollouts with a FakePolicy and an in-process FakeArmSystem (async, sync,
 # auto, RTC), RTC with the real tiny model, and the loop's zero-allocation check.
-if(NOT TARGET lewam_control)
-  return()
-endif()
 
 function(lewam_control_test name labels)
   add_executable(${name} ${ARGN})
@@ -29,28 +26,22 @@ lewam_control_test(test_control_rollout "control;sanitize;tsan" test_rollout.cpp
 lewam_control_test(test_control_safety_geometry "control;sanitize" test_safety_geometry.cpp)
 lewam_control_test(test_control_sync "control;sanitize;tsan" test_sync_rollout.cpp)
 # RTC guidance with the real tiny model (exported in-process): guided prefix vs committed actions, boundary jumps.
-if(TARGET lewam_model AND TARGET lewam_exporter)
-  lewam_control_test(test_control_rtc_model "control" test_rtc_model.cpp)
-  target_link_libraries(test_control_rtc_model PRIVATE lewam_model lewam_exporter)
-endif()
+lewam_control_test(test_control_rtc_model "control" test_rtc_model.cpp)
+target_link_libraries(test_control_rtc_model PRIVATE lewam_model lewam_exporter)
 if(NOT LEWAM_SANITIZE)
   lewam_control_test(test_control_alloc "control" test_loop_alloc.cpp)
 endif()
 set(LEWAM_CONTROL_TEST_PROPS)
 # Flight recorder (recorder.h): round trip, refusals, a full ring, draw_noise; then lewam-run --record +
 # lewam-replay end to end with the demo model (bit-identical, SIGKILL, refusals).
-if(TARGET lewam_model)
-  set(LEWAM_CONTROL_TEST_PROPS RUN_SERIAL TRUE)
-  lewam_control_test(test_control_recorder "control" test_recorder.cpp)
-  set(LEWAM_CONTROL_TEST_PROPS)
-  target_link_libraries(test_control_recorder PRIVATE lewam_model)
-  target_compile_definitions(test_control_recorder PRIVATE LEWAM_DEMO_LWM="${CMAKE_BINARY_DIR}/share/lewam/demo.lwm")
-  if(TARGET demo-weights)
-    add_dependencies(test_control_recorder demo-weights)
-  endif()
-  add_test(NAME control.recorder_cli
-           COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/recorder_cli_test.sh $<TARGET_FILE:lewam-run> $<TARGET_FILE:lewam-replay>
-                   ${CMAKE_BINARY_DIR}/share/lewam/demo.lwm $<TARGET_FILE:lewam-export>
-                   ${CMAKE_CURRENT_BINARY_DIR}/recorder_cli_work)
-  set_tests_properties(control.recorder_cli PROPERTIES LABELS "control" RUN_SERIAL TRUE TIMEOUT 180)
-endif()
+set(LEWAM_CONTROL_TEST_PROPS RUN_SERIAL TRUE)
+lewam_control_test(test_control_recorder "control" test_recorder.cpp)
+set(LEWAM_CONTROL_TEST_PROPS)
+target_link_libraries(test_control_recorder PRIVATE lewam_model)
+target_compile_definitions(test_control_recorder PRIVATE LEWAM_DEMO_LWM="${CMAKE_BINARY_DIR}/share/lewam/demo.lwm")
+add_dependencies(test_control_recorder demo-weights)
+add_test(NAME control.recorder_cli
+         COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/recorder_cli_test.sh $<TARGET_FILE:lewam-run> $<TARGET_FILE:lewam-replay>
+                 ${CMAKE_BINARY_DIR}/share/lewam/demo.lwm $<TARGET_FILE:lewam-export>
+                 ${CMAKE_CURRENT_BINARY_DIR}/recorder_cli_work)
+set_tests_properties(control.recorder_cli PROPERTIES LABELS "control" RUN_SERIAL TRUE TIMEOUT 180)

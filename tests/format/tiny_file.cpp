@@ -7,7 +7,7 @@
 #include <fstream>
 #include <stdexcept>
 
-#include "lewam/kernels/pack.h"
+#include "lewam/format/panel16.h"
 
 namespace lewam::format::test {
 
@@ -51,8 +51,8 @@ std::map<std::string, std::vector<uint8_t>> write_tiny_file(const std::string& p
   uint64_t s = seed * 0x9E3779B97F4A7C15ull + 1;
   for (const auto& spec : expected_tensors(cfg)) {
     uint64_t bytes;
-    if (spec.layout == kernels::Layout::panel16)
-      bytes = kernels::packed_bytes(spec.shape[0], spec.shape[1], dtype_bytes(spec.dtype));
+    if (spec.layout == Layout::panel16)
+      bytes = packed_bytes(spec.shape[0], spec.shape[1], dtype_bytes(spec.dtype));
     else {
       bytes = dtype_bytes(spec.dtype);
       for (auto d : spec.shape) bytes *= d;

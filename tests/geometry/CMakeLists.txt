@@ -1,8 +1,5 @@
 # Tests of lewam_geometry: FK against the independent numpy oracle (tests/reference/piper_fk_ref.py, >= 100
 # random configurations within 1e-9 m) and hand-derived poses, segment distances, the capsule checks, the config.
-if(NOT TARGET lewam_geometry)
-  return()
-endif()
 
 add_executable(lewam-geometry-fk fk_checker.cpp)
 target_link_libraries(lewam-geometry-fk PRIVATE lewam_geometry)

@@ -1,30 +1,22 @@
 # HAL driver tests (PiperArm, DualArm, limits, watchdog) against the simulated arm; no hardware, no AF_CAN needed.
-if(NOT TARGET lewam_hal OR NOT TARGET lewam_fake_piper)
-  return()
-endif()
-
+# hal_driver_unit_test and hal_dual_arm_links_test link the production driver (lewam_hal) alone.
 add_executable(hal_driver_unit_test limits_watchdog_test.cpp)
 target_link_libraries(hal_driver_unit_test PRIVATE lewam_hal GTest::gtest_main)
 lewam_target_defaults(hal_driver_unit_test)
 lewam_gtest(hal_driver_unit_test "hal_driver." "sanitize;tsan;arm64")
 
-set(_lewam_hal_sim_tests
-  piper_startup_test
-  piper_fault_test
-  piper_property_test
-  piper_nonblocking_test
-  dual_arm_test
-)
-foreach(t ${_lewam_hal_sim_tests})
-  if(NOT EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${t}.cpp)
-    continue()
-  endif()
+add_executable(hal_dual_arm_links_test test_dual_arm_links.cpp)
+target_link_libraries(hal_dual_arm_links_test PRIVATE lewam_hal GTest::gtest_main)
+lewam_target_defaults(hal_dual_arm_links_test)
+lewam_gtest(hal_dual_arm_links_test "hal_driver." "sanitize;tsan;arm64")
+
+# PiperArm against an in-process FakePiperArm (sim_fixture.h), and DualArm's simulated back ends (lewam_hal_sim).
+foreach(t piper_startup_test piper_fault_test piper_property_test piper_nonblocking_test dual_arm_test)
   add_executable(hal_${t} ${t}.cpp)
-  target_link_libraries(hal_${t} PRIVATE lewam_hal GTest::gtest_main)
+  target_link_libraries(hal_${t} PRIVATE lewam_hal lewam_fake_piper GTest::gtest_main)
   lewam_target_defaults(hal_${t})
-  if(TARGET lewam-fake-piper)
-    add_dependencies(hal_${t} lewam-fake-piper)
-    target_compile_definitions(hal_${t} PRIVATE LEWAM_FAKE_PIPER_PATH="$<TARGET_FILE:lewam-fake-piper>")
-  endif()
+  add_dependencies(hal_${t} lewam-fake-piper)
+  target_compile_definitions(hal_${t} PRIVATE LEWAM_FAKE_PIPER_PATH="$<TARGET_FILE:lewam-fake-piper>")
   lewam_gtest(hal_${t} "hal_driver." "sanitize;tsan")
 endforeach()
+target_link_libraries(hal_dual_arm_test PRIVATE lewam_hal_sim)

@@ -12,6 +12,7 @@
 #include <string>
 
 #include "lewam/hal/dual_arm.h"
+#include "lewam/hal/sim_dual_arm.h"
 #include "sim_fixture.h"
 
 #ifndef LEWAM_FAKE_PIPER_PATH
@@ -25,8 +26,8 @@ inline void PrintTo(DualBackend b, std::ostream* os) { *os << to_string(b); }
 namespace lewam::hal::test {
 namespace {
 
-DualArmConfig sim_config(DualBackend b) {
-  DualArmConfig c;
+SimDualArmConfig sim_config(DualBackend b) {
+  SimDualArmConfig c;
   c.backend = b;
   c.left = fast_config();
   c.right = fast_config();
@@ -89,7 +90,7 @@ void stream_wave(DualArm& d, const DualVector& base, double seconds) {
 class DualArmBackends : public ::testing::TestWithParam<DualBackend> {};
 
 TEST_P(DualArmBackends, StartStreamShutdown) {
-  auto r = DualArm::create(sim_config(GetParam()));
+  auto r = create_dual_arm(sim_config(GetParam()));
   ASSERT_TRUE(r) << r.message();
   DualArm& d = *r.value();
   const int64_t t0 = monotonic_ns();
@@ -113,7 +114,7 @@ TEST_P(DualArmBackends, StartStreamShutdown) {
   EXPECT_TRUE(s.arm[0].streaming && s.arm[1].streaming);
   EXPECT_GE(rx_joint(d, Side::left), 3u * 14);
   EXPECT_GE(rx_joint(d, Side::right), 3u * 14);
-  const pid_t p0 = d.sim_pid(Side::left), p1 = d.sim_pid(Side::right);
+  const pid_t p0 = sim_pid(d, Side::left), p1 = sim_pid(d, Side::right);
   st = d.shutdown(StopMode::rest);
   ASSERT_TRUE(st) << st.message();
   if (GetParam() == DualBackend::sim_process) {
@@ -128,7 +129,7 @@ TEST_P(DualArmBackends, StartStreamShutdown) {
 }
 
 TEST_P(DualArmBackends, FaultInOneArmHoldsBoth) {
-  auto r = DualArm::create(sim_config(GetParam()));
+  auto r = create_dual_arm(sim_config(GetParam()));
   ASSERT_TRUE(r) << r.message();
   DualArm& d = *r.value();
   ASSERT_TRUE(d.start());
@@ -178,9 +179,9 @@ INSTANTIATE_TEST_SUITE_P(Sim, DualArmBackends, ::testing::Values(DualBackend::si
                          [](const ::testing::TestParamInfo<DualBackend>& i) { return std::string(to_string(i.param)); });
 
 TEST(DualArm, IndependentPolicyKeepsOtherArmStreaming) {
-  DualArmConfig c = sim_config(DualBackend::sim_thread);
+  SimDualArmConfig c = sim_config(DualBackend::sim_thread);
   c.fault_policy = DualFaultPolicy::independent;
-  auto r = DualArm::create(c);
+  auto r = create_dual_arm(c);
   ASSERT_TRUE(r) << r.message();
   DualArm& d = *r.value();
   ASSERT_TRUE(d.start());
@@ -188,15 +189,15 @@ TEST(DualArm, IndependentPolicyKeepsOtherArmStreaming) {
   ASSERT_TRUE(d.read_state(s));
   ASSERT_TRUE(d.sim_command(Side::right, "enable_loss 2"));
   ASSERT_EQ(wait_fault(d.arm(Side::right), 500).cause, FaultCause::enable_lost);
-  const uint64_t before = d.sim_arm(Side::left)->snapshot().rx_joint_frames;
+  const uint64_t before = sim_arm(d, Side::left)->snapshot().rx_joint_frames;
   EXPECT_EQ(d.command(s.measured()), CommandResult::holding);  // worst of the two
-  for (int k = 0; k < 200 && d.sim_arm(Side::left)->snapshot().rx_joint_frames < before + 3; ++k) sleep_ms(1);
-  EXPECT_EQ(d.sim_arm(Side::left)->snapshot().rx_joint_frames, before + 3);
+  for (int k = 0; k < 200 && sim_arm(d, Side::left)->snapshot().rx_joint_frames < before + 3; ++k) sleep_ms(1);
+  EXPECT_EQ(sim_arm(d, Side::left)->snapshot().rx_joint_frames, before + 3);
   EXPECT_EQ(d.arm(Side::left).fault().cause, FaultCause::none);
 }
 
 TEST(DualArm, NonFiniteInOneHalfMovesNeither) {
-  auto r = DualArm::create(sim_config(DualBackend::sim_thread));
+  auto r = create_dual_arm(sim_config(DualBackend::sim_thread));
   ASSERT_TRUE(r) << r.message();
   DualArm& d = *r.value();
   ASSERT_TRUE(d.start());
@@ -206,14 +207,14 @@ TEST(DualArm, NonFiniteInOneHalfMovesNeither) {
   t[kDofPerArm + 2] = INFINITY;
   EXPECT_EQ(d.command(t), CommandResult::rejected_non_finite);
   sleep_ms(20);
-  EXPECT_EQ(d.sim_arm(Side::left)->snapshot().rx_joint_frames, 0u);
-  EXPECT_EQ(d.sim_arm(Side::right)->snapshot().rx_joint_frames, 0u);
+  EXPECT_EQ(sim_arm(d, Side::left)->snapshot().rx_joint_frames, 0u);
+  EXPECT_EQ(sim_arm(d, Side::right)->snapshot().rx_joint_frames, 0u);
   EXPECT_EQ(d.arm(Side::right).fault().cause, FaultCause::invalid_target);
   EXPECT_EQ(d.arm(Side::left).fault().cause, FaultCause::other_arm);
 }
 
 TEST(DualArm, OperatorStopLatchesBoth) {
-  auto r = DualArm::create(sim_config(DualBackend::sim_thread));
+  auto r = create_dual_arm(sim_config(DualBackend::sim_thread));
   ASSERT_TRUE(r) << r.message();
   DualArm& d = *r.value();
   ASSERT_TRUE(d.start());
@@ -231,10 +232,10 @@ TEST(DualArm, OperatorStopLatchesBoth) {
 TEST(DualArm, DestructionReapsChildren) {
   pid_t p0, p1;
   {
-    auto r = DualArm::create(sim_config(DualBackend::sim_process));
+    auto r = create_dual_arm(sim_config(DualBackend::sim_process));
     ASSERT_TRUE(r) << r.message();
-    p0 = r.value()->sim_pid(Side::left);
-    p1 = r.value()->sim_pid(Side::right);
+    p0 = sim_pid(*r.value(), Side::left);
+    p1 = sim_pid(*r.value(), Side::right);
     ASSERT_GT(p0, 0);
     ASSERT_TRUE(r.value()->start());
   }  // no shutdown(): the destructor holds, stops and reaps
@@ -244,18 +245,18 @@ TEST(DualArm, DestructionReapsChildren) {
 }
 
 TEST(DualArm, MissingSimulatorExecutableIsAClearError) {
-  DualArmConfig c = sim_config(DualBackend::sim_process);
+  SimDualArmConfig c = sim_config(DualBackend::sim_process);
   c.fake_piper_path = "/nonexistent/lewam-fake-piper";
-  auto r = DualArm::create(c);
+  auto r = create_dual_arm(c);
   ASSERT_FALSE(r);
   EXPECT_NE(r.message().find("/nonexistent/lewam-fake-piper"), std::string::npos) << r.message();
 }
 
 TEST(DualArm, SocketCanBackendFailsCleanlyWithoutAfCan) {
-  DualArmConfig c;
+  SimDualArmConfig c;
   c.backend = DualBackend::socketcan;
   c.left_interface = "lewam_nope0";
-  auto r = DualArm::create(c);
+  auto r = create_dual_arm(c);
   ASSERT_FALSE(r);  // no AF_CAN here, or no such interface where AF_CAN exists
   EXPECT_NE(r.message().find("left"), std::string::npos) << r.message();
   std::printf("socketcan backend: %s\n", r.message().c_str());

@@ -1,21 +1,15 @@
 # HIL timing tests: the control runtime against two simulated Piper arms in separate processes over socketpairs
 # (DualArm sim_process + lewam-fake-piper). Timing-sensitive, so RUN_SERIAL and not in the sanitizer presets.
-if(NOT (TARGET lewam_control AND TARGET lewam_hal AND TARGET lewam-fake-piper))
-  message(STATUS "tests/hil: lewam_control, lewam_hal or lewam-fake-piper missing; HIL tests not built")
-  return()
-endif()
-
 add_executable(test_hil test_hil.cpp)
-target_link_libraries(test_hil PRIVATE lewam_control lewam_hal GTest::gtest_main)
+target_link_libraries(test_hil PRIVATE lewam_control lewam_hal_sim GTest::gtest_main)
 target_compile_definitions(test_hil PRIVATE LEWAM_FAKE_PIPER_PATH="$<TARGET_FILE:lewam-fake-piper>")
 add_dependencies(test_hil lewam-fake-piper)
 lewam_target_defaults(test_hil)
 lewam_gtest(test_hil "hil." "hil" PROPERTIES RUN_SERIAL TRUE TIMEOUT 60)
 
-# lewam-run is created at the end of the configure (runtime/tools/run); its path is fixed.
 add_executable(test_hil_sigterm test_hil_sigterm.cpp)
-target_link_libraries(test_hil_sigterm PRIVATE lewam_control lewam_hal GTest::gtest_main)
-target_compile_definitions(test_hil_sigterm PRIVATE LEWAM_RUN_PATH="${CMAKE_RUNTIME_OUTPUT_DIRECTORY}/lewam-run"
+target_link_libraries(test_hil_sigterm PRIVATE lewam_control lewam_hal_sim GTest::gtest_main)
+target_compile_definitions(test_hil_sigterm PRIVATE LEWAM_RUN_PATH="$<TARGET_FILE:lewam-run>"
   LEWAM_FAKE_PIPER_PATH="$<TARGET_FILE:lewam-fake-piper>")
 add_dependencies(test_hil_sigterm lewam-run lewam-fake-piper)
 lewam_target_defaults(test_hil_sigterm)
@@ -36,6 +30,4 @@ add_custom_target(soak
   USES_TERMINAL
   VERBATIM
   COMMENT "soak: full-size synthetic model, ${LEWAM_SOAK_SECONDS} s rollout on two simulated arms")
-if(TARGET lewam-export)
-  add_dependencies(soak lewam-export)
-endif()
+add_dependencies(soak lewam-export)

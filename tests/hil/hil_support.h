@@ -15,12 +15,12 @@
 #include <string>
 
 #include "lewam/control/realtime.h"
-#include "lewam/hal/dual_arm.h"
+#include "lewam/hal/sim_dual_arm.h"
 
 namespace lewam::test {
 
 inline std::unique_ptr<hal::DualArm> start_sim_arms(int hal_priority = 70) {
-  hal::DualArmConfig dc;
+  hal::SimDualArmConfig dc;
   dc.backend = hal::DualBackend::sim_process;
   dc.fake_piper_path = LEWAM_FAKE_PIPER_PATH;
   dc.sim_left_args = {"--initial-q", "0,0.5,-0.5,0,0,0"};
@@ -29,7 +29,7 @@ inline std::unique_ptr<hal::DualArm> start_sim_arms(int hal_priority = 70) {
   int policy = SCHED_OTHER;
   pthread_getschedparam(pthread_self(), &policy, &keep);
   control::RtReport r = control::apply_realtime(control::RtRequest{.fifo_priority = hal_priority, .cpu = -1, .lock_memory = false, .nice = 0});
-  auto d = hal::DualArm::create(dc);
+  auto d = hal::create_dual_arm(dc);
   std::unique_ptr<hal::DualArm> arm;
   if (d) {
     arm = std::move(d.value());

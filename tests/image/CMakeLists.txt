@@ -1,7 +1,5 @@
 # lewam_image: PNG bytes → RGB (the lewam-infer image path), including the refusals.
-if(TARGET lewam_image)
-  add_executable(lewam_image_test image_io_test.cpp)
-  target_link_libraries(lewam_image_test PRIVATE lewam_image GTest::gtest_main)
-  lewam_target_defaults(lewam_image_test)
-  lewam_gtest(lewam_image_test "image." "sanitize")
-endif()
+add_executable(lewam_image_test image_io_test.cpp)
+target_link_libraries(lewam_image_test PRIVATE lewam_image GTest::gtest_main)
+lewam_target_defaults(lewam_image_test)
+lewam_gtest(lewam_image_test "image." "sanitize")

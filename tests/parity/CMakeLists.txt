@@ -13,6 +13,8 @@
 #   parity.a_fuse_4x4.f32_steps3_shift2  export --steps 3 --shift 2.0 -> infer -> compare  labels: parity
 #   parity.C.<run>.{f32,bf16}    RTC-guided inference (config "guided_runs", e.g. a_fuse_4x4.guided_d2_s6):
 #                                infer --guide-* -> compare with expected_<run>/           labels: parity;arm64
+#   parity.C.gles_{f32,bf16}, parity.C.<run>.gles_{f32,bf16}: the same through lewam-infer --backend gles (Mesa's
+#                                llvmpipe where there is no GPU; docs/gles.md)            labels: gles;parity
 # plus parity.oracle_crosscheck (resize, norms, schedule, RoPE table, safetensors)     labels: reference
 set(LEWAM_REF_DIR ${CMAKE_CURRENT_SOURCE_DIR}/../reference)
 set(LEWAM_PARITY_OUT ${CMAKE_BINARY_DIR}/parity)
@@ -75,6 +77,18 @@ foreach(cfg IN LISTS LEWAM_PARITY_CONFIGS)
     set_tests_properties(parity.${cfg}.${dtype} PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
                          LABELS "parity;arm64" TIMEOUT 300)
   endforeach()
+  # The same oracle runs through the GLES backend (docs/gles.md; Mesa's llvmpipe where there is no GPU), in a work
+  # directory of their own (run_case.py exports model_<dtype>.lwm there, and the CPU runs may be running in parallel).
+  if(NOT CMAKE_CROSSCOMPILING)
+    foreach(dtype f32 bf16)
+      add_test(NAME parity.${cfg}.gles_${dtype}
+               COMMAND ${py} ${CMAKE_CURRENT_SOURCE_DIR}/run_case.py --case ${case_dir}
+                       --export $<TARGET_FILE:lewam-export> --infer $<TARGET_FILE:lewam-infer>
+                       --dtype ${dtype} --work ${case_dir}/run_gles --backend gles)
+      set_tests_properties(parity.${cfg}.gles_${dtype} PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
+                           LABELS "gles;parity" TIMEOUT 300)
+    endforeach()
+  endif()
   if(cfg STREQUAL "a_fuse_4x4" OR cfg STREQUAL "c_nofuse_patch7")  # end to end, a mutated tensor must fail
     add_test(NAME parity.${cfg}.mutation
              COMMAND ${py} ${CMAKE_CURRENT_SOURCE_DIR}/mutation.py --case ${case_dir}
@@ -98,6 +112,14 @@ foreach(cfg IN LISTS LEWAM_PARITY_CONFIGS)
                          --dtype ${dtype} --guided ${gname} --work ${case_dir}/run ${emulator_arg})
         set_tests_properties(parity.${cfg}.${gname}.${dtype} PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
                              LABELS "parity;arm64" TIMEOUT 300)
+        if(NOT CMAKE_CROSSCOMPILING)  # and through the GLES backend (guided_update on the GPU)
+          add_test(NAME parity.${cfg}.${gname}.gles_${dtype}
+                   COMMAND ${py} ${CMAKE_CURRENT_SOURCE_DIR}/run_case.py --case ${case_dir}
+                           --export $<TARGET_FILE:lewam-export> --infer $<TARGET_FILE:lewam-infer>
+                           --dtype ${dtype} --guided ${gname} --work ${case_dir}/run_gles --backend gles)
+          set_tests_properties(parity.${cfg}.${gname}.gles_${dtype} PROPERTIES FIXTURES_REQUIRED
+                               parity_case_${cfg} LABELS "gles;parity" TIMEOUT 300)
+        endif()
       endforeach()
     endforeach()
   endif()

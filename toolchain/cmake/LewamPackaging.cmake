@@ -1,15 +1,15 @@
 # Install layout, the flashable .deb (CPack, `cmake --build <dir> --target package`) and LEWAM_STATIC_CLIS.
-# Included last by the top CMakeLists, so every target of the tree exists here; everything is guarded with
-# if(TARGET ...) so the tree packages whatever is built.
+# Included by the top CMakeLists after every component, so every target of the tree exists here; every component is
+# part of every build.
 #
 # Package layout (CPACK_PACKAGING_INSTALL_PREFIX /usr):
-#   /usr/bin/lewam-{run,infer,export,bench,piper,fake-piper}
+#   /usr/bin/lewam-{run,infer,export,bench,replay,piper,fake-piper}
 #   /usr/share/lewam/demo.lwm                      (installed by weights/)
 #   /usr/lib/systemd/system/lewam-run.service      (toolchain/packaging/; never enabled, Restart=no: see the unit)
 #   /usr/share/lewam/lewam-run.default             copied to /etc/default/lewam-run by postinst if absent
 #   /usr/share/lewam/lewam.limits.conf             copied to /etc/security/limits.d/lewam.conf by postinst if absent
 #   /usr/share/doc/lewam/*.md, README.md
-set(LEWAM_CLI_TARGETS lewam-run lewam-infer lewam-export lewam-bench lewam-piper lewam-fake-piper)
+set(LEWAM_CLI_TARGETS lewam-run lewam-infer lewam-export lewam-bench lewam-replay lewam-piper lewam-fake-piper)
 set(_lewam_pkg_dir ${PROJECT_SOURCE_DIR}/toolchain/packaging)
 
 # --- LEWAM_STATIC_CLIS -----------------------------------------------------------------------------------------
@@ -60,15 +60,9 @@ function(_lewam_link_closure_has_opencv tgt out_var)
   set(${out_var} ${found} PARENT_SCOPE)
 endfunction()
 
-# Runs deferred, at the very end of the top-level configure: some CLIs (lewam-run) are themselves created by a
-# deferred call, which was registered earlier and therefore runs before this one.
-function(_lewam_finish_clis)
 set(LEWAM_STATIC_REPORT "")
 if(LEWAM_STATIC_CLIS)
   foreach(cli IN LISTS LEWAM_CLI_TARGETS)
-    if(NOT TARGET ${cli})
-      continue()
-    endif()
     _lewam_link_closure_has_opencv(${cli} uses_opencv)
     get_target_property(opts ${cli} LINK_OPTIONS)
     if(uses_opencv)
@@ -93,12 +87,8 @@ endif()
 # --- install rules -----------------------------------------------------------------------------------------------
 # (Some CLI folders also install their own target; installing the same file twice to the same place is harmless.)
 foreach(cli IN LISTS LEWAM_CLI_TARGETS)
-  if(TARGET ${cli})
-    install(TARGETS ${cli} RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
-  endif()
+  install(TARGETS ${cli} RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 endforeach()
-endfunction()
-cmake_language(DEFER DIRECTORY ${PROJECT_SOURCE_DIR} CALL _lewam_finish_clis)
 install(FILES ${_lewam_pkg_dir}/lewam-run.service DESTINATION lib/systemd/system)
 install(FILES ${_lewam_pkg_dir}/lewam-run.default ${_lewam_pkg_dir}/lewam.limits.conf
         DESTINATION ${CMAKE_INSTALL_DATADIR}/lewam)

@@ -1,94 +1,47 @@
 #include "lewam/hal/dual_arm.h"
 
-#include <unistd.h>
-
-#include <climits>
 #include <cmath>
 #include <thread>
+#include <utility>
 
-#include "lewam/hal/seqpacket_transport.h"
 #include "lewam/hal/socketcan_transport.h"
 
 namespace lewam::hal {
 
-namespace {
-// lewam-fake-piper next to the running executable (/proc/self/exe), the build tree's and the package's layout.
-std::string default_fake_piper_path() {
-  char buf[PATH_MAX];
-  const ssize_t n = ::readlink("/proc/self/exe", buf, sizeof buf - 1);
-  std::string dir = ".";
-  if (n > 0) {
-    buf[n] = 0;
-    const std::string p(buf);
-    const size_t slash = p.rfind('/');
-    if (slash != std::string::npos) dir = p.substr(0, slash);
-  }
-  return dir + "/lewam-fake-piper";
-}
-}  // namespace
-
-const char* to_string(DualBackend b) noexcept {
-  switch (b) {
-    case DualBackend::socketcan: return "socketcan";
-    case DualBackend::sim_thread: return "sim_thread";
-    case DualBackend::sim_process: return "sim_process";
-  }
-  return "unknown";
-}
-
-bool parse_backend(std::string_view s, DualBackend& out) noexcept {
-  if (s == "socketcan") out = DualBackend::socketcan;
-  else if (s == "sim_thread") out = DualBackend::sim_thread;
-  else if (s == "sim_process") out = DualBackend::sim_process;
-  else return false;
-  return true;
+Status DualArm::validate(const DualArmConfig& c) {
+  if (Status s = c.left.limits.validate("left arm configured limits"); !s) return s;
+  if (Status s = c.right.limits.validate("right arm configured limits"); !s) return s;
+  return Status::ok();
 }
 
 Result<std::unique_ptr<DualArm>> DualArm::create(const DualArmConfig& config) {
+  if (Status s = validate(config); !s) return s;
+  std::array<std::unique_ptr<CanTransport>, 2> links;
+  for (int side = 0; side < 2; ++side) {
+    SocketCanOptions o;
+    o.interface = side == 0 ? config.left_interface : config.right_interface;
+    auto t = SocketCanTransport::open(o);
+    if (!t) return Status::error(std::string(side == 0 ? "left" : "right") + " arm: " + t.message());
+    links[side] = std::move(t).value();
+  }
+  return create(config, std::move(links));
+}
+
+Result<std::unique_ptr<DualArm>> DualArm::create(const DualArmConfig& config,
+                                                 std::array<std::unique_ptr<CanTransport>, 2> links,
+                                                 std::array<std::unique_ptr<ArmSimulator>, 2> simulators) {
   std::unique_ptr<DualArm> d(new DualArm(config));
+  d->sims_ = std::move(simulators);  // from here on the destructor stops them
   DualArmConfig& c = d->cfg_;
   if (c.left.name == "arm") c.left.name = "left";
   if (c.right.name == "arm") c.right.name = "right";
-  if (Status s = c.left.limits.validate("left arm configured limits"); !s) return s;
-  if (Status s = c.right.limits.validate("right arm configured limits"); !s) return s;
+  if (Status s = validate(c); !s) return s;
   const PiperArmConfig* pcfg[2] = {&c.left, &c.right};
   for (int side = 0; side < 2; ++side) {
-    std::unique_ptr<CanTransport> tr;
-    switch (c.backend) {
-      case DualBackend::socketcan: {
-        const std::string& ifname = side == 0 ? c.left_interface : c.right_interface;
-        SocketCanOptions o;
-        o.interface = ifname;
-        auto t = SocketCanTransport::open(o);
-        if (!t) return Status::error(std::string(side == 0 ? "left" : "right") + " arm: " + t.message());
-        tr = std::move(t).value();
-        break;
-      }
-      case DualBackend::sim_thread: {
-        auto pair = SeqpacketTransport::create_pair(side == 0 ? "sim_left" : "sim_right");
-        if (!pair) return pair.status();
-        auto& pr = pair.value();
-        tr = std::move(pr.first);
-        d->sim_peer_[side] = std::move(pr.second);
-        FakePiperConfig fc = side == 0 ? c.sim_left : c.sim_right;
-        if (side == 1 && fc.name == "left") fc.name = "right";
-        d->sim_fake_[side] = std::make_unique<FakePiperArm>(*d->sim_peer_[side], fc);
-        d->sim_fake_[side]->start();
-        break;
-      }
-      case DualBackend::sim_process: {
-        const std::string path = c.fake_piper_path.empty() ? default_fake_piper_path() : c.fake_piper_path;
-        std::vector<std::string> args = {"--name", side == 0 ? "left" : "right"};
-        const auto& extra = side == 0 ? c.sim_left_args : c.sim_right_args;
-        args.insert(args.end(), extra.begin(), extra.end());
-        auto sp = FakePiperProcess::spawn(path, args);
-        if (!sp) return Status::error(std::string(side == 0 ? "left" : "right") + " simulator: " + sp.message());
-        d->sim_proc_[side] = std::move(sp).value();
-        tr = d->sim_proc_[side]->take_transport();
-        break;
-      }
-    }
-    d->arms_[side] = std::make_unique<PiperArm>(std::move(tr), *pcfg[side]);
+    if (!links[side]) return Status::error(std::string(side == 0 ? "left" : "right") + " arm: no transport");
+  }
+  for (int side = 0; side < 2; ++side) {
+    d->arms_[side] = std::make_unique<PiperArm>(std::move(links[side]), *pcfg[side]);
     d->ctx_[side] = SideCtx{d.get(), side};
     d->arms_[side]->set_fault_listener(&DualArm::on_fault, &d->ctx_[side]);
   }
@@ -219,12 +172,8 @@ Status DualArm::shutdown(StopMode mode) {
 }
 
 void DualArm::release_sims() {
-  for (int s = 0; s < 2; ++s) {
-    if (sim_fake_[s]) {
-      sim_fake_[s]->stop();
-      if (sim_peer_[s]) sim_peer_[s]->shutdown();
-    }
-    if (sim_proc_[s]) sim_proc_[s]->finish();
+  for (auto& sim : sims_) {
+    if (sim) sim->stop();
   }
 }
 
@@ -243,25 +192,9 @@ Limits DualArm::limits() const {
 
 Status DualArm::sim_command(Side side, std::string_view line, std::string* reply) {
   const int s = static_cast<int>(side);
-  if (sim_fake_[s]) {
-    const std::string r = sim_fake_[s]->handle_command(line);
-    if (reply) *reply = r;
-    if (r.rfind("error", 0) == 0) return Status::error("sim " + std::string(s == 0 ? "left" : "right") + ": " + r);
-    return Status::ok();
-  }
-  if (sim_proc_[s]) {
-    auto r = sim_proc_[s]->command(std::string(line));
-    if (reply) *reply = r ? *r : r.message();
-    return r ? Status::ok() : r.status();
-  }
-  return Status::error("sim_command: backend " + std::string(to_string(cfg_.backend)) + " has no simulator");
-}
-
-FakePiperArm* DualArm::sim_arm(Side side) noexcept { return sim_fake_[static_cast<int>(side)].get(); }
-
-pid_t DualArm::sim_pid(Side side) const noexcept {
-  const auto& p = sim_proc_[static_cast<int>(side)];
-  return p ? p->pid() : -1;
+  if (sims_[s]) return sims_[s]->command(line, reply);
+  return Status::error(std::string("sim_command: the ") + (s == 0 ? "left" : "right") +
+                       " arm has no simulator (a real arm on SocketCAN)");
 }
 
 }  // namespace lewam::hal

@@ -132,7 +132,6 @@ Result<RopeSplit> rope_split(uint32_t dim_head) {
 
 // ---------------------------------------------------------------------------------------------------------------
 std::vector<TensorSpec> expected_tensors(const ModelConfig& cfg) {
-  using kernels::Layout;
   const DType W = cfg.weight_dtype == WeightDtype::bf16 ? DType::bf16 : DType::f32;
   const auto& e = cfg.encoder;
   const auto& p = cfg.predictor;

@@ -1,8 +1,8 @@
-#include "lewam/kernels/pack.h"
+#include "lewam/format/panel16.h"
 
 #include <cstring>
 
-namespace lewam::kernels {
+namespace lewam::format {
 
 PackedShape packed_shape(size_t n, size_t k) {
   return {n, k, (n + kPanel - 1) / kPanel * kPanel, (k + 1) / 2 * 2};
@@ -61,4 +61,4 @@ float packed_at_bf16(const uint16_t* packed, size_t n, size_t k, size_t row, siz
   return bf16_to_f32(packed[panel_index_bf16(packed_shape(n, k), row, col)]);
 }
 
-}  // namespace lewam::kernels
+}  // namespace lewam::format

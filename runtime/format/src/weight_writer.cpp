@@ -150,7 +150,7 @@ Result<std::unique_ptr<WeightFileWriter>> WeightFileWriter::create(const std::st
   return R(std::move(w));
 }
 
-Status WeightFileWriter::add(const std::string& name, DType dtype, kernels::Layout layout,
+Status WeightFileWriter::add(const std::string& name, DType dtype, Layout layout,
                              const std::vector<uint64_t>& shape, const void* data, uint64_t nbytes) {
   Impl& m = *impl_;
   const std::string where = m.path + ": tensor '" + name + "': ";
@@ -171,8 +171,8 @@ Status WeightFileWriter::add(const std::string& name, DType dtype, kernels::Layo
                          std::to_string(static_cast<int>(spec.layout)) + " shape " + shp(spec.shape));
   }
   uint64_t want;
-  if (layout == kernels::Layout::panel16) {
-    want = kernels::packed_bytes(shape[0], shape[1], dtype_bytes(dtype));
+  if (layout == Layout::panel16) {
+    want = packed_bytes(shape[0], shape[1], dtype_bytes(dtype));
   } else {
     want = dtype_bytes(dtype);
     for (uint64_t d : shape) want *= d;

@@ -1,32 +1,11 @@
-# lewam-run: the robot program (runtime/tools/run/main.cpp). It needs the model runtime (lewam_model, for
-# Policy::create) and the HAL (lewam_hal, DualArm), which are defined in directories configured after this one,
-# so the target is created at the end of the top-level configure (cmake_language DEFER) with what exists then.
-set(LEWAM_RUN_SOURCE ${CMAKE_CURRENT_SOURCE_DIR}/main.cpp CACHE INTERNAL "")
-function(lewam_define_run)
-  add_executable(lewam-run ${LEWAM_RUN_SOURCE})
-  target_link_libraries(lewam-run PRIVATE lewam_control)
-  if(TARGET lewam_model)
-    target_link_libraries(lewam-run PRIVATE lewam_model)
-    target_compile_definitions(lewam-run PRIVATE LEWAM_HAVE_MODEL=1)
-  else()
-    message(STATUS "lewam-run: lewam_model is not a target of this build; only --policy bringup will work")
-  endif()
-  if(TARGET lewam_hal)
-    target_link_libraries(lewam-run PRIVATE lewam_hal)
-    target_compile_definitions(lewam-run PRIVATE LEWAM_HAVE_HAL=1)
-    if(TARGET lewam-fake-piper)
-      add_dependencies(lewam-run lewam-fake-piper)  # --robot sim spawns it from the same bin/ directory
-    endif()
-  else()
-    message(STATUS "lewam-run: lewam_hal is not a target of this build; only --robot fake will work")
-  endif()
-  if(TARGET demo-weights)
-    add_dependencies(lewam-run demo-weights)  # the no-argument run loads share/lewam/demo.lwm
-  endif()
-  if(LEWAM_STATIC_CLIS)
-    target_link_options(lewam-run PRIVATE -static-libstdc++ -static-libgcc)
-  endif()
-  lewam_target_defaults(lewam-run)
-  install(TARGETS lewam-run RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
-endfunction()
-cmake_language(DEFER DIRECTORY ${PROJECT_SOURCE_DIR} CALL lewam_define_run)
+# lewam-run: the robot program (runtime/tools/run/main.cpp): the model runtime (Policy::create), the control loop, and
+# the arms through lewam_hal_sim (SocketCAN, or simulated arms: --robot sim spawns lewam-fake-piper from the same bin/
+# directory). The no-argument run loads share/lewam/demo.lwm.
+add_executable(lewam-run main.cpp)
+target_link_libraries(lewam-run PRIVATE lewam_control lewam_model lewam_hal_sim)
+add_dependencies(lewam-run lewam-fake-piper demo-weights)
+if(LEWAM_STATIC_CLIS)
+  target_link_options(lewam-run PRIVATE -static-libstdc++ -static-libgcc)
+endif()
+lewam_target_defaults(lewam-run)
+install(TARGETS lewam-run RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})

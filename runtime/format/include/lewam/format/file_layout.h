@@ -56,7 +56,7 @@ constexpr size_t header_crc = 124;      // u32 CRC32C of bytes [0, 124)
 namespace ent {
 constexpr size_t name = 0;      // char[64], NUL-terminated, NUL-padded
 constexpr size_t dtype = 64;    // u32 DType
-constexpr size_t layout = 68;   // u32 kernels::Layout
+constexpr size_t layout = 68;   // u32 Layout (panel16.h)
 constexpr size_t ndim = 72;     // u32 1..4
 constexpr size_t crc = 76;      // u32 CRC32C of the stored bytes
 constexpr size_t shape = 80;    // u64[4], unused dims = 1

@@ -47,7 +47,7 @@
 //   sched.t                       [steps]                f32                   model time t_k = σ_k·1000 (fp32, not bf16-rounded)
 //   action.mean / action.std      [A]                    f32                   std already clipped at 1e-6
 //
-//   W = the file's weight dtype (f32 or bf16, WeightDtype below); "packed" = lewam/kernels/pack.h layout PANEL16.
+//   W = the file's weight dtype (f32 or bf16, WeightDtype below); "packed" = layout PANEL16 (lewam/format/panel16.h).
 //   All 1-D tensors and all precomputed tables are f32 in both file dtypes.
 #pragma once
 
