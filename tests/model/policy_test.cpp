@@ -1,86 +1,28 @@
 // Policy behaviour on a tiny synthetic model: repeated calls allocate nothing, bad inputs are refused with the right
 // status, results do not depend on the thread count or on the task-modulation cache, capture does not change results,
 // and files that still carry an exporter's arena size load (the backends plan their own memory).
-// The replacement operators below forward to malloc/free by design.
-#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
 
 #include <gtest/gtest.h>
 
 #include <unistd.h>
 
-#include <atomic>
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
 #include <functional>
 #include <limits>
-#include <new>
 #include <random>
 #include <string>
 #include <vector>
 
+#include "alloc_counter.h"
 #include "lewam/exporter/export.h"
 #include "lewam/format/weight_file.h"
 #include "lewam/model/backend.h"
 #include "lewam/policy.h"
 
-// ---- allocation counting: every operator new and (outside sanitizers) every malloc family call ----
-namespace {
-std::atomic<bool> g_counting{false};
-std::atomic<long> g_allocs{0};
-inline void note_alloc() {
-  if (g_counting.load(std::memory_order_relaxed)) g_allocs.fetch_add(1, std::memory_order_relaxed);
-}
-}  // namespace
-
-void* operator new(size_t n) {
-  note_alloc();
-  if (void* p = std::malloc(n ? n : 1)) return p;
-  throw std::bad_alloc();
-}
-void* operator new[](size_t n) {
-  note_alloc();
-  if (void* p = std::malloc(n ? n : 1)) return p;
-  throw std::bad_alloc();
-}
-void* operator new(size_t n, const std::nothrow_t&) noexcept {
-  note_alloc();
-  return std::malloc(n ? n : 1);
-}
-void* operator new[](size_t n, const std::nothrow_t&) noexcept {
-  note_alloc();
-  return std::malloc(n ? n : 1);
-}
-void operator delete(void* p) noexcept { std::free(p); }
-void operator delete[](void* p) noexcept { std::free(p); }
-void operator delete(void* p, size_t) noexcept { std::free(p); }
-void operator delete[](void* p, size_t) noexcept { std::free(p); }
-
-#if !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__) && defined(__GLIBC__)
-extern "C" {
-void* __libc_malloc(size_t);
-void* __libc_calloc(size_t, size_t);
-void* __libc_realloc(void*, size_t);
-void* __libc_memalign(size_t, size_t);
-void* malloc(size_t n) {
-  note_alloc();
-  return __libc_malloc(n);
-}
-void* calloc(size_t a, size_t b) {
-  note_alloc();
-  return __libc_calloc(a, b);
-}
-void* realloc(void* p, size_t n) {
-  note_alloc();
-  return __libc_realloc(p, n);
-}
-void* aligned_alloc(size_t al, size_t n) {
-  note_alloc();
-  return __libc_memalign(al, n);
-}
-}
-#define LEWAM_COUNTS_MALLOC 1
-#endif
+// Allocation counting: tests/common/alloc_counter.h (every operator new and, outside the sanitizers, every malloc
+// family call of every thread, the pool's workers included).
 
 namespace {
 
@@ -145,24 +87,23 @@ TEST(Policy, InferAllocatesNothing) {
     const auto noise = noise_for(*p, 2);
     std::vector<float> out(static_cast<size_t>(p->horizon() * p->action_dim()));
     // first call outside the window too: nothing is lazily allocated on the first call either
-    g_allocs = 0;
-    g_counting = true;
+    namespace alloc = lewam::test::alloc;
+    alloc::Window w(alloc::Scope::all_threads);
     for (int rep = 0; rep < 3; ++rep) {
       const float* n = rep % 2 ? nullptr : noise.data();
       const auto st = p->infer(im.view(im.head), im.view(im.left), im.view(im.right), rep % 3, n, out.data());
       EXPECT_EQ(st, lewam::InferStatus::ok);
     }
-    g_counting = false;
-    EXPECT_EQ(g_allocs.load(), 0) << "heap allocations inside infer()";
-#if defined(LEWAM_COUNTS_MALLOC)
-    // The counter itself works (malloc is counted in this build).
-    g_allocs = 0;
-    g_counting = true;
-    void* volatile q = std::malloc(16);
-    g_counting = false;
-    std::free(q);
-    EXPECT_EQ(g_allocs.load(), 1);
-#endif
+    w.stop();
+    EXPECT_EQ(w.count(), 0u) << "heap allocations inside infer()";
+    if (alloc::counts_malloc()) {
+      // The counter itself works (malloc is counted in this build).
+      alloc::Window m(alloc::Scope::all_threads);
+      void* volatile q = std::malloc(16);
+      m.stop();
+      std::free(q);
+      EXPECT_EQ(m.count(), 1u);
+    }
   }
 }
 
@@ -494,14 +435,13 @@ TEST(PolicyGuidance, ThreadCountAndAllocation) {
   c.target_rows = p1->horizon() - 3;
   c.delay = 3;
   c.execution_horizon = 20;
-  g_allocs = 0;
-  g_counting = true;
+  lewam::test::alloc::Window w(lewam::test::alloc::Scope::all_threads);
   const auto sa = p1->infer(im.view(im.head), im.view(im.left), im.view(im.right), 0, noise.data(), a.data(), nullptr, &c);
   const auto sb = p2->infer(im.view(im.head), im.view(im.left), im.view(im.right), 0, nullptr, b.data(), nullptr, &c);
-  g_counting = false;
+  w.stop();
   EXPECT_EQ(sa, lewam::InferStatus::ok);
   EXPECT_EQ(sb, lewam::InferStatus::ok);
-  EXPECT_EQ(g_allocs.load(), 0) << "heap allocations inside a guided infer()";
+  EXPECT_EQ(w.count(), 0u) << "heap allocations inside a guided infer()";
   ASSERT_EQ(p2->infer(im.view(im.head), im.view(im.left), im.view(im.right), 0, noise.data(), b.data(), nullptr, &c),
             lewam::InferStatus::ok);
   EXPECT_EQ(a, b) << "thread count changed the guided result";
