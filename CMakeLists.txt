@@ -39,7 +39,7 @@ endif()
 # Each component owns its CMakeLists. They are added in dependency order, each after everything it links
 # (docs/architecture.md, "Targets and dependencies"): common → format → kernels → model → {image, geometry, exporter,
 # hal (core → driver → sim → tools)} → control → the CLIs (which may use everything) → the demo weights. Then the
-# install layout and the .deb, then the tests, which check all of it.
+# package (lewam:: targets, install rules, the .deb), then the tests, which check all of it.
 add_subdirectory(runtime/common)
 add_subdirectory(runtime/format)
 add_subdirectory(runtime/kernels)
@@ -52,6 +52,10 @@ add_subdirectory(runtime/control)
 add_subdirectory(runtime/tools)
 add_subdirectory(weights)
 
+include(LewamInstall)      # the lewam CMake package: lewam:: targets, headers, lewamConfig.cmake
 include(LewamPackaging)    # install layout of the CLIs, LEWAM_STATIC_CLIS, the .deb
 
 add_subdirectory(tests)
+
+# No library may link one of its own or a higher layer (toolchain/cmake/LewamLayers.cmake).
+lewam_check_layers()

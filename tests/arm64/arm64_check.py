@@ -7,8 +7,9 @@
                   parity tolerance (max |arm64 - host| <= 1e-4 * max |host|, the f32 parity bound).
   bench           arm64 lewam-bench (under qemu) on the tiny model: must run and report its figures; if it can write
                   its actions (--actions-out), they must match the host build's within the same tolerance.
-  deb             the .deb made by `--target package`: metadata, file list, ELF machine of every binary, and every
-                  DT_NEEDED library covered by the package's Depends.
+  deb             the .deb made by `--target package` (or cpack): metadata, file list (every CLI, and with --files the
+                  lewam CMake package: libraries, headers, config), ELF machine of every binary and library object,
+                  and every DT_NEEDED library covered by the package's Depends.
 Emulated timings measure qemu on an x86 host, not an aarch64 CPU: they are never performance numbers.
 """
 import argparse
@@ -222,6 +223,8 @@ SONAME_PACKAGES = [
     (r"^(libc|libm|libpthread|libdl|librt)\.so\.\d+$|^ld-linux-aarch64\.so\.1$|^ld-linux-x86-64\.so\.2$", "libc6"),
     (r"^libstdc\+\+\.so\.6$", "libstdc++6"),
     (r"^libgcc_s\.so\.1$", "libgcc-s1"),
+    (r"^libEGL\.so\.1$", "libegl1"),
+    (r"^libGLESv2\.so\.2$", "libgles2"),
     (r"^libopencv_([a-z0-9]+)\.so\.(\d+)$", None),  # -> libopencv-<module><abi>
 ]
 
@@ -256,9 +259,14 @@ def cmd_deb(a):
     files = {line.split()[-1].lstrip(".") for line in listing.splitlines() if line.strip()}
     want = [f"/usr/bin/{b}" for b in a.bins] + ["/usr/share/lewam/demo.lwm", "/usr/lib/systemd/system/lewam-run.service",
                                                 "/usr/share/lewam/lewam-run.default", "/usr/share/doc/lewam/README.md"]
+    want += [f"/usr/{f}" for f in a.files]
     missing = [f for f in want if f not in files]
     if missing:
         fail(f"missing from the package: {missing}")
+    if a.files:
+        libs = [f for f in a.files if f.endswith(".a")]
+        print(f"CMake package: {len(libs)} libraries, {sum(f.endswith('.h') for f in a.files)} headers, "
+              f"{sum(f.endswith('.cmake') for f in a.files)} config files")
     docs = sorted(f for f in files if f.startswith("/usr/share/doc/lewam/") and f.endswith(".md"))
     print(f"docs: {[os.path.basename(d) for d in docs]}")
     ctrl = subprocess.run(["dpkg-deb", "-I", deb], stdout=subprocess.PIPE, text=True, check=True).stdout
@@ -287,6 +295,15 @@ def cmd_deb(a):
             if uncovered:
                 fail(f"{b}: {uncovered} not covered by Depends ({sorted(depends)}); add the package to "
                      f"LEWAM_DEB_DEPENDS in toolchain/cmake/LewamPackaging.cmake and to SONAME_PACKAGES here")
+        # The static libraries hold objects of the same machine (readelf reads every member of an archive).
+        for lib in (f for f in a.files if f.endswith(".a")):
+            hdr = subprocess.run(["readelf", "-h", os.path.join(tmp, "usr", lib)], stdout=subprocess.PIPE, text=True,
+                                 check=True).stdout
+            machines = set(re.findall(r"Machine:\s+(.+)", hdr))
+            if not machines or any(machine not in m for m in machines):
+                fail(f"{lib}: objects for {sorted(machines)}, want {machine}")
+        if a.files:
+            print(f"  libraries: {machine} objects")
     print("package OK")
 
 
@@ -309,6 +326,7 @@ def main():
     p.add_argument("--dir", required=True)
     p.add_argument("--arch", required=True)
     p.add_argument("--bins", nargs="*", default=[])
+    p.add_argument("--files", nargs="*", default=[], help="more paths the package must hold, relative to /usr")
     a = ap.parse_args()
     {"host-reference": cmd_host_reference, "infer": cmd_infer, "bench": cmd_bench, "deb": cmd_deb}[a.cmd](a)
 

@@ -1,9 +1,11 @@
 # Install layout, the flashable .deb (CPack, `cmake --build <dir> --target package`) and LEWAM_STATIC_CLIS.
-# Included by the top CMakeLists after every component, so every target of the tree exists here; every component is
-# part of every build.
+# Included by the top CMakeLists after every component (and after LewamInstall.cmake), so every target of the tree
+# exists here; every component is part of every build.
 #
 # Package layout (CPACK_PACKAGING_INSTALL_PREFIX /usr):
 #   /usr/bin/lewam-{run,infer,export,bench,replay,piper,fake-piper}
+#   /usr/lib/liblewam_*.a, /usr/include/lewam/..., /usr/lib/cmake/lewam/  the lewam CMake package (LewamInstall.cmake):
+#                                                  find_package(lewam CONFIG) works against the installed package
 #   /usr/share/lewam/demo.lwm                      (installed by weights/)
 #   /usr/lib/systemd/system/lewam-run.service      (toolchain/packaging/; never enabled, Restart=no: see the unit)
 #   /usr/share/lewam/lewam-run.default             copied to /etc/default/lewam-run by postinst if absent
@@ -115,7 +117,8 @@ set(_ocv_abi 406)
 if(OpenCV_VERSION MATCHES "^([0-9]+)\\.([0-9]+)")
   math(EXPR _ocv_abi "${CMAKE_MATCH_1} * 100 + ${CMAKE_MATCH_2}")
 endif()
-set(LEWAM_DEB_DEPENDS "libc6 (>= 2.36), libstdc++6 (>= 12), libgcc-s1 (>= 3.0), adduser")
+# The model's GLES backend links EGL and GLESv2 (glvnd: libegl1, libgles2; the GPU's driver or Mesa behind them).
+set(LEWAM_DEB_DEPENDS "libc6 (>= 2.36), libstdc++6 (>= 12), libgcc-s1 (>= 3.0), adduser, libegl1, libgles2")
 foreach(m core imgproc imgcodecs videoio)
   string(APPEND LEWAM_DEB_DEPENDS ", libopencv-${m}${_ocv_abi}")
 endforeach()
@@ -135,7 +138,9 @@ set(CPACK_DEBIAN_FILE_NAME DEB-DEFAULT)  # lewam_<version>_<arch>.deb
 set(CPACK_DEBIAN_PACKAGE_SECTION misc)
 set(CPACK_DEBIAN_PACKAGE_PRIORITY optional)
 set(CPACK_DEBIAN_PACKAGE_DEPENDS "${LEWAM_DEB_DEPENDS}")
-set(CPACK_DEBIAN_PACKAGE_SUGGESTS "can-utils, v4l-utils")
+# The -dev packages are what find_package(lewam) needs to build a program against the installed CMake package.
+set(CPACK_DEBIAN_PACKAGE_SUGGESTS
+    "can-utils, v4l-utils, cmake, g++, pkg-config, libeigen3-dev, nlohmann-json3-dev, libopencv-dev, libegl-dev, libgles-dev")
 set(CPACK_DEBIAN_PACKAGE_SHLIBDEPS OFF)
 set(CPACK_DEBIAN_PACKAGE_CONTROL_EXTRA ${_lewam_pkg_dir}/postinst ${_lewam_pkg_dir}/prerm ${_lewam_pkg_dir}/postrm)
 set(CPACK_DEBIAN_PACKAGE_CONTROL_STRICT_PERMISSION ON)

@@ -1,0 +1,158 @@
+# The lewam CMake package. Included by the top-level CMakeLists after every component, so every library exists:
+#
+#   lewam::<name>   every library of the layer directories (LewamLayers.cmake), named without its lewam_ prefix:
+#                   lewam::common, format, geometry, kernels, model, image, exporter, hal_core, hal, fake_piper,
+#                   hal_sim, control. The same names work inside this build (ALIAS targets) and after
+#                   find_package(lewam CONFIG REQUIRED) (imported targets of lewamTargets.cmake).
+#   lewam::lewam    what a program needs to lewam::Policy::create() a .lwm file and infer(): the model runtime
+#                   (lewam_runtime here: an INTERFACE library on lewam_model, lewam_format, lewam_kernels,
+#                   lewam_common).
+#
+# Installed (cmake --install <build> [--prefix P]; the .deb ships the same files under /usr):
+#   lib/liblewam_*.a                                   the static libraries
+#   include/lewam/...                                  the public headers (every include/ directory of a library)
+#   lib/cmake/lewam/lewam{Config,ConfigVersion,Targets,Targets-<config>}.cmake
+#
+# Include directories: a library names its source-tree include/ directories as usual; here every absolute include
+# directory of a packaged library is wrapped in $<BUILD_INTERFACE:...> and $<INSTALL_INTERFACE:include> is added,
+# so installed targets point into the prefix (third-party include paths come with their own imported targets).
+include(CMakePackageConfigHelpers)
+include(LewamLayers)
+
+set(LEWAM_INSTALL_CMAKEDIR ${CMAKE_INSTALL_LIBDIR}/cmake/lewam)
+
+lewam_library_targets(_lewam_pkg_libs)
+set(_lewam_pkg_include_dirs "")
+foreach(_t IN LISTS _lewam_pkg_libs)
+  string(REGEX REPLACE "^lewam_" "" _name ${_t})
+  add_library(lewam::${_name} ALIAS ${_t})
+  set_target_properties(${_t} PROPERTIES EXPORT_NAME ${_name})
+  foreach(_prop INTERFACE_INCLUDE_DIRECTORIES INTERFACE_SYSTEM_INCLUDE_DIRECTORIES)
+    get_target_property(_dirs ${_t} ${_prop})
+    if(NOT _dirs)
+      continue()
+    endif()
+    set(_new "")
+    foreach(_d IN LISTS _dirs)
+      if(IS_ABSOLUTE "${_d}")
+        list(APPEND _new "$<BUILD_INTERFACE:${_d}>")
+        cmake_path(IS_PREFIX PROJECT_SOURCE_DIR "${_d}" NORMALIZE _in_tree)
+        if(_in_tree)
+          list(APPEND _lewam_pkg_include_dirs "${_d}")
+        endif()
+      else()
+        list(APPEND _new "${_d}")
+      endif()
+    endforeach()
+    if(_prop STREQUAL "INTERFACE_INCLUDE_DIRECTORIES")
+      list(APPEND _new "$<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>")
+    endif()
+    set_property(TARGET ${_t} PROPERTY ${_prop} "${_new}")
+  endforeach()
+endforeach()
+list(REMOVE_DUPLICATES _lewam_pkg_include_dirs)
+
+add_library(lewam_runtime INTERFACE)
+target_link_libraries(lewam_runtime INTERFACE lewam_model lewam_format lewam_kernels lewam_common)
+set_target_properties(lewam_runtime PROPERTIES EXPORT_NAME lewam)
+add_library(lewam::lewam ALIAS lewam_runtime)
+set(LEWAM_PACKAGE_COMPONENTS "")
+foreach(_t IN LISTS _lewam_pkg_libs ITEMS lewam_runtime)
+  get_target_property(_name ${_t} EXPORT_NAME)
+  list(APPEND LEWAM_PACKAGE_COMPONENTS ${_name})
+endforeach()
+list(JOIN LEWAM_PACKAGE_COMPONENTS ", " LEWAM_PACKAGE_COMPONENTS)
+
+install(TARGETS ${_lewam_pkg_libs} lewam_runtime EXPORT lewamTargets
+        ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
+        LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}
+        RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+foreach(_d IN LISTS _lewam_pkg_include_dirs)
+  install(DIRECTORY ${_d}/ DESTINATION ${CMAKE_INSTALL_INCLUDEDIR} FILES_MATCHING PATTERN "*.h" PATTERN "*.hpp")
+endforeach()
+install(EXPORT lewamTargets NAMESPACE lewam:: DESTINATION ${LEWAM_INSTALL_CMAKEDIR} FILE lewamTargets.cmake)
+
+# What lewamConfig.cmake must find before it loads the targets: the imported targets the libraries link (their
+# INTERFACE_LINK_LIBRARIES; a static library's private ones are there too, as $<LINK_ONLY:...>). The config finds
+# Threads, Eigen3, nlohmann_json and OpenCV (opencv_<module>), and the pkg-config modules named here by the prefix
+# of their PkgConfig::<prefix> target (pkg_check_modules(<prefix> ... IMPORTED_TARGET <modules>), as the component
+# that links it does). Any other imported target fails the configure here rather than the consumer's.
+set(LEWAM_PKGCONFIG_DEPENDENCIES "LEWAM_EGL=egl" "LEWAM_GLESV2=glesv2")
+set(_lewam_known_imported "^(Threads::Threads|Eigen3::Eigen|nlohmann_json::nlohmann_json|opencv_[a-z0-9_]+)$")
+set(LEWAM_CONFIG_EXTRA_DEPENDENCIES "")
+set(_lewam_pkgconfig_used "")
+foreach(_t IN LISTS _lewam_pkg_libs)
+  get_target_property(_items ${_t} INTERFACE_LINK_LIBRARIES)
+  if(NOT _items)
+    continue()
+  endif()
+  foreach(_i IN LISTS _items)
+    string(REGEX REPLACE "^\\$<LINK_ONLY:(.+)>$" "\\1" _i "${_i}")
+    if("${_i}" IN_LIST _lewam_pkg_libs OR _i MATCHES "${_lewam_known_imported}" OR _i MATCHES "^::@")
+      continue()
+    endif()
+    # (PkgConfig:: targets are not GLOBAL: they are visible only in the directory that created them.)
+    if(_i MATCHES "^PkgConfig::(.+)$")
+      set(_prefix ${CMAKE_MATCH_1})
+      set(_modules "")
+      foreach(_e IN LISTS LEWAM_PKGCONFIG_DEPENDENCIES)
+        if(_e MATCHES "^${_prefix}=(.+)$")
+          set(_modules ${CMAKE_MATCH_1})
+        endif()
+      endforeach()
+      if(_modules)
+        if(NOT _prefix IN_LIST _lewam_pkgconfig_used)
+          list(APPEND _lewam_pkgconfig_used ${_prefix})
+          string(APPEND LEWAM_CONFIG_EXTRA_DEPENDENCIES
+                 "pkg_check_modules(${_prefix} REQUIRED QUIET IMPORTED_TARGET ${_modules})\n")
+        endif()
+        continue()
+      endif()
+    elseif(NOT _i MATCHES "::")
+      if(NOT TARGET "${_i}")
+        continue()  # a plain library name or a flag
+      endif()
+      get_target_property(_imported "${_i}" IMPORTED)
+      if(NOT _imported)
+        continue()
+      endif()
+    endif()
+    message(FATAL_ERROR "LewamInstall: ${_t} links the imported target ${_i}, which lewamConfig.cmake does not find: "
+                        "add it to LEWAM_PKGCONFIG_DEPENDENCIES (a PkgConfig:: target) or a find_dependency to "
+                        "toolchain/cmake/lewamConfig.cmake.in")
+  endforeach()
+endforeach()
+if(LEWAM_CONFIG_EXTRA_DEPENDENCIES)
+  string(PREPEND LEWAM_CONFIG_EXTRA_DEPENDENCIES "find_dependency(PkgConfig)\n")
+endif()
+configure_package_config_file(${CMAKE_CURRENT_LIST_DIR}/lewamConfig.cmake.in
+                              ${CMAKE_BINARY_DIR}/cmake/lewamConfig.cmake
+                              INSTALL_DESTINATION ${LEWAM_INSTALL_CMAKEDIR})
+write_basic_package_version_file(${CMAKE_BINARY_DIR}/cmake/lewamConfigVersion.cmake
+                                 VERSION ${PROJECT_VERSION} COMPATIBILITY SameMajorVersion)
+install(FILES ${CMAKE_BINARY_DIR}/cmake/lewamConfig.cmake ${CMAKE_BINARY_DIR}/cmake/lewamConfigVersion.cmake
+        DESTINATION ${LEWAM_INSTALL_CMAKEDIR})
+
+# What the package must hold, relative to the prefix (tests/install and tests/arm64 check the .deb for it).
+set(LEWAM_PACKAGE_FILES "")
+foreach(_t IN LISTS _lewam_pkg_libs)
+  get_target_property(_type ${_t} TYPE)
+  if(_type STREQUAL "STATIC_LIBRARY")
+    list(APPEND LEWAM_PACKAGE_FILES
+         ${CMAKE_INSTALL_LIBDIR}/${CMAKE_STATIC_LIBRARY_PREFIX}${_t}${CMAKE_STATIC_LIBRARY_SUFFIX})
+  endif()
+endforeach()
+foreach(_d IN LISTS _lewam_pkg_include_dirs)
+  file(GLOB_RECURSE _hdrs RELATIVE ${_d} ${_d}/*.h ${_d}/*.hpp)
+  list(TRANSFORM _hdrs PREPEND ${CMAKE_INSTALL_INCLUDEDIR}/)
+  list(APPEND LEWAM_PACKAGE_FILES ${_hdrs})
+endforeach()
+if(CMAKE_BUILD_TYPE)
+  string(TOLOWER ${CMAKE_BUILD_TYPE} _cfg)
+else()
+  set(_cfg noconfig)
+endif()
+foreach(_f lewamConfig.cmake lewamConfigVersion.cmake lewamTargets.cmake lewamTargets-${_cfg}.cmake)
+  list(APPEND LEWAM_PACKAGE_FILES ${LEWAM_INSTALL_CMAKEDIR}/${_f})
+endforeach()
+list(REMOVE_DUPLICATES LEWAM_PACKAGE_FILES)
