@@ -1,43 +1,13 @@
-// The control loop thread allocates nothing after start-up: a global operator new override counts allocations
-// made on the loop thread (enabled from its first tick) while a full rollout runs.
+// The control loop thread allocates nothing after start-up: the allocation counter (tests/common/alloc_counter.h)
+// counts what the loop thread allocates from its first tick on (the tick hook marks the thread) during a full
+// rollout.
 #include <gtest/gtest.h>
 
 #include <atomic>
-#include <cstdlib>
-#include <new>
 
+#include "alloc_counter.h"
 #include "lewam/control/fake_arm_system.h"
 #include "rollout_fixture.h"
-
-namespace {
-thread_local bool t_counting = false;
-std::atomic<uint64_t> g_loop_allocs{0};
-std::atomic<uint64_t> g_all_allocs{0};
-}  // namespace
-
-void* operator new(std::size_t n) {
-  g_all_allocs.fetch_add(1, std::memory_order_relaxed);
-  if (t_counting) g_loop_allocs.fetch_add(1, std::memory_order_relaxed);
-  if (void* p = std::malloc(n ? n : 1)) return p;
-  throw std::bad_alloc();
-}
-void* operator new[](std::size_t n) { return ::operator new(n); }
-void* operator new(std::size_t n, std::align_val_t a) {
-  g_all_allocs.fetch_add(1, std::memory_order_relaxed);
-  if (t_counting) g_loop_allocs.fetch_add(1, std::memory_order_relaxed);
-  void* p = nullptr;
-  if (posix_memalign(&p, std::max<std::size_t>(static_cast<std::size_t>(a), sizeof(void*)), n ? n : 1) != 0) throw std::bad_alloc();
-  return p;
-}
-void* operator new[](std::size_t n, std::align_val_t a) { return ::operator new(n, a); }
-void operator delete(void* p) noexcept { std::free(p); }
-void operator delete[](void* p) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t) noexcept { std::free(p); }
-void operator delete[](void* p, std::size_t) noexcept { std::free(p); }
-void operator delete(void* p, std::align_val_t) noexcept { std::free(p); }
-void operator delete[](void* p, std::align_val_t) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
-void operator delete[](void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
 
 using namespace lewam;
 using namespace lewam::control;
@@ -46,7 +16,7 @@ using namespace lewam::test;
 namespace {
 std::atomic<uint32_t> g_ticks{0};
 void hook(void*, uint32_t tick) {
-  t_counting = true;  // from the first tick on, everything on this thread is counted
+  alloc::count_this_thread(true);  // from the first tick on, everything on this thread is counted
   g_ticks.store(tick + 1, std::memory_order_relaxed);
   if (tick == 3) {  // one deliberate allocation proves the counter sees this thread
     int* volatile p = new int(3);
@@ -57,7 +27,7 @@ void hook(void*, uint32_t tick) {
 
 namespace {
 void run_and_count(ScheduleMode mode) {
-  g_loop_allocs.store(0);
+  alloc::reset();
   g_ticks.store(0);
   FakePolicyConfig pc;
   pc.latency_ns = 100'000'000;
@@ -74,20 +44,21 @@ void run_and_count(ScheduleMode mode) {
   cfg.loop.tick_hook = &hook;
   // Exercise every branch: chunks arrive, actions get clamped, a hold happens, and the stop path runs.
   Rollout r(policy, arm, *cams, cfg);
-  const uint64_t before = g_all_allocs.load();
+  const uint64_t before = alloc::total();
   auto rep = run_with(r);
   ASSERT_TRUE(rep.is_ok()) << rep.message();
   EXPECT_GT(g_ticks.load(), 50u);
   EXPECT_GE(rep->summary.chunks_used, 2u);
-  EXPECT_GT(g_all_allocs.load(), before);  // the counter works (start-up and the writer thread allocate)
-  EXPECT_EQ(g_loop_allocs.load(), 1u) << "the control loop thread allocated after its first tick (1 = the test's own)";
+  const uint64_t loop_allocs = alloc::counted();
+  EXPECT_GT(alloc::total(), before);  // the counter works (start-up and the writer thread allocate)
+  EXPECT_EQ(loop_allocs, 1u) << "the control loop thread allocated after its first tick (1 = the test's own)";
   EXPECT_GE(rep->summary.guided_chunks, 1u);
   if (mode == ScheduleMode::sync) {
     EXPECT_GT(rep->summary.settle_ticks, 0u);
     EXPECT_GT(rep->summary.sync_wait_ticks, 0u);
   }
   std::printf("%s: loop thread allocations after start-up: %llu over %u ticks (1 is the test's deliberate one)\n",
-              to_string(mode), static_cast<unsigned long long>(g_loop_allocs.load()), g_ticks.load());
+              to_string(mode), static_cast<unsigned long long>(loop_allocs), g_ticks.load());
 }
 }  // namespace
 
