@@ -19,7 +19,8 @@ lewam_control_test(test_control_schedule "control;sanitize" test_chunk_schedule.
 lewam_control_test(test_control_safety "control;sanitize" test_safety.cpp)
 lewam_control_test(test_control_watchdog "control;sanitize" test_watchdog.cpp)
 lewam_control_test(test_control_schedule_rules "control;sanitize" test_schedule.cpp)
-# test_control_alloc replaces the global operator new: plain builds only (the sanitizers bring their own allocator).
+# test_control_alloc links the allocation counter (tests/common): plain builds only (the sanitizers bring their own
+# allocator).
 # Reaction-time bounds of tens of ms: keep other tests off the CPUs meanwhile.
 set(LEWAM_CONTROL_TEST_PROPS RUN_SERIAL TRUE)
 lewam_control_test(test_control_rollout "control;sanitize;tsan" test_rollout.cpp)
@@ -30,6 +31,7 @@ lewam_control_test(test_control_rtc_model "control" test_rtc_model.cpp)
 target_link_libraries(test_control_rtc_model PRIVATE lewam_model lewam_exporter)
 if(NOT LEWAM_SANITIZE)
   lewam_control_test(test_control_alloc "control" test_loop_alloc.cpp)
+  target_link_libraries(test_control_alloc PRIVATE lewam_test_alloc_counter)
 endif()
 set(LEWAM_CONTROL_TEST_PROPS)
 # Flight recorder (recorder.h): round trip, refusals, a full ring, draw_noise; then lewam-run --record +

@@ -9,11 +9,11 @@ target_link_libraries(hal_transport_test PRIVATE lewam_hal_core GTest::gtest_mai
 lewam_target_defaults(hal_transport_test)
 lewam_gtest(hal_transport_test "hal." "sanitize;tsan;arm64")
 
-# Replaces global operator new (counting), so it is its own executable; not built under sanitizers (their runtimes
-# own operator new, so the counter would see nothing).
+# Links the allocation counter (tests/common: it replaces the global allocation functions), so it is its own
+# executable; not built under sanitizers (their runtimes own the allocator).
 if(NOT LEWAM_SANITIZE)
   add_executable(hal_alloc_test alloc_test.cpp)
-  target_link_libraries(hal_alloc_test PRIVATE lewam_hal_core GTest::gtest_main)
+  target_link_libraries(hal_alloc_test PRIVATE lewam_hal_core lewam_test_alloc_counter GTest::gtest_main)
   lewam_target_defaults(hal_alloc_test)
   lewam_gtest(hal_alloc_test "hal." "arm64")
 endif()
