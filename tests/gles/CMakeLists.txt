@@ -1,10 +1,6 @@
 # GLES backend tests (label "gles"; docs/gles.md): op-by-op parity against the CPU backend with f32 and bf16 weight
 # files, the error cases, zero host allocations and no GL object creation per inference. Without a GPU they run on
 # Mesa's llvmpipe (software GLES 3.2 through EGL_EXT_platform_device).
-if(NOT TARGET lewam_model OR NOT TARGET lewam_exporter)
-  return()
-endif()
-
 add_library(lewam_gles_test_util STATIC gles_test_util.cpp)
 target_link_libraries(lewam_gles_test_util PUBLIC lewam_model lewam_exporter GTest::gtest)
 target_include_directories(lewam_gles_test_util PUBLIC ${PROJECT_SOURCE_DIR}/runtime/model/src)

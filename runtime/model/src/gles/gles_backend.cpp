@@ -170,6 +170,8 @@ class GlesBackendImpl final : public GlesBackend {
   // ---- timing ----
   void enter_stage(Stage s) noexcept;
   void end_segment() noexcept;
+  void end_marker() noexcept;
+  void checkpoint() noexcept;
   void resolve_segments() noexcept;
 
   ModelConfig cfg_;
@@ -200,8 +202,10 @@ class GlesBackendImpl final : public GlesBackend {
   char failure_[768] = {};
 
   TimingMode timing_ = TimingMode::off;
-  GLuint queries_[kMaxSegments] = {};
+  GLuint queries_[kMaxSegments + 1] = {};  // + the end marker of the last segment (timestamps)
   bool have_queries_ = false;
+  bool timestamps_ = false;  // timer queries as timestamps (GL_QUERY_COUNTER_BITS_EXT > 0), else time elapsed
+  bool overflow_ = false, end_written_ = false, paused_ = false;
   Stage seg_stage_[kMaxSegments] = {};
   int16_t seg_step_[kMaxSegments] = {};
   double seg_ms_[kMaxSegments] = {};  // finish mode: measured on the host
@@ -412,8 +416,9 @@ Status GlesBackendImpl::init() {
                          gl_error_name(err) + (err == GL_OUT_OF_MEMORY ? " (out of GPU memory)" : ""));
 
   if (caps.timer_query) {
-    gen_queries(kMaxSegments, queries_);
+    gen_queries(kMaxSegments + 1, queries_);
     have_queries_ = true;
+    timestamps_ = caps.timestamp_bits > 0;
     timing_ = TimingMode::query;
   }
   if (const char* env = std::getenv("LEWAM_GLES_TIMING"); env && *env) {
@@ -459,8 +464,11 @@ Status GlesBackendImpl::init() {
 void GlesBackendImpl::print_report() noexcept {
   if (timing_ != TimingMode::off && !failed_) resolve_segments();
   const size_t n = history_.size();
-  std::fprintf(stderr, "lewam-gles: GPU time per stage, median of %zu inferences, %s, %s\n", n,
-               timing_mode_name(last_.mode), ctx_->caps().gl_renderer.c_str());
+  const char* how = last_.mode != TimingMode::query ? timing_mode_name(last_.mode)
+                    : timestamps_ ? "timestamp queries (GL_EXT_disjoint_timer_query)"
+                                  : "time-elapsed queries (GL_EXT_disjoint_timer_query)";
+  std::fprintf(stderr, "lewam-gles: GPU time per stage, median of %zu inferences, %s, %s\n", n, how,
+               ctx_->caps().gl_renderer.c_str());
   if (n == 0) return;
   std::vector<double> v(n);
   auto median = [&](auto get) {
@@ -491,7 +499,7 @@ GlesBackendImpl::~GlesBackendImpl() {
     if (b) glDeleteBuffers(1, &b);
   if (have_queries_ && ctx_->ext().delete_queries) {
     if (query_open_) ctx_->ext().end_query(GL_TIME_ELAPSED_EXT);
-    ctx_->ext().delete_queries(kMaxSegments, queries_);
+    ctx_->ext().delete_queries(kMaxSegments + 1, queries_);
   }
   ctx_->release();
 }
@@ -644,48 +652,91 @@ bool GlesBackendImpl::check_health(const char* where) noexcept {
 // ------------------------------------------------------------------------------------------------------------------
 // timing
 
+// Three ways to time a segment (a run of ops of one stage):
+//   query, timestamps   glQueryCounterEXT(GL_TIMESTAMP_EXT) where each segment starts, and one after the last: a
+//                       segment lasts from its timestamp to the next (GPU timeline time, idle gaps included)
+//   query, elapsed      a GL_TIME_ELAPSED_EXT query around each segment (GPU busy time), where the driver's
+//                       timestamps have no bits (GL_QUERY_COUNTER_BITS_EXT = 0)
+//   finish              glFinish at the end of each segment, host clock
+// Preprocessing runs on the CPU: its time is the host's (CPU preprocessing + upload) in every mode.
 void GlesBackendImpl::end_segment() noexcept {
-  if (nseg_ == 0 || cur_stage_ == Stage::count) return;
-  if (timing_ == TimingMode::query && query_open_) {
+  if (nseg_ == 0 || cur_stage_ == Stage::count || overflow_) return;
+  if (timing_ == TimingMode::query && !timestamps_ && query_open_) {
     ctx_->ext().end_query(GL_TIME_ELAPSED_EXT);
     query_open_ = false;
-  } else if (timing_ == TimingMode::finish) {
+  } else if (timing_ == TimingMode::finish && !paused_) {
     glFinish();
     const auto now = Clock::now();
     seg_ms_[nseg_ - 1] += std::chrono::duration<double, std::milli>(now - seg_start_).count();
+  }
+  paused_ = false;
+}
+
+// At a host wait (sync, download) the work so far is done: the open segment's time is taken up to here, so the
+// idle time until the next op (the next inference, perhaps) is not counted in it.
+void GlesBackendImpl::checkpoint() noexcept {
+  if (timing_ == TimingMode::off || nseg_ == 0 || cur_stage_ == Stage::count || overflow_) return;
+  if (timing_ == TimingMode::query && timestamps_) {
+    ctx_->ext().query_counter(queries_[nseg_], GL_TIMESTAMP_EXT);  // the next segment's start overwrites it
+    end_written_ = true;
+  } else if (timing_ == TimingMode::finish && !paused_) {
+    seg_ms_[nseg_ - 1] += std::chrono::duration<double, std::milli>(Clock::now() - seg_start_).count();
+    paused_ = true;
+  }
+}
+
+void GlesBackendImpl::end_marker() noexcept {
+  if (timing_ == TimingMode::query && timestamps_ && nseg_ > 0 && !end_written_) {
+    ctx_->ext().query_counter(queries_[nseg_], GL_TIMESTAMP_EXT);
+    end_written_ = true;
   }
 }
 
 void GlesBackendImpl::resolve_segments() noexcept {
   end_segment();
+  end_marker();
   StageTimes r;
   r.mode = timing_;
-  r.valid = nseg_ > 0;
-  if (timing_ == TimingMode::query && have_queries_) {
-    GLint disjoint = 0;
-    for (int i = 0; i < nseg_; ++i) {
-      GLuint64 ns = 0;
-      ctx_->ext().get_query_objectui64v(queries_[i], GL_QUERY_RESULT_EXT, &ns);  // waits for the result
-      seg_ms_[i] = static_cast<double>(ns) * 1e-6;
+  r.valid = nseg_ > 0 && !overflow_;
+  if (timing_ == TimingMode::query && have_queries_ && nseg_ > 0) {
+    if (timestamps_) {
+      GLuint64 prev = 0;
+      ctx_->ext().get_query_objectui64v(queries_[0], GL_QUERY_RESULT_EXT, &prev);  // waits for the result
+      for (int i = 0; i < nseg_; ++i) {
+        GLuint64 next = 0;
+        ctx_->ext().get_query_objectui64v(queries_[i + 1], GL_QUERY_RESULT_EXT, &next);
+        seg_ms_[i] = next >= prev ? static_cast<double>(next - prev) * 1e-6 : 0.0;
+        prev = next;
+      }
+    } else {
+      for (int i = 0; i < nseg_; ++i) {
+        GLuint64 ns = 0;
+        ctx_->ext().get_query_objectui64v(queries_[i], GL_QUERY_RESULT_EXT, &ns);  // waits for the result
+        seg_ms_[i] = static_cast<double>(ns) * 1e-6;
+      }
     }
-    glGetIntegerv(GL_GPU_DISJOINT_EXT, &disjoint);
+    GLint disjoint = 0;
+    glGetIntegerv(GL_GPU_DISJOINT_EXT, &disjoint);  // a power or clock event: these results are not comparable
     if (disjoint) r.valid = false;
   }
   for (int i = 0; i < nseg_; ++i) {
     const size_t s = static_cast<size_t>(seg_stage_[i]);
+    if (seg_stage_[i] == Stage::preprocess && timing_ == TimingMode::query) continue;  // host time below
     r.ms[s] += seg_ms_[i];
     if (seg_stage_[i] == Stage::steps && seg_step_[i] >= 0 && seg_step_[i] < kMaxTimedSteps) {
       r.step_ms[seg_step_[i]] += seg_ms_[i];
       r.steps = std::max(r.steps, seg_step_[i] + 1);
     }
   }
-  // preprocessing runs on the CPU: a query holds only its upload, so the host time of the CPU part is added
-  if (timing_ == TimingMode::query) r.ms[static_cast<size_t>(Stage::preprocess)] += pre_host_ms_;
+  if (timing_ == TimingMode::query) r.ms[static_cast<size_t>(Stage::preprocess)] = pre_host_ms_;
   pre_host_ms_ = 0.0;
   for (double v : r.ms) r.total_ms += v;
-  if (r.valid || nseg_ > 0) last_ = r;
+  if (nseg_ > 0) last_ = r;
   if (report_ && r.valid && history_.size() < history_.capacity()) history_.push_back(r);  // reserved: no allocation
   nseg_ = 0;
+  overflow_ = false;
+  end_written_ = false;
+  paused_ = false;
   cur_stage_ = Stage::count;
   cur_step_ = -1;
   step_counter_ = 0;
@@ -693,7 +744,13 @@ void GlesBackendImpl::resolve_segments() noexcept {
 
 void GlesBackendImpl::enter_stage(Stage s) noexcept {
   const int step = s == Stage::steps ? step_counter_ : -1;
-  if (s == cur_stage_ && step == cur_step_) return;
+  if (s == cur_stage_ && step == cur_step_) {
+    if (paused_) {  // the segment goes on after a host wait
+      seg_start_ = Clock::now();
+      paused_ = false;
+    }
+    return;
+  }
   const bool late = cur_stage_ == Stage::vision_proj || cur_stage_ == Stage::conditioning ||
                     cur_stage_ == Stage::prefill || cur_stage_ == Stage::steps;
   const bool new_inference = (s == Stage::preprocess && cur_stage_ != Stage::preprocess) ||
@@ -706,17 +763,24 @@ void GlesBackendImpl::enter_stage(Stage s) noexcept {
   }
   cur_stage_ = s;
   cur_step_ = step;
-  if (nseg_ >= kMaxSegments) {  // out of segments: the rest of the inference is added to the last one
-    nseg_ = kMaxSegments;
+  if (overflow_) return;
+  if (nseg_ >= kMaxSegments) {  // out of segments (an inference needs about 2·layers + steps): stop timing it
+    end_marker();
+    overflow_ = true;
     return;
   }
   seg_stage_[nseg_] = s;
   seg_step_[nseg_] = static_cast<int16_t>(step);
   seg_ms_[nseg_] = 0.0;
   ++nseg_;
+  end_written_ = false;
   if (timing_ == TimingMode::query) {
-    ctx_->ext().begin_query(GL_TIME_ELAPSED_EXT, queries_[nseg_ - 1]);
-    query_open_ = true;
+    if (timestamps_) {
+      ctx_->ext().query_counter(queries_[nseg_ - 1], GL_TIMESTAMP_EXT);
+    } else {
+      ctx_->ext().begin_query(GL_TIME_ELAPSED_EXT, queries_[nseg_ - 1]);
+      query_open_ = true;
+    }
   } else {
     seg_start_ = Clock::now();
   }
@@ -771,6 +835,7 @@ bool GlesBackendImpl::download(float* dst, View src, size_t rows, size_t cols) n
       glUnmapBuffer(GL_COPY_READ_BUFFER);
     }
     glBindBuffer(GL_COPY_READ_BUFFER, 0);
+    checkpoint();
     if (!check_health("download")) return false;
     if (!mapped) {
       fail("GLES backend: download: glMapBufferRange of %zu floats of %s failed", span, buf_name(src.buf));
@@ -786,6 +851,7 @@ bool GlesBackendImpl::download(float* dst, View src, size_t rows, size_t cols) n
 bool GlesBackendImpl::sync() noexcept {
   if (!ready()) return false;
   glFinish();
+  checkpoint();
   // The context stays current (the graph syncs after every stage); download() releases it, so the next inference
   // may run on another thread.
   return check_health("sync");
@@ -799,8 +865,8 @@ void GlesBackendImpl::preprocess(const ImageView& head, const ImageView& left, c
   if (!begin(Stage::preprocess)) return;
   const auto t0 = Clock::now();
   pre_->run(head, left, right, pre_out_.data(), pool_.get(), opt_.min_parallel_work);
-  if (timing_ == TimingMode::query) pre_host_ms_ += std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
   upload(enc_input, pre_out_.data(), 1, pre_out_.size());
+  if (timing_ == TimingMode::query) pre_host_ms_ += std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
 }
 
 void GlesBackendImpl::patchify(View img, View patches) noexcept {

@@ -131,7 +131,8 @@ std::string Capabilities::summary() const {
                 gl_renderer.c_str(), gl_version.c_str(), glsl_version.c_str(), display.c_str(), egl_version.c_str(),
                 egl_vendor.c_str(), static_cast<long long>(max_ssbo_bytes >> 20),
                 static_cast<long long>(max_shared_bytes >> 10), max_invocations, max_group_size[0],
-                max_group_size[1], max_group_size[2], max_compute_ssbo_blocks, timer_query ? "yes" : "no",
+                max_group_size[1], max_group_size[2], max_compute_ssbo_blocks,
+                timer_query ? (timestamp_bits > 0 ? "yes (timestamps)" : "yes (time elapsed)") : "no",
                 robustness ? "yes" : "no", reset_notification ? " (reset notification on)" : "");
   return buf;
 }
@@ -323,8 +324,15 @@ Status GlesContext::init_context(EGLDisplay dpy, const std::string& display_name
     ext.end_query = proc<decltype(ext.end_query)>("glEndQueryEXT");
     ext.get_query_objectui64v = proc<decltype(ext.get_query_objectui64v)>("glGetQueryObjectui64vEXT");
     ext.get_query_objectuiv = proc<decltype(ext.get_query_objectuiv)>("glGetQueryObjectuivEXT");
+    ext.query_counter = proc<decltype(ext.query_counter)>("glQueryCounterEXT");
+    ext.get_queryiv = proc<decltype(ext.get_queryiv)>("glGetQueryivEXT");
     caps.timer_query = ext.gen_queries && ext.delete_queries && ext.begin_query && ext.end_query &&
-                       ext.get_query_objectui64v && ext.get_query_objectuiv;
+                       ext.get_query_objectui64v && ext.get_query_objectuiv && ext.query_counter && ext.get_queryiv;
+    if (caps.timer_query) {
+      GLint bits = 0;
+      ext.get_queryiv(GL_TIMESTAMP_EXT, GL_QUERY_COUNTER_BITS_EXT, &bits);
+      caps.timestamp_bits = bits;
+    }
   }
   if (caps.gles_major > 3 || caps.gles_minor >= 2)
     ext.get_graphics_reset_status = proc<decltype(ext.get_graphics_reset_status)>("glGetGraphicsResetStatus");

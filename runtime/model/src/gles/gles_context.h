@@ -42,6 +42,8 @@ struct GlExt {
   void(GL_APIENTRY* end_query)(GLenum) = nullptr;
   void(GL_APIENTRY* get_query_objectui64v)(GLuint, GLenum, GLuint64*) = nullptr;
   void(GL_APIENTRY* get_query_objectuiv)(GLuint, GLenum, GLuint*) = nullptr;
+  void(GL_APIENTRY* query_counter)(GLuint, GLenum) = nullptr;
+  void(GL_APIENTRY* get_queryiv)(GLenum, GLenum, GLint*) = nullptr;
   // glGetGraphicsResetStatus (GLES 3.2), ...KHR (GL_KHR_robustness) or ...EXT (GL_EXT_robustness)
   GLenum(GL_APIENTRY* get_graphics_reset_status)() = nullptr;
 };
@@ -59,6 +61,7 @@ struct Capabilities {
   int max_compute_ssbo_blocks = 0;       // GL_MAX_COMPUTE_SHADER_STORAGE_BLOCKS
   int max_ssbo_bindings = 0;             // GL_MAX_SHADER_STORAGE_BUFFER_BINDINGS
   bool timer_query = false;              // GL_EXT_disjoint_timer_query
+  int timestamp_bits = 0;                // GL_QUERY_COUNTER_BITS_EXT of GL_TIMESTAMP_EXT (0: no timestamps)
   bool robustness = false;               // GL_KHR_robustness / GL_EXT_robustness / GLES 3.2
   bool reset_notification = false;       // the context was created with lose-context-on-reset notification
   bool software = false;                 // llvmpipe / softpipe / swrast / SwiftShader, or EGL_MESA_device_software
