@@ -43,7 +43,7 @@ target_link_libraries(test_control_recorder PRIVATE lewam_model)
 target_compile_definitions(test_control_recorder PRIVATE LEWAM_DEMO_LWM="${CMAKE_BINARY_DIR}/share/lewam/demo.lwm")
 add_dependencies(test_control_recorder demo-weights)
 add_test(NAME control.recorder_cli
-         COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/recorder_cli_test.sh $<TARGET_FILE:lewam-run> $<TARGET_FILE:lewam-replay>
+         COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/test_recorder_cli.sh $<TARGET_FILE:lewam-run> $<TARGET_FILE:lewam-replay>
                  ${CMAKE_BINARY_DIR}/share/lewam/demo.lwm $<TARGET_FILE:lewam-export>
                  ${CMAKE_CURRENT_BINARY_DIR}/recorder_cli_work)
 set_tests_properties(control.recorder_cli PROPERTIES LABELS "control" RUN_SERIAL TRUE TIMEOUT 180)

@@ -16,7 +16,7 @@ set_tests_properties(exporter.cli_synthetic_tiny exporter.cli_usage_error export
 
 # lewam-export as a program (strict numbers, signals): runs the host binary, so not under qemu.
 if(NOT CMAKE_CROSSCOMPILING)
-  add_executable(lewam_export_cli_test export_cli_test.cpp)
+  add_executable(lewam_export_cli_test test_export_cli.cpp)
   target_link_libraries(lewam_export_cli_test PRIVATE GTest::gtest_main)
   target_compile_definitions(lewam_export_cli_test PRIVATE LEWAM_EXPORT_EXE="$<TARGET_FILE:lewam-export>")
   add_dependencies(lewam_export_cli_test lewam-export)

@@ -7,7 +7,7 @@ lewam_target_defaults(lewam_policy_test)
 lewam_gtest(lewam_policy_test "model." "sanitize;tsan")
 
 # Hostile weight files (NaN/Inf that pass the checksums, bad action stats) and a file changing under a policy.
-add_executable(lewam_hostile_weights_test hostile_weights_test.cpp ${PROJECT_SOURCE_DIR}/tests/format/tiny_file.cpp)
+add_executable(lewam_hostile_weights_test test_hostile_weights.cpp ${PROJECT_SOURCE_DIR}/tests/format/tiny_file.cpp)
 target_link_libraries(lewam_hostile_weights_test PRIVATE lewam_model lewam_exporter GTest::gtest_main)
 lewam_target_defaults(lewam_hostile_weights_test)
 lewam_gtest(lewam_hostile_weights_test "model." "sanitize")
@@ -27,7 +27,7 @@ set_tests_properties(model.lewam_bench_usage_isa PROPERTIES LABELS "sanitize"
   PASS_REGULAR_EXPRESSION "--isa portable\\|avx2\\|avx512f\\|avx512bf16\\|neon")
 
 if(NOT CMAKE_CROSSCOMPILING)
-  add_executable(lewam_infer_cli_test infer_cli_test.cpp)
+  add_executable(lewam_infer_cli_test test_infer_cli.cpp)
   target_link_libraries(lewam_infer_cli_test PRIVATE lewam_exporter ${OpenCV_LIBS} nlohmann_json::nlohmann_json
     GTest::gtest_main)
   target_include_directories(lewam_infer_cli_test PRIVATE ${OpenCV_INCLUDE_DIRS})

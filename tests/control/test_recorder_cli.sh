@@ -2,7 +2,7 @@
 # Flight recorder end to end with the demo model: lewam-run --record then lewam-replay (all bit-identical); a run
 # killed with SIGKILL mid-rollout leaves only complete records (every one replays, no temporary file counts); replay
 # refuses another weight file, a truncated record and a missing manifest.
-# usage: recorder_cli_test.sh LEWAM_RUN LEWAM_REPLAY DEMO_LWM LEWAM_EXPORT WORKDIR
+# usage: test_recorder_cli.sh LEWAM_RUN LEWAM_REPLAY DEMO_LWM LEWAM_EXPORT WORKDIR
 set -u
 run=$1 replay=$2 demo=$3 export=$4 work=$5
 fail() { echo "FAIL: $*"; exit 1; }
