@@ -1,6 +1,6 @@
 # Policy tests on a tiny synthetic model (exported in-process): zero allocations in infer(), bad inputs, determinism
 # across thread counts / task cache / capture, arena-size refusal.
-add_executable(lewam_policy_test policy_test.cpp)
+add_executable(lewam_policy_test test_policy.cpp)
 target_link_libraries(lewam_policy_test PRIVATE lewam_model lewam_exporter lewam_test_alloc_counter GTest::gtest_main)
 lewam_target_defaults(lewam_policy_test)
 # Not "arm64": under qemu these take ~10 s each; the arm64 preset covers the model through the parity tests.
