@@ -17,7 +17,7 @@ namespace {
 // one_plus_erf(x) = 1 + erf(x) for exact-erf GELU; GLSL ES has no erf. Three pieces, fitted (least squares on a
 // Chebyshev basis, in double, against the C library's erf/erfc) for this backend:
 //   |x| < 1     1 + x·P(x²), P of degree 7 (relative error of P < 2e-10)
-//   1 ≤ |x| ≤ 4 erfc(|x|) = exp(−x²)·Q(s), s = (|x| − 2.5)/1.5, Q of degree 13 (|error of erfc| < 1e-10)
+//   1 ≤ |x| ≤ 4 erfc(|x|) = exp(−x²)·Q(s), s = (|x| − 2.5)/1.5, Q of degree 13 (|error of erfc| < 4e-10)
 //   |x| > 4     erfc(|x|) = exp(−x²)/(|x|√π)·(1 − r/2 + 3r²/4 − 15r³/8), r = 1/x² (relative error < 1e-4 of a
 //               value below 1.6e-8)
 // and 1 + erf(x) = erfc(−x) for x < 0, 2 − erfc(x) for x > 0, so the left tail is accurate relatively too.
