@@ -8,8 +8,8 @@
 #include <unordered_map>
 
 #include "lewam/exporter/export.h"
+#include "lewam/format/panel16.h"
 #include "lewam/format/weight_file.h"
-#include "lewam/kernels/pack.h"
 #include "upstream.h"
 
 
@@ -78,7 +78,7 @@ Result<ExportReport> export_model(Checkpoint& ck, const std::string& out_path, c
   prog.on = opt.progress;
   for (const auto& s : specs) {
     const uint64_t eb = format::dtype_bytes(s.dtype);
-    prog.total += s.layout == kernels::Layout::panel16 ? kernels::packed_bytes(s.shape[0], s.shape[1], eb)
+    prog.total += s.layout == format::Layout::panel16 ? format::packed_bytes(s.shape[0], s.shape[1], eb)
                                                        : eb * [&] {
                                                            uint64_t n = 1;
                                                            for (auto d : s.shape) n *= d;
@@ -245,19 +245,19 @@ Result<ExportReport> export_model(Checkpoint& ck, const std::string& out_path, c
         return R(Status::error(ck.origin + ": tensor for '" + s.name + "' contains NaN or Inf (source checkpoint)"));
     const void* data = logical.data();
     uint64_t nbytes = elems * 4;
-    if (s.layout == kernels::Layout::panel16) {
+    if (s.layout == format::Layout::panel16) {
       const size_t N = s.shape[0], K = s.shape[1];
-      nbytes = kernels::packed_bytes(N, K, format::dtype_bytes(s.dtype));
+      nbytes = format::packed_bytes(N, K, format::dtype_bytes(s.dtype));
       stored.resize(nbytes);
       if (s.dtype == format::DType::bf16)
-        kernels::pack_panel16_bf16(logical.data(), N, K, reinterpret_cast<uint16_t*>(stored.data()));
+        format::pack_panel16_bf16(logical.data(), N, K, reinterpret_cast<uint16_t*>(stored.data()));
       else
-        kernels::pack_panel16_f32(logical.data(), N, K, reinterpret_cast<float*>(stored.data()));
+        format::pack_panel16_f32(logical.data(), N, K, reinterpret_cast<float*>(stored.data()));
       data = stored.data();
     } else if (s.dtype == format::DType::bf16) {
       stored.resize(elems * 2);
       auto* d = reinterpret_cast<uint16_t*>(stored.data());
-      for (uint64_t k = 0; k < elems; ++k) d[k] = kernels::f32_to_bf16(logical[k]);
+      for (uint64_t k = 0; k < elems; ++k) d[k] = format::f32_to_bf16(logical[k]);
       data = stored.data();
       nbytes = elems * 2;
     }
@@ -268,8 +268,8 @@ Result<ExportReport> export_model(Checkpoint& ck, const std::string& out_path, c
       for (uint64_t k = 0; k < nbytes / 2; ++k)
         if ((h[k] & 0x7f80u) == 0x7f80u) {
           size_t bad = 0;  // the logical element that overflowed (the packed order differs)
-          while (bad + 1 < logical.size() && std::isfinite(static_cast<double>(kernels::bf16_to_f32(
-                                                 kernels::f32_to_bf16(logical[bad])))))
+          while (bad + 1 < logical.size() && std::isfinite(static_cast<double>(format::bf16_to_f32(
+                                                 format::f32_to_bf16(logical[bad])))))
             ++bad;
           char v[32];
           std::snprintf(v, sizeof v, "%.7g", static_cast<double>(logical[bad]));

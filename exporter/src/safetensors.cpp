@@ -11,7 +11,7 @@
 #include <cstring>
 #include <nlohmann/json.hpp>
 
-#include "lewam/kernels/pack.h"
+#include "lewam/format/panel16.h"
 #include "strict_io.h"
 
 namespace lewam::exporter {
@@ -150,7 +150,7 @@ void SafetensorsFile::to_f32(const StTensor& t, float* dst) {
     std::memcpy(dst, p, t.elements * 4);  // little-endian host (checked at build time by the format's marker)
   } else if (t.dtype == "BF16") {
     for (uint64_t i = 0; i < t.elements; ++i)
-      dst[i] = kernels::bf16_to_f32(static_cast<uint16_t>(p[2 * i] | (p[2 * i + 1] << 8)));
+      dst[i] = format::bf16_to_f32(static_cast<uint16_t>(p[2 * i] | (p[2 * i + 1] << 8)));
   } else if (t.dtype == "F16") {
     for (uint64_t i = 0; i < t.elements; ++i) dst[i] = f16_to_f32(static_cast<uint16_t>(p[2 * i] | (p[2 * i + 1] << 8)));
   }

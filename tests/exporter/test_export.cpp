@@ -10,8 +10,8 @@
 #include <fstream>
 
 #include "lewam/exporter/export.h"
+#include "lewam/format/panel16.h"
 #include "lewam/format/weight_file.h"
-#include "lewam/kernels/pack.h"
 #include "tiny_checkpoint.h"
 
 namespace lewam {
@@ -72,9 +72,9 @@ std::vector<float> logical(const format::TensorView& t) {
   for (size_t r = 0; r < n; ++r)
     for (size_t c = 0; c < k; ++c) {
       float x;
-      if (t.layout == kernels::Layout::panel16)
-        x = t.dtype == format::DType::bf16 ? kernels::packed_at_bf16(t.bf16(), n, k, r, c)
-                                           : kernels::packed_at_f32(t.f32(), n, k, r, c);
+      if (t.layout == format::Layout::panel16)
+        x = t.dtype == format::DType::bf16 ? format::packed_at_bf16(t.bf16(), n, k, r, c)
+                                           : format::packed_at_f32(t.f32(), n, k, r, c);
       else
         x = t.f32()[r * k + c];
       v[r * k + c] = x;
@@ -276,7 +276,7 @@ TEST_F(ExportTest, Bf16ExportRoundsToNearestEvenAndKeepsVectorsF32) {
     const auto* t = e.file->find(name);
     ASSERT_NE(t, nullptr);
     const auto got = logical(*t);
-    if (t->layout == kernels::Layout::panel16) {
+    if (t->layout == format::Layout::panel16) {
       ASSERT_EQ(t->dtype, format::DType::bf16) << name;
       for (size_t i = 0; i < want.size(); ++i) ASSERT_EQ(got[i], test::round_to("BF16", want[i])) << name << " " << i;
     } else {
