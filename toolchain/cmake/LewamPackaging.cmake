@@ -16,13 +16,15 @@ set(_lewam_pkg_dir ${PROJECT_SOURCE_DIR}/toolchain/packaging)
 
 # --- LEWAM_STATIC_CLIS -----------------------------------------------------------------------------------------
 # What "static" can mean with Debian 12's packages (checked for arm64 and amd64, see docs/install.md):
-#  * CLIs that link no OpenCV (lewam-export, lewam-bench, lewam-piper, lewam-fake-piper): fully static (-static,
-#    glibc included). They run on any aarch64 Linux with no library installed.
-#  * CLIs that link OpenCV (lewam-infer: PNG; lewam-run: cameras, timing plot): Debian ships libopencv_*.a but not
-#    static builds of their dependencies (GDAL, GDCM, FFmpeg, GStreamer, ...), so -static cannot link. These get
-#    -static-libstdc++ -static-libgcc: only glibc and the OpenCV runtime packages are needed on the controller.
+#  * CLIs that link neither OpenCV nor the model (lewam-export, lewam-piper, lewam-fake-piper): fully static
+#    (-static, glibc included). They run on any aarch64 Linux with no library installed.
+#  * CLIs that link OpenCV (lewam-infer: PNG; lewam-run: cameras, timing plot) or the model, whose GLES backend
+#    links EGL / GLESv2 (PkgConfig:: targets; lewam-bench, lewam-replay too): Debian ships libopencv_*.a but not
+#    static builds of their dependencies (GDAL, GDCM, FFmpeg, GStreamer, ...), and glvnd's libEGL / libGLESv2 only as
+#    shared libraries (the driver is chosen at run time), so -static cannot link. These get -static-libstdc++
+#    -static-libgcc: only glibc and the OpenCV / EGL runtime packages are needed on the controller.
 # The decision is made here from each CLI's link closure, so CLI CMakeLists need not (and should not) add -static
-# themselves; a -static they add to an OpenCV CLI is removed with a warning.
+# themselves; a -static they add to such a CLI is removed with a warning.
 function(_lewam_link_closure_has_opencv tgt out_var)
   set(stack ${tgt})
   set(seen "")
@@ -33,7 +35,7 @@ function(_lewam_link_closure_has_opencv tgt out_var)
       continue()
     endif()
     list(APPEND seen ${cur})
-    if(cur MATCHES "^opencv_" OR (OpenCV_LIBS AND cur IN_LIST OpenCV_LIBS))
+    if(cur MATCHES "^(opencv_|PkgConfig::)" OR (OpenCV_LIBS AND cur IN_LIST OpenCV_LIBS))
       set(found TRUE)
       break()
     endif()
@@ -71,8 +73,9 @@ if(LEWAM_STATIC_CLIS)
       if(opts AND "-static" IN_LIST opts)
         list(REMOVE_ITEM opts -static)
         set_property(TARGET ${cli} PROPERTY LINK_OPTIONS ${opts})
-        message(WARNING "${cli}: links OpenCV, which Debian cannot link fully statically; -static replaced by "
-                        "-static-libstdc++ -static-libgcc (LEWAM_STATIC_CLIS is handled in LewamPackaging.cmake)")
+        message(WARNING "${cli}: links OpenCV or EGL/GLES, which Debian cannot link fully statically; -static "
+                        "replaced by -static-libstdc++ -static-libgcc (LEWAM_STATIC_CLIS is handled in "
+                        "LewamPackaging.cmake)")
       endif()
       target_link_options(${cli} PRIVATE -static-libstdc++ -static-libgcc)
       list(APPEND LEWAM_STATIC_REPORT "${cli}=static-libstdc++")
@@ -139,8 +142,8 @@ set(CPACK_DEBIAN_PACKAGE_SECTION misc)
 set(CPACK_DEBIAN_PACKAGE_PRIORITY optional)
 set(CPACK_DEBIAN_PACKAGE_DEPENDS "${LEWAM_DEB_DEPENDS}")
 # The -dev packages are what find_package(lewam) needs to build a program against the installed CMake package.
-set(CPACK_DEBIAN_PACKAGE_SUGGESTS
-    "can-utils, v4l-utils, cmake, g++, pkg-config, libeigen3-dev, nlohmann-json3-dev, libopencv-dev, libegl-dev, libgles-dev")
+set(CPACK_DEBIAN_PACKAGE_SUGGESTS "can-utils, v4l-utils, cmake, g++, pkg-config, libeigen3-dev, nlohmann-json3-dev, ")
+string(APPEND CPACK_DEBIAN_PACKAGE_SUGGESTS "libopencv-dev, libegl-dev, libgles-dev")
 set(CPACK_DEBIAN_PACKAGE_SHLIBDEPS OFF)
 set(CPACK_DEBIAN_PACKAGE_CONTROL_EXTRA ${_lewam_pkg_dir}/postinst ${_lewam_pkg_dir}/prerm ${_lewam_pkg_dir}/postrm)
 set(CPACK_DEBIAN_PACKAGE_CONTROL_STRICT_PERMISSION ON)

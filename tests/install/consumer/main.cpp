@@ -31,7 +31,8 @@ int main(int argc, char** argv) {
     for (int y = 0; y < kH; ++y)
       for (int x = 0; x < kW; ++x)
         for (int ch = 0; ch < 3; ++ch)
-          pixels[c][(static_cast<size_t>(y) * kW + x) * 3 + ch] = static_cast<uint8_t>((x + 2 * y + 60 * c + 85 * ch) % 256);
+          pixels[c][(static_cast<size_t>(y) * kW + x) * 3 + ch] =
+              static_cast<uint8_t>((x + 2 * y + 60 * c + 85 * ch) % 256);
     views[c] = lewam::ImageView{pixels[c].data(), kW, kH, 3 * kW};
   }
 
@@ -48,7 +49,8 @@ int main(int argc, char** argv) {
       return 1;
     }
   }
-  std::printf("lewam_consumer_policy: %s: chunk %d x %d (horizon x action_dim), first action %.6f ... %.6f\n", argv[1],
-              horizon, dim, static_cast<double>(actions[0]), static_cast<double>(actions[static_cast<size_t>(dim) - 1]));
+  std::printf("lewam_consumer_policy: %s: chunk %d x %d (horizon x action_dim), first action %.6f ... %.6f\n",
+              argv[1], horizon, dim, static_cast<double>(actions[0]),
+              static_cast<double>(actions[static_cast<size_t>(dim) - 1]));
   return 0;
 }
