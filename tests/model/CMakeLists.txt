@@ -22,6 +22,16 @@ set_tests_properties(model.lewam_bench_strict_iterations PROPERTIES LABELS "sani
 add_test(NAME model.lewam_bench_strict_threads COMMAND lewam-bench --threads -3)
 set_tests_properties(model.lewam_bench_strict_threads PROPERTIES LABELS "sanitize"
   PASS_REGULAR_EXPRESSION "--threads: expected an integer in \\[1, 16\\], got '-3'")
+# --backend on the three CLIs: an unknown name is a usage error naming the choices; the chosen backend is printed.
+add_test(NAME model.cli_backend_bench_bad COMMAND lewam-bench --backend cuda)
+add_test(NAME model.cli_backend_infer_bad COMMAND lewam-infer --backend cuda --weights x --head x --left x --right x --task 0)
+add_test(NAME model.cli_backend_run_bad COMMAND lewam-run --backend cuda)
+set_tests_properties(model.cli_backend_bench_bad model.cli_backend_infer_bad model.cli_backend_run_bad PROPERTIES
+  LABELS "sanitize" PASS_REGULAR_EXPRESSION "--backend: expected cpu, gles or auto, got 'cuda'")
+add_test(NAME model.cli_backend_bench_cpu COMMAND lewam-bench --weights ${LEWAM_SHARE_DIR}/demo.lwm --iterations 1
+                                                  --backend cpu)
+set_tests_properties(model.cli_backend_bench_cpu PROPERTIES LABELS "sanitize" TIMEOUT 120
+  PASS_REGULAR_EXPRESSION "backend cpu \\((portable|avx2|avx512f|avx512bf16|neon), 2 threads\\)")
 add_test(NAME model.lewam_bench_usage_isa COMMAND lewam-bench --help)
 set_tests_properties(model.lewam_bench_usage_isa PROPERTIES LABELS "sanitize"
   PASS_REGULAR_EXPRESSION "--isa portable\\|avx2\\|avx512f\\|avx512bf16\\|neon")

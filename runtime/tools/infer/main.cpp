@@ -183,8 +183,6 @@ int main(int argc, char** argv) {
   auto policy = lewam::Policy::create(weights, opt);
   if (!policy) return fail(policy.message());
   lewam::Policy& p = **policy;
-  std::cerr << "lewam-infer: backend " << p.backend_name() << " (--backend " << lewam::model::to_string(backend)
-            << ")\n";
   const auto& cfg = p.config();
   if (task < 0 || task >= static_cast<long>(cfg.predictor.num_tasks))
     return fail("--task " + std::to_string(task) + " is out of range: the model has " +
@@ -251,6 +249,9 @@ int main(int argc, char** argv) {
     cap.normalized_actions = xnorm.data();
   }
   std::vector<float> actions(H * A);
+  // Printed once every input has been checked, so an input error is the first line on stderr.
+  std::cerr << "lewam-infer: backend " << p.backend_name() << " (--backend " << lewam::model::to_string(backend)
+            << ")\n";
   const lewam::InferStatus st = p.infer(views[0], views[1], views[2], static_cast<int>(task),
                                         noise.empty() ? nullptr : noise.data(), actions.data(), dump ? &cap : nullptr,
                                         guide_path.empty() ? nullptr : &guide);
