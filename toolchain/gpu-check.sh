@@ -44,7 +44,8 @@ jobs="$(nproc)"
 
 echo "=== configure + build (release) in $build"
 cmake -S "$root" -B "$build" -G Ninja -DCMAKE_BUILD_TYPE=Release >/dev/null
-cmake --build "$build" -j "$jobs" --target lewam_gles_test lewam_gles_alloc_test lewam-export lewam-infer lewam-bench
+cmake --build "$build" -j "$jobs" --target lewam_gles_test lewam_gles_alloc_test lewam-export lewam-infer lewam-bench \
+  lewam-run
 
 echo "=== GLES device"
 report="$("$build/bin/lewam_gles_test" --gtest_filter=GlesErrors.CapabilitiesAreCheckedAndReported 2>&1)" ||

@@ -25,3 +25,15 @@ add_executable(lewam_gles_alloc_test gles_alloc_test.cpp)
 target_link_libraries(lewam_gles_alloc_test PRIVATE lewam_gles_test_util GTest::gtest_main)
 lewam_target_defaults(lewam_gles_alloc_test)
 lewam_gtest(lewam_gles_alloc_test "gles." "gles" PROPERTIES TIMEOUT 120)
+
+# lewam-run on the GLES backend drives the two simulated arms with the demo weights; with a context reset injected
+# after the warm-up (LEWAM_GLES_TEST_RESET_AFTER: the 60th host wait), every later inference fails (backend_failed)
+# and the control loop holds, then stops (exit 3, watchdog).
+add_test(NAME gles.lewam_run_sim COMMAND lewam-run --backend gles --duration 4)
+set_tests_properties(gles.lewam_run_sim PROPERTIES LABELS "gles" TIMEOUT 120
+  PASS_REGULAR_EXPRESSION "backend gles \\(.*policy error 0.*stop sequence +hold ok"
+  FAIL_REGULAR_EXPRESSION "policy error [1-9]")
+add_test(NAME gles.lewam_run_lost_context COMMAND lewam-run --backend gles --duration 10)
+set_tests_properties(gles.lewam_run_lost_context PROPERTIES LABELS "gles" TIMEOUT 120
+  ENVIRONMENT "LEWAM_GLES_TEST_RESET_AFTER=60"
+  PASS_REGULAR_EXPRESSION "policy error [1-9][0-9]*.*stop sequence +hold ok")
