@@ -6,7 +6,7 @@ target_link_libraries(lewam_gles_test_util PUBLIC lewam_model lewam_exporter GTe
 target_include_directories(lewam_gles_test_util PUBLIC ${PROJECT_SOURCE_DIR}/runtime/model/src)
 lewam_target_defaults(lewam_gles_test_util)
 
-add_executable(lewam_gles_test gles_ops_test.cpp gles_errors_test.cpp)
+add_executable(lewam_gles_test test_gles_ops.cpp test_gles_errors.cpp)
 target_link_libraries(lewam_gles_test PRIVATE lewam_gles_test_util GTest::gtest_main)
 lewam_target_defaults(lewam_gles_test)
 lewam_gtest(lewam_gles_test "gles." "gles" PROPERTIES TIMEOUT 120)
@@ -21,7 +21,7 @@ set_tests_properties(gles.env.no_gles31 PROPERTIES LABELS "gles" TIMEOUT 120
   ENVIRONMENT "LEWAM_GLES_EXPECT=no_gles31;MESA_GLES_VERSION_OVERRIDE=3.0")
 
 # Zero allocations (a replaced operator new counts every call) and no glGen*/glCreate* per inference.
-add_executable(lewam_gles_alloc_test gles_alloc_test.cpp)
+add_executable(lewam_gles_alloc_test test_gles_alloc.cpp)
 target_link_libraries(lewam_gles_alloc_test PRIVATE lewam_gles_test_util GTest::gtest_main)
 lewam_target_defaults(lewam_gles_alloc_test)
 lewam_gtest(lewam_gles_alloc_test "gles." "gles" PROPERTIES TIMEOUT 120)
