@@ -25,12 +25,16 @@ namespace {
 
 std::atomic<uint64_t> g_total{0};
 std::atomic<uint64_t> g_counted{0};
+std::atomic<uint64_t> g_counted_new{0};  // the operator new forms among g_counted
 std::atomic<bool> g_all_threads{false};
 thread_local bool t_counting = false;
 
-inline void note() noexcept {
+inline void note(bool operator_new = false) noexcept {
   g_total.fetch_add(1, std::memory_order_relaxed);
-  if (t_counting || g_all_threads.load(std::memory_order_relaxed)) g_counted.fetch_add(1, std::memory_order_relaxed);
+  if (t_counting || g_all_threads.load(std::memory_order_relaxed)) {
+    g_counted.fetch_add(1, std::memory_order_relaxed);
+    if (operator_new) g_counted_new.fetch_add(1, std::memory_order_relaxed);
+  }
 }
 
 inline void* raw_malloc(size_t n) noexcept {
@@ -52,13 +56,13 @@ inline void* raw_aligned(size_t alignment, size_t n) noexcept {
 }
 
 void* counted_new(size_t n) {
-  note();
+  note(true);
   if (void* p = raw_malloc(n ? n : 1)) return p;
   throw std::bad_alloc();
 }
 
 void* counted_new_aligned(size_t n, std::align_val_t a) {
-  note();
+  note(true);
   if (void* p = raw_aligned(static_cast<size_t>(a), n ? n : 1)) return p;
   throw std::bad_alloc();
 }
@@ -69,7 +73,11 @@ namespace lewam::test::alloc {
 
 uint64_t total() noexcept { return g_total.load(std::memory_order_relaxed); }
 uint64_t counted() noexcept { return g_counted.load(std::memory_order_relaxed); }
-void reset() noexcept { g_counted.store(0, std::memory_order_relaxed); }
+uint64_t counted_new() noexcept { return g_counted_new.load(std::memory_order_relaxed); }
+void reset() noexcept {
+  g_counted.store(0, std::memory_order_relaxed);
+  g_counted_new.store(0, std::memory_order_relaxed);
+}
 void count_this_thread(bool on) noexcept { t_counting = on; }
 void count_all_threads(bool on) noexcept { g_all_threads.store(on, std::memory_order_relaxed); }
 bool counts_malloc() noexcept {
@@ -101,21 +109,21 @@ void Window::stop() noexcept {
 void* operator new(size_t n) { return counted_new(n); }
 void* operator new[](size_t n) { return counted_new(n); }
 void* operator new(size_t n, const std::nothrow_t&) noexcept {
-  note();
+  note(true);
   return raw_malloc(n ? n : 1);
 }
 void* operator new[](size_t n, const std::nothrow_t&) noexcept {
-  note();
+  note(true);
   return raw_malloc(n ? n : 1);
 }
 void* operator new(size_t n, std::align_val_t a) { return counted_new_aligned(n, a); }
 void* operator new[](size_t n, std::align_val_t a) { return counted_new_aligned(n, a); }
 void* operator new(size_t n, std::align_val_t a, const std::nothrow_t&) noexcept {
-  note();
+  note(true);
   return raw_aligned(static_cast<size_t>(a), n ? n : 1);
 }
 void* operator new[](size_t n, std::align_val_t a, const std::nothrow_t&) noexcept {
-  note();
+  note(true);
   return raw_aligned(static_cast<size_t>(a), n ? n : 1);
 }
 void operator delete(void* p) noexcept { std::free(p); }

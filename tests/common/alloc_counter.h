@@ -22,6 +22,8 @@ enum class Scope { this_thread, all_threads };
 
 uint64_t total() noexcept;    // every allocation since the program started
 uint64_t counted() noexcept;  // allocations made while counting applied, since the last reset()
+uint64_t counted_new() noexcept;  // of those, the operator new forms only (what this program's C++ allocates; a
+                                  // C library such as a GL driver allocates with malloc)
 void reset() noexcept;        // counted() = 0
 void count_this_thread(bool on) noexcept;  // count (or stop counting) the calling thread's allocations
 void count_all_threads(bool on) noexcept;  // count (or stop counting) every thread's allocations
@@ -36,6 +38,7 @@ class Window {
   Window& operator=(const Window&) = delete;
   void stop() noexcept;
   uint64_t count() const noexcept { return counted(); }
+  uint64_t new_count() const noexcept { return counted_new(); }
 
  private:
   Scope scope_;

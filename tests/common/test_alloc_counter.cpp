@@ -121,4 +121,17 @@ TEST(AllocCounter, MallocFamilyWhereSupported) {
   EXPECT_EQ(w.count(), 5u);
 }
 
+TEST(AllocCounter, NewCountSeesOnlyTheOperatorNewForms) {
+  alloc::Window w;
+  int* volatile a = new int(1);  // volatile: a new/delete pair may otherwise be elided
+  int* volatile b = new (std::nothrow) int[4];
+  delete a;
+  delete[] b;
+  void* volatile q = std::malloc(16);  // volatile: the pair cannot be elided
+  std::free(q);
+  w.stop();  // before the EXPECTs, which may allocate themselves
+  EXPECT_EQ(w.new_count(), 2u);
+  EXPECT_EQ(w.count(), alloc::counts_malloc() ? 3u : 2u);
+}
+
 }  // namespace

@@ -22,7 +22,7 @@ set_tests_properties(gles.env.no_gles31 PROPERTIES LABELS "gles" TIMEOUT 120
 
 # Zero allocations (a replaced operator new counts every call) and no glGen*/glCreate* per inference.
 add_executable(lewam_gles_alloc_test test_gles_alloc.cpp)
-target_link_libraries(lewam_gles_alloc_test PRIVATE lewam_gles_test_util GTest::gtest_main)
+target_link_libraries(lewam_gles_alloc_test PRIVATE lewam_gles_test_util lewam_test_alloc_counter GTest::gtest_main)
 lewam_target_defaults(lewam_gles_alloc_test)
 lewam_gtest(lewam_gles_alloc_test "gles." "gles" PROPERTIES TIMEOUT 120)
 

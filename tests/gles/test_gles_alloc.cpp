@@ -1,65 +1,23 @@
 // Zero host allocations and no GL object creation once the GLES backend exists: every global operator new of this
-// executable is replaced by a counting one, and the backend counts its glGen* / glCreate* calls
+// executable is replaced by a counting one (tests/common), and the backend counts its glGen* / glCreate* calls
 // (gles::gl_objects_created). Checked for every op of the Backend interface called directly, in every timing mode,
 // and for whole inferences of a Policy on the GLES backend (plain, guided, with stage capture).
 //
-// What a driver does inside its own library (Mesa's C code calls malloc) is not an operator new of this program and
-// is not counted. The replacement operators forward to malloc/free by design.
-#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
+// Counting: tests/common/alloc_counter.h, operator new forms only (new_count()). What a driver does inside its own
+// library (Mesa's C code calls malloc, about 30 times per pass over all ops on llvmpipe) is not an allocation of this
+// program and is not what the test is about.
 
 #include <gtest/gtest.h>
 
-#include <atomic>
-#include <cstdlib>
-#include <new>
 #include <string>
 #include <vector>
 
+#include "alloc_counter.h"
 #include "gles/gles_backend.h"
 #include "gles_test_util.h"
 #include "lewam/exporter/export.h"
 #include "lewam/model/backend.h"
 #include "lewam/policy.h"
-
-namespace {
-std::atomic<bool> g_counting{false};
-std::atomic<uint64_t> g_news{0};
-void* counted_alloc(std::size_t n) {
-  if (g_counting.load(std::memory_order_relaxed)) g_news.fetch_add(1, std::memory_order_relaxed);
-  return std::malloc(n ? n : 1);
-}
-void* counted_aligned(std::size_t n, std::size_t a) {
-  if (g_counting.load(std::memory_order_relaxed)) g_news.fetch_add(1, std::memory_order_relaxed);
-  return std::aligned_alloc(a, (n + a - 1) / a * a);
-}
-}  // namespace
-
-void* operator new(std::size_t n) {
-  if (void* p = counted_alloc(n)) return p;
-  throw std::bad_alloc();
-}
-void* operator new[](std::size_t n) {
-  if (void* p = counted_alloc(n)) return p;
-  throw std::bad_alloc();
-}
-void* operator new(std::size_t n, const std::nothrow_t&) noexcept { return counted_alloc(n); }
-void* operator new[](std::size_t n, const std::nothrow_t&) noexcept { return counted_alloc(n); }
-void* operator new(std::size_t n, std::align_val_t a) {
-  if (void* p = counted_aligned(n, static_cast<std::size_t>(a))) return p;
-  throw std::bad_alloc();
-}
-void* operator new[](std::size_t n, std::align_val_t a) {
-  if (void* p = counted_aligned(n, static_cast<std::size_t>(a))) return p;
-  throw std::bad_alloc();
-}
-void operator delete(void* p) noexcept { std::free(p); }
-void operator delete[](void* p) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t) noexcept { std::free(p); }
-void operator delete[](void* p, std::size_t) noexcept { std::free(p); }
-void operator delete(void* p, std::align_val_t) noexcept { std::free(p); }
-void operator delete[](void* p, std::align_val_t) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
-void operator delete[](void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
 
 namespace {
 
@@ -73,15 +31,11 @@ namespace gles = lewam::model::gles;
 namespace gt = lewam::gles_test;
 
 struct Counting {
-  Counting() {
-    g_news = 0;
-    objects = gles::gl_objects_created();
-    g_counting = true;
-  }
-  ~Counting() { g_counting = false; }
-  uint64_t news() const { return g_news.load(); }
+  Counting() : objects(gles::gl_objects_created()) {}
+  uint64_t news() const { return window.new_count(); }
   uint64_t new_objects() const { return gles::gl_objects_created() - objects; }
   uint64_t objects = 0;
+  lewam::test::alloc::Window window{lewam::test::alloc::Scope::all_threads};
 };
 
 TEST(GlesAlloc, CounterCountsAndObjectCounterCounts) {
