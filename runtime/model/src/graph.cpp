@@ -381,7 +381,8 @@ void PolicyImpl::encoder(StageCapture* cap) {
       feat = a;
     }
     if (cap && cap->encoder_layers) be_->download(cap->encoder_layers + l * Pe * E, feat, Pe, E);
-    be_->sync();
+    // AdaFuse is timed on its own only on a synchronous backend; on a GPU queue it stays in the encoder's time.
+    const bool timed = be_->synchronous();
     const auto tf = Clock::now();
     if (fusion) {
       be_->fuse_accumulate(feat, acc, Pe, E, fuse_eps, TensorRef{fuse_w_.t, l * E}, l == 0);
@@ -389,7 +390,7 @@ void PolicyImpl::encoder(StageCapture* cap) {
     } else if (last) {
       ln(feat, fused, Pe, E, fuse_eps);
     }
-    fuse_ns += stage_end(tf);
+    if (timed) fuse_ns += ns_since(tf);
   }
   timings_.adafuse_ns = fuse_ns;
   if (cap && cap->fused) be_->download(cap->fused, fused, Pe, E);

@@ -65,6 +65,7 @@ struct ChunkGuidance {
 
 // Median-free raw timings of the last infer() call, nanoseconds.
 struct StageTimings {
+  // adafuse_ns is 0 on an asynchronous backend (GLES): AdaFuse is then inside encoder_ns.
   int64_t preprocess_ns = 0, encoder_ns = 0, adafuse_ns = 0, vision_proj_ns = 0, prefill_ns = 0;
   int64_t steps_ns = 0;       // all Euler steps together
   int64_t step_ns[64] = {};   // per Euler step

@@ -107,6 +107,7 @@ class GlesBackendImpl final : public GlesBackend {
   void upload(View dst, const float* src, size_t rows, size_t cols) noexcept override;
   bool download(float* dst, View src, size_t rows, size_t cols) noexcept override;
   bool sync() noexcept override;
+  bool synchronous() const noexcept override { return false; }
   std::string failure() const override { return failed_ ? std::string(failure_) : std::string(); }
   void preprocess(const ImageView& head, const ImageView& left, const ImageView& right, View enc_input) noexcept override;
   void patchify(View img, View patches) noexcept override;

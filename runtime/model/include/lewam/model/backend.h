@@ -104,6 +104,9 @@ class Backend {
   virtual const char* name() const noexcept = 0;  // e.g. "cpu (avx512bf16, 2 threads)" or the GL renderer
   virtual size_t memory_bytes() const noexcept = 0;  // activations + scratch + K/V cache of this backend's plan
   virtual bool memory_locked() const noexcept { return false; }
+  // True when every op has finished when it returns (the CPU). The graph then times AdaFuse layer by layer; an
+  // asynchronous backend (a GPU queue) is synchronised only at stage ends, so it is not drained 32 times per encoder.
+  virtual bool synchronous() const noexcept { return true; }
   // Why this backend runs instead of the one asked for (automatic's fallback to the CPU), or empty.
   const std::string& note() const noexcept { return note_; }
   void set_note(std::string n) { note_ = std::move(n); }
