@@ -20,6 +20,7 @@ if(NOT CMAKE_CROSSCOMPILING)
   target_link_libraries(lewam_export_cli_test PRIVATE GTest::gtest_main)
   target_compile_definitions(lewam_export_cli_test PRIVATE LEWAM_EXPORT_EXE="$<TARGET_FILE:lewam-export>")
   add_dependencies(lewam_export_cli_test lewam-export)
+  target_include_directories(lewam_export_cli_test PRIVATE ${PROJECT_SOURCE_DIR}/tests/common)  # cli_run.h
   lewam_target_defaults(lewam_export_cli_test)
   lewam_gtest(lewam_export_cli_test "exporter.cli." "exporter;sanitize")
 endif()

@@ -15,6 +15,8 @@
 #include <thread>
 #include <vector>
 
+#include "cli_run.h"
+
 namespace fs = std::filesystem;
 
 namespace {
@@ -25,22 +27,10 @@ struct Dir {
   ~Dir() { fs::remove_all(p); }
 };
 
-struct CliRun {
-  int code = -1;
-  std::string err;
-};
+using CliRun = lewam::test::CliResult;
 
 CliRun run(const Dir& d, const std::string& args) {
-  const std::string err = (d.p / "stderr.txt").string();
-  const std::string cmd = std::string(LEWAM_EXPORT_EXE) + " " + args + " > /dev/null 2> " + err;
-  const int st = std::system(cmd.c_str());
-  CliRun r;
-  r.code = WIFEXITED(st) ? WEXITSTATUS(st) : -1;
-  std::ifstream f(err);
-  std::stringstream ss;
-  ss << f.rdbuf();
-  r.err = ss.str();
-  return r;
+  return lewam::test::run_cli(LEWAM_EXPORT_EXE, args, (d.p / "stderr.txt").string());
 }
 
 std::vector<std::string> temporaries(const fs::path& dir) {

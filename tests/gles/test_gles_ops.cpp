@@ -79,23 +79,9 @@ class GlesOps : public ::testing::TestWithParam<Variant> {
     cpu_->upload(View{b, 0, n}, v.data(), 1, n);
     gl_->upload(View{b, 0, n}, v.data(), 1, n);
   }
-  // The graph's buffer lifetimes: the encoder's buffers (0), the vision prefill's (1) and the Euler loop's (2) are
-  // never live together, and the CPU backend overlays them; the rest (-1) live throughout. A test fills the
-  // long-lived buffers and one phase, and uses only those.
-  static int phase_of(Buf b) {
-    switch (b) {
-      case Buf::enc_input: case Buf::patches: case Buf::enc_h: case Buf::enc_a: case Buf::enc_qkv:
-      case Buf::enc_mlp: case Buf::fuse_acc:
-        return 0;
-      case Buf::vis_x: case Buf::vis_n: case Buf::vis_qkv: case Buf::vis_attn: case Buf::vis_mlp:
-        return 1;
-      case Buf::act_x: case Buf::act_v: case Buf::act_h: case Buf::act_n: case Buf::act_qkv: case Buf::act_attn:
-      case Buf::act_mlp:
-        return 2;
-      default:
-        return -1;
-    }
-  }
+  // The graph's buffer lifetimes (model::buffer_phase): buffers of different phases are overlaid by the CPU
+  // backend; a test fills the long-lived buffers (-1) and one phase, and uses only those.
+  static int phase_of(Buf b) { return lewam::model::buffer_phase(b); }
   void fill_phase(int phase, uint32_t seed) {
     for (size_t i = 0; i < lewam::model::kBufCount; ++i) {
       const Buf b = static_cast<Buf>(i);

@@ -43,6 +43,7 @@ if(NOT CMAKE_CROSSCOMPILING)
   target_include_directories(lewam_infer_cli_test PRIVATE ${OpenCV_INCLUDE_DIRS})
   target_compile_definitions(lewam_infer_cli_test PRIVATE LEWAM_INFER_EXE="$<TARGET_FILE:lewam-infer>")
   add_dependencies(lewam_infer_cli_test lewam-infer)
+  target_include_directories(lewam_infer_cli_test PRIVATE ${PROJECT_SOURCE_DIR}/tests/common)  # cli_run.h
   lewam_target_defaults(lewam_infer_cli_test)
   lewam_gtest(lewam_infer_cli_test "model.infer_cli." "sanitize")
 endif()

@@ -17,16 +17,14 @@
 #include <vector>
 #include <vector>
 
+#include "cli_run.h"
 #include "lewam/exporter/export.h"
 
 namespace fs = std::filesystem;
 
 namespace {
 
-struct CliResult {
-  int code = -1;
-  std::string err;
-};
+using lewam::test::CliResult;
 
 class InferCli : public ::testing::Test {
  protected:
@@ -54,16 +52,7 @@ class InferCli : public ::testing::Test {
   static void TearDownTestSuite() { fs::remove_all(dir_); }
 
   static CliResult run(const std::string& args) {
-    const std::string err = (dir_ / "stderr.txt").string();
-    const std::string cmd = std::string(LEWAM_INFER_EXE) + " " + args + " > /dev/null 2> " + err;
-    const int st = std::system(cmd.c_str());
-    CliResult r;
-    r.code = WIFEXITED(st) ? WEXITSTATUS(st) : -1;
-    std::ifstream f(err);
-    std::stringstream ss;
-    ss << f.rdbuf();
-    r.err = ss.str();
-    return r;
+    return lewam::test::run_cli(LEWAM_INFER_EXE, args, (dir_ / "stderr.txt").string());
   }
   static std::string base(const std::string& head = "rgb.png") {
     return "--weights " + (dir_ / "m.lwm").string() + " --head " + (dir_ / head).string() + " --left " +

@@ -37,16 +37,55 @@ const char* buf_name(Buf b) {
   return "none";
 }
 
-size_t buffer_floats(const ModelConfig& cfg, Buf b) {
+ModelDims ModelDims::of(const ModelConfig& cfg) {
   const auto& e = cfg.encoder;
   const auto& p = cfg.predictor;
-  const size_t S = e.image_size, ps = e.patch_size, ch = e.channels;
-  const size_t grid = ps ? S / ps : 0;
-  const size_t Pe = grid * grid, E = e.hidden, Fe = e.mlp;
-  const size_t D = p.token_dim, I = static_cast<size_t>(p.heads) * p.dim_head, F = p.mlp, Hd = 4 * D;
-  const size_t P = p.context_length, H = p.horizon, A = p.action_dim;
-  const size_t depth = p.depth, rows = size_t{cfg.schedule.steps} + 1;
-  const size_t Fmax = std::max(F, Hd);
+  ModelDims d;
+  d.S = e.image_size;
+  d.ps = e.patch_size;
+  d.ch = e.channels;
+  d.grid = d.ps ? d.S / d.ps : 0;
+  d.Pe = d.grid * d.grid;
+  d.E = e.hidden;
+  d.Fe = e.mlp;
+  d.He = e.heads;
+  d.dhe = d.He ? d.E / d.He : 0;
+  d.Kpatch = d.ch * d.ps * d.ps;
+  d.D = p.token_dim;
+  d.heads = p.heads;
+  d.dh = p.dim_head;
+  d.I = d.heads * d.dh;
+  d.F = p.mlp;
+  d.Hd = 4 * d.D;
+  d.Fmax = std::max(d.F, d.Hd);
+  d.P = p.context_length;
+  d.H = p.horizon;
+  d.A = p.action_dim;
+  d.depth = p.depth;
+  d.steps = cfg.schedule.steps;
+  return d;
+}
+
+int buffer_phase(Buf b) {
+  switch (b) {
+    case Buf::enc_input: case Buf::patches: case Buf::enc_h: case Buf::enc_a: case Buf::enc_qkv:
+    case Buf::enc_mlp: case Buf::fuse_acc:
+      return 0;
+    case Buf::vis_x: case Buf::vis_n: case Buf::vis_qkv: case Buf::vis_attn: case Buf::vis_mlp:
+      return 1;
+    case Buf::act_x: case Buf::act_v: case Buf::act_h: case Buf::act_n: case Buf::act_qkv: case Buf::act_attn:
+    case Buf::act_mlp:
+      return 2;
+    default:
+      return -1;  // fused, cond, mod, guide_target, guide_weight
+  }
+}
+
+size_t buffer_floats(const ModelConfig& cfg, Buf b) {
+  const ModelDims d = ModelDims::of(cfg);
+  const size_t S = d.S, ps = d.ps, ch = d.ch, Pe = d.Pe, E = d.E, Fe = d.Fe;
+  const size_t D = d.D, I = d.I, P = d.P, H = d.H, A = d.A, depth = d.depth, rows = d.steps + 1, Fmax = d.Fmax;
+  const bool fusion = cfg.predictor.fusion_enabled != 0;
   switch (b) {
     case Buf::enc_input: return ch * S * S;
     case Buf::patches: return Pe * ch * ps * ps;
@@ -55,7 +94,7 @@ size_t buffer_floats(const ModelConfig& cfg, Buf b) {
     case Buf::fused: return Pe * E;
     case Buf::enc_qkv: return Pe * 3 * E;
     case Buf::enc_mlp: return Pe * Fe;
-    case Buf::fuse_acc: return p.fusion_enabled ? Pe * E : 0;
+    case Buf::fuse_acc: return fusion ? Pe * E : 0;
     case Buf::vis_x:
     case Buf::vis_n: return P * D;
     case Buf::vis_qkv: return P * 3 * I;

@@ -23,52 +23,31 @@ struct Planner {
 }  // namespace
 
 CpuPlan cpu_plan(const ModelConfig& cfg, int threads) {
-  const auto& e = cfg.encoder;
-  const auto& p = cfg.predictor;
-  const size_t S = e.image_size, ps = e.patch_size, ch = e.channels;
-  const size_t grid = ps ? S / ps : 0;
-  const size_t Pe = grid * grid, E = e.hidden, Fe = e.mlp;
-  const size_t D = p.token_dim, I = static_cast<size_t>(p.heads) * p.dim_head, F = p.mlp, Hd = 4 * D;
-  const size_t P = p.context_length, H = p.horizon, A = p.action_dim;
-  const size_t depth = p.depth, steps = cfg.schedule.steps;
-  const size_t Kpatch = ch * ps * ps;
+  const ModelDims d = ModelDims::of(cfg);
+  const size_t Pe = d.Pe, E = d.E, Fe = d.Fe, D = d.D, I = d.I, F = d.F, Hd = d.Hd, P = d.P, H = d.H, A = d.A;
+  const size_t depth = d.depth, steps = d.steps, Kpatch = d.Kpatch;
 
   CpuPlan L;
   Planner pl;
-  // Lifetimes: the encoder's buffers are dead once AdaFuse has written `fused`; the prefill's once the K/V cache
-  // holds the vision keys; the Euler loop's are written only after the prefill. The three phases share one region
+  // Lifetimes (buffer_phase): the encoder's, the prefill's and the Euler loop's working buffers share one region
   // (overlaid at the same offset); what lives across phases (fused, the modulation cache, the guidance, the K/V
   // cache, staging and scratch) gets its own slot.
-  auto phase_of = [](Buf b) -> int {
-    switch (b) {
-      case Buf::enc_input: case Buf::patches: case Buf::enc_h: case Buf::enc_a: case Buf::enc_qkv:
-      case Buf::enc_mlp: case Buf::fuse_acc:
-        return 0;
-      case Buf::vis_x: case Buf::vis_n: case Buf::vis_qkv: case Buf::vis_attn: case Buf::vis_mlp:
-        return 1;
-      case Buf::act_x: case Buf::act_v: case Buf::act_h: case Buf::act_n: case Buf::act_qkv: case Buf::act_attn:
-      case Buf::act_mlp:
-        return 2;
-      default:
-        return -1;  // fused, cond, mod, guide_target, guide_weight
-    }
-  };
   for (size_t b = 0; b < kBufCount; ++b)
-    if (phase_of(static_cast<Buf>(b)) < 0) L.buf[b] = pl.floats(buffer_floats(cfg, static_cast<Buf>(b)));
+    if (buffer_phase(static_cast<Buf>(b)) < 0) L.buf[b] = pl.floats(buffer_floats(cfg, static_cast<Buf>(b)));
   const size_t shared_base = pl.cursor;
   size_t shared_end = shared_base;
   for (int ph = 0; ph < 3; ++ph) {
     pl.cursor = shared_base;
     for (size_t b = 0; b < kBufCount; ++b)
-      if (phase_of(static_cast<Buf>(b)) == ph) L.buf[b] = pl.floats(buffer_floats(cfg, static_cast<Buf>(b)));
+      if (buffer_phase(static_cast<Buf>(b)) == ph) L.buf[b] = pl.floats(buffer_floats(cfg, static_cast<Buf>(b)));
     shared_end = std::max(shared_end, pl.cursor);
   }
   pl.cursor = shared_end;
   {
-    const size_t dh = p.dim_head, cap = P + H;
+    const size_t dh = d.dh, cap = P + H;
     L.kv_k_floats = kernels::k_pack_floats(cap, dh);
     L.kv_head_floats = (L.kv_k_floats + kernels::v_pack_floats(cap, dh) + 15) / 16 * 16;
-    L.kv = pl.floats(depth * p.heads * L.kv_head_floats);
+    L.kv = pl.floats(depth * d.heads * L.kv_head_floats);
   }
   {
     const size_t m_max = std::max({Pe, P, H, steps + 1});
@@ -78,7 +57,7 @@ CpuPlan cpu_plan(const ModelConfig& cfg, int threads) {
     L.gemm_a16 = pl.take(cfg.weight_dtype == WeightDtype::bf16 ? m_max * k_max * sizeof(uint16_t) : 0);
   }
   {
-    const size_t dhe = e.heads ? E / e.heads : 0;
+    const size_t dhe = d.dhe;
     const size_t row = std::max({E, D, I, Fe, F, Hd});
     auto r16 = [](size_t n) { return (n + 15) / 16 * 16; };
     L.ts_enc_k = 0;

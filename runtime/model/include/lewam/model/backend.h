@@ -61,6 +61,19 @@ enum class Buf : uint8_t {
 constexpr size_t kBufCount = static_cast<size_t>(Buf::count);
 const char* buf_name(Buf b);
 size_t buffer_floats(const ModelConfig& cfg, Buf b);
+// The graph's buffer lifetimes: 0 = the encoder's working buffers (dead once AdaFuse has written `fused`), 1 = the
+// vision prefill's (dead once the K/V cache holds the vision keys), 2 = the Euler loop's (written only after the
+// prefill); -1 = lives across phases (fused, cond, mod, the guidance). Buffers of different phases 0..2 are never
+// live together, so a backend may overlay them (the CPU backend does).
+int buffer_phase(Buf b);
+
+// The model's sizes, derived once from a config (the graph, the backends' plans and buffer_floats use the same).
+struct ModelDims {
+  size_t S = 0, ps = 0, ch = 0, grid = 0, Pe = 0, E = 0, Fe = 0, He = 0, dhe = 0, Kpatch = 0;  // encoder
+  size_t D = 0, heads = 0, dh = 0, I = 0, F = 0, Hd = 0, Fmax = 0;                               // predictor widths
+  size_t P = 0, H = 0, A = 0, depth = 0, steps = 0;                                              // tokens, depth
+  static ModelDims of(const ModelConfig& cfg);
+};
 
 // A row-major f32 matrix inside a logical buffer: element (r, c) at float offset + r·ld + c.
 struct View {
