@@ -119,7 +119,7 @@ struct ModelConfig {
   PredictorConfig predictor;
   CanvasConfig canvas;
   ScheduleConfig schedule;
-  uint64_t arena_bytes = 0;         // exact activation arena, from lewam::model::plan_arena()
+  uint64_t arena_bytes = 0;         // reserved: written 0, not read (memory is each backend's plan; docs/format.md)
 };
 
 }  // namespace lewam
