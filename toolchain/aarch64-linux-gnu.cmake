@@ -52,7 +52,9 @@ else()
   set(ENV{PKG_CONFIG_LIBDIR} "/usr/lib/aarch64-linux-gnu/pkgconfig:/usr/share/pkgconfig")
 endif()
 set(ENV{PKG_CONFIG_PATH} "")
-find_program(PKG_CONFIG_EXECUTABLE NAMES aarch64-linux-gnu-pkg-config pkg-config)
+# The host's pkg-config reads the sysroot's .pc files (PKG_CONFIG_LIBDIR / PKG_CONFIG_SYSROOT_DIR above). Searched
+# on the host only: the sysroot's own aarch64-linux-gnu-pkg-config is an arm64 binary the host cannot run.
+find_program(PKG_CONFIG_EXECUTABLE NAMES aarch64-linux-gnu-pkg-config pkg-config NO_CMAKE_FIND_ROOT_PATH)
 
 # Headers, libraries and CMake packages only from the target side; programs (python3, dpkg-deb, ...) from the host.
 set(CMAKE_FIND_ROOT_PATH_MODE_PROGRAM NEVER)
