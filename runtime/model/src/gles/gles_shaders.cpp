@@ -208,6 +208,23 @@ void main() {
   "  return r;\n"                                                                   \
   "}\n"
 
+// LayerNorm statistics of act[o, o + n) over the work group (needs `act` and block_sum): the mean and
+// 1/sqrt(biased variance + eps), in the order the CPU kernel computes them (sum, then squared deviations).
+#define LEWAM_GLES_ROW_MOMENTS                                                      \
+  "void row_moments(uint o, uint n, float eps, out float mean, out float rstd) {\n" \
+  "  uint t = gl_LocalInvocationID.x;\n"                                            \
+  "  float s = 0.0;\n"                                                              \
+  "  for (uint j = t; j < n; j += 128u) s += act[o + j];\n"                         \
+  "  mean = block_sum(s) / float(n);\n"                                             \
+  "  float q = 0.0;\n"                                                              \
+  "  for (uint j = t; j < n; j += 128u) {\n"                                        \
+  "    float d = act[o + j] - mean;\n"                                              \
+  "    q += d * d;\n"                                                               \
+  "  }\n"                                                                           \
+  "  float var = block_sum(q) / float(n);\n"                                        \
+  "  rstd = 1.0 / sqrt(var + eps);\n"                                               \
+  "}\n"
+
 // LayerNorm (biased variance, two passes like the CPU), then ·w + b (affine, when W_OFF is set), then the AdaLN
 // modulation ·(1 + scale) + shift (activation rows, broadcast over the rows). One work group per row; y may be x
 // (each thread writes only the elements it alone read after the statistics' barriers).
@@ -228,22 +245,14 @@ uniform float uf[4];
 #define SHIFT_OFF u[8]
 #define SCALE_OFF u[9]
 #define EPS uf[0]
-)GLSL" LEWAM_GLES_BLOCK_SUM R"GLSL(
+)GLSL" LEWAM_GLES_BLOCK_SUM LEWAM_GLES_ROW_MOMENTS R"GLSL(
 void main() {
   uint t = gl_LocalInvocationID.x;
   // rows beyond the grid (more than 65535) are taken in turn; the loop is uniform over the work group
   for (uint row = gl_WorkGroupID.x; row < ROWS; row += gl_NumWorkGroups.x) {
   uint xo = X_OFF + row * LDX, yo = Y_OFF + row * LDY;
-  float s = 0.0;
-  for (uint j = t; j < N; j += 128u) s += act[xo + j];
-  float mean = block_sum(s) / float(N);
-  float q = 0.0;
-  for (uint j = t; j < N; j += 128u) {
-    float d = act[xo + j] - mean;
-    q += d * d;
-  }
-  float var = block_sum(q) / float(N);
-  float rstd = 1.0 / sqrt(var + EPS);
+  float mean, rstd;
+  row_moments(xo, N, EPS, mean, rstd);
   for (uint j = t; j < N; j += 128u) {
     float v = (act[xo + j] - mean) * rstd;
     if (W_OFF != NONE) v = v * par[W_OFF + j] + (B_OFF != NONE ? par[B_OFF + j] : 0.0);
@@ -272,21 +281,13 @@ uniform float uf[4];
 #define W_OFF u[6]
 #define FIRST u[7]
 #define EPS uf[0]
-)GLSL" LEWAM_GLES_BLOCK_SUM R"GLSL(
+)GLSL" LEWAM_GLES_BLOCK_SUM LEWAM_GLES_ROW_MOMENTS R"GLSL(
 void main() {
   uint t = gl_LocalInvocationID.x;
   for (uint row = gl_WorkGroupID.x; row < ROWS; row += gl_NumWorkGroups.x) {
   uint fo = F_OFF + row * LDF, ao = A_OFF + row * LDA;
-  float s = 0.0;
-  for (uint j = t; j < N; j += 128u) s += act[fo + j];
-  float mean = block_sum(s) / float(N);
-  float q = 0.0;
-  for (uint j = t; j < N; j += 128u) {
-    float d = act[fo + j] - mean;
-    q += d * d;
-  }
-  float var = block_sum(q) / float(N);
-  float rstd = 1.0 / sqrt(var + EPS);
+  float mean, rstd;
+  row_moments(fo, N, EPS, mean, rstd);
   for (uint j = t; j < N; j += 128u) {
     float v = (act[fo + j] - mean) * rstd;
     act[ao + j] = FIRST != 0u ? v * par[W_OFF + j] : act[ao + j] + v * par[W_OFF + j];
