@@ -286,9 +286,12 @@ int main(int argc, char** argv) {
   // FLOPs take longer at the probed peak than its weight bytes at the probed bandwidth on this class of CPU.
   // The probes measure the CPU: for another backend no bound is printed.
   const bool cpu_backend = p.backend_name().rfind("cpu", 0) == 0;
-  double step_flops = 0;
+  double step_flops = 0, step_ms = 0;
   for (const auto& r : rows)
-    if (std::string(r.name) == "euler_step") step_flops = r.flops;
+    if (std::string(r.name) == "euler_step") {
+      step_flops = r.flops;
+      step_ms = r.ms;
+    }
   const double step_read_ms = read_gbs > 0 ? step_bytes / (read_gbs * 1e9) * 1e3 : 0;
   const double step_compute_ms = peak > 0 ? step_flops / (peak * 1e9) * 1e3 : 0;
   const bool step_read_bound = step_read_ms >= step_compute_ms;
@@ -298,9 +301,6 @@ int main(int argc, char** argv) {
     if (r.flops <= 0 || peak <= 0 || std::string(r.name) == "total") return 0;
     return 100.0 * gflops(r.flops, r.ms) / peak;
   };
-  double step_ms = 0;
-  for (const auto& r : rows)
-    if (std::string(r.name) == "euler_step") step_ms = r.ms;
   if (json) {
     nlohmann::json j;
     j["weights"] = weights;
