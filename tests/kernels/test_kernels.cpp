@@ -6,6 +6,7 @@
 #include <chrono>
 #include <thread>
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <random>
 #include <vector>
@@ -83,11 +84,50 @@ void check_gemm(lk::WType type, lk::Epi op, const GemmCase& c, uint32_t seed) {
 }  // namespace
 
 TEST(Gemm, MatchesReferenceAllEpiloguesAndShapes) {
-  const GemmCase cases[] = {{1, 1, 1}, {3, 14, 7}, {8, 32, 64}, {13, 50, 33}, {32, 80, 96}, {17, 48, 128}, {9, 16, 5}};
+  // The last two cross the AVX2 bf16 kernel's k blocks (512 k) and column blocks (up to 8 panels).
+  const GemmCase cases[] = {{1, 1, 1},    {3, 14, 7},     {8, 32, 64},     {13, 50, 33},    {32, 80, 96},
+                            {17, 48, 128}, {9, 16, 5},    {11, 300, 1101}, {32, 144, 1280}};
   uint32_t seed = 1;
   for (auto type : {lk::WType::f32, lk::WType::bf16})
     for (auto op : {lk::Epi::store, lk::Epi::gelu, lk::Epi::add, lk::Epi::gated_add})
       for (const auto& c : cases) check_gemm(type, op, c, seed++);
+}
+
+// The AVX2 bf16 kernel widens the activations into k-blocked packs; the AVX-512F widening kernel does not. Both
+// run, per output element, the same FMAs in the same order (even k then odd k, k ascending), so on a CPU with both
+// paths they must agree bit for bit, on shapes that cross the AVX2 kernel's k and column blocks and its row-tile
+// balancing (m = 32 → 5,5,5,5,4,4,4).
+TEST(Gemm, Bf16WideningPathsAgreeBitForBit) {
+  const auto l = lk::supported_isas();
+  const bool both = std::find(l.begin(), l.end(), lk::Isa::avx2) != l.end() &&
+                    std::find(l.begin(), l.end(), lk::Isa::avx512) != l.end();
+  if (!both) GTEST_SKIP() << "needs the avx2 and avx512f paths";
+  IsaGuard guard;
+  const GemmCase cases[] = {{32, 160, 1280}, {7, 300, 1537}, {256, 48, 600}, {1, 17, 2049}};
+  uint32_t seed = 100;
+  for (const auto& c : cases)
+    for (auto op : {lk::Epi::store, lk::Epi::gelu, lk::Epi::gated_add}) {
+      const auto w = randn(c.n * c.k, seed++, 0.05f);
+      const auto x = randn(c.m * c.k, seed++);
+      const auto bias = randn(c.n, seed++);
+      const auto y0 = randn(c.m * c.n, seed++);
+      std::vector<uint16_t> packed(lk::packed_bytes(c.n, c.k, 2) / 2);
+      lk::pack_panel16_bf16(w.data(), c.n, c.k, packed.data());
+      const lk::Panels p = lk::weight_panels(packed.data(), lk::WType::bf16, c.n, c.k);
+      const lk::Epilogue ep{op, bias.data(), bias.data()};
+      const size_t ld16 = (c.k + 1) / 2 * 2 + 4;
+      std::vector<uint16_t> x16(c.m * ld16);
+      lk::to_bf16_rows(x.data(), c.k, c.k, x16.data(), ld16, 0, c.m);
+      std::vector<float> y[2] = {y0, y0};
+      int idx = 0;
+      for (lk::Isa isa : {lk::Isa::avx2, lk::Isa::avx512}) {
+        lk::set_isa(isa);
+        lk::gemm(nullptr, 0, x16.data(), ld16, c.m, p, ep, y[idx++].data(), c.n, 0, c.n);
+      }
+      size_t diff = 0;
+      for (size_t i = 0; i < y0.size(); ++i) diff += std::memcmp(&y[0][i], &y[1][i], 4) != 0;
+      EXPECT_EQ(diff, 0u) << "m=" << c.m << " n=" << c.n << " k=" << c.k << " op=" << static_cast<int>(op);
+    }
 }
 
 TEST(Gemm, DoesNotWriteOutsideColumnRange) {

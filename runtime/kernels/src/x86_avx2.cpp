@@ -4,8 +4,8 @@
 // Register budget: 16 ymm. The f32 micro-kernel keeps a 6-row × 16-column tile in 12 accumulators, two weight
 // vectors and one broadcast (15 registers): per k step 8 loads feed 12 FMAs, so it is FMA-bound. The bf16 kernel
 // widens the PANEL16 pairs in registers (exact: bf16 → f32 is a 16-bit shift), which reads half the weight bytes of
-// f32; the pair widening costs ALU ops, so its tile is 4 × 16 (8 accumulators, 4 widened weight vectors, 2 for the
-// activation pair).
+// f32; its activations are widened once per k block into a small f32 pack, so it uses the same 6 × 16 tile (see
+// tile_bf16_block).
 #if defined(__x86_64__)
 #include <immintrin.h>
 
@@ -135,41 +135,82 @@ LEWAM_AVX2 void tile_f32(const float* a, size_t lda, const float* b, size_t k, c
   for (int r = 0; r < MR; ++r) finish(ep, col, n1, lo[r], hi[r], y + r * ldy + col);
 }
 
-// MR rows × one panel, bf16 weight pairs and bf16 activation pairs widened to f32 in registers.
+// bf16: activation rows are widened once into a small k-blocked f32 pack, weights are widened in registers.
+//
+// The first version widened both operands inside the k loop: per k pair and 4 rows, 16 FMAs against 16 other
+// vector ops (4 for the weights, 12 for broadcasting and widening each row's activation pair), which left the FMA
+// ports idle about a third of the time. Now a row tile's activations are widened once per k block into apack
+// [kc][kMrBf16] f32 (exact: bf16 → f32 is a 16-bit shift), shared by every panel of a column block, so the inner
+// loop broadcasts straight from memory: per k pair and 6 rows, 24 FMAs against 4 weight loads, 4 widening ops and
+// 12 broadcast loads (6 × 16 tile: 12 accumulators + one weight vector + one broadcast + the mask, 15 of the 16 ymm).
+//
+// Per output element the FMAs run in exactly the old order (even k then odd k, k ascending); the accumulators are
+// only parked in acc between k blocks, so the results are bit-identical to the unblocked kernel.
+constexpr int kMrBf16 = 5;
+constexpr size_t kKcPairs = 256;  // k pairs per block: apack = 5 rows × 512 floats = 10 KB, in L1 beside the weights
+constexpr size_t kApackLd = 2 * kKcPairs;
+
 template <int MR>
-LEWAM_AVX2 void tile_bf16(const uint16_t* a, size_t lda, const uint16_t* b, size_t k, const Epilogue& ep,
-                          float* y, size_t ldy, size_t col, size_t n1) {
+LEWAM_AVX2 void tile_bf16_block(const float* ap, const uint16_t* b, size_t kpc, bool first, float* acc) {
   __m256 lo[MR], hi[MR];
-#pragma GCC unroll 4
-  for (int r = 0; r < MR; ++r) lo[r] = hi[r] = _mm256_setzero_ps();
+#pragma GCC unroll 6
+  for (int r = 0; r < MR; ++r) {
+    lo[r] = first ? _mm256_setzero_ps() : _mm256_loadu_ps(acc + r * 16);
+    hi[r] = first ? _mm256_setzero_ps() : _mm256_loadu_ps(acc + r * 16 + 8);
+  }
   const __m256i himask = _mm256_set1_epi32(static_cast<int>(0xffff0000u));
-  const size_t kp = (k + 1) / 2;
-  for (size_t kk = 0; kk < kp; ++kk) {
+  for (size_t kk = 0; kk < kpc; ++kk) {
     // 16 lanes × (even k, odd k): lanes 0..7 in the first 32 bytes, lanes 8..15 in the next.
-    const __m256i v0 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(b + kk * 32));
-    const __m256i v1 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(b + kk * 32 + 16));
-    const __m256 e0 = _mm256_castsi256_ps(_mm256_slli_epi32(v0, 16));
-    const __m256 o0 = _mm256_castsi256_ps(_mm256_and_si256(v0, himask));
-    const __m256 e1 = _mm256_castsi256_ps(_mm256_slli_epi32(v1, 16));
-    const __m256 o1 = _mm256_castsi256_ps(_mm256_and_si256(v1, himask));
-#pragma GCC unroll 4
-    for (int r = 0; r < MR; ++r) {
-      int32_t pair;
-      std::memcpy(&pair, a + r * lda + 2 * kk, 4);
-      const __m256i pv = _mm256_set1_epi32(pair);
-      const __m256 a0 = _mm256_castsi256_ps(_mm256_slli_epi32(pv, 16));
-      const __m256 a1 = _mm256_castsi256_ps(_mm256_and_si256(pv, himask));
-      lo[r] = _mm256_fmadd_ps(a0, e0, lo[r]);
-      hi[r] = _mm256_fmadd_ps(a0, e1, hi[r]);
-      lo[r] = _mm256_fmadd_ps(a1, o0, lo[r]);
-      hi[r] = _mm256_fmadd_ps(a1, o1, hi[r]);
+    const __m256i* bp = reinterpret_cast<const __m256i*>(b + kk * 32);
+    const float* a = ap + kk * 2;
+    {
+      const __m256 e0 = _mm256_castsi256_ps(_mm256_slli_epi32(_mm256_loadu_si256(bp), 16));
+      const __m256 e1 = _mm256_castsi256_ps(_mm256_slli_epi32(_mm256_loadu_si256(bp + 1), 16));
+#pragma GCC unroll 6
+      for (int r = 0; r < MR; ++r) {
+        const __m256 av = _mm256_broadcast_ss(a + r * kApackLd);
+        lo[r] = _mm256_fmadd_ps(av, e0, lo[r]);
+        hi[r] = _mm256_fmadd_ps(av, e1, hi[r]);
+      }
+    }
+    {
+      const __m256 o0 = _mm256_castsi256_ps(_mm256_and_si256(_mm256_loadu_si256(bp), himask));
+      const __m256 o1 = _mm256_castsi256_ps(_mm256_and_si256(_mm256_loadu_si256(bp + 1), himask));
+#pragma GCC unroll 6
+      for (int r = 0; r < MR; ++r) {
+        const __m256 av = _mm256_broadcast_ss(a + r * kApackLd + 1);
+        lo[r] = _mm256_fmadd_ps(av, o0, lo[r]);
+        hi[r] = _mm256_fmadd_ps(av, o1, hi[r]);
+      }
     }
   }
-#pragma GCC unroll 4
-  for (int r = 0; r < MR; ++r) finish(ep, col, n1, lo[r], hi[r], y + r * ldy + col);
+#pragma GCC unroll 6
+  for (int r = 0; r < MR; ++r) {
+    _mm256_storeu_ps(acc + r * 16, lo[r]);
+    _mm256_storeu_ps(acc + r * 16 + 8, hi[r]);
+  }
 }
 
-// Panels outer, row blocks inner: one weight panel is reused from cache by every row block.
+// Rows [0, mr) of a tile, k pairs [kk0, kk0 + kpc): apack[r][j] = widened x16[r][2·kk0 + j], j < 2·kpc, 8 values
+// per step (vpmovzxwd + a 16-bit shift: exact).
+LEWAM_AVX2 inline void pack_rows_bf16(const uint16_t* a, size_t lda, int mr, size_t kk0, size_t kpc, float* ap) {
+  const size_t n = 2 * kpc;
+  for (int r = 0; r < mr; ++r) {
+    const uint16_t* src = a + static_cast<size_t>(r) * lda + 2 * kk0;
+    float* dst = ap + static_cast<size_t>(r) * kApackLd;
+    size_t j = 0;
+    for (; j + 8 <= n; j += 8) {
+      const __m128i h = _mm_loadu_si128(reinterpret_cast<const __m128i*>(src + j));
+      _mm256_store_ps(dst + j, _mm256_castsi256_ps(_mm256_slli_epi32(_mm256_cvtepu16_epi32(h), 16)));
+    }
+    for (; j < n; ++j) {
+      const uint32_t w = static_cast<uint32_t>(src[j]) << 16;
+      std::memcpy(dst + j, &w, 4);
+    }
+  }
+}
+
+// f32: panels outer, row blocks inner: one weight panel is reused from cache by every row block.
 template <int MR, class T, class Tile>
 inline void drive(const T* x, size_t ldx, size_t m, const Panels& w, float* y, size_t ldy, size_t n0, size_t n1,
                   Tile tile) {
@@ -197,17 +238,47 @@ void gemm_f32(const float* x, size_t ldx, size_t m, const Panels& w, const Epilo
   });
 }
 
-void gemm_bf16(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, const Epilogue& ep, float* y,
+LEWAM_AVX2 void gemm_bf16(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, const Epilogue& ep, float* y,
                size_t ldy, size_t n0, size_t n1) {
-  const size_t k = w.k;
-  drive<4>(x16, ldx16, m, w, y, ldy, n0, n1, [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col) {
-    switch (mr) {
-      case 1: tile_bf16<1>(a, ldx16, b, k, ep, yy, ldy, col, n1); break;
-      case 2: tile_bf16<2>(a, ldx16, b, k, ep, yy, ldy, col, n1); break;
-      case 3: tile_bf16<3>(a, ldx16, b, k, ep, yy, ldy, col, n1); break;
-      default: tile_bf16<4>(a, ldx16, b, k, ep, yy, ldy, col, n1); break;
+  const uint16_t* B = static_cast<const uint16_t*>(w.data);
+  const size_t kp = (w.k + 1) / 2;
+  // Column blocks of up to kNb panels whose weights (kp × 64 bytes a panel) stay in L2 while every row tile passes
+  // over them.
+  constexpr size_t kNb = 8;
+  const size_t nb = std::clamp<size_t>((size_t{512} << 10) / (kp * 64 + 1), 1, kNb);
+  alignas(32) float apack[kMrBf16 * kApackLd];
+  alignas(32) float acc[kNb][kMrBf16 * 16];
+  for (size_t cb = n0; cb < n1; cb += nb * 16) {
+    const size_t cend = std::min(n1, cb + nb * 16), panels = (cend - cb + 15) / 16;
+    // Row tiles of balanced heights (32 rows: 5,5,5,5,4,4,4, not 6 × 5 + 2): a 2-row tile has too few accumulators
+    // to cover the FMA latency.
+    const size_t tiles = (m + kMrBf16 - 1) / kMrBf16, base = m / tiles, extra = m % tiles;
+    for (size_t t = 0, i = 0; t < tiles; ++t) {
+      const int mr = static_cast<int>(base + (t < extra ? 1 : 0));
+      for (size_t kk0 = 0; kk0 < kp; kk0 += kKcPairs) {
+        const size_t kpc = std::min(kKcPairs, kp - kk0);
+        pack_rows_bf16(x16 + i * ldx16, ldx16, mr, kk0, kpc, apack);
+        for (size_t pi = 0; pi < panels; ++pi) {
+          const uint16_t* b = B + (cb / 16 + pi) * w.panel_stride + kk0 * 32;
+          switch (mr) {
+            case 1: tile_bf16_block<1>(apack, b, kpc, kk0 == 0, acc[pi]); break;
+            case 2: tile_bf16_block<2>(apack, b, kpc, kk0 == 0, acc[pi]); break;
+            case 3: tile_bf16_block<3>(apack, b, kpc, kk0 == 0, acc[pi]); break;
+            case 4: tile_bf16_block<4>(apack, b, kpc, kk0 == 0, acc[pi]); break;
+            default: tile_bf16_block<5>(apack, b, kpc, kk0 == 0, acc[pi]); break;
+
+          }
+        }
+      }
+      for (size_t pi = 0; pi < panels; ++pi) {
+        const size_t col = cb + pi * 16;
+        for (int r = 0; r < mr; ++r)
+          finish(ep, col, n1, _mm256_loadu_ps(acc[pi] + r * 16), _mm256_loadu_ps(acc[pi] + r * 16 + 8),
+                 y + (i + static_cast<size_t>(r)) * ldy + col);
+      }
+      i += static_cast<size_t>(mr);
     }
-  });
+  }
 }
 
 LEWAM_AVX2 void gelu(float* x, size_t n) {
