@@ -84,7 +84,7 @@ void check_gemm(lk::WType type, lk::Epi op, const GemmCase& c, uint32_t seed) {
 }  // namespace
 
 TEST(Gemm, MatchesReferenceAllEpiloguesAndShapes) {
-  // The last two cross the AVX2 bf16 kernel's k blocks (512 k) and column blocks (up to 8 panels).
+  // The last two are long enough in k for the AVX2 bf16 kernels' k blocks (512 k) and column blocks (8 panels).
   const GemmCase cases[] = {{1, 1, 1},    {3, 14, 7},     {8, 32, 64},     {13, 50, 33},    {32, 80, 96},
                             {17, 48, 128}, {9, 16, 5},    {11, 300, 1101}, {32, 144, 1280}};
   uint32_t seed = 1;
@@ -93,17 +93,17 @@ TEST(Gemm, MatchesReferenceAllEpiloguesAndShapes) {
       for (const auto& c : cases) check_gemm(type, op, c, seed++);
 }
 
-// The AVX2 bf16 kernel widens the activations into k-blocked packs; the AVX-512F widening kernel does not. Both
-// run, per output element, the same FMAs in the same order (even k then odd k, k ascending), so on a CPU with both
-// paths they must agree bit for bit, on shapes that cross the AVX2 kernel's k and column blocks and its row-tile
-// balancing (m = 32 → 5,5,5,5,4,4,4).
+// From 64 rows the AVX2 bf16 kernel widens the activations into k-blocked packs; below, and on AVX-512F, the pairs
+// are widened in registers. All run, per output element, the same FMAs in the same order (even k then odd k, k
+// ascending), so on a CPU with both paths they must agree bit for bit: on shapes for both AVX2 kernels that cross
+// the packed kernel's k and column blocks and its row-tile balancing (m = 64 → 13 tiles of 5 or 4 rows).
 TEST(Gemm, Bf16WideningPathsAgreeBitForBit) {
   const auto l = lk::supported_isas();
   const bool both = std::find(l.begin(), l.end(), lk::Isa::avx2) != l.end() &&
                     std::find(l.begin(), l.end(), lk::Isa::avx512) != l.end();
   if (!both) GTEST_SKIP() << "needs the avx2 and avx512f paths";
   IsaGuard guard;
-  const GemmCase cases[] = {{32, 160, 1280}, {7, 300, 1537}, {256, 48, 600}, {1, 17, 2049}};
+  const GemmCase cases[] = {{32, 160, 1280}, {7, 300, 1537}, {64, 300, 1537}, {256, 48, 600}, {1, 17, 2049}};
   uint32_t seed = 100;
   for (const auto& c : cases)
     for (auto op : {lk::Epi::store, lk::Epi::gelu, lk::Epi::gated_add}) {

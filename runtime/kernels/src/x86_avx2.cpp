@@ -4,8 +4,8 @@
 // Register budget: 16 ymm. The f32 micro-kernel keeps a 6-row × 16-column tile in 12 accumulators, two weight
 // vectors and one broadcast (15 registers): per k step 8 loads feed 12 FMAs, so it is FMA-bound. The bf16 kernel
 // widens the PANEL16 pairs in registers (exact: bf16 → f32 is a 16-bit shift), which reads half the weight bytes of
-// f32; its activations are widened once per k block into a small f32 pack, so it uses the same 6 × 16 tile (see
-// tile_bf16_block).
+// f32; with many rows its activations are widened once per k block into a small f32 pack (tile_bf16_block), with
+// few rows both operands are widened in registers (tile_bf16).
 #if defined(__x86_64__)
 #include <immintrin.h>
 
@@ -135,18 +135,57 @@ LEWAM_AVX2 void tile_f32(const float* a, size_t lda, const float* b, size_t k, c
   for (int r = 0; r < MR; ++r) finish(ep, col, n1, lo[r], hi[r], y + r * ldy + col);
 }
 
-// bf16: activation rows are widened once into a small k-blocked f32 pack, weights are widened in registers.
+// bf16 with few rows (the Euler steps' 32): MR rows × one panel, weight pairs and activation pairs both widened in
+// registers. With 32 rows and cold weights this measured 5-8 % faster than the packed kernel below, whose column
+// blocks are streamed from DRAM by one short row tile before the others reuse them.
+template <int MR>
+LEWAM_AVX2 void tile_bf16(const uint16_t* a, size_t lda, const uint16_t* b, size_t k, const Epilogue& ep,
+                          float* y, size_t ldy, size_t col, size_t n1) {
+  __m256 lo[MR], hi[MR];
+#pragma GCC unroll 4
+  for (int r = 0; r < MR; ++r) lo[r] = hi[r] = _mm256_setzero_ps();
+  const __m256i himask = _mm256_set1_epi32(static_cast<int>(0xffff0000u));
+  const size_t kp = (k + 1) / 2;
+  for (size_t kk = 0; kk < kp; ++kk) {
+    // 16 lanes × (even k, odd k): lanes 0..7 in the first 32 bytes, lanes 8..15 in the next.
+    const __m256i v0 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(b + kk * 32));
+    const __m256i v1 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(b + kk * 32 + 16));
+    const __m256 e0 = _mm256_castsi256_ps(_mm256_slli_epi32(v0, 16));
+    const __m256 o0 = _mm256_castsi256_ps(_mm256_and_si256(v0, himask));
+    const __m256 e1 = _mm256_castsi256_ps(_mm256_slli_epi32(v1, 16));
+    const __m256 o1 = _mm256_castsi256_ps(_mm256_and_si256(v1, himask));
+#pragma GCC unroll 4
+    for (int r = 0; r < MR; ++r) {
+      int32_t pair;
+      std::memcpy(&pair, a + r * lda + 2 * kk, 4);
+      const __m256i pv = _mm256_set1_epi32(pair);
+      const __m256 a0 = _mm256_castsi256_ps(_mm256_slli_epi32(pv, 16));
+      const __m256 a1 = _mm256_castsi256_ps(_mm256_and_si256(pv, himask));
+      lo[r] = _mm256_fmadd_ps(a0, e0, lo[r]);
+      hi[r] = _mm256_fmadd_ps(a0, e1, hi[r]);
+      lo[r] = _mm256_fmadd_ps(a1, o0, lo[r]);
+      hi[r] = _mm256_fmadd_ps(a1, o1, hi[r]);
+    }
+  }
+#pragma GCC unroll 4
+  for (int r = 0; r < MR; ++r) finish(ep, col, n1, lo[r], hi[r], y + r * ldy + col);
+}
+
+// bf16 with many rows (the encoder's and the prefill's 256): activation rows are widened once into a small
+// k-blocked f32 pack, weights are widened in registers.
 //
-// The first version widened both operands inside the k loop: per k pair and 4 rows, 16 FMAs against 16 other
-// vector ops (4 for the weights, 12 for broadcasting and widening each row's activation pair), which left the FMA
-// ports idle about a third of the time. Now a row tile's activations are widened once per k block into apack
-// [kc][kMrBf16] f32 (exact: bf16 → f32 is a 16-bit shift), shared by every panel of a column block, so the inner
-// loop broadcasts straight from memory: per k pair and 6 rows, 24 FMAs against 4 weight loads, 4 widening ops and
-// 12 broadcast loads (6 × 16 tile: 12 accumulators + one weight vector + one broadcast + the mask, 15 of the 16 ymm).
+// tile_bf16 widens both operands inside the k loop: per k pair and 4 rows, 16 FMAs against 16 other vector ops
+// (4 for the weights, 12 for broadcasting and widening each row's activation pair), which leaves the FMA ports
+// idle about a third of the time. Here a row tile's activations are widened once per k block into apack
+// [row][2·kc] f32 (exact: bf16 → f32 is a 16-bit shift), shared by every panel of a column block, so the inner
+// loop broadcasts straight from memory: per k pair and 5 rows, 20 FMAs against 4 weight loads, 4 widening ops and
+// 10 broadcast loads (5 × 16 tile: 10 accumulators, two weight vectors, one broadcast and the mask; a 6-row tile
+// made GCC spill accumulators).
 //
-// Per output element the FMAs run in exactly the old order (even k then odd k, k ascending); the accumulators are
-// only parked in acc between k blocks, so the results are bit-identical to the unblocked kernel.
+// Per output element the FMAs run in exactly tile_bf16's order (even k then odd k, k ascending); the accumulators
+// are only parked in acc between k blocks, so both kernels give bit-identical results.
 constexpr int kMrBf16 = 5;
+constexpr size_t kPackedMinRows = 64;  // fewer rows take tile_bf16 (measured: see there)
 constexpr size_t kKcPairs = 256;  // k pairs per block: apack = 5 rows × 512 floats = 10 KB, in L1 beside the weights
 constexpr size_t kApackLd = 2 * kKcPairs;
 
@@ -240,6 +279,18 @@ void gemm_f32(const float* x, size_t ldx, size_t m, const Panels& w, const Epilo
 
 LEWAM_AVX2 void gemm_bf16(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, const Epilogue& ep, float* y,
                size_t ldy, size_t n0, size_t n1) {
+  if (m < kPackedMinRows) {
+    const size_t k = w.k;
+    drive<4>(x16, ldx16, m, w, y, ldy, n0, n1, [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col) {
+      switch (mr) {
+        case 1: tile_bf16<1>(a, ldx16, b, k, ep, yy, ldy, col, n1); break;
+        case 2: tile_bf16<2>(a, ldx16, b, k, ep, yy, ldy, col, n1); break;
+        case 3: tile_bf16<3>(a, ldx16, b, k, ep, yy, ldy, col, n1); break;
+        default: tile_bf16<4>(a, ldx16, b, k, ep, yy, ldy, col, n1); break;
+      }
+    });
+    return;
+  }
   const uint16_t* B = static_cast<const uint16_t*>(w.data);
   const size_t kp = (w.k + 1) / 2;
   // Column blocks of up to kNb panels whose weights (kp × 64 bytes a panel) stay in L2 while every row tile passes
