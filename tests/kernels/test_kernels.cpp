@@ -11,6 +11,10 @@
 #include <random>
 #include <vector>
 
+#if defined(__aarch64__)
+#include <sys/auxv.h>
+#endif
+
 #include "lewam/kernels/kernels.h"
 #include "lewam/kernels/pack.h"
 #include "lewam/kernels/reference.h"
@@ -508,6 +512,13 @@ TEST(Isa, EveryPathIsSelectableAndNamed) {
     lk::set_isa(lk::Isa::avx512);  // not on this CPU: clamped, never an illegal instruction
     EXPECT_NE(lk::active_isa(), lk::Isa::avx512);
   }
+#elif defined(__aarch64__)
+  // FEAT_BF16 (qemu -cpu max has it, cortex-a57 does not): listed when the kernel reports it, clamped otherwise.
+  const bool bf16 = (getauxval(AT_HWCAP2) & (1UL << 14)) != 0;  // HWCAP2_BF16
+  EXPECT_EQ(std::find(l.begin(), l.end(), lk::Isa::neon_bf16) != l.end(), bf16);
+  EXPECT_NE(std::find(l.begin(), l.end(), lk::Isa::neon), l.end());
+  lk::set_isa(lk::Isa::neon_bf16);
+  EXPECT_EQ(lk::active_isa(), bf16 ? lk::Isa::neon_bf16 : lk::Isa::neon);
 #endif
   lk::Isa none{};
   EXPECT_FALSE(lk::isa_from_name("avx1024", none));

@@ -56,7 +56,7 @@ def main():
                     help="an extra_runs entry of case.json: export with its overrides, compare with expected_<extra>")
     ap.add_argument("--guided", default=None,
                     help="a guided_runs entry of case.json: RTC-guided inference, compare with expected_<guided>")
-    ap.add_argument("--isa", default=None, help="portable|avx2|avx512f|avx512bf16|neon, or all")
+    ap.add_argument("--isa", default=None, help="portable|avx2|avx512f|avx512bf16|neon|neonbf16, or all")
     ap.add_argument("--backend", default="cpu", help="cpu|gles|auto")
     args = ap.parse_args()
     if args.extra and args.guided:
@@ -95,7 +95,7 @@ def main():
             return 1
     isas = [args.isa] if args.isa and args.isa != "all" else [None]
     if args.isa == "all":
-        isas = ["portable", "avx2", "avx512f", "avx512bf16", "neon"]
+        isas = ["portable", "avx2", "avx512f", "avx512bf16", "neon", "neonbf16"]
     compared = 0
     for isa in isas:
         sub = tag + (f"_{isa}" if isa else "") + (f"_{args.backend}" if args.backend != "cpu" else "")

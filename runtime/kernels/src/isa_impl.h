@@ -48,6 +48,11 @@ void gemm_f32(const float* x, size_t ldx, size_t m, const Panels& w, const Epilo
               size_t n0, size_t n1);
 void gemm_bf16(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, const Epilogue& ep, float* y,
                size_t ldy, size_t n0, size_t n1);
+// BFDOT (FEAT_BF16): bf16 pairs multiplied and summed in one instruction, f32 accumulation.
+void gemm_bf16_dot(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, const Epilogue& ep, float* y,
+                   size_t ldy, size_t n0, size_t n1);
+// True when the CPU reports FEAT_BF16 (getauxval(AT_HWCAP2) & HWCAP2_BF16).
+bool cpu_has_bf16();
 }  // namespace neon
 #endif
 

@@ -37,7 +37,7 @@ Isa detect() {
   if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) return Isa::avx2;
   return Isa::portable;
 #elif defined(__aarch64__)
-  return Isa::neon;
+  return neon::cpu_has_bf16() ? Isa::neon_bf16 : Isa::neon;
 #else
   return Isa::portable;
 #endif
@@ -52,10 +52,10 @@ Table make_table(Isa isa) {
     if (isa == Isa::avx512_bf16) t.gemm_bf16 = &avx512::gemm_bf16_dp;
   }
 #elif defined(__aarch64__)
-  if (isa == Isa::neon) {
-    t.isa = Isa::neon;
+  if (isa == Isa::neon || isa == Isa::neon_bf16) {
+    t.isa = isa;
     t.gemm_f32 = &neon::gemm_f32;
-    t.gemm_bf16 = &neon::gemm_bf16;
+    t.gemm_bf16 = isa == Isa::neon_bf16 ? &neon::gemm_bf16_dot : &neon::gemm_bf16;
   }
 #endif
   return t;
@@ -75,7 +75,8 @@ int x86_rank(Isa isa) {
     case Isa::avx2: return 1;
     case Isa::avx512: return 2;
     case Isa::avx512_bf16: return 3;
-    case Isa::neon: return -1;
+    case Isa::neon:
+    case Isa::neon_bf16: return -1;
   }
   return -1;
 }
@@ -87,12 +88,13 @@ Isa detected_isa() { return g_detected; }
 Isa active_isa() { return g_table.isa; }
 
 void set_isa(Isa isa) {
-  // Clamp to what this CPU supports: x86 order portable < avx2 < avx512 < avx512_bf16; neon only on aarch64.
+  // Clamp to what this CPU supports: x86 order portable < avx2 < avx512 < avx512_bf16; on aarch64 portable < neon <
+  // neon_bf16 (neon_bf16 asked of a CPU without FEAT_BF16 gives neon).
   Isa use = Isa::portable;
 #if defined(__x86_64__)
   if (x86_rank(isa) >= 0 && x86_rank(isa) <= x86_rank(g_detected)) use = isa;
 #elif defined(__aarch64__)
-  if (isa == Isa::neon) use = Isa::neon;
+  if (isa == Isa::neon || isa == Isa::neon_bf16) use = isa == Isa::neon_bf16 ? g_detected : Isa::neon;
 #endif
   g_table = make_table(use);
 }
@@ -101,6 +103,7 @@ const char* isa_name(Isa isa) {
   switch (isa) {
     case Isa::portable: return "portable";
     case Isa::neon: return "neon";
+    case Isa::neon_bf16: return "neonbf16";
     case Isa::avx512: return "avx512f";
     case Isa::avx512_bf16: return "avx512bf16";
     case Isa::avx2: return "avx2";
@@ -110,7 +113,7 @@ const char* isa_name(Isa isa) {
 
 bool isa_from_name(const char* name, Isa& out) {
   if (!name) return false;
-  for (Isa i : {Isa::portable, Isa::neon, Isa::avx2, Isa::avx512, Isa::avx512_bf16}) {
+  for (Isa i : {Isa::portable, Isa::neon, Isa::neon_bf16, Isa::avx2, Isa::avx512, Isa::avx512_bf16}) {
     if (std::strcmp(name, isa_name(i)) == 0) {
       out = i;
       return true;
@@ -131,6 +134,7 @@ IsaList supported_isas() {
     if (x86_rank(i) <= x86_rank(g_detected)) l.isa[l.count++] = i;
 #elif defined(__aarch64__)
   l.isa[l.count++] = Isa::neon;
+  if (g_detected == Isa::neon_bf16) l.isa[l.count++] = Isa::neon_bf16;
 #endif
   return l;
 }

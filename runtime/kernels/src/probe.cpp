@@ -116,6 +116,20 @@ double fmla128(uint64_t iters, int) {
   for (int i = 1; i < 12; ++i) s = vaddq_f32(s, a[i]);
   return vgetq_lane_f32(s, 0);
 }
+__attribute__((target("arch=armv8.2-a+bf16"))) double bfdot128(uint64_t iters, int) {
+  float32x4_t a[12];
+  for (int i = 0; i < 12; ++i) a[i] = vdupq_n_f32(0.f);
+  // Through volatiles: GCC 12 otherwise materialises the constants with an FP16 fmov, which FEAT_BF16 does not
+  // imply (the assembler rejects it under this target).
+  volatile uint16_t one = 0x3f80, tiny = 0x33d6;  // bf16 1.0 and 1e-7
+  const bfloat16x8_t b = vreinterpretq_bf16_u16(vdupq_n_u16(one));
+  const bfloat16x8_t c = vreinterpretq_bf16_u16(vdupq_n_u16(tiny));
+  for (uint64_t it = 0; it < iters; ++it)
+    for (int i = 0; i < 12; ++i) a[i] = vbfdotq_f32(a[i], b, c);
+  float32x4_t s = a[0];
+  for (int i = 1; i < 12; ++i) s = vaddq_f32(s, a[i]);
+  return vgetq_lane_f32(s, 0);
+}
 #endif
 
 }  // namespace
@@ -129,7 +143,8 @@ double probe_peak_gflops(Isa isa, WType type, int threads, double seconds) {
   if (isa == Isa::avx512 || (isa == Isa::avx512_bf16 && type == WType::f32)) body = &fma512, flops_per_iter = 12.0 * 16 * 2;
   if (isa == Isa::avx512_bf16 && type == WType::bf16) body = &dpbf16, flops_per_iter = 12.0 * 16 * 4;
 #elif defined(__aarch64__)
-  if (isa == Isa::neon) body = &fmla128, flops_per_iter = 12.0 * 4 * 2;
+  if (isa == Isa::neon || (isa == Isa::neon_bf16 && type == WType::f32)) body = &fmla128, flops_per_iter = 12.0 * 4 * 2;
+  if (isa == Isa::neon_bf16 && type == WType::bf16) body = &bfdot128, flops_per_iter = 12.0 * 4 * 4;
 #endif
   (void)type;
   if (!body) return 0;

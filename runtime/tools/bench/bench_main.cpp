@@ -1,6 +1,6 @@
 // lewam-bench: whole-model stage latencies on a .lwm (or the full-size synthetic model, exported on demand).
 //   lewam-bench [--weights M.lwm | --synthetic full|tiny] [--dtype f32|bf16] [--iterations N] [--warmup N]
-//               [--threads N] [--pin CPU] [--json] [--isa portable|avx2|avx512f|avx512bf16|neon] [--actions-out FILE]
+//               [--threads N] [--pin CPU] [--json] [--isa portable|avx2|avx512f|avx512bf16|neon|neonbf16] [--actions-out FILE]
 // Prints per-stage median latency and GFLOP/s (FLOPs counted from the config), peak RSS, arena, weights, load time.
 #include <sys/resource.h>
 #include <unistd.h>
@@ -26,7 +26,7 @@ namespace {
 
 const char* kUsage =
     "usage: lewam-bench [--weights M.lwm | --synthetic full|tiny] [--dtype f32|bf16] [--iterations N] [--warmup N]\n"
-    "                   [--threads N] [--pin CPU] [--json] [--isa portable|avx2|avx512f|avx512bf16|neon]\n"
+    "                   [--threads N] [--pin CPU] [--json] [--isa portable|avx2|avx512f|avx512bf16|neon|neonbf16]\n"
     "                   [--backend cpu|gles|auto]  (default auto: GLES on a hardware GPU, else CPU)\n"
     "                   [--actions-out FILE]   (actions of the first call, as {\"actions\": [...]}, for parity checks)\n"
     "  --synthetic exports the seeded (seed 1) synthetic model to <build>/share/lewam/bench-<kind>-<dtype>.lwm once\n";
@@ -158,7 +158,7 @@ int main(int argc, char** argv) {
   if (!isa.empty()) {
     lewam::kernels::Isa k{};
     if (!lewam::kernels::isa_from_name(isa.c_str(), k)) {
-      std::cerr << "lewam-bench: unknown --isa " << isa << " (portable, avx2, avx512f, avx512bf16 or neon)\n";
+      std::cerr << "lewam-bench: unknown --isa " << isa << " (portable, avx2, avx512f, avx512bf16, neon or neonbf16)\n";
       return 2;
     }
     lewam::kernels::set_isa(k);

@@ -2,7 +2,7 @@
 //   lewam-infer --weights MODEL.lwm --head H.png --left L.png --right R.png --task N
 //               [--noise NOISE.f32] [--output ACTIONS.json] [--threads N] [--dump-stages DIR]
 //               [--guide-target T.f32 --guide-delay D --guide-horizon S [--guide-max-weight B]]
-//               [--backend cpu|gles|auto] [--isa portable|avx2|avx512f|avx512bf16|neon]
+//               [--backend cpu|gles|auto] [--isa portable|avx2|avx512f|avx512bf16|neon|neonbf16]
 // --backend: which backend runs the graph (default auto: GLES on a hardware GPU, else CPU); the choice is printed
 // on stderr. --isa forces a CPU kernel path (parity tests run every path the CPU has).
 // --guide-*: RTC guidance toward committed actions (Policy ChunkGuidance); T.f32 holds float32 [rows][action_dim]
@@ -33,7 +33,7 @@ const char* kUsage =
     "usage: lewam-infer --weights MODEL.lwm --head H.png --left L.png --right R.png --task N\n"
     "                   [--noise NOISE.f32] [--output ACTIONS.json] [--threads N] [--dump-stages DIR]\n"
     "                   [--guide-target T.f32 --guide-delay D --guide-horizon S [--guide-max-weight B]]\n"
-    "                   [--backend cpu|gles|auto] [--isa portable|avx2|avx512f|avx512bf16|neon]\n"
+    "                   [--backend cpu|gles|auto] [--isa portable|avx2|avx512f|avx512bf16|neon|neonbf16]\n"
     "  --backend: what runs the graph (default auto: GLES on a hardware GPU, else CPU; printed on stderr)\n"
     "  --isa: force a CPU kernel path (one this CPU supports)\n"
     "  --guide-target: float32 [rows][action_dim] actions (policy units) the chunk's rows 0..rows-1 are guided to\n"
@@ -140,7 +140,7 @@ int main(int argc, char** argv) {
     } else if (a == "--isa") {
       lewam::kernels::Isa isa;
       if (!lewam::kernels::isa_from_name(v.c_str(), isa))
-        return usage("--isa: expected portable, avx2, avx512f, avx512bf16 or neon, got '" + v + "'");
+        return usage("--isa: expected portable, avx2, avx512f, avx512bf16, neon or neonbf16, got '" + v + "'");
       bool supported = false;
       for (lewam::kernels::Isa s : lewam::kernels::supported_isas()) supported = supported || s == isa;
       if (!supported) return fail("--isa " + v + ": this CPU does not support it");

@@ -25,7 +25,7 @@ worst absolute and relative error of every chunk that differs.
   --weights FILE   weight file (default: the one named in DIR/manifest.json); its checksum must match the recording's
   --backend cpu    inference backend (only cpu in this build)
   --threads N      policy worker threads (default: the recording's; the result does not depend on it)
-  --isa NAME       kernel path: portable, avx2, avx512f, avx512bf16, neon (default: the recording's when this CPU
+  --isa NAME       kernel path: portable, avx2, avx512f, avx512bf16, neon, neonbf16 (default: the recording's when this CPU
                    has it)
   --tolerance X    accept chunks within X (max |a - b| / max(1, |b|)) instead of bit-identical
   --help           this text

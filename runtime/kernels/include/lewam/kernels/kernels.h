@@ -1,11 +1,12 @@
 // The small kernel interface the model is written against. Every kernel works on a caller-chosen slice (rows or
 // column panels) so the thread pool can partition statically; none allocates, throws or does I/O.
 //
-// Paths (kernels.cpp's dispatch table, chosen once at start-up: __builtin_cpu_supports on x86-64, NEON on aarch64;
+// Paths (kernels.cpp's dispatch table, chosen once at start-up: __builtin_cpu_supports on x86-64, NEON on aarch64
+// with BFDOT where getauxval(AT_HWCAP2) reports FEAT_BF16;
 // set_isa() may force a lower one). Only gemm, gelu, softmax_rows and to_bf16_rows are dispatched:
 //   gemm, f32 weights   AVX-512F (8×32 tiles) | AVX2+FMA (6×16) | NEON (4×16) | portable C++ tiles.
-//   gemm, bf16 weights  vdpbf16ps on AVX512-BF16; on AVX-512F, AVX2 and NEON the bf16 pairs are widened to f32 in
-//                       registers and use the f32 FMA; portable C++ otherwise. The epilogue (bias, GELU, residual,
+//   gemm, bf16 weights  vdpbf16ps on AVX512-BF16, BFDOT on NEON with FEAT_BF16; on AVX-512F, AVX2 and plain NEON the
+//                       bf16 pairs are widened to f32 and use the f32 FMA; portable C++ otherwise. The epilogue (bias, GELU, residual,
 //                       gated residual) is vectorised in the AVX-512 and AVX2 tiles, scalar on NEON and portable.
 //   gelu, softmax_rows  AVX-512F and AVX2 code (the same exp / erf polynomials); NEON and portable run the C++ loops.
 //   to_bf16_rows        vcvtne2ps2bf16 on AVX512-BF16 only; a scalar round-to-nearest-even loop on every other path.
@@ -23,16 +24,17 @@
 namespace lewam::kernels {
 
 // x86-64 paths from least to most capable: portable < avx2 (AVX2+FMA) < avx512 (AVX-512F) < avx512_bf16.
-enum class Isa : uint8_t { portable = 0, neon = 1, avx512 = 2, avx512_bf16 = 3, avx2 = 4 };
+// aarch64 paths: portable < neon (Advanced SIMD) < neon_bf16 (NEON plus FEAT_BF16's BFDOT, getauxval(AT_HWCAP2)).
+enum class Isa : uint8_t { portable = 0, neon = 1, avx512 = 2, avx512_bf16 = 3, avx2 = 4, neon_bf16 = 5 };
 Isa detected_isa();            // best the CPU supports
 Isa active_isa();              // what the kernels use now
 void set_isa(Isa isa);         // tests/bench: force a path (clamped to what the CPU supports); not thread-safe
-const char* isa_name(Isa isa); // "portable", "neon", "avx2", "avx512f", "avx512bf16"
+const char* isa_name(Isa isa); // "portable", "neon", "neonbf16", "avx2", "avx512f", "avx512bf16"
 // The ISA named name (isa_name's spelling; "avx512" is accepted for "avx512f"); false for an unknown name.
 bool isa_from_name(const char* name, Isa& out);
 // Every path this CPU can run, portable first, detected_isa() last (tests iterate them).
 struct IsaList {
-  Isa isa[5];
+  Isa isa[6];
   int count = 0;
   const Isa* begin() const { return isa; }
   const Isa* end() const { return isa + count; }
