@@ -15,6 +15,14 @@ lewam_gtest(lewam_hostile_weights_test "model." "sanitize")
 # Smoke run of the benchmark CLI on the demo weights (built by weights/); the real benchmark is not a ctest test.
 add_test(NAME model.lewam_bench_smoke COMMAND lewam-bench --weights ${LEWAM_SHARE_DIR}/demo.lwm --iterations 1)
 set_tests_properties(model.lewam_bench_smoke PROPERTIES LABELS "arm64" TIMEOUT 120)
+# Smoke run of the kernel micro-benchmarks, warm and cold weights (256 MB of copies), 1 and 2 threads: they run and
+# print "% peak"; their times are not checked.
+if(LEWAM_BUILD_BENCH)
+  add_test(NAME model.kernel_bench_smoke COMMAND lewam-kernel-bench --benchmark_min_time=0.01
+           "--benchmark_filter=BM_Gemm/M:32/N:1280/K:5120/bf16:1|BM_GemmCold/M:32/N:1280/K:5120/threads")
+  set_tests_properties(model.kernel_bench_smoke PROPERTIES TIMEOUT 120
+    PASS_REGULAR_EXPRESSION "BM_GemmCold/M:32/N:1280/K:5120/threads:2/real_time .*% peak")
+endif()
 # Strict numbers (issue 14): std::stoi took "2.7" as 2; the --isa list in the usage names what works.
 add_test(NAME model.lewam_bench_strict_iterations COMMAND lewam-bench --iterations 2.7)
 set_tests_properties(model.lewam_bench_strict_iterations PROPERTIES LABELS "sanitize"
@@ -31,7 +39,7 @@ set_tests_properties(model.cli_backend_bench_bad model.cli_backend_infer_bad mod
 add_test(NAME model.cli_backend_bench_cpu COMMAND lewam-bench --weights ${LEWAM_SHARE_DIR}/demo.lwm --iterations 1
                                                   --backend cpu)
 set_tests_properties(model.cli_backend_bench_cpu PROPERTIES LABELS "sanitize" TIMEOUT 120
-  PASS_REGULAR_EXPRESSION "backend cpu \\((portable|avx2|avx512f|avx512bf16|neon), 2 threads\\)")
+  PASS_REGULAR_EXPRESSION "backend cpu \\((portable|avx2|avx512f|avx512bf16|neon|neonbf16), 2 threads\\)")
 add_test(NAME model.lewam_bench_usage_isa COMMAND lewam-bench --help)
 set_tests_properties(model.lewam_bench_usage_isa PROPERTIES LABELS "sanitize"
   PASS_REGULAR_EXPRESSION "--isa portable\\|avx2\\|avx512f\\|avx512bf16\\|neon")

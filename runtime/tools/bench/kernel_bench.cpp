@@ -1,7 +1,10 @@
 // lewam-kernel-bench: Google Benchmark micro-benchmarks of the kernels at the model's shapes (single thread).
-//   lewam-kernel-bench [--isa portable|avx2|avx512f|avx512bf16|neon] [Google Benchmark flags]
+//   lewam-kernel-bench [--isa portable|avx2|avx512f|avx512bf16|neon|neonbf16] [Google Benchmark flags]
 // At start it probes the single-thread peak of the active path's multiply-add instruction (f32 FMA, and the bf16
 // instruction) and the streaming read bandwidth; each GEMM reports "% peak" against the probe for its weight type.
+// BM_Gemm reuses one weight matrix, so its weights sit in cache; BM_GemmCold cycles through copies totalling 256 MB,
+// so every call streams its weights from DRAM as in the full model (2 GB), on 1 or 2 threads of a ThreadPool split
+// over column panels as the CPU backend splits a linear, against the probed peak of that many threads.
 #include <benchmark/benchmark.h>
 
 #include <cmath>
@@ -13,11 +16,13 @@
 #include "lewam/kernels/kernels.h"
 #include "lewam/kernels/pack.h"
 #include "lewam/kernels/probe.h"
+#include "lewam/kernels/thread_pool.h"
 
 namespace lk = lewam::kernels;
 
 namespace {
 double g_peak_f32 = 0, g_peak_bf16 = 0;  // GFLOP/s, one thread, probed in main()
+double g_peak_bf16_threads[3] = {};       // bf16 peak on 1 and 2 threads, probed when BM_GemmCold first runs
 
 std::vector<float> randn(size_t n, uint32_t seed) {
   std::mt19937 g(seed);
@@ -78,6 +83,53 @@ BENCHMARK(BM_Gemm)
     ->UseRealTime()  // rates against wall time, like the probes
     ->Unit(benchmark::kMillisecond);
 
+void BM_GemmCold(benchmark::State& st) {
+  const size_t m = static_cast<size_t>(st.range(0)), n = static_cast<size_t>(st.range(1)),
+               k = static_cast<size_t>(st.range(2));
+  const int threads = static_cast<int>(st.range(3));
+  const size_t bytes = lk::packed_bytes(n, k, 2), copies = ((size_t{256} << 20) + bytes - 1) / bytes;
+  std::vector<uint16_t> ph(bytes / 2);
+  lk::pack_panel16_bf16(randn(n * k, 1).data(), n, k, ph.data());
+  std::vector<std::vector<uint16_t>> w(copies, ph);  // distinct pages: every call misses the caches
+  const auto x = randn(m * k, 2);
+  const size_t ld16 = (k + 1) / 2 * 2;
+  std::vector<uint16_t> x16(m * ld16);
+  lk::to_bf16_rows(x.data(), k, k, x16.data(), ld16, 0, m);
+  std::vector<float> y(m * n);
+  lk::ThreadPool pool(threads);
+  if (g_peak_bf16_threads[threads] == 0)
+    g_peak_bf16_threads[threads] = lk::probe_peak_gflops(lk::active_isa(), lk::WType::bf16, threads);
+  size_t c = 0;
+  for (auto _ : st) {
+    const auto p = lk::weight_panels(w[c].data(), lk::WType::bf16, n, k);
+    c = (c + 1) % copies;
+    auto job = [&](int tid, int nt) {
+      size_t c0, c1;
+      lk::ThreadPool::split(n, tid, nt, 32, c0, c1);
+      lk::gemm(nullptr, 0, x16.data(), ld16, m, p, {}, y.data(), n, c0, c1);
+    };
+    pool.run(job);
+    benchmark::DoNotOptimize(y.data());
+  }
+  const double flop = 2.0 * static_cast<double>(m * n * k);
+  st.counters["GFLOP/s"] =
+      benchmark::Counter(flop, benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
+  if (g_peak_bf16_threads[threads] > 0)
+    st.counters["% peak"] = benchmark::Counter(flop * 100.0 / (g_peak_bf16_threads[threads] * 1e9),
+                                               benchmark::Counter::kIsIterationInvariantRate);
+  st.SetLabel(lk::isa_name(lk::active_isa()));
+}
+BENCHMARK(BM_GemmCold)
+    ->ArgNames({"M", "N", "K", "threads"})
+    ->ArgsProduct({{256}, {1280, 5120}, {1280}, {1, 2}})
+    ->Args({256, 1280, 5120, 1})
+    ->Args({256, 1280, 5120, 2})
+    ->ArgsProduct({{32}, {5120}, {1280}, {1, 2}})
+    ->Args({32, 1280, 5120, 1})
+    ->Args({32, 1280, 5120, 2})
+    ->UseRealTime()
+    ->Unit(benchmark::kMillisecond);
+
 void BM_Attention(benchmark::State& st) {
   const size_t tq = static_cast<size_t>(st.range(0)), tk = static_cast<size_t>(st.range(1)), dh = 80, heads = 16;
   const size_t I = heads * dh;
@@ -134,7 +186,7 @@ int main(int argc, char** argv) {
       const char* name = argv[i][5] == '=' ? argv[i] + 6 : (i + 1 < argc ? argv[++i] : "");
       lk::Isa isa{};
       if (!lk::isa_from_name(name, isa)) {
-        std::fprintf(stderr, "lewam-kernel-bench: unknown --isa '%s' (portable, avx2, avx512f, avx512bf16, neon)\n", name);
+        std::fprintf(stderr, "lewam-kernel-bench: unknown --isa '%s' (portable, avx2, avx512f, avx512bf16, neon, neonbf16)\n", name);
         return 2;
       }
       lk::set_isa(isa);
