@@ -25,6 +25,11 @@ void gemm_bf16_dp(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, 
                   size_t ldy, size_t n0, size_t n1);
 void gelu(float* x, size_t n);
 void softmax_rows(float* s, size_t lds, size_t rows, size_t n, float scale, size_t valid_base, size_t valid_step);
+// Bit-identical to the C++ layernorm / rmsnorm (same partial sums and reduction tree, no FMA).
+void layernorm(const float* x, size_t ldx, float* y, size_t ldy, size_t n, float eps, const float* w,
+               const float* b, const float* shift, const float* scale, size_t r0, size_t r1);
+void rmsnorm(const float* x, size_t ldx, float* y, size_t ldy, size_t n, float eps, const float* w, size_t r0,
+             size_t r1);
 // vcvtne2ps2bf16 (round to nearest even), AVX512-BF16 only.
 void to_bf16_rows(const float* x, size_t ldx, size_t k, uint16_t* x16, size_t ldx16, size_t r0, size_t r1);
 }  // namespace avx512

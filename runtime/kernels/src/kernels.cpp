@@ -196,6 +196,12 @@ inline float sumsq_centered8(const float* x, size_t n, float mean) {
 
 void layernorm(const float* x, size_t ldx, float* y, size_t ldy, size_t n, float eps, const float* w,
                const float* b, const float* shift, const float* scale, size_t r0, size_t r1) {
+#if defined(__x86_64__)
+  if (g_table.isa == Isa::avx512 || g_table.isa == Isa::avx512_bf16) {
+    avx512::layernorm(x, ldx, y, ldy, n, eps, w, b, shift, scale, r0, r1);
+    return;
+  }
+#endif
   for (size_t i = r0; i < r1; ++i) {
     const float* xr = x + i * ldx;
     float* yr = y + i * ldy;
@@ -213,6 +219,12 @@ void layernorm(const float* x, size_t ldx, float* y, size_t ldy, size_t n, float
 
 void rmsnorm(const float* x, size_t ldx, float* y, size_t ldy, size_t n, float eps, const float* w, size_t r0,
              size_t r1) {
+#if defined(__x86_64__)
+  if (g_table.isa == Isa::avx512 || g_table.isa == Isa::avx512_bf16) {
+    avx512::rmsnorm(x, ldx, y, ldy, n, eps, w, r0, r1);
+    return;
+  }
+#endif
   for (size_t i = r0; i < r1; ++i) {
     const float* xr = x + i * ldx;
     float* yr = y + i * ldy;
@@ -268,9 +280,11 @@ void pack_k(const float* k, size_t ld, size_t head, size_t dh, float* kpack, siz
 }
 
 void pack_v(const float* v, size_t ld, size_t head, size_t dh, float* vpack, size_t cap, size_t t0, size_t t1) {
+  // Each token's channels go 16 at a time to consecutive floats of their panel (one copy, not dh scattered stores).
   for (size_t t = t0; t < t1; ++t) {
     const float* src = v + (t - t0) * ld + head * dh;
-    for (size_t d = 0; d < dh; ++d) vpack[(d / 16) * (cap * 16) + t * 16 + (d % 16)] = src[d];
+    for (size_t d0 = 0; d0 < dh; d0 += 16)
+      std::memcpy(vpack + (d0 / 16) * (cap * 16) + t * 16, src + d0, std::min<size_t>(16, dh - d0) * sizeof(float));
   }
 }
 

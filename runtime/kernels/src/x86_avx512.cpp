@@ -9,6 +9,7 @@
 #include <immintrin.h>
 
 #include <algorithm>
+#include <cmath>
 #include <cstring>
 
 #include "isa_impl.h"
@@ -313,6 +314,103 @@ LEWAM_AVX512 void softmax_rows(float* s, size_t lds, size_t rows, size_t n, floa
     for (j = valid; j < n; ++j) r[j] = 0.f;
   }
 }
+
+// LayerNorm / RMSNorm, bit-identical to the C++ versions in kernels.cpp: their sums keep 8 partial sums (lane t
+// takes elements j ≡ t mod 8) reduced by the same tree, so the sums run on one 8-lane ymm with separate multiply
+// and add, and the per-element part is the same sequence of IEEE operations 16 lanes at a time. GCC contracts a
+// multiply and an add into an FMA in C++ (even with -std=c++20) wherever the target has FMA, which the SSE2-built
+// C++ versions never do: contraction is switched off for these functions (the golden test caught it).
+#if defined(__clang__)
+#define LEWAM_NO_CONTRACT _Pragma("clang fp contract(off)")
+#else
+#pragma GCC push_options
+#pragma GCC optimize("fp-contract=off")
+#define LEWAM_NO_CONTRACT
+#endif
+namespace {
+LEWAM_AVX512 inline float tree8(__m256 p) {
+  LEWAM_NO_CONTRACT
+  alignas(32) float t[8];
+  _mm256_store_ps(t, p);
+  return ((t[0] + t[1]) + (t[2] + t[3])) + ((t[4] + t[5]) + (t[6] + t[7]));
+}
+LEWAM_AVX512 inline float sum8(const float* x, size_t n) {
+  LEWAM_NO_CONTRACT
+  __m256 p = _mm256_setzero_ps();
+  size_t j = 0;
+  for (; j + 8 <= n; j += 8) p = _mm256_add_ps(p, _mm256_loadu_ps(x + j));
+  alignas(32) float t[8];
+  _mm256_store_ps(t, p);
+  for (; j < n; ++j) t[0] += x[j];
+  return ((t[0] + t[1]) + (t[2] + t[3])) + ((t[4] + t[5]) + (t[6] + t[7]));
+}
+LEWAM_AVX512 inline float sumsq_centered8(const float* x, size_t n, float mean) {
+  LEWAM_NO_CONTRACT
+  const __m256 m = _mm256_set1_ps(mean);
+  __m256 p = _mm256_setzero_ps();
+  size_t j = 0;
+  for (; j + 8 <= n; j += 8) {
+    const __m256 d = _mm256_sub_ps(_mm256_loadu_ps(x + j), m);
+    p = _mm256_add_ps(p, _mm256_mul_ps(d, d));
+  }
+  if (j == n) return tree8(p);
+  alignas(32) float t[8];
+  _mm256_store_ps(t, p);
+  for (; j < n; ++j) {
+    const float d = x[j] - mean;
+    t[0] += d * d;
+  }
+  return ((t[0] + t[1]) + (t[2] + t[3])) + ((t[4] + t[5]) + (t[6] + t[7]));
+}
+inline __mmask16 tail_mask(size_t left) {
+  return left >= 16 ? static_cast<__mmask16>(0xffff) : static_cast<__mmask16>((1u << left) - 1u);
+}
+}  // namespace
+
+LEWAM_AVX512 void layernorm(const float* x, size_t ldx, float* y, size_t ldy, size_t n, float eps, const float* w,
+                            const float* b, const float* shift, const float* scale, size_t r0, size_t r1) {
+  LEWAM_NO_CONTRACT
+  const __m512 one = _mm512_set1_ps(1.0f);
+  for (size_t i = r0; i < r1; ++i) {
+    const float* xr = x + i * ldx;
+    float* yr = y + i * ldy;
+    const float mean = sum8(xr, n) / static_cast<float>(n);
+    const float var = sumsq_centered8(xr, n, mean) / static_cast<float>(n);
+    const float rstd = 1.0f / std::sqrt(var + eps);
+    const __m512 vm = _mm512_set1_ps(mean), vr = _mm512_set1_ps(rstd);
+    for (size_t j = 0; j < n; j += 16) {
+      const __mmask16 k = tail_mask(n - j);
+      __m512 v = _mm512_mul_ps(_mm512_sub_ps(_mm512_maskz_loadu_ps(k, xr + j), vm), vr);
+      if (w)  // C++: v * w + (b ? b : 0.0f); adding +0.0 is kept (it turns −0 into +0 there too)
+        v = _mm512_add_ps(_mm512_mul_ps(v, _mm512_maskz_loadu_ps(k, w + j)),
+                          b ? _mm512_maskz_loadu_ps(k, b + j) : _mm512_setzero_ps());
+      if (scale)
+        v = _mm512_add_ps(_mm512_mul_ps(v, _mm512_add_ps(one, _mm512_maskz_loadu_ps(k, scale + j))),
+                          _mm512_maskz_loadu_ps(k, shift + j));
+      _mm512_mask_storeu_ps(yr + j, k, v);
+    }
+  }
+}
+
+LEWAM_AVX512 void rmsnorm(const float* x, size_t ldx, float* y, size_t ldy, size_t n, float eps, const float* w,
+                          size_t r0, size_t r1) {
+  LEWAM_NO_CONTRACT
+  for (size_t i = r0; i < r1; ++i) {
+    const float* xr = x + i * ldx;
+    float* yr = y + i * ldy;
+    const float ms = sumsq_centered8(xr, n, 0.0f) / static_cast<float>(n);
+    const __m512 r = _mm512_set1_ps(1.0f / std::sqrt(ms + eps));
+    for (size_t j = 0; j < n; j += 16) {
+      const __mmask16 k = tail_mask(n - j);
+      _mm512_mask_storeu_ps(yr + j, k, _mm512_mul_ps(_mm512_mul_ps(_mm512_maskz_loadu_ps(k, xr + j), r),
+                                                     _mm512_maskz_loadu_ps(k, w + j)));
+    }
+  }
+}
+#if !defined(__clang__)
+#pragma GCC pop_options
+#endif
+#undef LEWAM_NO_CONTRACT
 
 LEWAM_AVX512BF16 void to_bf16_rows(const float* x, size_t ldx, size_t k, uint16_t* x16, size_t ldx16, size_t r0,
                                    size_t r1) {
