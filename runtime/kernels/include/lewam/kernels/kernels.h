@@ -1,17 +1,20 @@
 // The small kernel interface the model is written against. Every kernel works on a caller-chosen slice (rows or
 // column panels) so the thread pool can partition statically; none allocates, throws or does I/O.
 //
-// Paths (kernels.cpp's dispatch table, chosen once at start-up: __builtin_cpu_supports on x86-64, NEON on aarch64
-// with BFDOT where getauxval(AT_HWCAP2) reports FEAT_BF16;
-// set_isa() may force a lower one). Only gemm, gelu, softmax_rows and to_bf16_rows are dispatched:
+// Paths (kernels.cpp's dispatch table, chosen once at start-up: __builtin_cpu_supports on x86-64; NEON on aarch64,
+// with BFDOT where getauxval(AT_HWCAP2) reports FEAT_BF16; set_isa() may force a lower one). Dispatched: gemm,
+// gelu, softmax_rows, to_bf16_rows, layernorm and rmsnorm:
 //   gemm, f32 weights   AVX-512F (8×32 tiles) | AVX2+FMA (6×16) | NEON (4×16) | portable C++ tiles.
-//   gemm, bf16 weights  vdpbf16ps on AVX512-BF16, BFDOT on NEON with FEAT_BF16; on AVX-512F, AVX2 and plain NEON the
-//                       bf16 pairs are widened to f32 and use the f32 FMA; portable C++ otherwise. The epilogue (bias, GELU, residual,
-//                       gated residual) is vectorised in the AVX-512 and AVX2 tiles, scalar on NEON and portable.
+//   gemm, bf16 weights  vdpbf16ps on AVX512-BF16, BFDOT on NEON with FEAT_BF16 (4×16); on AVX-512F, AVX2 and plain
+//                       NEON the bf16 pairs are widened to f32 for the f32 FMA (AVX2 from 64 rows: activations
+//                       widened once per k block, 5×16 tile over L2-sized column blocks); portable C++ otherwise.
+//                       The epilogue (bias, GELU, residual, gated residual) is vectorised in the AVX-512 and AVX2
+//                       tiles, scalar on NEON and portable.
 //   gelu, softmax_rows  AVX-512F and AVX2 code (the same exp / erf polynomials); NEON and portable run the C++ loops.
 //   to_bf16_rows        vcvtne2ps2bf16 on AVX512-BF16 only; a scalar round-to-nearest-even loop on every other path.
-//   layernorm, rmsnorm, silu, rope, pack_k, pack_v: one C++ implementation for every path, vectorised only as far
-//                       as the compiler does at the build's baseline ISA (SSE2 on x86-64 unless LEWAM_NATIVE).
+//   layernorm, rmsnorm  AVX-512F code, bit-identical to the C++ loops every other path runs.
+//   silu, rope, pack_k, pack_v: one C++ implementation for every path, vectorised only as far as the compiler does
+//                       at the build's baseline ISA (SSE2 on x86-64 unless LEWAM_NATIVE).
 //   attention           a driver over gemm (f32 panels) and softmax_rows, so it runs on their paths.
 // Tests compare every path supported_isas() lists against scalar double-precision references
 // (lewam/kernels/reference.h: gemm, layernorm, rmsnorm, gelu, silu, softmax_rows, rope, attention); to_bf16_rows is
