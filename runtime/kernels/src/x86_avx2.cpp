@@ -12,6 +12,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <type_traits>
 
 #include "isa_impl.h"
 #include "lewam/kernels/pack.h"
@@ -249,6 +250,19 @@ LEWAM_AVX2 inline void pack_rows_bf16(const uint16_t* a, size_t lda, int mr, siz
   }
 }
 
+// Calls f(std::integral_constant<int, R>{}) for the tile height R = min(mr, MR) (mr >= 1): one row-count
+// dispatch for every tile template below.
+template <int MR, class F>
+inline void with_rows(int mr, F&& f) {
+  if constexpr (MR > 1) {
+    if (mr < MR) {
+      with_rows<MR - 1>(mr, f);
+      return;
+    }
+  }
+  f(std::integral_constant<int, MR>{});
+}
+
 // f32: panels outer, row blocks inner: one weight panel is reused from cache by every row block.
 template <int MR, class T, class Tile>
 inline void drive(const T* x, size_t ldx, size_t m, const Panels& w, float* y, size_t ldy, size_t n0, size_t n1,
@@ -266,14 +280,7 @@ void gemm_f32(const float* x, size_t ldx, size_t m, const Panels& w, const Epilo
               size_t n0, size_t n1) {
   const size_t k = w.k;
   drive<6>(x, ldx, m, w, y, ldy, n0, n1, [&](int mr, const float* a, const float* b, float* yy, size_t col) {
-    switch (mr) {
-      case 1: tile_f32<1>(a, ldx, b, k, ep, yy, ldy, col, n1); break;
-      case 2: tile_f32<2>(a, ldx, b, k, ep, yy, ldy, col, n1); break;
-      case 3: tile_f32<3>(a, ldx, b, k, ep, yy, ldy, col, n1); break;
-      case 4: tile_f32<4>(a, ldx, b, k, ep, yy, ldy, col, n1); break;
-      case 5: tile_f32<5>(a, ldx, b, k, ep, yy, ldy, col, n1); break;
-      default: tile_f32<6>(a, ldx, b, k, ep, yy, ldy, col, n1); break;
-    }
+    with_rows<6>(mr, [&](auto R) { tile_f32<decltype(R)::value>(a, ldx, b, k, ep, yy, ldy, col, n1); });
   });
 }
 
@@ -282,12 +289,7 @@ LEWAM_AVX2 void gemm_bf16(const uint16_t* x16, size_t ldx16, size_t m, const Pan
   if (m < kPackedMinRows) {
     const size_t k = w.k;
     drive<4>(x16, ldx16, m, w, y, ldy, n0, n1, [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col) {
-      switch (mr) {
-        case 1: tile_bf16<1>(a, ldx16, b, k, ep, yy, ldy, col, n1); break;
-        case 2: tile_bf16<2>(a, ldx16, b, k, ep, yy, ldy, col, n1); break;
-        case 3: tile_bf16<3>(a, ldx16, b, k, ep, yy, ldy, col, n1); break;
-        default: tile_bf16<4>(a, ldx16, b, k, ep, yy, ldy, col, n1); break;
-      }
+      with_rows<4>(mr, [&](auto R) { tile_bf16<decltype(R)::value>(a, ldx16, b, k, ep, yy, ldy, col, n1); });
     });
     return;
   }
@@ -311,14 +313,9 @@ LEWAM_AVX2 void gemm_bf16(const uint16_t* x16, size_t ldx16, size_t m, const Pan
         pack_rows_bf16(x16 + i * ldx16, ldx16, mr, kk0, kpc, apack);
         for (size_t pi = 0; pi < panels; ++pi) {
           const uint16_t* b = B + (cb / 16 + pi) * w.panel_stride + kk0 * 32;
-          switch (mr) {
-            case 1: tile_bf16_block<1>(apack, b, kpc, kk0 == 0, acc[pi]); break;
-            case 2: tile_bf16_block<2>(apack, b, kpc, kk0 == 0, acc[pi]); break;
-            case 3: tile_bf16_block<3>(apack, b, kpc, kk0 == 0, acc[pi]); break;
-            case 4: tile_bf16_block<4>(apack, b, kpc, kk0 == 0, acc[pi]); break;
-            default: tile_bf16_block<5>(apack, b, kpc, kk0 == 0, acc[pi]); break;
-
-          }
+          with_rows<kMrBf16>(mr, [&](auto R) {
+            tile_bf16_block<decltype(R)::value>(apack, b, kpc, kk0 == 0, acc[pi]);
+          });
         }
       }
       for (size_t pi = 0; pi < panels; ++pi) {
