@@ -3,9 +3,8 @@
 // bf16 weights: where the CPU has FEAT_BF16 (Armv8.6-A, optional from v8.2: Neoverse V1/N2, Cortex-A510/A710/X2 and
 // later), BFDOT multiplies a weight pair by an activation pair and adds both products to an f32 lane in one
 // instruction, reading the PANEL16 pairs as stored. Elsewhere the pairs are widened to f32 (a 16-bit shift) for
-// the f32 FMA. BFDOT rounds differently from two FMAs (Arm specifies its products unrounded, flushes denormals
-// and rounds the pair sum once), so its results sit within the bf16 parity tolerance of the widening path, not bit
-// for bit, as vdpbf16ps on x86.
+// the f32 FMA. BFDOT has its own rounding rules (Arm defines them apart from FMA's, and it flushes denormals), so
+// its results sit within the bf16 parity tolerance of the widening path, not bit for bit, like vdpbf16ps on x86.
 #if defined(__aarch64__)
 #include <arm_neon.h>
 #include <sys/auxv.h>
