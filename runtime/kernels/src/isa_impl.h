@@ -1,6 +1,8 @@
 // Internal: the per-ISA entry points behind kernels.h. Only the files compiled for an ISA define its functions.
 #pragma once
 
+#include <type_traits>
+
 #include "lewam/kernels/kernels.h"
 
 namespace lewam::kernels {
@@ -60,6 +62,19 @@ void gemm_bf16_dot(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w,
 bool cpu_has_bf16();
 }  // namespace neon
 #endif
+
+// Calls f(std::integral_constant<int, R>{}) for the tile height R = min(mr, MR) (mr >= 1): the one row-count
+// dispatch of the AVX2 and NEON tile templates.
+template <int MR, class F>
+inline void with_rows(int mr, F&& f) {
+  if constexpr (MR > 1) {
+    if (mr < MR) {
+      with_rows<MR - 1>(mr, f);
+      return;
+    }
+  }
+  f(std::integral_constant<int, MR>{});
+}
 
 // Scalar epilogue shared by the portable paths: v = acc + bias, then the op into y.
 inline float gelu_scalar(float v);

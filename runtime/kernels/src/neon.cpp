@@ -50,12 +50,7 @@ inline void run(size_t m, size_t k, const Epilogue& ep, float* y, size_t ldy, si
       auto a = [&](int r, size_t kk) { return la(i + static_cast<size_t>(r), kk); };
       auto b = [&](size_t kk, float32x4_t* out) { lb(panel, kk, out); };
       float* yy = y + i * ldy;
-      switch (mr) {
-        case 1: tile<1>(k, a, b, ep, yy, ldy, col, n1); break;
-        case 2: tile<2>(k, a, b, ep, yy, ldy, col, n1); break;
-        case 3: tile<3>(k, a, b, ep, yy, ldy, col, n1); break;
-        default: tile<4>(k, a, b, ep, yy, ldy, col, n1); break;
-      }
+      with_rows<4>(static_cast<int>(mr), [&](auto R) { tile<decltype(R)::value>(k, a, b, ep, yy, ldy, col, n1); });
     }
   }
 }
@@ -119,12 +114,8 @@ void gemm_bf16_dot(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w,
     for (size_t i = 0; i < m; i += 4) {
       const uint16_t* a = x16 + i * ldx16;
       float* yy = y + i * ldy;
-      switch (std::min<size_t>(4, m - i)) {
-        case 1: tile_dot<1>(a, ldx16, b, kp, ep, yy, ldy, col, n1); break;
-        case 2: tile_dot<2>(a, ldx16, b, kp, ep, yy, ldy, col, n1); break;
-        case 3: tile_dot<3>(a, ldx16, b, kp, ep, yy, ldy, col, n1); break;
-        default: tile_dot<4>(a, ldx16, b, kp, ep, yy, ldy, col, n1); break;
-      }
+      with_rows<4>(static_cast<int>(std::min<size_t>(4, m - i)),
+                   [&](auto R) { tile_dot<decltype(R)::value>(a, ldx16, b, kp, ep, yy, ldy, col, n1); });
     }
   }
 }

@@ -12,7 +12,6 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
-#include <type_traits>
 
 #include "isa_impl.h"
 #include "lewam/kernels/pack.h"
@@ -248,19 +247,6 @@ LEWAM_AVX2 inline void pack_rows_bf16(const uint16_t* a, size_t lda, int mr, siz
       std::memcpy(dst + j, &w, 4);
     }
   }
-}
-
-// Calls f(std::integral_constant<int, R>{}) for the tile height R = min(mr, MR) (mr >= 1): one row-count
-// dispatch for every tile template below.
-template <int MR, class F>
-inline void with_rows(int mr, F&& f) {
-  if constexpr (MR > 1) {
-    if (mr < MR) {
-      with_rows<MR - 1>(mr, f);
-      return;
-    }
-  }
-  f(std::integral_constant<int, MR>{});
 }
 
 // f32: panels outer, row blocks inner: one weight panel is reused from cache by every row block.

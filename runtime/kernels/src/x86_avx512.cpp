@@ -328,12 +328,6 @@ LEWAM_AVX512 void softmax_rows(float* s, size_t lds, size_t rows, size_t n, floa
 #define LEWAM_NO_CONTRACT
 #endif
 namespace {
-LEWAM_AVX512 inline float tree8(__m256 p) {
-  LEWAM_NO_CONTRACT
-  alignas(32) float t[8];
-  _mm256_store_ps(t, p);
-  return ((t[0] + t[1]) + (t[2] + t[3])) + ((t[4] + t[5]) + (t[6] + t[7]));
-}
 LEWAM_AVX512 inline float sum8(const float* x, size_t n) {
   LEWAM_NO_CONTRACT
   __m256 p = _mm256_setzero_ps();
@@ -353,7 +347,6 @@ LEWAM_AVX512 inline float sumsq_centered8(const float* x, size_t n, float mean) 
     const __m256 d = _mm256_sub_ps(_mm256_loadu_ps(x + j), m);
     p = _mm256_add_ps(p, _mm256_mul_ps(d, d));
   }
-  if (j == n) return tree8(p);
   alignas(32) float t[8];
   _mm256_store_ps(t, p);
   for (; j < n; ++j) {
