@@ -42,6 +42,9 @@ class GlesOps : public ::testing::TestWithParam<Variant> {
     cfg_ = model_.file->config();
     lewam::model::BackendOptions bo;
     bo.threads = 1;
+    // The GLES backend's attention is f32 for both dtypes (GLES 3.1 has no bf16 arithmetic): compare it op by op
+    // with the CPU's f32 attention, not with the bf16 attention a bf16 model gets on the CPU by default.
+    bo.f32_attention = true;
     auto c = lewam::model::create_cpu_backend(cfg_, *model_.file, bo);
     ASSERT_TRUE(c.is_ok()) << c.message();
     cpu_ = std::move(c.value());

@@ -210,6 +210,29 @@ TEST(Softmax, MaskedRowsMatchReference) {
   }
 }
 
+// The fused bf16 softmax (AVX512-BF16) gives the bits of softmax_rows then to_bf16_rows, zero past the valid columns
+// and out to the padded row stride; every path runs it. n = 45, 77 cover the 32-column steps' tails.
+TEST(Softmax, Bf16OutputIsTheRoundedSoftmax) {
+  const size_t rows = 6;
+  IsaGuard guard;
+  for (lk::Isa isa : isas()) {
+    lk::set_isa(isa);
+    for (size_t n : {45, 77}) {
+      const size_t ld16 = n + 3 + (n + 3) % 2;  // even, past n
+      for (auto [base, step] : {std::pair<size_t, size_t>{n, 0}, {30, 1}, {1, 3}}) {
+        auto s = randn(rows * n, 32, 4.f);
+        auto f = s;
+        lk::softmax_rows(f.data(), n, rows, n, 0.3f, base, step);
+        std::vector<uint16_t> want(rows * ld16, 0xffff), got(rows * ld16, 0xffff);
+        lk::to_bf16_rows(f.data(), n, n, want.data(), ld16, 0, rows);
+        lk::softmax_rows_bf16(s.data(), n, rows, n, 0.3f, base, step, got.data(), ld16);
+        for (size_t i = 0; i < got.size(); ++i)
+          ASSERT_EQ(got[i], want[i]) << lk::isa_name(isa) << " n " << n << " row " << i / ld16 << " col " << i % ld16;
+      }
+    }
+  }
+}
+
 TEST(Rope, TableDrivenMatchesDirectAngles) {
   // dh = 80 → (26, 26, 28); two heads; vision-like and action-like positions (h = w = −1).
   const size_t heads = 2, dh = 80, dt = 26, dhh = 26, dw = 28, rows = 5;
@@ -242,7 +265,7 @@ TEST(Attention, FullAndCausalMatchReference) {
     lk::ref::attention(q.data(), k.data(), v.data(), tq, tk, heads, dh, causal, want.data());
     const size_t cap = tk + 3;
     std::vector<float> kp(lk::k_pack_floats(cap, dh)), vp(lk::v_pack_floats(cap, dh));
-    std::vector<float> scratch(lk::attention_scratch_floats(tk)), got(tq * I, -1.f);
+    std::vector<float> scratch(lk::attention_scratch_floats(tk, dh)), got(tq * I, -1.f);
     IsaGuard guard;
     for (lk::Isa isa : isas()) {
       lk::set_isa(isa);
@@ -267,6 +290,87 @@ TEST(Attention, FullAndCausalMatchReference) {
       }
       for (size_t i = 0; i < got.size(); ++i) EXPECT_NEAR(got[i], want[i], 2e-5f) << lk::isa_name(isa);
     }
+  }
+}
+
+// bf16 packs: the queries, keys, values and the softmax probabilities are rounded to bf16 and both products run on
+// the bf16 GEMM (f32 accumulation). Against the double reference on the bf16-rounded q, k, v, what remains is the
+// probabilities' rounding (≤ 2⁻⁹ relative each, |v| ~ 1): a tolerance of 1e-2, where a wrong pack layout or pad is
+// off by O(1). Odd dh and odd capacities check the pad channel and the pad token.
+TEST(Attention, Bf16PacksMatchReferenceOnRoundedInputs) {
+  auto round_bf16 = [](std::vector<float> x) {
+    for (float& f : x) f = lk::bf16_to_f32(lk::f32_to_bf16(f));
+    return x;
+  };
+  for (auto [tq, tk, causal, dh] : {std::tuple<size_t, size_t, size_t, size_t>{20, 20, 0, 24}, {7, 37, 30, 24},
+                                    {40, 45, 5, 13}, {33, 64, 0, 80}}) {
+    const size_t heads = 3, I = heads * dh;
+    const auto q = randn(tq * I, 61), k = randn(tk * I, 62), v = randn(tk * I, 63);
+    std::vector<float> want(tq * I);
+    lk::ref::attention(round_bf16(q).data(), round_bf16(k).data(), round_bf16(v).data(), tq, tk, heads, dh, causal,
+                       want.data());
+    const size_t cap = tk + 3;  // odd for tk = 20 and 64: a pad token in the V pairs
+    const lk::WType b16 = lk::WType::bf16;
+    std::vector<uint16_t> kp(2 * lk::k_pack_floats(cap, dh, b16)), vp(2 * lk::v_pack_floats(cap, dh, b16));
+    std::vector<float> scratch(lk::attention_scratch_floats(tk, dh)), got(tq * I, -1.f);
+    IsaGuard guard;
+    for (lk::Isa isa : isas()) {
+      lk::set_isa(isa);
+      for (size_t h = 0; h < heads; ++h) {
+        std::fill(kp.begin(), kp.end(), uint16_t{0x7fc0});  // NaN everywhere the packs do not write
+        std::fill(vp.begin(), vp.end(), uint16_t{0});       // V's pad token is read (times a zero probability)
+        lk::pack_k(k.data(), I, h, dh, kp.data(), 0, tk);
+        lk::pack_v(v.data(), I, h, dh, vp.data(), cap, 0, tk);
+        lk::Attention a;
+        a.q = q.data();
+        a.ldq = I;
+        a.dh = dh;
+        a.kv_type = b16;
+        a.kpack = kp.data();
+        a.vpack = vp.data();
+        a.cap = cap;
+        a.tk = tk;
+        a.causal_base = causal;
+        a.out = got.data();
+        a.ldo = I;
+        a.scale = 1.f / std::sqrt(static_cast<float>(dh));
+        lk::attention(a, h, 0, tq, scratch.data());
+      }
+      double worst = 0;
+      for (size_t i = 0; i < got.size(); ++i) worst = std::max(worst, std::fabs(double{got[i]} - want[i]));
+      EXPECT_LT(worst, 1e-2) << lk::isa_name(isa) << " tq " << tq << " tk " << tk << " dh " << dh;
+    }
+  }
+}
+
+// The bf16 packs hold exactly f32_to_bf16 of each input (no denormals here, where vcvtne2ps2bf16 would differ) at
+// the layout kernels.h gives, on every path. The ranges split at an odd token, as a prefill of odd length would:
+// the V pack then writes lone halves of token pairs.
+TEST(Attention, Bf16PackLayout) {
+  const size_t dh = 13, cap = 37, ld = 2 * dh, head = 1, split = 19;
+  const auto src = randn(cap * ld, 64);
+  IsaGuard guard;
+  for (lk::Isa isa : isas()) {
+    lk::set_isa(isa);
+    std::vector<uint16_t> kp(2 * lk::k_pack_floats(cap, dh, lk::WType::bf16), 0xffff);
+    std::vector<uint16_t> vp(2 * lk::v_pack_floats(cap, dh, lk::WType::bf16), 0xffff);
+    lk::pack_k(src.data(), ld, head, dh, kp.data(), 0, split);
+    lk::pack_k(src.data() + split * ld, ld, head, dh, kp.data(), split, cap);
+    lk::pack_v(src.data(), ld, head, dh, vp.data(), cap, 0, split);
+    lk::pack_v(src.data() + split * ld, ld, head, dh, vp.data(), cap, split, cap);
+    const size_t dh2 = 14, cap2 = 38;
+    for (size_t t = 0; t < cap; ++t) {
+      for (size_t d = 0; d < dh; ++d) {
+        const uint16_t want = lk::f32_to_bf16(src[t * ld + head * dh + d]);
+        EXPECT_EQ(kp[(t / 16) * dh2 * 16 + (d / 2) * 32 + (t % 16) * 2 + d % 2], want)
+            << lk::isa_name(isa) << " K t " << t << " d " << d;
+        EXPECT_EQ(vp[(d / 16) * cap2 * 16 + (t / 2) * 32 + (d % 16) * 2 + t % 2], want)
+            << lk::isa_name(isa) << " V t " << t << " d " << d;
+      }
+      EXPECT_EQ(kp[(t / 16) * dh2 * 16 + 6 * 32 + (t % 16) * 2 + 1], 0) << lk::isa_name(isa) << " K pad of key " << t;
+    }
+    // the pad token of V (t = 37) is not written: what the cache's zeroing put there stays
+    EXPECT_EQ(vp[(cap / 2) * 32 + 1], 0xffff) << lk::isa_name(isa);
   }
 }
 
@@ -368,18 +472,26 @@ TEST(NonFinite, AttentionWithNanQueryOrKeyIsNanOnEveryPath) {
   IsaGuard guard;
   for (lk::Isa isa : isas()) {
     lk::set_isa(isa);
-    for (int which = 0; which < 2; ++which) {
+    for (int combo = 0; combo < 4; ++combo) {
+      const int which = combo % 2;
+      const lk::WType type = combo < 2 ? lk::WType::f32 : lk::WType::bf16;
       auto q = randn(tq * dh, 81), k = randn(tk * dh, 82), v = randn(tk * dh, 83);
       if (which == 0) q[2 * dh + 3] = kNan;   // query row 2
       else k[20 * dh + 1] = kNan;             // key 20: every query row sees it
-      std::vector<float> kp(lk::k_pack_floats(tk, dh)), vp(lk::v_pack_floats(tk, dh));
-      std::vector<float> scratch(lk::attention_scratch_floats(tk)), out(tq * dh, 0.f);
-      lk::pack_k(k.data(), dh, 0, dh, kp.data(), 0, tk);
-      lk::pack_v(v.data(), dh, 0, dh, vp.data(), tk, 0, tk);
+      std::vector<float> kp(lk::k_pack_floats(tk, dh, type)), vp(lk::v_pack_floats(tk, dh, type));
+      std::vector<float> scratch(lk::attention_scratch_floats(tk, dh)), out(tq * dh, 0.f);
+      if (type == lk::WType::bf16) {
+        lk::pack_k(k.data(), dh, 0, dh, reinterpret_cast<uint16_t*>(kp.data()), 0, tk);
+        lk::pack_v(v.data(), dh, 0, dh, reinterpret_cast<uint16_t*>(vp.data()), tk, 0, tk);
+      } else {
+        lk::pack_k(k.data(), dh, 0, dh, kp.data(), 0, tk);
+        lk::pack_v(v.data(), dh, 0, dh, vp.data(), tk, 0, tk);
+      }
       lk::Attention a;
       a.q = q.data();
       a.ldq = dh;
       a.dh = dh;
+      a.kv_type = type;
       a.kpack = kp.data();
       a.vpack = vp.data();
       a.cap = tk;
@@ -392,7 +504,7 @@ TEST(NonFinite, AttentionWithNanQueryOrKeyIsNanOnEveryPath) {
         const bool expect_nan = which == 1 || i == 2;
         for (size_t d = 0; d < dh; ++d)
           EXPECT_EQ(std::isfinite(out[i * dh + d]), !expect_nan)
-              << lk::isa_name(isa) << (which ? " NaN key" : " NaN query") << " row " << i << " = " << out[i * dh + d];
+              << lk::isa_name(isa) << (type == lk::WType::bf16 ? " bf16" : " f32") << (which ? " NaN key" : " NaN query") << " row " << i << " = " << out[i * dh + d];
       }
     }
   }

@@ -4,7 +4,9 @@
 // before the graph moved onto the Backend interface (the fused policy.cpp), on an AVX-512-BF16 x86-64 machine, for
 // every ISA path that machine runs. The test recomputes each case with today's code and compares the float bits of
 // the denormalised actions, the normalised actions and the first Euler velocity. A case whose ISA this CPU lacks is
-// skipped (and said so); at least the portable path always runs.
+// skipped (and said so); at least the portable path always runs. The bf16 cases run with PolicyOptions::f32_attention
+// (the recorded runtime had only f32 attention); bf16 attention is checked against the oracle by the parity tests
+// and against f32 attention by test_policy's BfloatAttention tests.
 #include <gtest/gtest.h>
 
 #include <unistd.h>
@@ -72,6 +74,7 @@ std::vector<Case> compute_cases(std::string* error) {
         lewam::PolicyOptions po;
         po.backend = lewam::model::BackendKind::cpu;
         po.threads = threads;
+        po.f32_attention = true;  // the recorded runtime's attention was f32 for both dtypes
         auto pr = lewam::Policy::create(path, po);
         if (!pr.is_ok()) {
           *error = pr.message();

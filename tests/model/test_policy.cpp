@@ -6,7 +6,9 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <cstdlib>
 #include <cstring>
 #include <functional>
@@ -19,6 +21,7 @@
 #include "lewam/exporter/export.h"
 #include "lewam/format/weight_file.h"
 #include "lewam/model/backend.h"
+#include "lewam/kernels/kernels.h"
 #include "lewam/policy.h"
 
 // Allocation counting: tests/common/alloc_counter.h (every operator new and, outside the sanitizers, every malloc
@@ -195,6 +198,71 @@ TEST(Policy, DeterministicAcrossThreadsTasksAndCapture) {
     EXPECT_EQ(p1->backend_name().rfind("cpu (", 0), 0u) << p1->backend_name();
     EXPECT_GT(p1->last_timings().total_ns, 0);
   }
+}
+
+// A bf16 file's attention runs in bf16 by default (K/V packs, queries, probabilities) where the kernels multiply
+// bf16 natively, f32 with PolicyOptions::f32_attention and on the widening paths. bf16 attention is independent of
+// the thread count; it differs from f32 (the option does something) by about the bf16 rounding of the attention
+// operands, far inside the 5e-2 bf16 parity bound; its K/V cache takes less arena. Where attention stays f32 (the
+// widening paths, f32 files) the option changes nothing, bit for bit.
+TEST(Policy, Bf16AttentionIsCloseToF32AttentionAndSmaller) {
+  const auto saved = lewam::kernels::active_isa();
+  for (lewam::kernels::Isa isa : lewam::kernels::supported_isas()) {
+    lewam::kernels::set_isa(isa);
+    const std::string name = lewam::kernels::isa_name(isa);
+    auto make = [&](lewam::WeightDtype dt, bool f32_attention, int threads) {
+      lewam::PolicyOptions o;
+      o.backend = lewam::model::BackendKind::cpu;
+      o.threads = threads;
+      o.min_parallel_work = 0;
+      o.f32_attention = f32_attention;
+      auto r = lewam::Policy::create(tiny_model(dt), o);
+      EXPECT_TRUE(r.is_ok()) << r.message();
+      return r.is_ok() ? std::move(r.value()) : nullptr;
+    };
+    const bool native = lewam::kernels::multiplies_bf16(isa);
+    auto b1 = make(lewam::WeightDtype::bf16, false, 1), b2 = make(lewam::WeightDtype::bf16, false, 2);
+    auto f1 = make(lewam::WeightDtype::bf16, true, 1);
+    ASSERT_TRUE(b1 && b2 && f1);
+    EXPECT_NE(b1->backend_name().find(native ? "bf16 attention" : "f32 attention"), std::string::npos)
+        << b1->backend_name();
+    EXPECT_NE(f1->backend_name().find("f32 attention"), std::string::npos) << f1->backend_name();
+    if (native)
+      EXPECT_LT(b1->arena_bytes(), f1->arena_bytes());
+    else
+      EXPECT_EQ(b1->arena_bytes(), f1->arena_bytes());
+    Images im(21);
+    const auto noise = noise_for(*b1, 22);
+    const size_t n = static_cast<size_t>(b1->horizon() * b1->action_dim());
+    std::vector<float> a(n), b(n), f(n);
+    auto run = [&](lewam::Policy& p, float* out) {
+      return p.infer(im.view(im.head), im.view(im.left), im.view(im.right), 0, noise.data(), out);
+    };
+    ASSERT_EQ(run(*b1, a.data()), lewam::InferStatus::ok);
+    ASSERT_EQ(run(*b2, b.data()), lewam::InferStatus::ok);
+    ASSERT_EQ(run(*f1, f.data()), lewam::InferStatus::ok);
+    EXPECT_EQ(a, b) << name << ": thread count changed the bf16-attention result";
+    double worst = 0, scale = 1;
+    for (size_t i = 0; i < n; ++i) {
+      worst = std::max(worst, std::fabs(double{a[i]} - f[i]));
+      scale = std::max(scale, std::fabs(double{f[i]}));
+    }
+    std::printf("%s: bf16 vs f32 attention, actions max|diff| / scale = %.2e\n", name.c_str(), worst / scale);
+    if (native) {
+      EXPECT_GT(worst, 0.0) << name << ": bf16 attention changed nothing";
+      EXPECT_LT(worst / scale, 2e-2) << name;
+    } else {
+      EXPECT_EQ(a, f) << name << ": a widening path's default is f32 attention";
+    }
+    // f32 weights: the option has nothing to do
+    auto g1 = make(lewam::WeightDtype::f32, false, 1), g2 = make(lewam::WeightDtype::f32, true, 1);
+    ASSERT_TRUE(g1 && g2);
+    ASSERT_EQ(run(*g1, a.data()), lewam::InferStatus::ok);
+    ASSERT_EQ(run(*g2, b.data()), lewam::InferStatus::ok);
+    EXPECT_EQ(a, b) << name;
+    EXPECT_EQ(g1->arena_bytes(), g2->arena_bytes());
+  }
+  lewam::kernels::set_isa(saved);
 }
 
 TEST(Policy, OldFilesWithAnArenaSizeLoadAndBadOptionsAreRefused) {

@@ -31,7 +31,8 @@ Isa detect() {
 #if defined(__x86_64__)
   __builtin_cpu_init();
   if (__builtin_cpu_supports("avx512f")) {
-    if (__builtin_cpu_supports("avx512bf16")) return Isa::avx512_bf16;
+    // (every AVX512-BF16 CPU has AVX512BW, which the bf16 K/V packing uses; checked all the same)
+    if (__builtin_cpu_supports("avx512bf16") && __builtin_cpu_supports("avx512bw")) return Isa::avx512_bf16;
     return Isa::avx512;
   }
   if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) return Isa::avx2;
@@ -98,6 +99,8 @@ void set_isa(Isa isa) {
 #endif
   g_table = make_table(use);
 }
+
+bool multiplies_bf16(Isa isa) { return isa == Isa::avx512_bf16 || isa == Isa::neon_bf16; }
 
 const char* isa_name(Isa isa) {
   switch (isa) {
@@ -244,6 +247,18 @@ void softmax_rows(float* s, size_t lds, size_t rows, size_t n, float scale, size
   g_table.softmax(s, lds, rows, n, scale, valid_base, valid_step);
 }
 
+void softmax_rows_bf16(float* s, size_t lds, size_t rows, size_t n, float scale, size_t valid_base,
+                       size_t valid_step, uint16_t* p16, size_t ld16) {
+#if defined(__x86_64__)
+  if (g_table.isa == Isa::avx512_bf16) {
+    avx512::softmax_rows_bf16(s, lds, rows, n, scale, valid_base, valid_step, p16, ld16);
+    return;
+  }
+#endif
+  softmax_rows(s, lds, rows, n, scale, valid_base, valid_step);
+  to_bf16_rows(s, lds, n, p16, ld16, 0, rows);
+}
+
 void rope(float* x, size_t ldx, size_t heads, size_t dh, const float* cos_t, const float* sin_t, size_t ldt,
           size_t dt, size_t dhh, size_t dw, size_t r0, size_t r1) {
   const size_t chunk_size[3] = {dt, dhh, dw};
@@ -268,8 +283,16 @@ void rope(float* x, size_t ldx, size_t heads, size_t dh, const float* cos_t, con
   }
 }
 
-size_t k_pack_floats(size_t cap, size_t dh) { return round16(cap) * dh; }
-size_t v_pack_floats(size_t cap, size_t dh) { return round16(dh) * cap; }
+namespace {
+inline size_t round2(size_t n) { return (n + 1) / 2 * 2; }
+}  // namespace
+
+size_t k_pack_floats(size_t cap, size_t dh, WType type) {
+  return type == WType::bf16 ? round16(cap) * round2(dh) / 2 : round16(cap) * dh;
+}
+size_t v_pack_floats(size_t cap, size_t dh, WType type) {
+  return type == WType::bf16 ? round16(dh) * round2(cap) / 2 : round16(dh) * cap;
+}
 
 void pack_k(const float* k, size_t ld, size_t head, size_t dh, float* kpack, size_t t0, size_t t1) {
   for (size_t t = t0; t < t1; ++t) {
@@ -288,21 +311,73 @@ void pack_v(const float* v, size_t ld, size_t head, size_t dh, float* vpack, siz
   }
 }
 
-size_t attention_scratch_floats(size_t tk) { return kAttnRows * round16(tk); }
+void pack_k(const float* k, size_t ld, size_t head, size_t dh, uint16_t* kpack, size_t t0, size_t t1) {
+#if defined(__x86_64__)
+  if (g_table.isa == Isa::avx512_bf16) {
+    avx512::pack_k_bf16(k, ld, head, dh, kpack, t0, t1);
+    return;
+  }
+#endif
+  // Panel t/16 is [dh/2 pairs][16 keys][2]: key t's channel pair (2j, 2j+1) is one 32-bit word at pair j, lane t%16.
+  const size_t dh2 = round2(dh);
+  for (size_t t = t0; t < t1; ++t) {
+    const float* src = k + (t - t0) * ld + head * dh;
+    uint16_t* dst = kpack + (t / 16) * (dh2 * 16) + (t % 16) * 2;
+    for (size_t d = 0; d < dh; ++d) dst[(d / 2) * 32 + (d % 2)] = f32_to_bf16(src[d]);
+    if (dh % 2) dst[(dh / 2) * 32 + 1] = 0;
+  }
+}
+
+void pack_v(const float* v, size_t ld, size_t head, size_t dh, uint16_t* vpack, size_t cap, size_t t0, size_t t1) {
+#if defined(__x86_64__)
+  if (g_table.isa == Isa::avx512_bf16) {
+    avx512::pack_v_bf16(v, ld, head, dh, vpack, cap, t0, t1);
+    return;
+  }
+#endif
+  // Panel c/16 is [cap/2 token pairs][16 channels][2]: token t, channel c at pair t/2, lane c%16, half t%2.
+  const size_t ps = round2(cap) * 16;
+  for (size_t t = t0; t < t1; ++t) {
+    const float* src = v + (t - t0) * ld + head * dh;
+    uint16_t* dst = vpack + (t / 2) * 32 + (t % 2);
+    for (size_t c = 0; c < dh; ++c) dst[(c / 16) * ps + (c % 16) * 2] = f32_to_bf16(src[c]);
+  }
+}
+
+size_t attention_scratch_floats(size_t tk, size_t dh) {
+  // scores [kAttnRows][round16(tk)] f32, then for bf16 packs the queries [kAttnRows][round2(dh)] and the
+  // probabilities [kAttnRows][round2(tk)] as bf16
+  return kAttnRows * round16(tk) + kAttnRows * (round2(dh) + round2(tk)) / 2;
+}
 
 void attention(const Attention& a, size_t head, size_t q0, size_t q1, float* scratch) {
   const size_t tkp = round16(a.tk);
-  const Panels kp{a.kpack, WType::f32, a.tk, a.dh, a.dh * 16};
-  const Panels vp{a.vpack, WType::f32, a.dh, a.tk, a.cap * 16};
+  const bool b16 = a.kv_type == WType::bf16;
+  const size_t dh2 = round2(a.dh), tk2 = round2(a.tk);
+  const Panels kp = b16 ? Panels{a.kpack, WType::bf16, a.tk, a.dh, dh2 * 16} : Panels{a.kpack, WType::f32, a.tk, a.dh, a.dh * 16};
+  const Panels vp = b16 ? Panels{a.vpack, WType::bf16, a.dh, a.tk, round2(a.cap) * 16}
+                        : Panels{a.vpack, WType::f32, a.dh, a.tk, a.cap * 16};
+  uint16_t* q16 = reinterpret_cast<uint16_t*>(scratch + kAttnRows * tkp);
+  uint16_t* p16 = q16 + kAttnRows * dh2;
   const Epilogue store{};
   for (size_t qb = q0; qb < q1; qb += kAttnRows) {
     const size_t rows = std::min(kAttnRows, q1 - qb);
-    gemm(a.q + qb * a.ldq + head * a.dh, a.ldq, nullptr, 0, rows, kp, store, scratch, tkp, 0, a.tk);
-    if (a.causal_base)
-      softmax_rows(scratch, tkp, rows, a.tk, a.scale, a.causal_base + qb + 1, 1);
-    else
-      softmax_rows(scratch, tkp, rows, a.tk, a.scale, a.tk, 0);
-    gemm(scratch, tkp, nullptr, 0, rows, vp, store, a.out + qb * a.ldo + head * a.dh, a.ldo, 0, a.dh);
+    const float* q = a.q + qb * a.ldq + head * a.dh;
+    if (b16) {
+      to_bf16_rows(q, a.ldq, a.dh, q16, dh2, 0, rows);
+      gemm(nullptr, 0, q16, dh2, rows, kp, store, scratch, tkp, 0, a.tk);
+    } else {
+      gemm(q, a.ldq, nullptr, 0, rows, kp, store, scratch, tkp, 0, a.tk);
+    }
+    const size_t vbase = a.causal_base ? a.causal_base + qb + 1 : a.tk, vstep = a.causal_base ? 1 : 0;
+    float* out = a.out + qb * a.ldo + head * a.dh;
+    if (b16) {
+      softmax_rows_bf16(scratch, tkp, rows, a.tk, a.scale, vbase, vstep, p16, tk2);
+      gemm(nullptr, 0, p16, tk2, rows, vp, store, out, a.ldo, 0, a.dh);
+    } else {
+      softmax_rows(scratch, tkp, rows, a.tk, a.scale, vbase, vstep);
+      gemm(scratch, tkp, nullptr, 0, rows, vp, store, out, a.ldo, 0, a.dh);
+    }
   }
 }
 

@@ -76,6 +76,10 @@ LEWAM_AVX512 inline void epilogue(const Epilogue& ep, size_t col, __mmask16 mask
   _mm512_mask_storeu_ps(out, mask, acc);
 }
 
+inline __mmask16 tail_mask_n(size_t left) {
+  return left >= 16 ? static_cast<__mmask16>(0xffff) : static_cast<__mmask16>((1u << left) - 1u);
+}
+
 inline __mmask16 col_mask(size_t col, size_t n1) {
   const size_t v = n1 - col;
   return v >= 16 ? static_cast<__mmask16>(0xffff) : static_cast<__mmask16>((1u << v) - 1u);
@@ -273,45 +277,73 @@ LEWAM_AVX512 void gelu(float* x, size_t n) {
   }
 }
 
+namespace {
+// One row's softmax of r·scale over [0, valid), first part: r[j] = exp(r[j]·scale − max) on [0, valid); returns
+// 1 / Σ exp. The callers' normalising passes multiply by it.
+LEWAM_AVX512 inline __m512 softmax_row_exp(float* r, size_t valid, __m512 vs) {
+  __m512 mx = _mm512_set1_ps(-INFINITY);
+  size_t j = 0;
+  for (; j + 16 <= valid; j += 16) {
+    const __m512 v = _mm512_mul_ps(_mm512_loadu_ps(r + j), vs);
+    _mm512_storeu_ps(r + j, v);
+    mx = _mm512_max_ps(mx, v);
+  }
+  if (j < valid) {
+    const __mmask16 m = static_cast<__mmask16>((1u << (valid - j)) - 1u);
+    const __m512 v = _mm512_mul_ps(_mm512_maskz_loadu_ps(m, r + j), vs);
+    _mm512_mask_storeu_ps(r + j, m, v);
+    mx = _mm512_mask_max_ps(mx, m, mx, v);
+  }
+  const __m512 vmax = _mm512_set1_ps(_mm512_reduce_max_ps(mx));
+  __m512 sum = _mm512_setzero_ps();
+  for (j = 0; j + 16 <= valid; j += 16) {
+    const __m512 e = exp512(_mm512_sub_ps(_mm512_loadu_ps(r + j), vmax));
+    _mm512_storeu_ps(r + j, e);
+    sum = _mm512_add_ps(sum, e);
+  }
+  if (j < valid) {
+    const __mmask16 m = static_cast<__mmask16>((1u << (valid - j)) - 1u);
+    const __m512 e = exp512(_mm512_sub_ps(_mm512_maskz_loadu_ps(m, r + j), vmax));
+    _mm512_mask_storeu_ps(r + j, m, e);
+    sum = _mm512_mask_add_ps(sum, m, sum, e);
+  }
+  return _mm512_set1_ps(1.0f / _mm512_reduce_add_ps(sum));
+}
+}  // namespace
+
 LEWAM_AVX512 void softmax_rows(float* s, size_t lds, size_t rows, size_t n, float scale, size_t valid_base,
                                size_t valid_step) {
   const __m512 vs = _mm512_set1_ps(scale);
   for (size_t i = 0; i < rows; ++i) {
     float* r = s + i * lds;
     const size_t valid = std::min(n, valid_base + i * valid_step);
-    __m512 mx = _mm512_set1_ps(-INFINITY);
+    const __m512 inv = softmax_row_exp(r, valid, vs);
     size_t j = 0;
-    for (; j + 16 <= valid; j += 16) {
-      const __m512 v = _mm512_mul_ps(_mm512_loadu_ps(r + j), vs);
-      _mm512_storeu_ps(r + j, v);
-      mx = _mm512_max_ps(mx, v);
-    }
-    if (j < valid) {
-      const __mmask16 m = static_cast<__mmask16>((1u << (valid - j)) - 1u);
-      const __m512 v = _mm512_mul_ps(_mm512_maskz_loadu_ps(m, r + j), vs);
-      _mm512_mask_storeu_ps(r + j, m, v);
-      mx = _mm512_mask_max_ps(mx, m, mx, v);
-    }
-    const __m512 vmax = _mm512_set1_ps(_mm512_reduce_max_ps(mx));
-    __m512 sum = _mm512_setzero_ps();
-    for (j = 0; j + 16 <= valid; j += 16) {
-      const __m512 e = exp512(_mm512_sub_ps(_mm512_loadu_ps(r + j), vmax));
-      _mm512_storeu_ps(r + j, e);
-      sum = _mm512_add_ps(sum, e);
-    }
-    if (j < valid) {
-      const __mmask16 m = static_cast<__mmask16>((1u << (valid - j)) - 1u);
-      const __m512 e = exp512(_mm512_sub_ps(_mm512_maskz_loadu_ps(m, r + j), vmax));
-      _mm512_mask_storeu_ps(r + j, m, e);
-      sum = _mm512_mask_add_ps(sum, m, sum, e);
-    }
-    const __m512 inv = _mm512_set1_ps(1.0f / _mm512_reduce_add_ps(sum));
-    for (j = 0; j + 16 <= valid; j += 16) _mm512_storeu_ps(r + j, _mm512_mul_ps(_mm512_loadu_ps(r + j), inv));
+    for (; j + 16 <= valid; j += 16) _mm512_storeu_ps(r + j, _mm512_mul_ps(_mm512_loadu_ps(r + j), inv));
     if (j < valid) {
       const __mmask16 m = static_cast<__mmask16>((1u << (valid - j)) - 1u);
       _mm512_mask_storeu_ps(r + j, m, _mm512_mul_ps(_mm512_maskz_loadu_ps(m, r + j), inv));
     }
     for (j = valid; j < n; ++j) r[j] = 0.f;
+  }
+}
+
+LEWAM_AVX512BF16 void softmax_rows_bf16(float* s, size_t lds, size_t rows, size_t n, float scale, size_t valid_base,
+                                        size_t valid_step, uint16_t* p16, size_t ld16) {
+  const __m512 vs = _mm512_set1_ps(scale);
+  for (size_t i = 0; i < rows; ++i) {
+    float* r = s + i * lds;
+    uint16_t* o = p16 + i * ld16;
+    const size_t valid = std::min(n, valid_base + i * valid_step);
+    const __m512 inv = valid ? softmax_row_exp(r, valid, vs) : _mm512_setzero_ps();  // no key: all zero
+    // 32 columns per step as 16 words of bf16 pairs (ld16 is even); lanes past valid load 0 and round to bf16 0
+    for (size_t j = 0; j < ld16; j += 32) {
+      const __mmask16 mlo = j < valid ? tail_mask_n(valid - j) : 0;
+      const __mmask16 mhi = j + 16 < valid ? tail_mask_n(valid - j - 16) : 0;
+      const __m512 lo = _mm512_mul_ps(_mm512_maskz_loadu_ps(mlo, r + j), inv);
+      const __m512 hi = _mm512_mul_ps(_mm512_maskz_loadu_ps(mhi, r + j + 16), inv);
+      _mm512_mask_storeu_epi32(o + j, tail_mask_n((ld16 - j) / 2), (__m512i)_mm512_cvtne2ps_pbh(hi, lo));
+    }
   }
 }
 
@@ -419,6 +451,111 @@ LEWAM_AVX512BF16 void to_bf16_rows(const float* x, size_t ldx, size_t k, uint16_
     for (; j < ldx16; ++j) dst[j] = 0;
   }
 }
+
+// bf16 K/V packs (kernels.h layouts), vcvtne2ps2bf16 like to_bf16_rows. K: a key's channel pairs are 32-bit words
+// that go 16 words (one 64-byte pair row) apart, so each group of 16 pairs is one scatter. V: a token pair's 16
+// channels are interleaved word by word (vpermw) into one 64-byte row of its panel.
+#define LEWAM_AVX512BF16BW __attribute__((target("avx512f,avx512bw,avx512bf16")))
+namespace {
+// In-register transpose of 16 rows × 16 dwords: r[i] word j -> r[j] word i (32-bit interleave, 64-bit interleave,
+// then two rounds of 128-bit lane shuffles).
+LEWAM_AVX512BF16BW inline void transpose16x16(__m512i r[16]) {
+  __m512i t[16], u[16];
+#pragma GCC unroll 8
+  for (int i = 0; i < 8; ++i) {
+    t[2 * i] = _mm512_unpacklo_epi32(r[2 * i], r[2 * i + 1]);
+    t[2 * i + 1] = _mm512_unpackhi_epi32(r[2 * i], r[2 * i + 1]);
+  }
+#pragma GCC unroll 4
+  for (int g = 0; g < 4; ++g) {  // u[4g + c]: rows 4g..4g+3 of columns c, c+4, c+8, c+12 (one per 128-bit lane)
+    u[4 * g + 0] = _mm512_unpacklo_epi64(t[4 * g], t[4 * g + 2]);
+    u[4 * g + 1] = _mm512_unpackhi_epi64(t[4 * g], t[4 * g + 2]);
+    u[4 * g + 2] = _mm512_unpacklo_epi64(t[4 * g + 1], t[4 * g + 3]);
+    u[4 * g + 3] = _mm512_unpackhi_epi64(t[4 * g + 1], t[4 * g + 3]);
+  }
+#pragma GCC unroll 4
+  for (int c = 0; c < 4; ++c) {
+    const __m512i v = _mm512_shuffle_i32x4(u[c], u[4 + c], 0x88), w = _mm512_shuffle_i32x4(u[c], u[4 + c], 0xDD);
+    const __m512i v2 = _mm512_shuffle_i32x4(u[8 + c], u[12 + c], 0x88);
+    const __m512i w2 = _mm512_shuffle_i32x4(u[8 + c], u[12 + c], 0xDD);
+    r[c] = _mm512_shuffle_i32x4(v, v2, 0x88);
+    r[c + 8] = _mm512_shuffle_i32x4(v, v2, 0xDD);
+    r[c + 4] = _mm512_shuffle_i32x4(w, w2, 0x88);
+    r[c + 12] = _mm512_shuffle_i32x4(w, w2, 0xDD);
+  }
+}
+// 16 channel pairs from pair j0 of one key row: word i = bf16(ch 2(j0+i)) | bf16(ch 2(j0+i)+1) << 16.
+LEWAM_AVX512BF16BW inline __m512i key_words(const float* src, size_t dh, size_t j0) {
+  const size_t d = 2 * j0, left = dh - d;
+  const __m512 lo = _mm512_maskz_loadu_ps(tail_mask(left), src + d);
+  const __m512 hi = left > 16 ? _mm512_maskz_loadu_ps(tail_mask(left - 16), src + d + 16) : _mm512_setzero_ps();
+  return (__m512i)_mm512_cvtne2ps_pbh(hi, lo);
+}
+}  // namespace
+
+LEWAM_AVX512BF16BW void pack_k_bf16(const float* k, size_t ld, size_t head, size_t dh, uint16_t* kpack, size_t t0,
+                                    size_t t1) {
+  const size_t dh2 = (dh + 1) / 2 * 2, pairs = dh2 / 2;
+  const __m512i idx = _mm512_mullo_epi32(_mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
+                                         _mm512_set1_epi32(16));
+  size_t t = t0;
+  while (t < t1) {
+    if (t % 16 == 0 && t + 16 <= t1) {
+      // A whole panel: 16 keys' words transposed in registers, one 64-byte row per channel pair.
+      const float* src = k + (t - t0) * ld + head * dh;
+      uint16_t* panel = kpack + (t / 16) * (dh2 * 16);
+      for (size_t j0 = 0; j0 < pairs; j0 += 16) {
+        __m512i r[16];
+#pragma GCC unroll 16
+        for (int i = 0; i < 16; ++i) r[i] = key_words(src + i * ld, dh, j0);
+        transpose16x16(r);
+        const size_t n = std::min<size_t>(16, pairs - j0);
+        for (size_t j = 0; j < n; ++j) _mm512_storeu_si512(panel + (j0 + j) * 32, r[j]);
+      }
+      t += 16;
+      continue;
+    }
+    // A key of a partial panel: its words scattered 16 words (one pair row) apart.
+    const float* src = k + (t - t0) * ld + head * dh;
+    uint16_t* dst = kpack + (t / 16) * (dh2 * 16) + (t % 16) * 2;
+    for (size_t j0 = 0; j0 < pairs; j0 += 16)
+      _mm512_mask_i32scatter_epi32(dst + j0 * 32, tail_mask(pairs - j0), idx, key_words(src, dh, j0), 4);
+    ++t;
+  }
+}
+
+LEWAM_AVX512BF16BW void pack_v_bf16(const float* v, size_t ld, size_t head, size_t dh, uint16_t* vpack, size_t cap,
+                                    size_t t0, size_t t1) {
+  const size_t ps = (cap + 1) / 2 * 2 * 16;
+  // word i of the output = (token 2p channel i, token 2p+1 channel i): bf16 lanes 0..15 hold token 2p, 16..31 2p+1
+  const __m512i inter = _mm512_set_epi16(31, 15, 30, 14, 29, 13, 28, 12, 27, 11, 26, 10, 25, 9, 24, 8, 23, 7, 22, 6,
+                                         21, 5, 20, 4, 19, 3, 18, 2, 17, 1, 16, 0);
+  size_t t = t0;
+  for (; t < t1; ++t) {
+    const float* src = v + (t - t0) * ld + head * dh;
+    if (t % 2 == 0 && t + 1 < t1) {  // a whole token pair: one interleaved row per 16 channels
+      const float* src1 = src + ld;
+      for (size_t c = 0; c < dh; c += 16) {
+        const __mmask16 m = tail_mask(dh - c);
+        const __m512i w = (__m512i)_mm512_cvtne2ps_pbh(_mm512_maskz_loadu_ps(m, src1 + c), _mm512_maskz_loadu_ps(m, src + c));
+        const __mmask32 m2 = dh - c >= 16 ? 0xffffffffu : (1u << (2 * (dh - c))) - 1u;
+        _mm512_mask_storeu_epi16(vpack + (c / 16) * ps + (t / 2) * 32, m2, _mm512_permutexvar_epi16(inter, w));
+      }
+      ++t;
+      continue;
+    }
+    // a lone token (an odd end of the range): its half of each pair word, the other half left as it is
+    uint16_t* dst = vpack + (t / 2) * 32 + (t % 2);
+    for (size_t c = 0; c < dh; c += 16) {
+      const __mmask16 m = tail_mask(dh - c);
+      const __m512i w = (__m512i)_mm512_cvtne2ps_pbh(_mm512_setzero_ps(), _mm512_maskz_loadu_ps(m, src + c));
+      alignas(64) uint16_t b[32];
+      _mm512_store_si512(b, w);
+      for (size_t i = 0; i < std::min<size_t>(16, dh - c); ++i) dst[(c / 16) * ps + i * 2] = b[i];
+    }
+  }
+}
+#undef LEWAM_AVX512BF16BW
 
 }  // namespace lewam::kernels::avx512
 #endif  // __x86_64__

@@ -33,7 +33,7 @@ static_assert(static_cast<int>(Epi::store) == static_cast<int>(kernels::Epi::sto
 class CpuBackend final : public Backend {
  public:
   CpuBackend(const ModelConfig& cfg, const BackendOptions& opt) : cfg_(cfg), pre_(cfg, opt.threads) {
-    plan_ = cpu_plan(cfg, opt.threads);
+    plan_ = cpu_plan(cfg, opt.threads, opt.f32_attention);
     min_work_ = opt.min_parallel_work;
     bf16_ = cfg.weight_dtype == WeightDtype::bf16;
     dh_ = cfg.predictor.dim_head;
@@ -41,7 +41,8 @@ class CpuBackend final : public Backend {
     I_ = heads_ * dh_;
     cap_ = size_t{cfg.predictor.context_length} + cfg.predictor.horizon;
     name_ = std::string("cpu (") + kernels::isa_name(kernels::active_isa()) + ", " + std::to_string(opt.threads) +
-            (opt.threads == 1 ? " thread)" : " threads)");
+            (opt.threads == 1 ? " thread" : " threads") +
+            (bf16_ ? plan_.kv_type == kernels::WType::bf16 ? ", bf16 attention)" : ", f32 attention)" : ")");
   }
   ~CpuBackend() override {
     pool_.reset();
@@ -187,6 +188,7 @@ class CpuBackend final : public Backend {
     const float* qkv = p(qkvv);
     float* out = p(outv);
     const size_t E = heads * dh, ldq = qkvv.ld, ldo = outv.ld;
+    const kernels::WType kt = plan_.kv_type;
     par(2 * T * T * E, [&](int tid, int nt) {
       size_t h0, h1;
       ThreadPool::split(heads, tid, nt, 1, h0, h1);
@@ -194,12 +196,12 @@ class CpuBackend final : public Backend {
       float* kp = ts + plan_.ts_enc_k;
       float* vp = ts + plan_.ts_enc_v;
       for (size_t hd = h0; hd < h1; ++hd) {
-        kernels::pack_k(qkv + E, ldq, hd, dh, kp, 0, T);
-        kernels::pack_v(qkv + 2 * E, ldq, hd, dh, vp, T, 0, T);
+        pack_kv(qkv + E, qkv + 2 * E, ldq, hd, dh, kp, vp, T, 0, T);
         kernels::Attention at;
         at.q = qkv;
         at.ldq = ldq;
         at.dh = dh;
+        at.kv_type = kt;
         at.kpack = kp;
         at.vpack = vp;
         at.cap = T;
@@ -238,9 +240,7 @@ class CpuBackend final : public Backend {
       ThreadPool::split(heads_, tid, nt, 1, h0, h1);
       for (size_t hd = h0; hd < h1; ++hd) {
         float* kp = kv_layer + hd * plan_.kv_head_floats;
-        float* vp = kp + plan_.kv_k_floats;
-        kernels::pack_k(qkv + I, ld, hd, dh_, kp, tok0, tok0 + T);
-        kernels::pack_v(qkv + 2 * I, ld, hd, dh_, vp, cap_, tok0, tok0 + T);
+        pack_kv(qkv + I, qkv + 2 * I, ld, hd, dh_, kp, kp + plan_.kv_k_floats, cap_, tok0, tok0 + T);
       }
     });
   }
@@ -251,6 +251,7 @@ class CpuBackend final : public Backend {
     const size_t ldq = qkvv.ld, ldo = outv.ld;
     float* kv_layer = kv(layer);
     const float scale = 1.0f / std::sqrt(static_cast<float>(dh_));
+    const kernels::WType kt = plan_.kv_type;
     par(2 * T * (tok0 + T) * I_, [&](int tid, int nt) {
       size_t h0, h1;
       ThreadPool::split(heads_, tid, nt, 1, h0, h1);
@@ -260,6 +261,7 @@ class CpuBackend final : public Backend {
         at.q = qkv;
         at.ldq = ldq;
         at.dh = dh_;
+        at.kv_type = kt;
         at.kpack = kp;
         at.vpack = kp + plan_.kv_k_floats;
         at.cap = cap_;
@@ -311,6 +313,18 @@ class CpuBackend final : public Backend {
   float* scratch(int tid) const {
     return reinterpret_cast<float*>(arena_ + plan_.thread_scratch.offset +
                                     static_cast<size_t>(tid) * plan_.thread_scratch_stride);
+  }
+  // K and V of tokens [t0, t1) of one head into its packs (f32 or bf16 per the plan's kv_type; the float* slots
+  // hold either).
+  void pack_kv(const float* k, const float* v, size_t ld, size_t head, size_t dh, float* kp, float* vp, size_t cap,
+               size_t t0, size_t t1) const {
+    if (plan_.kv_type == kernels::WType::bf16) {
+      kernels::pack_k(k, ld, head, dh, reinterpret_cast<uint16_t*>(kp), t0, t1);
+      kernels::pack_v(v, ld, head, dh, reinterpret_cast<uint16_t*>(vp), cap, t0, t1);
+    } else {
+      kernels::pack_k(k, ld, head, dh, kp, t0, t1);
+      kernels::pack_v(v, ld, head, dh, vp, cap, t0, t1);
+    }
   }
   float* kv(size_t layer) const {
     return reinterpret_cast<float*>(arena_ + plan_.kv.offset) + layer * heads_ * plan_.kv_head_floats;

@@ -22,13 +22,19 @@ struct Planner {
 };
 }  // namespace
 
-CpuPlan cpu_plan(const ModelConfig& cfg, int threads) {
+CpuPlan cpu_plan(const ModelConfig& cfg, int threads, bool f32_attention) {
   const ModelDims d = ModelDims::of(cfg);
   const size_t Pe = d.Pe, E = d.E, Fe = d.Fe, D = d.D, I = d.I, F = d.F, Hd = d.Hd, P = d.P, H = d.H, A = d.A;
   const size_t depth = d.depth, steps = d.steps, Kpatch = d.Kpatch;
 
   CpuPlan L;
   Planner pl;
+  // A bf16 model keeps its K/V (cache and encoder packs) in bf16 where the kernels multiply bf16 natively, unless
+  // f32 attention is asked for. The widening paths run bf16 attention 1.5–2.3× slower than f32 (performance.md):
+  // they keep f32.
+  L.kv_type = cfg.weight_dtype == WeightDtype::bf16 && !f32_attention && kernels::multiplies_bf16(kernels::active_isa())
+                  ? kernels::WType::bf16
+                  : kernels::WType::f32;
   // Lifetimes (buffer_phase): the encoder's, the prefill's and the Euler loop's working buffers share one region
   // (overlaid at the same offset); what lives across phases (fused, the modulation cache, the guidance, the K/V
   // cache, staging and scratch) gets its own slot.
@@ -45,8 +51,8 @@ CpuPlan cpu_plan(const ModelConfig& cfg, int threads) {
   pl.cursor = shared_end;
   {
     const size_t dh = d.dh, cap = P + H;
-    L.kv_k_floats = kernels::k_pack_floats(cap, dh);
-    L.kv_head_floats = (L.kv_k_floats + kernels::v_pack_floats(cap, dh) + 15) / 16 * 16;
+    L.kv_k_floats = (kernels::k_pack_floats(cap, dh, L.kv_type) + 15) / 16 * 16;
+    L.kv_head_floats = (L.kv_k_floats + kernels::v_pack_floats(cap, dh, L.kv_type) + 15) / 16 * 16;
     L.kv = pl.floats(depth * d.heads * L.kv_head_floats);
   }
   {
@@ -61,9 +67,9 @@ CpuPlan cpu_plan(const ModelConfig& cfg, int threads) {
     const size_t row = std::max({E, D, I, Fe, F, Hd});
     auto r16 = [](size_t n) { return (n + 15) / 16 * 16; };
     L.ts_enc_k = 0;
-    L.ts_enc_v = L.ts_enc_k + r16(kernels::k_pack_floats(Pe, dhe));
-    L.ts_scores = L.ts_enc_v + r16(kernels::v_pack_floats(Pe, dhe));
-    L.ts_row = L.ts_scores + r16(kernels::attention_scratch_floats(std::max(Pe, P + H)));
+    L.ts_enc_v = L.ts_enc_k + r16(kernels::k_pack_floats(Pe, dhe, L.kv_type));
+    L.ts_scores = L.ts_enc_v + r16(kernels::v_pack_floats(Pe, dhe, L.kv_type));
+    L.ts_row = L.ts_scores + r16(kernels::attention_scratch_floats(std::max(Pe, P + H), std::max(dhe, d.dh)));
     const size_t per_thread = (L.ts_row + r16(row)) * sizeof(float);
     L.thread_scratch_stride = (per_thread + kAlign - 1) / kAlign * kAlign;
     L.thread_scratch = pl.take(L.thread_scratch_stride * static_cast<size_t>(std::clamp(threads, 1, kMaxThreads)));

@@ -7,6 +7,7 @@
 #include <cstddef>
 
 #include "lewam/format/model_config.h"
+#include "lewam/kernels/kernels.h"
 #include "lewam/model/backend.h"
 #include "lewam/model/limits.h"
 
@@ -20,9 +21,11 @@ struct Slot {
 
 struct CpuPlan {
   Slot buf[kBufCount];   // every logical buffer (buffer_floats(cfg, b) floats)
-  // vision + action K/V cache: per layer, per head, a K pack then a V pack (kernels.h layouts, capacity P+H tokens);
+  // vision + action K/V cache: per layer, per head, a K pack then a V pack (kernels.h layouts, capacity P+H tokens,
+  // sizes in floats for either kv_type);
   // tokens 0..P-1 = vision (written once by the prefill), P.. = action tokens (every step)
   Slot kv;
+  kernels::WType kv_type = kernels::WType::f32;  // of the cache and the encoder's packs (bf16 for a bf16 model)
   size_t kv_head_floats = 0;   // floats per (layer, head): k_pack + v_pack
   size_t kv_k_floats = 0;      // floats of the K pack inside it
   // GEMM operand staging (bf16 copy of the activation matrix for the bf16 kernels), u16 [Mmax][Kmax_even]
@@ -35,6 +38,8 @@ struct CpuPlan {
   size_t total_bytes = 0;
 };
 
-CpuPlan cpu_plan(const ModelConfig& cfg, int threads);
+// f32_attention: keep a bf16 model's K/V and attention products in f32 (BackendOptions::f32_attention); they are
+// f32 anyway unless the active kernels multiply bf16 natively (kernels::multiplies_bf16).
+CpuPlan cpu_plan(const ModelConfig& cfg, int threads, bool f32_attention = false);
 
 }  // namespace lewam::model

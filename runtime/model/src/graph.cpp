@@ -212,6 +212,7 @@ Result<std::unique_ptr<Policy>> PolicyImpl::make(const std::string& path, const 
   bo.first_cpu = opt.first_cpu;
   bo.lock_memory = opt.lock_memory;
   bo.min_parallel_work = opt.min_parallel_work;
+  bo.f32_attention = opt.f32_attention;
   auto be = model::create_backend(opt.backend, p->cfg_, *p->file_, bo);
   if (!be) return R::failure(path + ": backend " + model::to_string(opt.backend) + ": " + be.message());
   p->be_ = std::move(be.value());

@@ -1,6 +1,7 @@
 // lewam-bench: whole-model stage latencies on a .lwm (or the full-size synthetic model, exported on demand).
 //   lewam-bench [--weights M.lwm | --synthetic full|tiny] [--dtype f32|bf16] [--iterations N] [--warmup N]
 //               [--threads N] [--pin CPU] [--json] [--isa portable|avx2|avx512f|avx512bf16|neon|neonbf16] [--actions-out FILE]
+//               [--f32-attention]
 // Prints per-stage median latency and GFLOP/s (FLOPs counted from the config), peak RSS, arena, weights, load time.
 #include <sys/resource.h>
 #include <unistd.h>
@@ -29,6 +30,7 @@ const char* kUsage =
     "                   [--threads N] [--pin CPU] [--json] [--isa portable|avx2|avx512f|avx512bf16|neon|neonbf16]\n"
     "                   [--backend cpu|gles|auto]  (default auto: GLES on a hardware GPU, else CPU)\n"
     "                   [--actions-out FILE]   (actions of the first call, as {\"actions\": [...]}, for parity checks)\n"
+    "                   [--f32-attention]      (CPU, bf16 model: f32 K/V and attention products instead of bf16)\n"
     "  --synthetic exports the seeded (seed 1) synthetic model to <build>/share/lewam/bench-<kind>-<dtype>.lwm once\n";
 
 double median(std::vector<double> v) {
@@ -98,6 +100,7 @@ int main(int argc, char** argv) {
   int iterations = 5, warmup = 1, threads = 2, pin = -1;
   bool json = false;
   lewam::model::BackendKind backend = lewam::model::BackendKind::automatic;
+  bool f32_attention = false;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto need = [&]() -> std::string {
@@ -134,6 +137,7 @@ int main(int argc, char** argv) {
         }
       }
       else if (a == "--json") json = true;
+      else if (a == "--f32-attention") f32_attention = true;
       else if (a == "--actions-out") actions_out = need();
       else if (a == "-h" || a == "--help") {
         std::cout << kUsage;
@@ -196,6 +200,7 @@ int main(int argc, char** argv) {
   opt.threads = threads;
   opt.first_cpu = pin;
   opt.backend = backend;
+  opt.f32_attention = f32_attention;
   const auto t0 = std::chrono::steady_clock::now();
   auto created = lewam::Policy::create(weights, opt);
   const double load_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();

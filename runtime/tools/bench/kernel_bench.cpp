@@ -132,16 +132,24 @@ BENCHMARK(BM_GemmCold)
 
 void BM_Attention(benchmark::State& st) {
   const size_t tq = static_cast<size_t>(st.range(0)), tk = static_cast<size_t>(st.range(1)), dh = 80, heads = 16;
+  const bool b16 = st.range(2) != 0;
+  const lk::WType type = b16 ? lk::WType::bf16 : lk::WType::f32;
   const size_t I = heads * dh;
   const auto q = randn(tq * I, 3), kv = randn(tk * I, 4);
-  std::vector<float> kp(lk::k_pack_floats(tk, dh)), vp(lk::v_pack_floats(tk, dh));
-  lk::pack_k(kv.data(), I, 0, dh, kp.data(), 0, tk);
-  lk::pack_v(kv.data(), I, 0, dh, vp.data(), tk, 0, tk);
-  std::vector<float> out(tq * I), scratch(lk::attention_scratch_floats(tk));
+  std::vector<float> kp(lk::k_pack_floats(tk, dh, type)), vp(lk::v_pack_floats(tk, dh, type));
+  if (b16) {
+    lk::pack_k(kv.data(), I, 0, dh, reinterpret_cast<uint16_t*>(kp.data()), 0, tk);
+    lk::pack_v(kv.data(), I, 0, dh, reinterpret_cast<uint16_t*>(vp.data()), tk, 0, tk);
+  } else {
+    lk::pack_k(kv.data(), I, 0, dh, kp.data(), 0, tk);
+    lk::pack_v(kv.data(), I, 0, dh, vp.data(), tk, 0, tk);
+  }
+  std::vector<float> out(tq * I), scratch(lk::attention_scratch_floats(tk, dh));
   lk::Attention a;
   a.q = q.data();
   a.ldq = I;
   a.dh = dh;
+  a.kv_type = type;
   a.kpack = kp.data();
   a.vpack = vp.data();
   a.cap = tk;
@@ -155,8 +163,13 @@ void BM_Attention(benchmark::State& st) {
   }
   st.counters["GFLOP/s"] = benchmark::Counter(4.0 * static_cast<double>(tq * tk * dh * heads),
                                               benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
+  st.SetLabel(lk::isa_name(lk::active_isa()));
 }
-BENCHMARK(BM_Attention)->Args({256, 256})->Args({32, 288})->Unit(benchmark::kMicrosecond);
+BENCHMARK(BM_Attention)
+    ->ArgNames({"tq", "tk", "bf16"})
+    ->ArgsProduct({{256}, {256}, {0, 1}})
+    ->ArgsProduct({{32}, {288}, {0, 1}})
+    ->Unit(benchmark::kMicrosecond);
 
 void BM_Gelu(benchmark::State& st) {
   auto x = randn(256 * 5120, 5);

@@ -12,10 +12,13 @@
 //                       tiles, scalar on NEON and portable.
 //   gelu, softmax_rows  AVX-512F and AVX2 code (the same exp / erf polynomials); NEON and portable run the C++ loops.
 //   to_bf16_rows        vcvtne2ps2bf16 on AVX512-BF16 only; a scalar round-to-nearest-even loop on every other path.
+//   softmax_rows_bf16   fused on AVX512-BF16; softmax_rows + to_bf16_rows elsewhere.
 //   layernorm, rmsnorm  AVX-512F code, bit-identical to the C++ loops every other path runs.
-//   silu, rope, pack_k, pack_v: one C++ implementation for every path, vectorised only as far as the compiler does
-//                       at the build's baseline ISA (SSE2 on x86-64 unless LEWAM_NATIVE).
-//   attention           a driver over gemm (f32 panels) and softmax_rows, so it runs on their paths.
+//   pack_k, pack_v      bf16 packs: AVX512-BF16 code (scatter / vpermw); every other pack is C++.
+//   silu, rope, f32 pack_k / pack_v: one C++ implementation for every path, vectorised only as far as the compiler
+//                       does at the build's baseline ISA (SSE2 on x86-64 unless LEWAM_NATIVE).
+//   attention           a driver over gemm (f32 or bf16 K/V panels), to_bf16_rows and softmax_rows, so it runs on
+//                       their paths.
 // Tests compare every path supported_isas() lists against scalar double-precision references
 // (lewam/kernels/reference.h: gemm, layernorm, rmsnorm, gelu, silu, softmax_rows, rope, attention); to_bf16_rows is
 // checked against f32_to_bf16, and pack_k/pack_v through attention.
@@ -43,6 +46,8 @@ struct IsaList {
   const Isa* end() const { return isa + count; }
 };
 IsaList supported_isas();
+// True for the paths whose bf16 GEMM multiplies bf16 natively (vdpbf16ps, BFDOT); the others widen to f32.
+bool multiplies_bf16(Isa isa);
 
 enum class WType : uint8_t { f32 = 0, bf16 = 1 };
 
@@ -94,6 +99,12 @@ void silu(float* x, size_t n);
 // row i uses min(n, valid_base + i·valid_step) (valid_step 0 = every row uses valid_base).
 void softmax_rows(float* s, size_t lds, size_t rows, size_t n, float scale, size_t valid_base, size_t valid_step);
 
+// softmax_rows, with the probabilities rounded to bf16 into p16 (row stride ld16 ≥ n, even; zero past the valid
+// columns and up to ld16), exactly as to_bf16_rows of softmax_rows' output; s is left as scratch. AVX512-BF16 does
+// it in the normalising pass, every other path as those two calls.
+void softmax_rows_bf16(float* s, size_t lds, size_t rows, size_t n, float scale, size_t valid_base,
+                       size_t valid_step, uint16_t* p16, size_t ld16);
+
 // 3D RoPE (rotate-half inside each t/h/w chunk) on rows [r0, r1) of x ([rows][heads·dh], row stride ldx).
 // cos/sin tables have one row per token (stride ldt floats): columns = pairs of the t chunk (dt/2), then h, then w.
 // Row i of x uses table row i.
@@ -101,20 +112,32 @@ void rope(float* x, size_t ldx, size_t heads, size_t dh, const float* cos_t, con
           size_t dt, size_t dhh, size_t dw, size_t r0, size_t r1);
 
 // ---- attention on panel-packed K/V ----
-// K of one head: ceil(cap/16) panels, each [dh][16] (panel stride dh·16): key t at panel t/16, lane t%16.
-// V of one head: ceil(dh/16) panels, each [cap][16] (panel stride cap·16): value row t, channel c at panel c/16.
-size_t k_pack_floats(size_t cap, size_t dh);
-size_t v_pack_floats(size_t cap, size_t dh);
+// The packs are gemm weight panels (PANEL16, pack.h), in f32 or bf16:
+// K of one head: ceil(cap/16) panels holding [dh][16] (f32) or [ceil(dh/2)][16][2] (bf16 pairs of channels): key t
+//   at panel t/16, lane t%16 (the logical [cap][dh] matrix).
+// V of one head: ceil(dh/16) panels holding [cap][16] (f32) or [ceil(cap/2)][16][2] (bf16 pairs of tokens): value
+//   row t, channel c at panel c/16, lane c%16 (the logical [dh][cap] matrix).
+// Sizes are in floats for either type (a bf16 pack takes half, rounded up), so one float arena holds both.
+size_t k_pack_floats(size_t cap, size_t dh, WType type = WType::f32);
+size_t v_pack_floats(size_t cap, size_t dh, WType type = WType::f32);
 // Write keys/values of tokens [t0, t1) (source rows start at token t0, stride ld) of head `head` into the packs.
+// The bf16 versions round to nearest even as to_bf16_rows does (vcvtne2ps2bf16 on AVX512-BF16, f32_to_bf16
+// elsewhere) and zero the pad channel of an odd dh; a V pack's pad token (odd cap) is never written.
 void pack_k(const float* k, size_t ld, size_t head, size_t dh, float* kpack, size_t t0, size_t t1);
 void pack_v(const float* v, size_t ld, size_t head, size_t dh, float* vpack, size_t cap, size_t t0, size_t t1);
+void pack_k(const float* k, size_t ld, size_t head, size_t dh, uint16_t* kpack, size_t t0, size_t t1);
+void pack_v(const float* v, size_t ld, size_t head, size_t dh, uint16_t* vpack, size_t cap, size_t t0, size_t t1);
 
 struct Attention {
   const float* q = nullptr;   // [tq][heads·dh], row stride ldq
   size_t ldq = 0;
   size_t dh = 0;
-  const float* kpack = nullptr;   // this head's K pack
-  const float* vpack = nullptr;   // this head's V pack
+  // This head's K and V packs, float* for f32, uint16_t* for bf16. With bf16 packs the queries and the softmax
+  // probabilities are rounded to bf16 too and both products run on the bf16 GEMM (f32 accumulation): the
+  // precision of a bf16 model's linears, at half the K/V bytes.
+  WType kv_type = WType::f32;
+  const void* kpack = nullptr;
+  const void* vpack = nullptr;
   size_t cap = 0;                 // token capacity of the packs
   size_t tk = 0;                  // keys in use
   size_t causal_base = 0;         // 0: every query sees all tk keys; else query i sees keys [0, causal_base + i]
@@ -122,9 +145,10 @@ struct Attention {
   size_t ldo = 0;
   float scale = 1.f;
 };
-// Scratch floats one call needs (kAttnRows query rows at a time).
+// Scratch floats one call needs (kAttnRows query rows at a time: the scores, and for bf16 packs the bf16 queries
+// and probabilities).
 constexpr size_t kAttnRows = 32;
-size_t attention_scratch_floats(size_t tk);
+size_t attention_scratch_floats(size_t tk, size_t dh);
 // Queries [q0, q1) of head `head` (column offset head·dh in q and out).
 void attention(const Attention& a, size_t head, size_t q0, size_t q1, float* scratch);
 
