@@ -165,7 +165,8 @@ LEWAM_AVX512 void tile_bf16_widen(const uint16_t* a, size_t lda, const uint16_t*
 
 template <int MR, int NP>
 LEWAM_AVX512BF16 void tile_bf16_dp(const uint16_t* a, size_t lda, const uint16_t* b, size_t ps, size_t k,
-                                   const Epilogue& ep, float* y, size_t ldy, size_t col, size_t n1) {
+                                   const Epilogue& ep, float* y, size_t ldy, size_t col, size_t n1,
+                                   const uint16_t* pf = nullptr) {  // pf: a panel to prefetch into L2 (k pairs)
   __m512 acc[MR][NP];
 #pragma GCC unroll 8
   for (int r = 0; r < MR; ++r)
@@ -174,6 +175,7 @@ LEWAM_AVX512BF16 void tile_bf16_dp(const uint16_t* a, size_t lda, const uint16_t
   const size_t kp = (k + 1) / 2;
   for (size_t kk = 0; kk < kp; ++kk) {
     __m512i bv[NP];
+    if (pf) _mm_prefetch(reinterpret_cast<const char*>(pf + kk * 32), _MM_HINT_T1);
 #pragma GCC unroll 2
     for (int c = 0; c < NP; ++c) bv[c] = _mm512_loadu_si512(b + c * ps + kk * 32);
 #pragma GCC unroll 8
@@ -195,6 +197,7 @@ LEWAM_AVX512BF16 void tile_bf16_dp(const uint16_t* a, size_t lda, const uint16_t
 }
 
 constexpr int kMr = 8;
+constexpr size_t kPrefetchRows = 32;  // gemm_bf16_dp prefetches the next weight panels up to this many rows
 
 // Loop order: panel pairs outer, rows inner, so a pair of weight panels is reused from cache across all rows.
 template <class T, class Tile1, class Tile2>
@@ -258,6 +261,29 @@ void gemm_bf16_widen(const uint16_t* x16, size_t ldx16, size_t m, const Panels& 
 void gemm_bf16_dp(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, const Epilogue& ep, float* y,
                   size_t ldy, size_t n0, size_t n1) {
   const size_t ps = w.panel_stride, k = w.k;
+  if (m > kMr && m <= kPrefetchRows) {
+    // Few rows (the Euler steps' 32): each weight panel pair serves only m/8 row tiles, so the first tile over a pair
+    // would wait on DRAM while the others run from cache. The first two tiles over a pair each stream one panel of
+    // the next pair into L2 (one prefetch per k pair, at the rate they consume their own), so the stream overlaps
+    // the arithmetic. With 256 rows the prefetched lines only crowd the cache (performance.md): not used there.
+    const uint16_t* B = static_cast<const uint16_t*>(w.data);
+    for (size_t col = n0; col < n1; col += 32) {
+      const bool pair = col + 16 < n1;
+      const uint16_t* b = B + (col / 16) * ps;
+      int t = 0;
+      for (size_t i = 0; i < m; i += kMr, ++t) {
+        const int mr = static_cast<int>(std::min<size_t>(kMr, m - i));
+        // tile t prefetches panel t of the next pair, where that panel exists in [n0, n1)
+        const uint16_t* pf = t < 2 && col + 32 + 16 * t < n1 ? b + (2 + t) * ps : nullptr;
+        if (pair) {
+          LEWAM_TILE_SWITCH(tile_bf16_dp, 2, mr, x16 + i * ldx16, ldx16, b, ps, k, ep, y + i * ldy, ldy, col, n1, pf)
+        } else {
+          LEWAM_TILE_SWITCH(tile_bf16_dp, 1, mr, x16 + i * ldx16, ldx16, b, ps, k, ep, y + i * ldy, ldy, col, n1, pf)
+        }
+      }
+    }
+    return;
+  }
   drive<uint16_t>(
       x16, ldx16, m, w, y, ldy, n0, n1,
       [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col) {
