@@ -257,6 +257,25 @@ TEST(Rope, TableDrivenMatchesDirectAngles) {
   for (size_t i = 0; i < x.size(); ++i) EXPECT_NEAR(x[i], want[i], 2e-5f);
 }
 
+// One head's attention call over packs of either type (kernels.h Attention).
+lk::Attention attention_args(const float* q, size_t ld, size_t dh, lk::WType type, const void* kp, const void* vp,
+                             size_t cap, size_t tk, size_t causal, float* out, float scale) {
+  lk::Attention a;
+  a.q = q;
+  a.ldq = ld;
+  a.dh = dh;
+  a.kv_type = type;
+  a.kpack = kp;
+  a.vpack = vp;
+  a.cap = cap;
+  a.tk = tk;
+  a.causal_base = causal;
+  a.out = out;
+  a.ldo = ld;
+  a.scale = scale;
+  return a;
+}
+
 TEST(Attention, FullAndCausalMatchReference) {
   for (auto [tq, tk, causal] : {std::tuple<size_t, size_t, size_t>{20, 20, 0}, {7, 37, 30}, {40, 45, 5}}) {
     const size_t heads = 3, dh = 24, I = heads * dh;
@@ -274,18 +293,8 @@ TEST(Attention, FullAndCausalMatchReference) {
         std::fill(vp.begin(), vp.end(), 0.f);
         lk::pack_k(k.data(), I, h, dh, kp.data(), 0, tk);
         lk::pack_v(v.data(), I, h, dh, vp.data(), cap, 0, tk);
-        lk::Attention a;
-        a.q = q.data();
-        a.ldq = I;
-        a.dh = dh;
-        a.kpack = kp.data();
-        a.vpack = vp.data();
-        a.cap = cap;
-        a.tk = tk;
-        a.causal_base = causal;
-        a.out = got.data();
-        a.ldo = I;
-        a.scale = 1.f / std::sqrt(static_cast<float>(dh));
+        const auto a = attention_args(q.data(), I, dh, lk::WType::f32, kp.data(), vp.data(), cap, tk, causal,
+                                      got.data(), 1.f / std::sqrt(static_cast<float>(dh)));
         lk::attention(a, h, 0, tq, scratch.data());
       }
       for (size_t i = 0; i < got.size(); ++i) EXPECT_NEAR(got[i], want[i], 2e-5f) << lk::isa_name(isa);
@@ -321,19 +330,8 @@ TEST(Attention, Bf16PacksMatchReferenceOnRoundedInputs) {
         std::fill(vp.begin(), vp.end(), uint16_t{0});       // V's pad token is read (times a zero probability)
         lk::pack_k(k.data(), I, h, dh, kp.data(), 0, tk);
         lk::pack_v(v.data(), I, h, dh, vp.data(), cap, 0, tk);
-        lk::Attention a;
-        a.q = q.data();
-        a.ldq = I;
-        a.dh = dh;
-        a.kv_type = b16;
-        a.kpack = kp.data();
-        a.vpack = vp.data();
-        a.cap = cap;
-        a.tk = tk;
-        a.causal_base = causal;
-        a.out = got.data();
-        a.ldo = I;
-        a.scale = 1.f / std::sqrt(static_cast<float>(dh));
+        const auto a = attention_args(q.data(), I, dh, b16, kp.data(), vp.data(), cap, tk, causal, got.data(),
+                                      1.f / std::sqrt(static_cast<float>(dh)));
         lk::attention(a, h, 0, tq, scratch.data());
       }
       double worst = 0;
@@ -487,18 +485,7 @@ TEST(NonFinite, AttentionWithNanQueryOrKeyIsNanOnEveryPath) {
         lk::pack_k(k.data(), dh, 0, dh, kp.data(), 0, tk);
         lk::pack_v(v.data(), dh, 0, dh, vp.data(), tk, 0, tk);
       }
-      lk::Attention a;
-      a.q = q.data();
-      a.ldq = dh;
-      a.dh = dh;
-      a.kv_type = type;
-      a.kpack = kp.data();
-      a.vpack = vp.data();
-      a.cap = tk;
-      a.tk = tk;
-      a.out = out.data();
-      a.ldo = dh;
-      a.scale = 0.25f;
+      const auto a = attention_args(q.data(), dh, dh, type, kp.data(), vp.data(), tk, tk, 0, out.data(), 0.25f);
       lk::attention(a, 0, 0, tq, scratch.data());
       for (size_t i = 0; i < tq; ++i) {
         const bool expect_nan = which == 1 || i == 2;
