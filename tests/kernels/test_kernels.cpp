@@ -97,6 +97,53 @@ TEST(Gemm, MatchesReferenceAllEpiloguesAndShapes) {
       for (const auto& c : cases) check_gemm(type, op, c, seed++);
 }
 
+// Epilogue::y16: the result rounded to bf16 for the next GEMM is exactly to_bf16_rows of the f32 result (store
+// and gelu, with bias), column range by column range as two threads split it, the pad column of an odd n zeroed
+// (it holds garbage before), on every path; on AVX512-BF16 the tile writes only y16 and leaves y as it was.
+TEST(Gemm, Bf16OutputEpilogueIsTheRoundedResult) {
+  const GemmCase cases[] = {{1, 16, 32}, {13, 50, 33}, {32, 144, 1280}, {40, 33, 64}, {256, 96, 80}};
+  uint32_t seed = 300;
+  IsaGuard guard;
+  for (const auto& c : cases)
+    for (auto op : {lk::Epi::store, lk::Epi::gelu}) {
+      const auto w = randn(c.n * c.k, seed, 1.f / std::sqrt(static_cast<float>(c.k)));
+      const auto x = randn(c.m * c.k, seed + 1);
+      const auto bias = randn(c.n, seed + 2);
+      ++seed;
+      std::vector<uint16_t> packed(lk::packed_bytes(c.n, c.k, 2) / 2);
+      lk::pack_panel16_bf16(w.data(), c.n, c.k, packed.data());
+      const lk::Panels p = lk::weight_panels(packed.data(), lk::WType::bf16, c.n, c.k);
+      const size_t ld16 = (c.k + 1) / 2 * 2, ldy16 = (c.n + 1) / 2 * 2 + 4;
+      std::vector<uint16_t> x16(c.m * ld16);
+      lk::to_bf16_rows(x.data(), c.k, c.k, x16.data(), ld16, 0, c.m);
+      const size_t half = (c.n / 2) / 16 * 16;
+      for (lk::Isa isa : isas()) {
+        lk::set_isa(isa);
+        const lk::Epilogue plain{op, bias.data(), nullptr};
+        std::vector<float> y(c.m * c.n, 0.f);
+        lk::gemm(nullptr, 0, x16.data(), ld16, c.m, p, plain, y.data(), c.n, 0, c.n);
+        std::vector<uint16_t> want(c.m * ldy16, 0xbeef);
+        lk::to_bf16_rows(y.data(), c.n, c.n, want.data(), ldy16, 0, c.m);  // zero from n to ldy16
+        std::vector<uint16_t> got(c.m * ldy16, 0xbeef);
+        std::vector<float> y2(c.m * c.n, 7.f);
+        lk::Epilogue ep = plain;
+        ep.y16 = got.data();
+        ep.ldy16 = ldy16;
+        lk::gemm(nullptr, 0, x16.data(), ld16, c.m, p, ep, y2.data(), c.n, 0, half);
+        lk::gemm(nullptr, 0, x16.data(), ld16, c.m, p, ep, y2.data(), c.n, half, c.n);
+        const size_t cols = (c.n + 1) / 2 * 2;  // the columns the next GEMM reads
+        for (size_t i = 0; i < c.m; ++i)
+          for (size_t j = 0; j < cols; ++j)
+            ASSERT_EQ(got[i * ldy16 + j], want[i * ldy16 + j])
+                << lk::isa_name(isa) << " m=" << c.m << " n=" << c.n << " op=" << static_cast<int>(op) << " at " << i
+                << "," << j;
+        if (isa == lk::Isa::avx512_bf16) {
+          for (float v : y2) ASSERT_EQ(v, 7.f) << "the AVX512-BF16 tile wrote y as well";
+        }
+      }
+    }
+}
+
 // From 64 rows the AVX2 bf16 kernel widens the activations into k-blocked packs; below, and on AVX-512F, the pairs
 // are widened in registers. All run, per output element, the same FMAs in the same order (even k then odd k, k
 // ascending), so on a CPU with both paths they must agree bit for bit: on shapes for both AVX2 kernels that cross

@@ -150,10 +150,21 @@ Panels weight_panels(const void* data, WType type, size_t n, size_t k) {
 void gemm(const float* x, size_t ldx, const uint16_t* x16, size_t ldx16, size_t m, const Panels& w,
           const Epilogue& ep, float* y, size_t ldy, size_t n0, size_t n1) {
   if (n1 <= n0 || m == 0) return;
-  if (w.type == WType::f32)
+  const bool tile_writes_y16 = ep.y16 && w.type == WType::bf16 && g_table.isa == Isa::avx512_bf16;
+  if (ep.y16 && !tile_writes_y16) {
+    // y, then the bf16 rounding of its columns [n0, n1)
+    Epilogue e = ep;
+    e.y16 = nullptr;
+    gemm(x, ldx, x16, ldx16, m, w, e, y, ldy, n0, n1);
+    for (size_t i = 0; i < m; ++i)
+      for (size_t j = n0; j < n1; ++j) ep.y16[i * ep.ldy16 + j] = f32_to_bf16(y[i * ldy + j]);
+  } else if (w.type == WType::f32) {
     g_table.gemm_f32(x, ldx, m, w, ep, y, ldy, n0, n1);
-  else
+  } else {
     g_table.gemm_bf16(x16, ldx16, m, w, ep, y, ldy, n0, n1);
+  }
+  if (ep.y16 && n1 == w.n && w.n % 2)
+    for (size_t i = 0; i < m; ++i) ep.y16[i * ep.ldy16 + w.n] = 0;  // the next GEMM reads the pair (n − 1, n)
 }
 
 void to_bf16_rows(const float* x, size_t ldx, size_t k, uint16_t* x16, size_t ldx16, size_t r0, size_t r1) {

@@ -16,7 +16,7 @@
 #include "lewam/kernels/pack.h"
 
 #define LEWAM_AVX512 __attribute__((target("avx512f")))
-#define LEWAM_AVX512BF16 __attribute__((target("avx512f,avx512bf16")))
+#define LEWAM_AVX512BF16 __attribute__((target("avx512f,avx512bw,avx512vl,avx512bf16")))
 
 namespace lewam::kernels::avx512 {
 
@@ -191,12 +191,29 @@ LEWAM_AVX512BF16 void tile_bf16_dp(const uint16_t* a, size_t lda, const uint16_t
   for (int c = 0; c < NP; ++c) {
     const size_t cc = col + 16 * c;
     const __mmask16 mask = col_mask(cc, n1);
+    if (ep.y16) {  // store / gelu straight to bf16 (vcvtneps2bf16, the rounding of to_bf16_rows); y untouched
+#pragma GCC unroll 8
+      for (int r = 0; r < MR; ++r) {
+        __m512 v = acc[r][c];
+        if (ep.bias) v = _mm512_add_ps(v, _mm512_maskz_loadu_ps(mask, ep.bias + cc));
+        if (ep.op == Epi::gelu) v = gelu512(v);
+        _mm256_mask_storeu_epi16(ep.y16 + r * ep.ldy16 + cc, mask, (__m256i)_mm512_cvtneps_pbh(v));
+      }
+      continue;
+    }
 #pragma GCC unroll 8
     for (int r = 0; r < MR; ++r) epilogue(ep, cc, mask, acc[r][c], y + r * ldy + cc);
   }
 }
 
 constexpr int kMr = 8;
+
+// The epilogue of a row tile starting at row i: its bf16 output (when there is one) moved down i rows.
+inline Epilogue rows_from(const Epilogue& ep, size_t i) {
+  Epilogue e = ep;
+  if (e.y16) e.y16 += i * e.ldy16;
+  return e;
+}
 constexpr size_t kPrefetchRows = 32;  // gemm_bf16_dp prefetches the next weight panels up to this many rows
 
 // Loop order: panel pairs outer, rows inner, so a pair of weight panels is reused from cache across all rows.
@@ -211,9 +228,9 @@ inline void drive(const T* x, size_t ldx, size_t m, const Panels& w, float* y, s
     for (size_t i = 0; i < m; i += kMr) {
       const int mr = static_cast<int>(std::min<size_t>(kMr, m - i));
       if (pair)
-        two(mr, x + i * ldx, b, y + i * ldy, col);
+        two(mr, x + i * ldx, b, y + i * ldy, col, i);
       else
-        one(mr, x + i * ldx, b, y + i * ldy, col);
+        one(mr, x + i * ldx, b, y + i * ldy, col, i);
     }
   }
 }
@@ -237,10 +254,10 @@ void gemm_f32(const float* x, size_t ldx, size_t m, const Panels& w, const Epilo
   const size_t ps = w.panel_stride, k = w.k;
   drive<float>(
       x, ldx, m, w, y, ldy, n0, n1,
-      [&](int mr, const float* a, const float* b, float* yy, size_t col) {
+      [&](int mr, const float* a, const float* b, float* yy, size_t col, size_t) {
         LEWAM_TILE_SWITCH(tile_f32, 1, mr, a, ldx, b, ps, k, ep, yy, ldy, col, n1)
       },
-      [&](int mr, const float* a, const float* b, float* yy, size_t col) {
+      [&](int mr, const float* a, const float* b, float* yy, size_t col, size_t) {
         LEWAM_TILE_SWITCH(tile_f32, 2, mr, a, ldx, b, ps, k, ep, yy, ldy, col, n1)
       });
 }
@@ -250,10 +267,10 @@ void gemm_bf16_widen(const uint16_t* x16, size_t ldx16, size_t m, const Panels& 
   const size_t ps = w.panel_stride, k = w.k;
   drive<uint16_t>(
       x16, ldx16, m, w, y, ldy, n0, n1,
-      [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col) {
+      [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col, size_t) {
         LEWAM_TILE_SWITCH(tile_bf16_widen, 1, mr, a, ldx16, b, ps, k, ep, yy, ldy, col, n1)
       },
-      [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col) {
+      [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col, size_t) {
         LEWAM_TILE_SWITCH(tile_bf16_widen, 2, mr, a, ldx16, b, ps, k, ep, yy, ldy, col, n1)
       });
 }
@@ -275,10 +292,11 @@ void gemm_bf16_dp(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, 
         const int mr = static_cast<int>(std::min<size_t>(kMr, m - i));
         // tile t prefetches panel t of the next pair, where that panel exists in [n0, n1)
         const uint16_t* pf = t < 2 && col + 32 + 16 * t < n1 ? b + (2 + t) * ps : nullptr;
+        const Epilogue e = rows_from(ep, i);
         if (pair) {
-          LEWAM_TILE_SWITCH(tile_bf16_dp, 2, mr, x16 + i * ldx16, ldx16, b, ps, k, ep, y + i * ldy, ldy, col, n1, pf)
+          LEWAM_TILE_SWITCH(tile_bf16_dp, 2, mr, x16 + i * ldx16, ldx16, b, ps, k, e, y + i * ldy, ldy, col, n1, pf)
         } else {
-          LEWAM_TILE_SWITCH(tile_bf16_dp, 1, mr, x16 + i * ldx16, ldx16, b, ps, k, ep, y + i * ldy, ldy, col, n1, pf)
+          LEWAM_TILE_SWITCH(tile_bf16_dp, 1, mr, x16 + i * ldx16, ldx16, b, ps, k, e, y + i * ldy, ldy, col, n1, pf)
         }
       }
     }
@@ -286,11 +304,13 @@ void gemm_bf16_dp(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, 
   }
   drive<uint16_t>(
       x16, ldx16, m, w, y, ldy, n0, n1,
-      [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col) {
-        LEWAM_TILE_SWITCH(tile_bf16_dp, 1, mr, a, ldx16, b, ps, k, ep, yy, ldy, col, n1)
+      [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col, size_t i) {
+        const Epilogue e = rows_from(ep, i);
+        LEWAM_TILE_SWITCH(tile_bf16_dp, 1, mr, a, ldx16, b, ps, k, e, yy, ldy, col, n1)
       },
-      [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col) {
-        LEWAM_TILE_SWITCH(tile_bf16_dp, 2, mr, a, ldx16, b, ps, k, ep, yy, ldy, col, n1)
+      [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col, size_t i) {
+        const Epilogue e = rows_from(ep, i);
+        LEWAM_TILE_SWITCH(tile_bf16_dp, 2, mr, a, ldx16, b, ps, k, e, yy, ldy, col, n1)
       });
 }
 

@@ -103,30 +103,22 @@ class CpuBackend final : public Backend {
   }
 
   void linear(View xv, size_t m, TensorRef w, TensorRef bias, Epi op, View gate, View yv) noexcept override {
-    const size_t n = w.t->shape[0], k = w.t->shape[1];
-    const kernels::Panels panels =
-        kernels::weight_panels(w.t->data, bf16_ ? kernels::WType::bf16 : kernels::WType::f32, n, k);
-    const float* x = p(xv);
-    uint16_t* x16 = nullptr;
-    if (panels.type == kernels::WType::bf16) {
-      x16 = reinterpret_cast<uint16_t*>(arena_ + plan_.gemm_a16.offset);
-      const size_t ld16 = plan_.k16, ldx = xv.ld;
-      par(m * k * 4, [&](int tid, int nt) {
-        size_t r0, r1;
-        ThreadPool::split(m, tid, nt, 1, r0, r1);
-        kernels::to_bf16_rows(x, ldx, k, x16, ld16, r0, r1);
-      });
-    }
-    const kernels::Epilogue ep{static_cast<kernels::Epi>(op), f32(bias), gate.present() ? p(gate) : nullptr};
-    float* y = p(yv);
-    const size_t grain = n >= 64 ? 32 : 16, ldx = xv.ld, ldy = yv.ld, k16 = plan_.k16;
-    par(m * n * k, [&](int tid, int nt) {
-      size_t c0, c1;
-      ThreadPool::split(n, tid, nt, grain, c0, c1);
-      kernels::gemm(x, ldx, x16, k16, m, panels, ep, y, ldy, c0, c1);
-    });
+    run_linear(xv, nullptr, m, w, bias, op, gate, yv, nullptr);
   }
 
+  // bf16 files: the hidden layer goes from the first GEMM's epilogue straight into the second's bf16 operand
+  // (gemm_h16), which saves the f32 store of the hidden layer, its conversion pass and one fork-join. h is written
+  // only where the kernels convert after an f32 store (the widening paths), and never read back.
+  void mlp(View xv, size_t m, TensorRef w1, TensorRef b1, View hv, TensorRef w2, TensorRef b2, Epi op, View gate,
+           View yv) noexcept override {
+    if (!bf16_) {
+      Backend::mlp(xv, m, w1, b1, hv, w2, b2, op, gate, yv);
+      return;
+    }
+    uint16_t* h16 = reinterpret_cast<uint16_t*>(arena_ + plan_.gemm_h16.offset);
+    run_linear(xv, nullptr, m, w1, b1, Epi::gelu, View{}, hv, h16);
+    run_linear(hv, h16, m, w2, b2, op, gate, yv, nullptr);
+  }
   void add_table(View yv, size_t rows, size_t n, TensorRef t) noexcept override {
     float* y = p(yv);
     const float* tab = f32(t);
@@ -314,6 +306,38 @@ class CpuBackend final : public Backend {
     return reinterpret_cast<float*>(arena_ + plan_.thread_scratch.offset +
                                     static_cast<size_t>(tid) * plan_.thread_scratch_stride);
   }
+  // y = op(x · Wᵀ + b). bf16 weights: the activations are rounded into gemm_a16 first, unless x16_in already holds
+  // them (row stride plan_.h16); y16 (row stride plan_.h16): the result goes there as bf16 (Epilogue::y16).
+  void run_linear(View xv, const uint16_t* x16_in, size_t m, TensorRef w, TensorRef bias, Epi op, View gate, View yv,
+                  uint16_t* y16) noexcept {
+    const size_t n = w.t->shape[0], k = w.t->shape[1];
+    const kernels::Panels panels =
+        kernels::weight_panels(w.t->data, bf16_ ? kernels::WType::bf16 : kernels::WType::f32, n, k);
+    const float* x = p(xv);
+    const uint16_t* x16 = x16_in;
+    size_t k16 = x16_in ? plan_.h16 : plan_.k16;
+    if (panels.type == kernels::WType::bf16 && !x16_in) {
+      uint16_t* a16 = reinterpret_cast<uint16_t*>(arena_ + plan_.gemm_a16.offset);
+      const size_t ldx = xv.ld;
+      par(m * k * 4, [&](int tid, int nt) {
+        size_t r0, r1;
+        ThreadPool::split(m, tid, nt, 1, r0, r1);
+        kernels::to_bf16_rows(x, ldx, k, a16, k16, r0, r1);
+      });
+      x16 = a16;
+    }
+    kernels::Epilogue ep{static_cast<kernels::Epi>(op), f32(bias), gate.present() ? p(gate) : nullptr};
+    ep.y16 = y16;
+    ep.ldy16 = plan_.h16;
+    float* y = p(yv);
+    const size_t grain = n >= 64 ? 32 : 16, ldx = xv.ld, ldy = yv.ld;
+    par(m * n * k, [&](int tid, int nt) {
+      size_t c0, c1;
+      ThreadPool::split(n, tid, nt, grain, c0, c1);
+      kernels::gemm(x, ldx, x16, k16, m, panels, ep, y, ldy, c0, c1);
+    });
+  }
+
   // K and V of tokens [t0, t1) of one head into its packs (f32 or bf16 per the plan's kv_type; the float* slots
   // hold either).
   void pack_kv(const float* k, const float* v, size_t ld, size_t head, size_t dh, float* kp, float* vp, size_t cap,

@@ -61,6 +61,8 @@ CpuPlan cpu_plan(const ModelConfig& cfg, int threads, bool f32_attention) {
     k_max = (k_max + 1) / 2 * 2;
     L.k16 = k_max;
     L.gemm_a16 = pl.take(cfg.weight_dtype == WeightDtype::bf16 ? m_max * k_max * sizeof(uint16_t) : 0);
+    L.h16 = (std::max({Fe, F, Hd}) + 1) / 2 * 2;
+    L.gemm_h16 = pl.take(cfg.weight_dtype == WeightDtype::bf16 ? m_max * L.h16 * sizeof(uint16_t) : 0);
   }
   {
     const size_t dhe = d.dhe;

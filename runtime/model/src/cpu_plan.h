@@ -31,6 +31,9 @@ struct CpuPlan {
   // GEMM operand staging (bf16 copy of the activation matrix for the bf16 kernels), u16 [Mmax][Kmax_even]
   Slot gemm_a16;
   size_t k16 = 0;              // its row stride (elements)
+  // the hidden layer of an MLP kept as the second GEMM's bf16 operand (bf16 files), u16 [Mmax][Hmax_even]
+  Slot gemm_h16;
+  size_t h16 = 0;              // its row stride (elements)
   // per-thread scratch (one per pool thread): encoder K/V packs, attention scores, one row temporary
   Slot thread_scratch;
   size_t thread_scratch_stride = 0;  // bytes per thread

@@ -148,6 +148,10 @@ class PolicyImpl final : public Policy {
   void lin(View x, size_t m, const Linear& l, Epi op, View y, View gate = kNone) {
     be_->linear(x, m, l.w, l.b, op, gate, y);
   }
+  // y = op(GELU(x·W1ᵀ + b1)·W2ᵀ + b2), the hidden layer's home h (its contents unspecified afterwards).
+  void mlp(View x, size_t m, const Linear& l1, View h, const Linear& l2, Epi op, View y, View gate = kNone) {
+    be_->mlp(x, m, l1.w, l1.b, h, l2.w, l2.b, op, gate, y);
+  }
   void ln(View x, View y, size_t rows, size_t n, float eps, TensorRef w = {}, TensorRef b = {}, View shift = kNone,
           View scale = kNone) {
     be_->layernorm(x, y, rows, n, eps, w, b, shift, scale);
@@ -355,7 +359,7 @@ void PolicyImpl::encoder(StageCapture* cap) {
   const bool fusion = pc.fusion_enabled != 0;
   const View img = whole(Buf::enc_input, S_), patches = whole(Buf::patches, Kpatch_);
   const View h = whole(Buf::enc_h, E), a = whole(Buf::enc_a, E), qkv = whole(Buf::enc_qkv, 3 * E);
-  const View mlp = whole(Buf::enc_mlp, Fe_), acc = whole(Buf::fuse_acc, E), fused = whole(Buf::fused, E);
+  const View mlp_h = whole(Buf::enc_mlp, Fe_), acc = whole(Buf::fuse_acc, E), fused = whole(Buf::fused, E);
   int64_t fuse_ns = 0;
 
   // patch embedding as a GEMM over the im2col matrix (patch flattened c, ky, kx like the conv weight)
@@ -372,8 +376,7 @@ void PolicyImpl::encoder(StageCapture* cap) {
     be_->self_attention(qkv, Pe, He_, dhe_, scale, a);
     lin(a, Pe, W.proj, Epi::add, h);
     ln(h, a, Pe, E, ln_eps, W.ln2_w, W.ln2_b);
-    lin(a, Pe, W.fc1, Epi::gelu, mlp);
-    lin(mlp, Pe, W.fc2, Epi::add, h);
+    mlp(a, Pe, W.fc1, mlp_h, W.fc2, Epi::add, h);
 
     // capture: block outputs, the last one replaced by the final LN (docs/model.md §4.4)
     const bool last = l + 1 == L;
@@ -419,7 +422,7 @@ void PolicyImpl::predictor_block(size_t layer, size_t mod_row, Buf xb, Buf nb, B
   const View shift_msa = m, scale_msa = m.at(D), gate_msa = m.at(2 * D);
   const View shift_mlp = m.at(3 * D), scale_mlp = m.at(4 * D), gate_mlp = m.at(5 * D);
   const View x = whole(xb, D), n = whole(nb, D), qkv = whole(qkvb, 3 * I), attn = whole(attnb, I);
-  const View mlp = whole(mlpb, F_);
+  const View mlp_h = whole(mlpb, F_);
   ln(x, n, T, D, pc.norm_eps, {}, {}, shift_msa, scale_msa);
   ln(n, n, T, D, pc.attn_ln_eps, W.attn_ln_w, W.attn_ln_b);
   lin(n, T, W.qkv, Epi::store, qkv);
@@ -429,8 +432,7 @@ void PolicyImpl::predictor_block(size_t layer, size_t mod_row, Buf xb, Buf nb, B
   be_->cached_attention(layer, qkv, T, tok0, attn);
   lin(attn, T, W.out, Epi::gated_add, x, gate_msa);
   ln(x, n, T, D, pc.norm_eps, {}, {}, shift_mlp, scale_mlp);
-  lin(n, T, W.fc1, Epi::gelu, mlp);
-  lin(mlp, T, W.fc2, Epi::gated_add, x, gate_mlp);
+  mlp(n, T, W.fc1, mlp_h, W.fc2, Epi::gated_add, x, gate_mlp);
 }
 
 void PolicyImpl::prefill() {
@@ -447,13 +449,11 @@ void PolicyImpl::euler(StageCapture* cap, const ChunkGuidance* guidance) {
   const auto& pc = cfg_.predictor;
   for (size_t k = 0; k < steps_; ++k) {
     const auto t0 = Clock::now();
-    lin(xs, H_, aproj1_, Epi::gelu, mlp4);
-    lin(mlp4, H_, aproj2_, Epi::store, h);
+    mlp(xs, H_, aproj1_, mlp4, aproj2_, Epi::store, h);
     for (size_t i = 0; i < depth_; ++i)
       predictor_block(i, k + 1, Buf::act_h, Buf::act_n, Buf::act_qkv, Buf::act_attn, Buf::act_mlp, H_, P_, true);
     ln(h, n, H_, D_, pc.final_ln_eps, pred_norm_w_, pred_norm_b_);
-    lin(n, H_, ahead1_, Epi::gelu, mlp4);
-    lin(mlp4, H_, ahead2_, Epi::store, v);
+    mlp(n, H_, ahead1_, mlp4, ahead2_, Epi::store, v);
     if (k == 0 && cap && cap->first_velocity) be_->download(cap->first_velocity, v, H_, A_);
     const float dt = sched_dt_[k];
     if (!guidance) {
@@ -496,8 +496,7 @@ InferStatus PolicyImpl::infer(const ImageView& head, const ImageView& left, cons
 
   t = Clock::now();
   const View vx = whole(Buf::vis_x, D_), vmlp = whole(Buf::vis_mlp, Hd_);
-  lin(whole(Buf::fused, E_), P_, vproj1_, Epi::gelu, vmlp);
-  lin(vmlp, P_, vproj2_, Epi::store, vx);
+  mlp(whole(Buf::fused, E_), P_, vproj1_, vmlp, vproj2_, Epi::store, vx);
   if (capture && capture->vision_tokens) be_->download(capture->vision_tokens, vx, P_, D_);
   timings_.vision_proj_ns = stage_end(t);
 

@@ -72,6 +72,11 @@ struct Epilogue {
   Epi op = Epi::store;
   const float* bias = nullptr;  // [n] or null
   const float* gate = nullptr;  // [n], gated_add only
+  // store / gelu only: when set, the result goes to y16 rounded to bf16 as to_bf16_rows rounds (row stride ldy16,
+  // even; the pad column of an odd n is zeroed), ready to be the next bf16 GEMM's x16. On AVX512-BF16 the tile
+  // writes it and y is not touched; every other path writes y as usual and then converts its columns.
+  uint16_t* y16 = nullptr;
+  size_t ldy16 = 0;
 };
 
 // Rows [0, m), output columns [n0, n1) (n0 a multiple of 16, n1 ≤ w.n). acc[i][j] = Σ_k x[i][k]·W[j][k].

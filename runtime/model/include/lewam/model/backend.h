@@ -148,6 +148,14 @@ class Backend {
   // ---- dense ----
   // y[m][n] = op(x[m][k] · Wᵀ + b), W = the PANEL16 linear weight w (n × k), b = bias (or absent).
   virtual void linear(View x, size_t m, TensorRef w, TensorRef bias, Epi op, View gate, View y) noexcept = 0;
+  // A two-layer MLP: hidden = GELU(x · W1ᵀ + b1) into h (m × n1), then y = op(hidden · W2ᵀ + b2) as linear().
+  // h is the hidden layer's home; after the call its contents are unspecified (a backend may keep the hidden layer
+  // in a faster form, e.g. the bf16 operand of the second GEMM, and never write h). The default is two linears.
+  virtual void mlp(View x, size_t m, TensorRef w1, TensorRef b1, View h, TensorRef w2, TensorRef b2, Epi op,
+                   View gate, View y) noexcept {
+    linear(x, m, w1, b1, Epi::gelu, View{}, h);
+    linear(h, m, w2, b2, op, gate, y);
+  }
   // y[r][c] += t[r·n + c] for r < rows, c < n (position embedding).
   virtual void add_table(View y, size_t rows, size_t n, TensorRef t) noexcept = 0;
   // LayerNorm (biased variance) of rows × n, then ·w + b when given, then ·(1 + scale) + shift when given (scale /
