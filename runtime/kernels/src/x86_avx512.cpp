@@ -76,14 +76,12 @@ LEWAM_AVX512 inline void epilogue(const Epilogue& ep, size_t col, __mmask16 mask
   _mm512_mask_storeu_ps(out, mask, acc);
 }
 
-inline __mmask16 tail_mask_n(size_t left) {
+// The first min(left, 16) lanes.
+inline __mmask16 tail_mask(size_t left) {
   return left >= 16 ? static_cast<__mmask16>(0xffff) : static_cast<__mmask16>((1u << left) - 1u);
 }
 
-inline __mmask16 col_mask(size_t col, size_t n1) {
-  const size_t v = n1 - col;
-  return v >= 16 ? static_cast<__mmask16>(0xffff) : static_cast<__mmask16>((1u << v) - 1u);
-}
+inline __mmask16 col_mask(size_t col, size_t n1) { return tail_mask(n1 - col); }
 
 // MR rows × NP panels (16 columns each) over the full k.
 template <int MR, int NP>
@@ -278,39 +276,25 @@ void gemm_bf16_widen(const uint16_t* x16, size_t ldx16, size_t m, const Panels& 
 void gemm_bf16_dp(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, const Epilogue& ep, float* y,
                   size_t ldy, size_t n0, size_t n1) {
   const size_t ps = w.panel_stride, k = w.k;
-  if (m > kMr && m <= kPrefetchRows) {
-    // Few rows (the Euler steps' 32): each weight panel pair serves only m/8 row tiles, so the first tile over a pair
-    // would wait on DRAM while the others run from cache. The first two tiles over a pair each stream one panel of
-    // the next pair into L2 (one prefetch per k pair, at the rate they consume their own), so the stream overlaps
-    // the arithmetic. With 256 rows the prefetched lines only crowd the cache (performance.md): not used there.
-    const uint16_t* B = static_cast<const uint16_t*>(w.data);
-    for (size_t col = n0; col < n1; col += 32) {
-      const bool pair = col + 16 < n1;
-      const uint16_t* b = B + (col / 16) * ps;
-      int t = 0;
-      for (size_t i = 0; i < m; i += kMr, ++t) {
-        const int mr = static_cast<int>(std::min<size_t>(kMr, m - i));
-        // tile t prefetches panel t of the next pair, where that panel exists in [n0, n1)
-        const uint16_t* pf = t < 2 && col + 32 + 16 * t < n1 ? b + (2 + t) * ps : nullptr;
-        const Epilogue e = rows_from(ep, i);
-        if (pair) {
-          LEWAM_TILE_SWITCH(tile_bf16_dp, 2, mr, x16 + i * ldx16, ldx16, b, ps, k, e, y + i * ldy, ldy, col, n1, pf)
-        } else {
-          LEWAM_TILE_SWITCH(tile_bf16_dp, 1, mr, x16 + i * ldx16, ldx16, b, ps, k, e, y + i * ldy, ldy, col, n1, pf)
-        }
-      }
-    }
-    return;
-  }
+  // Few rows (the Euler steps' 32): each weight panel pair serves only m/8 row tiles, so the first tile over a pair
+  // would wait on DRAM while the others run from cache. The first two tiles over a pair each stream one panel of the
+  // next pair into L2 (one prefetch per k pair, at the rate they consume their own), so the stream overlaps the
+  // arithmetic. With 256 rows the prefetched lines only crowd the cache (performance.md): not used there.
+  const bool prefetch = m > kMr && m <= kPrefetchRows;
+  // row tile t = i / kMr prefetches panel t of the next pair, where that panel exists in [n0, n1)
+  auto next = [&](const uint16_t* b, size_t col, size_t i) -> const uint16_t* {
+    const size_t t = i / kMr;
+    return prefetch && t < 2 && col + 32 + 16 * t < n1 ? b + (2 + t) * ps : nullptr;
+  };
   drive<uint16_t>(
       x16, ldx16, m, w, y, ldy, n0, n1,
       [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col, size_t i) {
         const Epilogue e = rows_from(ep, i);
-        LEWAM_TILE_SWITCH(tile_bf16_dp, 1, mr, a, ldx16, b, ps, k, e, yy, ldy, col, n1)
+        LEWAM_TILE_SWITCH(tile_bf16_dp, 1, mr, a, ldx16, b, ps, k, e, yy, ldy, col, n1, next(b, col, i))
       },
       [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col, size_t i) {
         const Epilogue e = rows_from(ep, i);
-        LEWAM_TILE_SWITCH(tile_bf16_dp, 2, mr, a, ldx16, b, ps, k, e, yy, ldy, col, n1)
+        LEWAM_TILE_SWITCH(tile_bf16_dp, 2, mr, a, ldx16, b, ps, k, e, yy, ldy, col, n1, next(b, col, i))
       });
 }
 
@@ -384,11 +368,11 @@ LEWAM_AVX512BF16 void softmax_rows_bf16(float* s, size_t lds, size_t rows, size_
     const __m512 inv = valid ? softmax_row_exp(r, valid, vs) : _mm512_setzero_ps();  // no key: all zero
     // 32 columns per step as 16 words of bf16 pairs (ld16 is even); lanes past valid load 0 and round to bf16 0
     for (size_t j = 0; j < ld16; j += 32) {
-      const __mmask16 mlo = j < valid ? tail_mask_n(valid - j) : 0;
-      const __mmask16 mhi = j + 16 < valid ? tail_mask_n(valid - j - 16) : 0;
+      const __mmask16 mlo = j < valid ? tail_mask(valid - j) : 0;
+      const __mmask16 mhi = j + 16 < valid ? tail_mask(valid - j - 16) : 0;
       const __m512 lo = _mm512_mul_ps(_mm512_maskz_loadu_ps(mlo, r + j), inv);
       const __m512 hi = _mm512_mul_ps(_mm512_maskz_loadu_ps(mhi, r + j + 16), inv);
-      _mm512_mask_storeu_epi32(o + j, tail_mask_n((ld16 - j) / 2), (__m512i)_mm512_cvtne2ps_pbh(hi, lo));
+      _mm512_mask_storeu_epi32(o + j, tail_mask((ld16 - j) / 2), (__m512i)_mm512_cvtne2ps_pbh(hi, lo));
     }
   }
 }
@@ -432,9 +416,6 @@ LEWAM_AVX512 inline float sumsq_centered8(const float* x, size_t n, float mean) 
     t[0] += d * d;
   }
   return ((t[0] + t[1]) + (t[2] + t[3])) + ((t[4] + t[5]) + (t[6] + t[7]));
-}
-inline __mmask16 tail_mask(size_t left) {
-  return left >= 16 ? static_cast<__mmask16>(0xffff) : static_cast<__mmask16>((1u << left) - 1u);
 }
 }  // namespace
 
@@ -501,11 +482,10 @@ LEWAM_AVX512BF16 void to_bf16_rows(const float* x, size_t ldx, size_t k, uint16_
 // bf16 K/V packs (kernels.h layouts), vcvtne2ps2bf16 like to_bf16_rows. K: a key's channel pairs are 32-bit words
 // that go 16 words (one 64-byte pair row) apart, so each group of 16 pairs is one scatter. V: a token pair's 16
 // channels are interleaved word by word (vpermw) into one 64-byte row of its panel.
-#define LEWAM_AVX512BF16BW __attribute__((target("avx512f,avx512bw,avx512bf16")))
 namespace {
 // In-register transpose of 16 rows × 16 dwords: r[i] word j -> r[j] word i (32-bit interleave, 64-bit interleave,
 // then two rounds of 128-bit lane shuffles).
-LEWAM_AVX512BF16BW inline void transpose16x16(__m512i r[16]) {
+LEWAM_AVX512BF16 inline void transpose16x16(__m512i r[16]) {
   __m512i t[16], u[16];
 #pragma GCC unroll 8
   for (int i = 0; i < 8; ++i) {
@@ -531,7 +511,7 @@ LEWAM_AVX512BF16BW inline void transpose16x16(__m512i r[16]) {
   }
 }
 // 16 channel pairs from pair j0 of one key row: word i = bf16(ch 2(j0+i)) | bf16(ch 2(j0+i)+1) << 16.
-LEWAM_AVX512BF16BW inline __m512i key_words(const float* src, size_t dh, size_t j0) {
+LEWAM_AVX512BF16 inline __m512i key_words(const float* src, size_t dh, size_t j0) {
   const size_t d = 2 * j0, left = dh - d;
   const __m512 lo = _mm512_maskz_loadu_ps(tail_mask(left), src + d);
   const __m512 hi = left > 16 ? _mm512_maskz_loadu_ps(tail_mask(left - 16), src + d + 16) : _mm512_setzero_ps();
@@ -539,7 +519,7 @@ LEWAM_AVX512BF16BW inline __m512i key_words(const float* src, size_t dh, size_t 
 }
 }  // namespace
 
-LEWAM_AVX512BF16BW void pack_k_bf16(const float* k, size_t ld, size_t head, size_t dh, uint16_t* kpack, size_t t0,
+LEWAM_AVX512BF16 void pack_k_bf16(const float* k, size_t ld, size_t head, size_t dh, uint16_t* kpack, size_t t0,
                                     size_t t1) {
   const size_t dh2 = (dh + 1) / 2 * 2, pairs = dh2 / 2;
   const __m512i idx = _mm512_mullo_epi32(_mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
@@ -570,7 +550,7 @@ LEWAM_AVX512BF16BW void pack_k_bf16(const float* k, size_t ld, size_t head, size
   }
 }
 
-LEWAM_AVX512BF16BW void pack_v_bf16(const float* v, size_t ld, size_t head, size_t dh, uint16_t* vpack, size_t cap,
+LEWAM_AVX512BF16 void pack_v_bf16(const float* v, size_t ld, size_t head, size_t dh, uint16_t* vpack, size_t cap,
                                     size_t t0, size_t t1) {
   const size_t ps = (cap + 1) / 2 * 2 * 16;
   // word i of the output = (token 2p channel i, token 2p+1 channel i): bf16 lanes 0..15 hold token 2p, 16..31 2p+1
@@ -601,7 +581,6 @@ LEWAM_AVX512BF16BW void pack_v_bf16(const float* v, size_t ld, size_t head, size
     }
   }
 }
-#undef LEWAM_AVX512BF16BW
 
 }  // namespace lewam::kernels::avx512
 #endif  // __x86_64__

@@ -315,7 +315,7 @@ class CpuBackend final : public Backend {
         kernels::weight_panels(w.t->data, bf16_ ? kernels::WType::bf16 : kernels::WType::f32, n, k);
     const float* x = p(xv);
     const uint16_t* x16 = x16_in;
-    size_t k16 = x16_in ? plan_.h16 : plan_.k16;
+    const size_t k16 = x16_in ? plan_.h16 : plan_.k16;
     if (panels.type == kernels::WType::bf16 && !x16_in) {
       uint16_t* a16 = reinterpret_cast<uint16_t*>(arena_ + plan_.gemm_a16.offset);
       const size_t ldx = xv.ld;
