@@ -439,6 +439,62 @@ TEST(ThreadPool, EveryChunkRunsExactlyOncePerJob) {
   }
 }
 
+TEST(ThreadPool, RunChunksRunsEveryChunkOnceWithTheRunningWorkersId) {
+  for (int threads : {1, 2, 3})
+    for (int chunks : {1, 2, 5, 16, 64}) {
+      lk::ThreadPool pool(threads);
+      for (int rep = 0; rep < 50; ++rep) {
+        std::vector<std::atomic<int>> hits(static_cast<size_t>(chunks));
+        // one slot per worker, written without atomics: two chunks running at once on one worker id would race
+        // (TSan) and the per-worker counts would not add up
+        std::vector<int> per_worker(static_cast<size_t>(threads), 0);
+        std::atomic<bool> bad{false};
+        auto job = [&](int worker, int chunk, int n) {
+          if (n != chunks || worker < 0 || worker >= threads || chunk < 0 || chunk >= chunks) {
+            bad = true;
+            return;
+          }
+          hits[static_cast<size_t>(chunk)].fetch_add(1);
+          ++per_worker[static_cast<size_t>(worker)];
+        };
+        pool.run_chunks(job, chunks);
+        ASSERT_FALSE(bad.load()) << threads << " threads, " << chunks << " chunks";
+        for (int c = 0; c < chunks; ++c) ASSERT_EQ(hits[static_cast<size_t>(c)].load(), 1) << c;
+        int total = 0;
+        for (int v : per_worker) total += v;
+        ASSERT_EQ(total, chunks);
+      }
+      // a plain run() after run_chunks() still splits into size() chunks
+      std::atomic<int> n{0};
+      auto job = [&](int, int nt) {
+        EXPECT_EQ(nt, threads);
+        n.fetch_add(1);
+      };
+      pool.run(job);
+      EXPECT_EQ(n.load(), threads);
+    }
+}
+
+TEST(ThreadPool, RunChunksBalancesAroundAStalledWorker) {
+  // One chunk sleeps; with more chunks than threads the other thread takes the rest meanwhile, so every other
+  // chunk is done by a worker other than the stalled one.
+  lk::ThreadPool pool(2);
+  std::vector<int> ran_on(8, -1);
+  std::atomic<int> stalled{-1};
+  auto job = [&](int worker, int chunk, int) {
+    if (chunk == 0) {
+      stalled = worker;
+      std::this_thread::sleep_for(std::chrono::milliseconds(200));
+    }
+    ran_on[static_cast<size_t>(chunk)] = worker;
+  };
+  pool.run_chunks(job, 8);
+  ASSERT_GE(stalled.load(), 0);
+  int others = 0;
+  for (int c = 1; c < 8; ++c) others += ran_on[static_cast<size_t>(c)] != stalled.load();
+  EXPECT_EQ(others, 7);
+}
+
 TEST(ThreadPool, IdleWorkersSleepAndWakeUp) {
   lk::ThreadPool pool(2);
   std::atomic<int> n{0};

@@ -42,22 +42,23 @@ ThreadPool::~ThreadPool() {
   for (auto& w : workers_) w.join();
 }
 
-void ThreadPool::work_chunks() {
+void ThreadPool::work_chunks(int worker) {
   for (;;) {
     const int c = next_chunk_.fetch_add(1, std::memory_order_acq_rel);
-    if (c >= threads_) return;
-    fn_(ctx_, c, threads_);
+    if (c >= chunks_) return;
+    fn_(ctx_, worker, c, chunks_);
     done_chunks_.fetch_add(1, std::memory_order_acq_rel);
   }
 }
 
-void ThreadPool::dispatch(Fn fn, void* ctx) {
+void ThreadPool::dispatch(Fn fn, void* ctx, int chunks) {
   if (threads_ == 1) {
-    fn(ctx, 0, 1);
+    for (int c = 0; c < chunks; ++c) fn(ctx, 0, c, chunks);
     return;
   }
   fn_ = fn;
   ctx_ = ctx;
+  chunks_ = chunks;
   next_chunk_.store(0, std::memory_order_relaxed);
   done_chunks_.store(0, std::memory_order_relaxed);
   uint32_t g = generation_.load(std::memory_order_relaxed) + 1;
@@ -65,9 +66,9 @@ void ThreadPool::dispatch(Fn fn, void* ctx) {
   open_.store(g, std::memory_order_seq_cst);
   generation_.store(g, std::memory_order_seq_cst);
   if (sleepers_.load(std::memory_order_seq_cst) > 0) generation_.notify_all();
-  work_chunks();
+  work_chunks(0);
   int spins = 0;
-  while (done_chunks_.load(std::memory_order_acquire) != threads_) {
+  while (done_chunks_.load(std::memory_order_acquire) != chunks) {
     cpu_relax();
     if (++spins > kSpinIterations) std::this_thread::yield();
   }
@@ -77,7 +78,6 @@ void ThreadPool::dispatch(Fn fn, void* ctx) {
 }
 
 void ThreadPool::worker(int tid) {
-  (void)tid;
   uint32_t seen = 0;  // the generation at construction; a job dispatched before this thread starts is not missed
   for (;;) {
     int spins = 0;
@@ -96,7 +96,7 @@ void ThreadPool::worker(int tid) {
     seen = g;
     if (stop_.load(std::memory_order_seq_cst)) return;
     active_.fetch_add(1, std::memory_order_seq_cst);
-    if (open_.load(std::memory_order_seq_cst) == g) work_chunks();
+    if (open_.load(std::memory_order_seq_cst) == g) work_chunks(tid);
     active_.fetch_sub(1, std::memory_order_seq_cst);
   }
 }

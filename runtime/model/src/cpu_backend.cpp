@@ -181,28 +181,25 @@ class CpuBackend final : public Backend {
     float* out = p(outv);
     const size_t E = heads * dh, ldq = qkvv.ld, ldo = outv.ld;
     const kernels::WType kt = plan_.kv_type;
-    par(2 * T * T * E, [&](int tid, int nt) {
-      size_t h0, h1;
-      ThreadPool::split(heads, tid, nt, 1, h0, h1);
-      float* ts = scratch(tid);
+    par_chunks(2 * T * T * E, heads, [&](int worker, int chunk, int) {
+      float* ts = scratch(worker);
       float* kp = ts + plan_.ts_enc_k;
       float* vp = ts + plan_.ts_enc_v;
-      for (size_t hd = h0; hd < h1; ++hd) {
-        pack_kv(qkv + E, qkv + 2 * E, ldq, hd, dh, kp, vp, T, 0, T);
-        kernels::Attention at;
-        at.q = qkv;
-        at.ldq = ldq;
-        at.dh = dh;
-        at.kv_type = kt;
-        at.kpack = kp;
-        at.vpack = vp;
-        at.cap = T;
-        at.tk = T;
-        at.out = out;
-        at.ldo = ldo;
-        at.scale = scale;
-        kernels::attention(at, hd, 0, T, ts + plan_.ts_scores);
-      }
+      const size_t hd = static_cast<size_t>(chunk);
+      pack_kv(qkv + E, qkv + 2 * E, ldq, hd, dh, kp, vp, T, 0, T);
+      kernels::Attention at;
+      at.q = qkv;
+      at.ldq = ldq;
+      at.dh = dh;
+      at.kv_type = kt;
+      at.kpack = kp;
+      at.vpack = vp;
+      at.cap = T;
+      at.tk = T;
+      at.out = out;
+      at.ldo = ldo;
+      at.scale = scale;
+      kernels::attention(at, hd, 0, T, ts + plan_.ts_scores);
     });
   }
 
@@ -227,13 +224,10 @@ class CpuBackend final : public Backend {
     const float* qkv = p(qkvv);
     const size_t ld = qkvv.ld, I = I_;
     float* kv_layer = kv(layer);
-    par(2 * T * I, [&](int tid, int nt) {
-      size_t h0, h1;
-      ThreadPool::split(heads_, tid, nt, 1, h0, h1);
-      for (size_t hd = h0; hd < h1; ++hd) {
-        float* kp = kv_layer + hd * plan_.kv_head_floats;
-        pack_kv(qkv + I, qkv + 2 * I, ld, hd, dh_, kp, kp + plan_.kv_k_floats, cap_, tok0, tok0 + T);
-      }
+    par_chunks(2 * T * I, heads_, [&](int, int chunk, int) {
+      const size_t hd = static_cast<size_t>(chunk);
+      float* kp = kv_layer + hd * plan_.kv_head_floats;
+      pack_kv(qkv + I, qkv + 2 * I, ld, hd, dh_, kp, kp + plan_.kv_k_floats, cap_, tok0, tok0 + T);
     });
   }
 
@@ -244,26 +238,23 @@ class CpuBackend final : public Backend {
     float* kv_layer = kv(layer);
     const float scale = 1.0f / std::sqrt(static_cast<float>(dh_));
     const kernels::WType kt = plan_.kv_type;
-    par(2 * T * (tok0 + T) * I_, [&](int tid, int nt) {
-      size_t h0, h1;
-      ThreadPool::split(heads_, tid, nt, 1, h0, h1);
-      for (size_t hd = h0; hd < h1; ++hd) {
-        const float* kp = kv_layer + hd * plan_.kv_head_floats;
-        kernels::Attention at;
-        at.q = qkv;
-        at.ldq = ldq;
-        at.dh = dh_;
-        at.kv_type = kt;
-        at.kpack = kp;
-        at.vpack = kp + plan_.kv_k_floats;
-        at.cap = cap_;
-        at.tk = tok0 + T;
-        at.causal_base = tok0;  // 0 for the vision prefix (full attention)
-        at.out = out;
-        at.ldo = ldo;
-        at.scale = scale;
-        kernels::attention(at, hd, 0, T, scratch(tid) + plan_.ts_scores);
-      }
+    par_chunks(2 * T * (tok0 + T) * I_, heads_, [&](int worker, int chunk, int) {
+      const size_t hd = static_cast<size_t>(chunk);
+      const float* kp = kv_layer + hd * plan_.kv_head_floats;
+      kernels::Attention at;
+      at.q = qkv;
+      at.ldq = ldq;
+      at.dh = dh_;
+      at.kv_type = kt;
+      at.kpack = kp;
+      at.vpack = kp + plan_.kv_k_floats;
+      at.cap = cap_;
+      at.tk = tok0 + T;
+      at.causal_base = tok0;  // 0 for the vision prefix (full attention)
+      at.out = out;
+      at.ldo = ldo;
+      at.scale = scale;
+      kernels::attention(at, hd, 0, T, scratch(worker) + plan_.ts_scores);
     });
   }
 
@@ -331,9 +322,10 @@ class CpuBackend final : public Backend {
     ep.ldy16 = plan_.h16;
     float* y = p(yv);
     const size_t grain = n >= 64 ? 32 : 16, ldx = xv.ld, ldy = yv.ld;
-    par(m * n * k, [&](int tid, int nt) {
+    const size_t pieces = kernels::gemm_pieces(m, (n + grain - 1) / grain, static_cast<size_t>(pool_->size()));
+    par_chunks(m * n * k, pieces, [&](int, int chunk, int nt) {
       size_t c0, c1;
-      ThreadPool::split(n, tid, nt, grain, c0, c1);
+      ThreadPool::split(n, chunk, nt, grain, c0, c1);
       kernels::gemm(x, ldx, x16, k16, m, panels, ep, y, ldy, c0, c1);
     });
   }
@@ -361,6 +353,16 @@ class CpuBackend final : public Backend {
       fn(0, 1);
     else
       pool_->run(fn);
+  }
+  // The same job as `chunks` pieces claimed by the threads as they finish (fn(worker, chunk, chunks)): the
+  // threads balance the load when there are more pieces than threads (per-head attention work).
+  template <class F>
+  void par_chunks(size_t work, size_t chunks, F fn) {
+    const int n = static_cast<int>(chunks);
+    if (work < min_work_ || pool_->size() == 1)
+      for (int c = 0; c < n; ++c) fn(0, c, n);
+    else
+      pool_->run_chunks(fn, n);
   }
 
   ModelConfig cfg_;

@@ -103,12 +103,12 @@ void BM_GemmCold(benchmark::State& st) {
   for (auto _ : st) {
     const auto p = lk::weight_panels(w[c].data(), lk::WType::bf16, n, k);
     c = (c + 1) % copies;
-    auto job = [&](int tid, int nt) {
+    auto job = [&](int, int piece, int pieces) {
       size_t c0, c1;
-      lk::ThreadPool::split(n, tid, nt, 32, c0, c1);
+      lk::ThreadPool::split(n, piece, pieces, 32, c0, c1);
       lk::gemm(nullptr, 0, x16.data(), ld16, m, p, {}, y.data(), n, c0, c1);
     };
-    pool.run(job);
+    pool.run_chunks(job, static_cast<int>(lk::gemm_pieces(m, (n + 31) / 32, static_cast<size_t>(threads))));
     benchmark::DoNotOptimize(y.data());
   }
   const double flop = 2.0 * static_cast<double>(m * n * k);
@@ -124,8 +124,8 @@ BENCHMARK(BM_GemmCold)
     ->ArgsProduct({{256}, {1280, 5120}, {1280}, {1, 2}})
     ->Args({256, 1280, 5120, 1})
     ->Args({256, 1280, 5120, 2})
-    ->ArgsProduct({{32}, {5120}, {1280}, {1, 2}})
-    ->Args({32, 1280, 5120, 1})
+    ->ArgsProduct({{32}, {1280, 3840, 5120}, {1280}, {1, 2}})  // Euler step: out, qkv, MLP up
+    ->Args({32, 1280, 5120, 1})                                // Euler step: MLP down
     ->Args({32, 1280, 5120, 2})
     ->UseRealTime()
     ->Unit(benchmark::kMillisecond);

@@ -85,6 +85,14 @@ struct Epilogue {
 void gemm(const float* x, size_t ldx, const uint16_t* x16, size_t ldx16, size_t m, const Panels& w,
           const Epilogue& ep, float* y, size_t ldy, size_t n0, size_t n1);
 
+// How many column pieces (ThreadPool::run_chunks, ThreadPool::split of `units` grains) a GEMM of m rows goes out
+// as on `threads` threads. From 64 rows up to 4 per thread, claimed as the threads finish, so a core that the OS
+// or the hypervisor slows down costs one piece, not half the GEMM. Fewer rows (the Euler steps' 32) keep one
+// contiguous range per thread: their weight-panel prefetch runs ahead within a range only.
+inline size_t gemm_pieces(size_t m, size_t units, size_t threads) {
+  return m >= 64 ? (units < 4 * threads ? units : 4 * threads) : threads;
+}
+
 // x16[i][0..k) = bf16(x[i][0..k)), x16[i][k..ldx16) = 0, rows [r0, r1).
 void to_bf16_rows(const float* x, size_t ldx, size_t k, uint16_t* x16, size_t ldx16, size_t r0, size_t r1);
 

@@ -6,6 +6,11 @@
 // the OS has descheduled does not stall the caller (it takes the chunk itself). Per-chunk scratch may be indexed by
 // the chunk number. f is passed by reference through a plain function pointer: a call allocates nothing and never
 // builds a std::function. Workers spin briefly for the next job and then sleep on a futex-backed atomic wait.
+//
+// run_chunks(f, n) splits a job into n chunks (n may exceed size(): the threads then balance the load by claiming
+// chunks as they finish, which absorbs a core that runs slower or is descheduled) and calls f(worker, chunk, n)
+// once per chunk; worker in [0, size()) is the thread running it (0 = the caller), so per-thread scratch is indexed
+// by worker, never by chunk.
 #pragma once
 
 #include <atomic>
@@ -30,7 +35,11 @@ class ThreadPool {
 
   template <class F>
   void run(F& f) {
-    dispatch(&trampoline<F>, &f);
+    dispatch(&trampoline<F>, &f, threads_);
+  }
+  template <class F>
+  void run_chunks(F& f, int chunks) {
+    if (chunks > 0) dispatch(&trampoline_chunks<F>, &f, chunks);
   }
 
   // Contiguous static share [begin, end) of n items for chunk `tid` of `nthreads`, in units of `grain` items.
@@ -45,14 +54,18 @@ class ThreadPool {
   }
 
  private:
-  using Fn = void (*)(void*, int, int);
+  using Fn = void (*)(void* ctx, int worker, int chunk, int chunks);
   template <class F>
-  static void trampoline(void* ctx, int tid, int n) {
-    (*static_cast<F*>(ctx))(tid, n);
+  static void trampoline(void* ctx, int, int chunk, int chunks) {
+    (*static_cast<F*>(ctx))(chunk, chunks);
   }
-  void dispatch(Fn fn, void* ctx);
+  template <class F>
+  static void trampoline_chunks(void* ctx, int worker, int chunk, int chunks) {
+    (*static_cast<F*>(ctx))(worker, chunk, chunks);
+  }
+  void dispatch(Fn fn, void* ctx, int chunks);
   void worker(int tid);
-  void work_chunks();
+  void work_chunks(int worker);
 
   int threads_ = 1;
   std::vector<std::thread> workers_;
@@ -60,6 +73,7 @@ class ThreadPool {
   std::atomic<uint32_t> open_{0};        // generation currently accepting workers (0 = closed)
   std::atomic<int> next_chunk_{0};
   std::atomic<int> done_chunks_{0};
+  int chunks_ = 1;                       // chunks of the current job
   std::atomic<int> active_{0};           // workers inside a job
   std::atomic<int> sleepers_{0};
   std::atomic<bool> stop_{false};
