@@ -103,7 +103,7 @@ class CpuBackend final : public Backend {
   }
 
   void linear(View xv, size_t m, TensorRef w, TensorRef bias, Epi op, View gate, View yv) noexcept override {
-    run_linear(xv, nullptr, m, w, bias, op, gate, yv, nullptr);
+    run_linear(xv, nullptr, 0, m, w, bias, op, gate, yv, nullptr);
   }
 
   // bf16 files: the hidden layer goes from the first GEMM's epilogue straight into the second's bf16 operand
@@ -115,9 +115,25 @@ class CpuBackend final : public Backend {
       Backend::mlp(xv, m, w1, b1, hv, w2, b2, op, gate, yv);
       return;
     }
-    uint16_t* h16 = reinterpret_cast<uint16_t*>(arena_ + plan_.gemm_h16.offset);
-    run_linear(xv, nullptr, m, w1, b1, Epi::gelu, View{}, hv, h16);
-    run_linear(hv, h16, m, w2, b2, op, gate, yv, nullptr);
+    run_mlp(xv, nullptr, m, w1, b1, hv, w2, b2, op, gate, yv);
+  }
+  // bf16 files: each row is rounded to bf16 for the GEMM right after its LayerNorm, while it is in L1, instead of
+  // in a separate pass (and fork-join) over y; the same rounding as that pass, so the results are bit-identical.
+  void norm_linear(View xv, View yv, size_t m, size_t n, const Norm& norm, TensorRef w, TensorRef bias, Epi op,
+                   View gate, View out) noexcept override {
+    if (!bf16_) {
+      Backend::norm_linear(xv, yv, m, n, norm, w, bias, op, gate, out);
+      return;
+    }
+    run_linear(yv, norm_to_bf16(xv, yv, m, n, norm), plan_.k16, m, w, bias, op, gate, out, nullptr);
+  }
+  void norm_mlp(View xv, View yv, size_t m, size_t n, const Norm& norm, TensorRef w1, TensorRef b1, View hv,
+                TensorRef w2, TensorRef b2, Epi op, View gate, View out) noexcept override {
+    if (!bf16_) {
+      Backend::norm_mlp(xv, yv, m, n, norm, w1, b1, hv, w2, b2, op, gate, out);
+      return;
+    }
+    run_mlp(yv, norm_to_bf16(xv, yv, m, n, norm), m, w1, b1, hv, w2, b2, op, gate, out);
   }
   void add_table(View yv, size_t rows, size_t n, TensorRef t) noexcept override {
     float* y = p(yv);
@@ -133,16 +149,7 @@ class CpuBackend final : public Backend {
 
   void layernorm(View xv, View yv, size_t rows, size_t n, float eps, TensorRef w, TensorRef b, View shift,
                  View scale) noexcept override {
-    const float *x = p(xv), *wp = f32(w), *bp = f32(b);
-    const float* sh = shift.present() ? p(shift) : nullptr;
-    const float* sc = scale.present() ? p(scale) : nullptr;
-    float* y = p(yv);
-    const size_t ldx = xv.ld, ldy = yv.ld;
-    par(rows * n * 8, [&](int tid, int nt) {
-      size_t r0, r1;
-      ThreadPool::split(rows, tid, nt, 1, r0, r1);
-      kernels::layernorm(x, ldx, y, ldy, n, eps, wp, bp, sh, sc, r0, r1);
-    });
+    run_layernorm(xv, yv, rows, n, Norm{eps, w, b, shift, scale}, nullptr);
   }
 
   void fuse_accumulate(View featv, View accv, size_t rows, size_t n, float eps, TensorRef w,
@@ -299,14 +306,50 @@ class CpuBackend final : public Backend {
   }
   // y = op(x · Wᵀ + b). bf16 weights: the activations are rounded into gemm_a16 first, unless x16_in already holds
   // them (row stride plan_.h16); y16 (row stride plan_.h16): the result goes there as bf16 (Epilogue::y16).
-  void run_linear(View xv, const uint16_t* x16_in, size_t m, TensorRef w, TensorRef bias, Epi op, View gate, View yv,
-                  uint16_t* y16) noexcept {
+  // LayerNorm of rows × n into y; with y16, each row is also rounded to bf16 into y16 (row stride plan_.k16) as
+  // soon as it is normalised.
+  void run_layernorm(View xv, View yv, size_t rows, size_t n, const Norm& nm, uint16_t* y16) noexcept {
+    const float *x = p(xv), *wp = f32(nm.w), *bp = f32(nm.b);
+    const float* sh = nm.shift.present() ? p(nm.shift) : nullptr;
+    const float* sc = nm.scale.present() ? p(nm.scale) : nullptr;
+    float* y = p(yv);
+    const size_t ldx = xv.ld, ldy = yv.ld, k16 = plan_.k16;
+    par(rows * n * 8, [&](int tid, int nt) {
+      size_t r0, r1;
+      ThreadPool::split(rows, tid, nt, 1, r0, r1);
+      if (!y16) {
+        kernels::layernorm(x, ldx, y, ldy, n, nm.eps, wp, bp, sh, sc, r0, r1);
+        return;
+      }
+      for (size_t r = r0; r < r1; ++r) {
+        kernels::layernorm(x, ldx, y, ldy, n, nm.eps, wp, bp, sh, sc, r, r + 1);
+        kernels::to_bf16_rows(y, ldy, n, y16, k16, r, r + 1);
+      }
+    });
+  }
+  // The LayerNorm into y, its rows rounded to bf16 into the GEMM operand buffer, which is returned.
+  const uint16_t* norm_to_bf16(View xv, View yv, size_t rows, size_t n, const Norm& nm) noexcept {
+    uint16_t* a16 = reinterpret_cast<uint16_t*>(arena_ + plan_.gemm_a16.offset);
+    run_layernorm(xv, yv, rows, n, nm, a16);
+    return a16;
+  }
+  // mlp() for bf16 files, its input already in bf16 when x16_in is given (row stride plan_.k16).
+  void run_mlp(View xv, const uint16_t* x16_in, size_t m, TensorRef w1, TensorRef b1, View hv, TensorRef w2,
+               TensorRef b2, Epi op, View gate, View yv) noexcept {
+    uint16_t* h16 = reinterpret_cast<uint16_t*>(arena_ + plan_.gemm_h16.offset);
+    run_linear(xv, x16_in, plan_.k16, m, w1, b1, Epi::gelu, View{}, hv, h16);
+    run_linear(hv, h16, plan_.h16, m, w2, b2, op, gate, yv, nullptr);
+  }
+
+  // x16_in: x already rounded to bf16 (row stride ldx16_in) for bf16 weights; else x is converted here.
+  void run_linear(View xv, const uint16_t* x16_in, size_t ldx16_in, size_t m, TensorRef w, TensorRef bias, Epi op,
+                  View gate, View yv, uint16_t* y16) noexcept {
     const size_t n = w.t->shape[0], k = w.t->shape[1];
     const kernels::Panels panels =
         kernels::weight_panels(w.t->data, bf16_ ? kernels::WType::bf16 : kernels::WType::f32, n, k);
     const float* x = p(xv);
     const uint16_t* x16 = x16_in;
-    const size_t k16 = x16_in ? plan_.h16 : plan_.k16;
+    const size_t k16 = x16_in ? ldx16_in : plan_.k16;
     if (panels.type == kernels::WType::bf16 && !x16_in) {
       uint16_t* a16 = reinterpret_cast<uint16_t*>(arena_ + plan_.gemm_a16.offset);
       const size_t ldx = xv.ld;

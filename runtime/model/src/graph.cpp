@@ -45,6 +45,7 @@ namespace {
 using model::Buf;
 using model::Epi;
 using model::TensorRef;
+using model::Norm;
 using model::View;
 using Clock = std::chrono::steady_clock;
 
@@ -155,6 +156,15 @@ class PolicyImpl final : public Policy {
   void ln(View x, View y, size_t rows, size_t n, float eps, TensorRef w = {}, TensorRef b = {}, View shift = kNone,
           View scale = kNone) {
     be_->layernorm(x, y, rows, n, eps, w, b, shift, scale);
+  }
+  // y = LN(x) (rows m × n), then out = op(y · Wᵀ + b) / the MLP on y: the normalised rows feed the GEMM directly.
+  void norm_lin(View x, View y, size_t m, size_t n, const Norm& nm, const Linear& l, Epi op, View out,
+                View gate = kNone) {
+    be_->norm_linear(x, y, m, n, nm, l.w, l.b, op, gate, out);
+  }
+  void norm_mlp(View x, View y, size_t m, size_t n, const Norm& nm, const Linear& l1, View h, const Linear& l2, Epi op,
+                View out, View gate = kNone) {
+    be_->norm_mlp(x, y, m, n, nm, l1.w, l1.b, h, l2.w, l2.b, op, gate, out);
   }
   int64_t stage_end(Clock::time_point t0) {
     be_->sync();
@@ -371,12 +381,10 @@ void PolicyImpl::encoder(StageCapture* cap) {
   const float scale = 1.0f / std::sqrt(static_cast<float>(dhe_));
   for (size_t l = 0; l < L; ++l) {
     const EncLayer& W = enc_[l];
-    ln(h, a, Pe, E, ln_eps, W.ln1_w, W.ln1_b);
-    lin(a, Pe, W.qkv, Epi::store, qkv);
+    norm_lin(h, a, Pe, E, Norm{ln_eps, W.ln1_w, W.ln1_b, kNone, kNone}, W.qkv, Epi::store, qkv);
     be_->self_attention(qkv, Pe, He_, dhe_, scale, a);
     lin(a, Pe, W.proj, Epi::add, h);
-    ln(h, a, Pe, E, ln_eps, W.ln2_w, W.ln2_b);
-    mlp(a, Pe, W.fc1, mlp_h, W.fc2, Epi::add, h);
+    norm_mlp(h, a, Pe, E, Norm{ln_eps, W.ln2_w, W.ln2_b, kNone, kNone}, W.fc1, mlp_h, W.fc2, Epi::add, h);
 
     // capture: block outputs, the last one replaced by the final LN (docs/model.md §4.4)
     const bool last = l + 1 == L;
@@ -424,15 +432,14 @@ void PolicyImpl::predictor_block(size_t layer, size_t mod_row, Buf xb, Buf nb, B
   const View x = whole(xb, D), n = whole(nb, D), qkv = whole(qkvb, 3 * I), attn = whole(attnb, I);
   const View mlp_h = whole(mlpb, F_);
   ln(x, n, T, D, pc.norm_eps, {}, {}, shift_msa, scale_msa);
-  ln(n, n, T, D, pc.attn_ln_eps, W.attn_ln_w, W.attn_ln_b);
-  lin(n, T, W.qkv, Epi::store, qkv);
+  norm_lin(n, n, T, D, Norm{pc.attn_ln_eps, W.attn_ln_w, W.attn_ln_b, kNone, kNone}, W.qkv, Epi::store, qkv);
   be_->qk_norm_rope(qkv, T, pc.qk_norm_eps, W.q_norm, W.k_norm, tok0);
   be_->kv_write(layer, qkv, T, tok0);
   if (!need_residual) return;
   be_->cached_attention(layer, qkv, T, tok0, attn);
   lin(attn, T, W.out, Epi::gated_add, x, gate_msa);
-  ln(x, n, T, D, pc.norm_eps, {}, {}, shift_mlp, scale_mlp);
-  mlp(n, T, W.fc1, mlp_h, W.fc2, Epi::gated_add, x, gate_mlp);
+  norm_mlp(x, n, T, D, Norm{pc.norm_eps, {}, {}, shift_mlp, scale_mlp}, W.fc1, mlp_h, W.fc2, Epi::gated_add, x,
+           gate_mlp);
 }
 
 void PolicyImpl::prefill() {
@@ -452,8 +459,8 @@ void PolicyImpl::euler(StageCapture* cap, const ChunkGuidance* guidance) {
     mlp(xs, H_, aproj1_, mlp4, aproj2_, Epi::store, h);
     for (size_t i = 0; i < depth_; ++i)
       predictor_block(i, k + 1, Buf::act_h, Buf::act_n, Buf::act_qkv, Buf::act_attn, Buf::act_mlp, H_, P_, true);
-    ln(h, n, H_, D_, pc.final_ln_eps, pred_norm_w_, pred_norm_b_);
-    mlp(n, H_, ahead1_, mlp4, ahead2_, Epi::store, v);
+    norm_mlp(h, n, H_, D_, Norm{pc.final_ln_eps, pred_norm_w_, pred_norm_b_, kNone, kNone}, ahead1_, mlp4, ahead2_,
+             Epi::store, v);
     if (k == 0 && cap && cap->first_velocity) be_->download(cap->first_velocity, v, H_, A_);
     const float dt = sched_dt_[k];
     if (!guidance) {

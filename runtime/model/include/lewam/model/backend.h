@@ -92,6 +92,14 @@ struct TensorRef {
   bool present() const { return t != nullptr; }
 };
 
+// The parameters of one layernorm() call (see there): eps, the affine w / b and the AdaLN shift / scale rows, each
+// optional.
+struct Norm {
+  float eps = 0.0f;
+  TensorRef w, b;
+  View shift, scale;
+};
+
 enum class Epi : uint8_t {
   store,      // y = acc + bias
   gelu,       // y = GELU_erf(acc + bias)
@@ -162,6 +170,20 @@ class Backend {
   // shift rows broadcast over the rows). y may equal x.
   virtual void layernorm(View x, View y, size_t rows, size_t n, float eps, TensorRef w, TensorRef b, View shift,
                          View scale) noexcept = 0;
+  // A LayerNorm whose output feeds a linear / an MLP: layernorm(x → y, rows m × n) and then linear(y, …) /
+  // mlp(y, …); y holds the LayerNorm's output afterwards. A backend may hand the normalised rows to the GEMM in the
+  // form it multiplies (the CPU with bf16 weights: rounded to bf16 in the LayerNorm's pass, which saves the GEMM's
+  // own conversion pass over y). The defaults are the two calls.
+  virtual void norm_linear(View x, View y, size_t m, size_t n, const Norm& norm, TensorRef w, TensorRef bias, Epi op,
+                           View gate, View out) noexcept {
+    layernorm(x, y, m, n, norm.eps, norm.w, norm.b, norm.shift, norm.scale);
+    linear(y, m, w, bias, op, gate, out);
+  }
+  virtual void norm_mlp(View x, View y, size_t m, size_t n, const Norm& norm, TensorRef w1, TensorRef b1, View h,
+                        TensorRef w2, TensorRef b2, Epi op, View gate, View out) noexcept {
+    layernorm(x, y, m, n, norm.eps, norm.w, norm.b, norm.shift, norm.scale);
+    mlp(y, m, w1, b1, h, w2, b2, op, gate, out);
+  }
   // AdaFuse, one layer: acc[r] (= if first, else +=) LN_eps(feat[r]) ⊙ w  (plain LN, no affine).
   virtual void fuse_accumulate(View feat, View acc, size_t rows, size_t n, float eps, TensorRef w,
                                bool first) noexcept = 0;
