@@ -38,6 +38,12 @@ float max_abs(const std::vector<float>& v) {
   return m;
 }
 
+uint32_t bits(float f) {
+  uint32_t u;
+  std::memcpy(&u, &f, sizeof u);
+  return u;
+}
+
 std::vector<lk::Isa> isas() {
   const lk::IsaList l = lk::supported_isas();
   return std::vector<lk::Isa>(l.begin(), l.end());
@@ -297,11 +303,40 @@ TEST(Rope, TableDrivenMatchesDirectAngles) {
         sin_t[i * dh / 2 + col] = std::sin(ang);
       }
   }
-  auto x = randn(rows * heads * dh, 41);
-  auto want = x;
+  const auto x0 = randn(rows * heads * dh, 41);
+  auto want = x0;
   lk::ref::rope(want.data(), rows, heads, dh, pos, theta, dt, dhh, dw);
-  lk::rope(x.data(), heads * dh, heads, dh, cos_t.data(), sin_t.data(), dh / 2, dt, dhh, dw, 0, rows);
-  for (size_t i = 0; i < x.size(); ++i) EXPECT_NEAR(x[i], want[i], 2e-5f);
+  IsaGuard guard;
+  for (lk::Isa isa : isas()) {
+    lk::set_isa(isa);
+    auto x = x0;
+    lk::rope(x.data(), heads * dh, heads, dh, cos_t.data(), sin_t.data(), dh / 2, dt, dhh, dw, 0, rows);
+    for (size_t i = 0; i < x.size(); ++i) EXPECT_NEAR(x[i], want[i], 2e-5f) << lk::isa_name(isa) << " " << i;
+  }
+}
+
+TEST(Rope, EveryPathEqualsThePortableLoopBitForBit) {
+  // Chunk halves below, at and above one 16-lane step (13, 16, 20 pairs), an odd chunk (its last channel stays),
+  // a row stride wider than the heads, and a row range that starts inside the matrix.
+  struct Split {
+    size_t dt, dhh, dw;
+  };
+  const size_t heads = 3, rows = 7, r0 = 2;
+  for (const Split sp : {Split{26, 26, 28}, Split{32, 8, 40}, Split{40, 27, 13}}) {
+    const size_t dh = sp.dt + sp.dhh + sp.dw, ldx = heads * dh + 5, ldt = dh / 2 + 3;
+    const auto cos_t = randn(rows * ldt, 42), sin_t = randn(rows * ldt, 43), x0 = randn(rows * ldx, 44);
+    IsaGuard guard;
+    lk::set_isa(lk::Isa::portable);
+    auto want = x0;
+    lk::rope(want.data(), ldx, heads, dh, cos_t.data(), sin_t.data(), ldt, sp.dt, sp.dhh, sp.dw, r0, rows);
+    for (lk::Isa isa : isas()) {
+      lk::set_isa(isa);
+      auto x = x0;
+      lk::rope(x.data(), ldx, heads, dh, cos_t.data(), sin_t.data(), ldt, sp.dt, sp.dhh, sp.dw, r0, rows);
+      for (size_t i = 0; i < x.size(); ++i)
+        ASSERT_EQ(bits(x[i]), bits(want[i])) << lk::isa_name(isa) << " dh " << dh << " element " << i;
+    }
+  }
 }
 
 // One head's attention call over packs of either type (kernels.h Attention).

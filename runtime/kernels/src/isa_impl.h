@@ -32,6 +32,9 @@ void layernorm(const float* x, size_t ldx, float* y, size_t ldy, size_t n, float
                const float* b, const float* shift, const float* scale, size_t r0, size_t r1);
 void rmsnorm(const float* x, size_t ldx, float* y, size_t ldy, size_t n, float eps, const float* w, size_t r0,
              size_t r1);
+// Bit-identical to the C++ rope (the same products and sums, no FMA).
+void rope(float* x, size_t ldx, size_t heads, size_t dh, const float* cos_t, const float* sin_t, size_t ldt,
+          size_t dt, size_t dhh, size_t dw, size_t r0, size_t r1);
 // vcvtne2ps2bf16 (round to nearest even), AVX512-BF16 only.
 void to_bf16_rows(const float* x, size_t ldx, size_t k, uint16_t* x16, size_t ldx16, size_t r0, size_t r1);
 // softmax_rows, then the probabilities rounded to bf16 into p16 (row stride ld16 ≥ n, zero past the valid

@@ -272,8 +272,13 @@ void softmax_rows_bf16(float* s, size_t lds, size_t rows, size_t n, float scale,
 
 void rope(float* x, size_t ldx, size_t heads, size_t dh, const float* cos_t, const float* sin_t, size_t ldt,
           size_t dt, size_t dhh, size_t dw, size_t r0, size_t r1) {
+#if defined(__x86_64__)
+  if (g_table.isa == Isa::avx512 || g_table.isa == Isa::avx512_bf16) {
+    avx512::rope(x, ldx, heads, dh, cos_t, sin_t, ldt, dt, dhh, dw, r0, r1);
+    return;
+  }
+#endif
   const size_t chunk_size[3] = {dt, dhh, dw};
-  (void)dh;
   for (size_t i = r0; i < r1; ++i) {
     const float* c = cos_t + i * ldt;
     const float* s = sin_t + i * ldt;

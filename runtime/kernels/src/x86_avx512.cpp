@@ -459,6 +459,55 @@ LEWAM_AVX512 void rmsnorm(const float* x, size_t ldx, float* y, size_t ldy, size
     }
   }
 }
+// The C++ rope's products and sums, 16 pairs of a t/h/w chunk per masked step; no FMA, so bit-identical to it.
+// When every chunk's half fits one step (the model's 13 / 13 / 14), a head's six loads all come before its
+// stores: a masked store followed by a load of the bytes next to it stalls store forwarding.
+LEWAM_AVX512 void rope(float* x, size_t ldx, size_t heads, size_t dh, const float* cos_t, const float* sin_t,
+                       size_t ldt, size_t dt, size_t dhh, size_t dw, size_t r0, size_t r1) {
+  LEWAM_NO_CONTRACT
+  const size_t half[3] = {dt / 2, dhh / 2, dw / 2};
+  const size_t off[3] = {0, dt, dt + dhh}, col[3] = {0, half[0], half[0] + half[1]};
+  const bool one_step = half[0] <= 16 && half[1] <= 16 && half[2] <= 16;
+  const __mmask16 k[3] = {tail_mask(half[0]), tail_mask(half[1]), tail_mask(half[2])};
+  for (size_t i = r0; i < r1; ++i) {
+    const float* c = cos_t + i * ldt;
+    const float* s = sin_t + i * ldt;
+    if (one_step) {
+      __m512 cv[3], sv[3];
+      for (int a = 0; a < 3; ++a) {
+        cv[a] = _mm512_maskz_loadu_ps(k[a], c + col[a]);
+        sv[a] = _mm512_maskz_loadu_ps(k[a], s + col[a]);
+      }
+      for (size_t h = 0; h < heads; ++h) {
+        float* v = x + i * ldx + h * dh;
+        __m512 x1[3], x2[3];
+        for (int a = 0; a < 3; ++a) {
+          x1[a] = _mm512_maskz_loadu_ps(k[a], v + off[a]);
+          x2[a] = _mm512_maskz_loadu_ps(k[a], v + off[a] + half[a]);
+        }
+        for (int a = 0; a < 3; ++a) {
+          _mm512_mask_storeu_ps(v + off[a], k[a], _mm512_sub_ps(_mm512_mul_ps(x1[a], cv[a]), _mm512_mul_ps(x2[a], sv[a])));
+          _mm512_mask_storeu_ps(v + off[a] + half[a], k[a],
+                                _mm512_add_ps(_mm512_mul_ps(x2[a], cv[a]), _mm512_mul_ps(x1[a], sv[a])));
+        }
+      }
+      continue;
+    }
+    for (size_t h = 0; h < heads; ++h) {
+      float* v = x + i * ldx + h * dh;
+      for (int a = 0; a < 3; ++a)
+        for (size_t j = 0; j < half[a]; j += 16) {
+          const __mmask16 m = tail_mask(half[a] - j);
+          float* p1 = v + off[a] + j;
+          float* p2 = p1 + half[a];
+          const __m512 x1 = _mm512_maskz_loadu_ps(m, p1), x2 = _mm512_maskz_loadu_ps(m, p2);
+          const __m512 cj = _mm512_maskz_loadu_ps(m, c + col[a] + j), sj = _mm512_maskz_loadu_ps(m, s + col[a] + j);
+          _mm512_mask_storeu_ps(p1, m, _mm512_sub_ps(_mm512_mul_ps(x1, cj), _mm512_mul_ps(x2, sj)));
+          _mm512_mask_storeu_ps(p2, m, _mm512_add_ps(_mm512_mul_ps(x2, cj), _mm512_mul_ps(x1, sj)));
+        }
+    }
+  }
+}
 #if !defined(__clang__)
 #pragma GCC pop_options
 #endif

@@ -189,6 +189,19 @@ void BM_LayerNorm(benchmark::State& st) {
   }
 }
 BENCHMARK(BM_LayerNorm)->Unit(benchmark::kMicrosecond);
+
+// The predictor's RoPE of q or k: tokens × 16 heads of 80 (t | h | w = 26 | 26 | 28), 1 thread.
+void BM_Rope(benchmark::State& st) {
+  const size_t rows = static_cast<size_t>(st.range(0)), heads = 16, dh = 80;
+  auto x = randn(rows * heads * dh, 8);
+  const auto c = randn(rows * dh / 2, 9), s = randn(rows * dh / 2, 10);
+  for (auto _ : st) {
+    lk::rope(x.data(), heads * dh, heads, dh, c.data(), s.data(), dh / 2, 26, 26, 28, 0, rows);
+    benchmark::DoNotOptimize(x.data());
+  }
+  st.SetLabel(lk::isa_name(lk::active_isa()));
+}
+BENCHMARK(BM_Rope)->ArgName("tokens")->Arg(32)->Arg(256)->Unit(benchmark::kMicrosecond);
 }  // namespace
 
 int main(int argc, char** argv) {

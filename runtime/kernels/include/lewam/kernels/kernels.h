@@ -3,7 +3,7 @@
 //
 // Paths (kernels.cpp's dispatch table, chosen once at start-up: __builtin_cpu_supports on x86-64; NEON on aarch64,
 // with BFDOT where getauxval(AT_HWCAP2) reports FEAT_BF16; set_isa() may force a lower one). Dispatched: gemm,
-// gelu, softmax_rows, softmax_rows_bf16, to_bf16_rows, layernorm, rmsnorm and the bf16 pack_k / pack_v:
+// gelu, softmax_rows, softmax_rows_bf16, to_bf16_rows, layernorm, rmsnorm, rope and the bf16 pack_k / pack_v:
 //   gemm, f32 weights   AVX-512F (8×32 tiles) | AVX2+FMA (6×16) | NEON (4×16) | portable C++ tiles.
 //   gemm, bf16 weights  vdpbf16ps on AVX512-BF16 (8×32; up to 32 rows the next weight panels are prefetched into
 //                       L2 while the current ones are used), BFDOT on NEON with FEAT_BF16 (4×16); on AVX-512F, AVX2
@@ -14,9 +14,9 @@
 //   gelu, softmax_rows  AVX-512F and AVX2 code (the same exp / erf polynomials); NEON and portable run the C++ loops.
 //   to_bf16_rows        vcvtne2ps2bf16 on AVX512-BF16 only; a scalar round-to-nearest-even loop on every other path.
 //   softmax_rows_bf16   fused on AVX512-BF16; softmax_rows + to_bf16_rows elsewhere.
-//   layernorm, rmsnorm  AVX-512F code, bit-identical to the C++ loops every other path runs.
+//   layernorm, rmsnorm, rope  AVX-512F code, bit-identical to the C++ loops every other path runs.
 //   pack_k, pack_v      bf16 packs: AVX512-BF16 code (scatter / vpermw); every other pack is C++.
-//   silu, rope, f32 pack_k / pack_v: one C++ implementation for every path, vectorised only as far as the compiler
+//   silu, f32 pack_k / pack_v: one C++ implementation for every path, vectorised only as far as the compiler
 //                       does at the build's baseline ISA (SSE2 on x86-64 unless LEWAM_NATIVE).
 //   attention           a driver over gemm (f32 or bf16 K/V panels), to_bf16_rows and softmax_rows, so it runs on
 //                       their paths.
