@@ -423,6 +423,49 @@ TEST(Attention, Bf16PacksMatchReferenceOnRoundedInputs) {
   }
 }
 
+// Attention::out16: the output rounded to bf16 exactly as to_bf16_rows rounds the f32 output, in this head's
+// columns only (a sentinel stays in the others and in the row padding), for both pack types, an even and an odd dh
+// (whose PV pad column would be the next head's first), causal or not, on every path.
+TEST(Attention, Bf16OutputIsTheRoundedOutputInItsHeadsColumns) {
+  for (auto [tq, tk, causal, dh] : {std::tuple<size_t, size_t, size_t, size_t>{33, 64, 0, 80}, {7, 37, 30, 24},
+                                    {40, 45, 5, 13}}) {
+    const size_t heads = 3, I = heads * dh, ld16 = I + 6, cap = tk + 1;
+    const auto q = randn(tq * I, 71), k = randn(tk * I, 72), v = randn(tk * I, 73);
+    IsaGuard guard;
+    for (lk::Isa isa : isas()) {
+      lk::set_isa(isa);
+      for (lk::WType type : {lk::WType::f32, lk::WType::bf16}) {
+        std::vector<float> kp(lk::k_pack_floats(cap, dh, type)), vp(lk::v_pack_floats(cap, dh, type));
+        std::vector<float> scratch(lk::attention_scratch_floats(tk, dh)), ref(tq * I, -1.f), out(tq * I, -1.f);
+        std::vector<uint16_t> out16(tq * ld16, 0xabcd), want(tq * ld16, 0xabcd);
+        const size_t h = 1;  // the middle head: a pad column written past it would land in head 2
+        if (type == lk::WType::bf16) {
+          lk::pack_k(k.data(), I, h, dh, reinterpret_cast<uint16_t*>(kp.data()), 0, tk);
+          lk::pack_v(v.data(), I, h, dh, reinterpret_cast<uint16_t*>(vp.data()), cap, 0, tk);
+        } else {
+          lk::pack_k(k.data(), I, h, dh, kp.data(), 0, tk);
+          lk::pack_v(v.data(), I, h, dh, vp.data(), cap, 0, tk);
+        }
+        const float scale = 1.f / std::sqrt(static_cast<float>(dh));
+        lk::attention(attention_args(q.data(), I, dh, type, kp.data(), vp.data(), cap, tk, causal, ref.data(), scale),
+                      h, 0, tq, scratch.data());
+        std::vector<uint16_t> row(I);
+        for (size_t i = 0; i < tq; ++i) {
+          lk::to_bf16_rows(ref.data() + i * I, I, I, row.data(), I, 0, 1);
+          for (size_t j = h * dh; j < (h + 1) * dh; ++j) want[i * ld16 + j] = row[j];
+        }
+        auto a = attention_args(q.data(), I, dh, type, kp.data(), vp.data(), cap, tk, causal, out.data(), scale);
+        a.out16 = out16.data();
+        a.ldo16 = ld16;
+        lk::attention(a, h, 0, tq, scratch.data());
+        for (size_t i = 0; i < out16.size(); ++i)
+          ASSERT_EQ(out16[i], want[i]) << lk::isa_name(isa) << (type == lk::WType::bf16 ? " bf16" : " f32")
+                                       << " packs, dh " << dh << ", row " << i / ld16 << " col " << i % ld16;
+      }
+    }
+  }
+}
+
 // The bf16 packs hold exactly f32_to_bf16 of each input (no denormals here, where vcvtne2ps2bf16 would differ) at
 // the layout kernels.h gives, on every path. The ranges split at an odd token, as a prefill of odd length would:
 // the V pack then writes lone halves of token pairs.

@@ -387,13 +387,23 @@ void attention(const Attention& a, size_t head, size_t q0, size_t q1, float* scr
     }
     const size_t vbase = a.causal_base ? a.causal_base + qb + 1 : a.tk, vstep = a.causal_base ? 1 : 0;
     float* out = a.out + qb * a.ldo + head * a.dh;
+    // bf16 output: from the PV GEMM's epilogue, except for an odd dh, whose pad column would be the next head's
+    Epilogue pv{};
+    uint16_t* out16 = a.out16 ? a.out16 + qb * a.ldo16 + head * a.dh : nullptr;
+    if (out16 && a.dh % 2 == 0) {
+      pv.y16 = out16;
+      pv.ldy16 = a.ldo16;
+    }
     if (b16) {
       softmax_rows_bf16(scratch, tkp, rows, a.tk, a.scale, vbase, vstep, p16, tk2);
-      gemm(nullptr, 0, p16, tk2, rows, vp, store, out, a.ldo, 0, a.dh);
+      gemm(nullptr, 0, p16, tk2, rows, vp, pv, out, a.ldo, 0, a.dh);
     } else {
       softmax_rows(scratch, tkp, rows, a.tk, a.scale, vbase, vstep);
-      gemm(scratch, tkp, nullptr, 0, rows, vp, store, out, a.ldo, 0, a.dh);
+      gemm(scratch, tkp, nullptr, 0, rows, vp, pv, out, a.ldo, 0, a.dh);
     }
+    if (out16 && !pv.y16)
+      for (size_t i = 0; i < rows; ++i)
+        for (size_t j = 0; j < a.dh; ++j) out16[i * a.ldo16 + j] = f32_to_bf16(out[i * a.ldo + j]);
   }
 }
 

@@ -184,6 +184,32 @@ class CpuBackend final : public Backend {
   }
 
   void self_attention(View qkvv, size_t T, size_t heads, size_t dh, float scale, View outv) noexcept override {
+    run_self_attention(qkvv, T, heads, dh, scale, outv, nullptr);
+  }
+  // bf16 files: the attention's output goes to the projection's bf16 operand from the P·V epilogue.
+  void self_attention_linear(View qkvv, size_t T, size_t heads, size_t dh, float scale, View outv, TensorRef w,
+                             TensorRef bias, Epi op, View gate, View yv) noexcept override {
+    if (!bf16_) {
+      Backend::self_attention_linear(qkvv, T, heads, dh, scale, outv, w, bias, op, gate, yv);
+      return;
+    }
+    uint16_t* a16 = reinterpret_cast<uint16_t*>(arena_ + plan_.gemm_a16.offset);
+    run_self_attention(qkvv, T, heads, dh, scale, outv, a16);
+    run_linear(outv, a16, plan_.k16, T, w, bias, op, gate, yv, nullptr);
+  }
+  void cached_attention_linear(size_t layer, View qkvv, size_t T, size_t tok0, View outv, TensorRef w,
+                               TensorRef bias, Epi op, View gate, View yv) noexcept override {
+    if (!bf16_) {
+      Backend::cached_attention_linear(layer, qkvv, T, tok0, outv, w, bias, op, gate, yv);
+      return;
+    }
+    uint16_t* a16 = reinterpret_cast<uint16_t*>(arena_ + plan_.gemm_a16.offset);
+    run_cached_attention(layer, qkvv, T, tok0, outv, a16);
+    run_linear(outv, a16, plan_.k16, T, w, bias, op, gate, yv, nullptr);
+  }
+  // out16: also (or, see kernels::Attention, only) the output rounded to bf16, row stride plan_.k16.
+  void run_self_attention(View qkvv, size_t T, size_t heads, size_t dh, float scale, View outv,
+                          uint16_t* out16) noexcept {
     const float* qkv = p(qkvv);
     float* out = p(outv);
     const size_t E = heads * dh, ldq = qkvv.ld, ldo = outv.ld;
@@ -206,6 +232,8 @@ class CpuBackend final : public Backend {
       at.out = out;
       at.ldo = ldo;
       at.scale = scale;
+      at.out16 = out16;
+      at.ldo16 = plan_.k16;
       kernels::attention(at, hd, 0, T, ts + plan_.ts_scores);
     });
   }
@@ -239,6 +267,9 @@ class CpuBackend final : public Backend {
   }
 
   void cached_attention(size_t layer, View qkvv, size_t T, size_t tok0, View outv) noexcept override {
+    run_cached_attention(layer, qkvv, T, tok0, outv, nullptr);
+  }
+  void run_cached_attention(size_t layer, View qkvv, size_t T, size_t tok0, View outv, uint16_t* out16) noexcept {
     const float* qkv = p(qkvv);
     float* out = p(outv);
     const size_t ldq = qkvv.ld, ldo = outv.ld;
@@ -261,6 +292,8 @@ class CpuBackend final : public Backend {
       at.out = out;
       at.ldo = ldo;
       at.scale = scale;
+      at.out16 = out16;
+      at.ldo16 = plan_.k16;
       kernels::attention(at, hd, 0, T, scratch(worker) + plan_.ts_scores);
     });
   }

@@ -382,8 +382,7 @@ void PolicyImpl::encoder(StageCapture* cap) {
   for (size_t l = 0; l < L; ++l) {
     const EncLayer& W = enc_[l];
     norm_lin(h, a, Pe, E, Norm{ln_eps, W.ln1_w, W.ln1_b, kNone, kNone}, W.qkv, Epi::store, qkv);
-    be_->self_attention(qkv, Pe, He_, dhe_, scale, a);
-    lin(a, Pe, W.proj, Epi::add, h);
+    be_->self_attention_linear(qkv, Pe, He_, dhe_, scale, a, W.proj.w, W.proj.b, Epi::add, kNone, h);
     norm_mlp(h, a, Pe, E, Norm{ln_eps, W.ln2_w, W.ln2_b, kNone, kNone}, W.fc1, mlp_h, W.fc2, Epi::add, h);
 
     // capture: block outputs, the last one replaced by the final LN (docs/model.md §4.4)
@@ -436,8 +435,7 @@ void PolicyImpl::predictor_block(size_t layer, size_t mod_row, Buf xb, Buf nb, B
   be_->qk_norm_rope(qkv, T, pc.qk_norm_eps, W.q_norm, W.k_norm, tok0);
   be_->kv_write(layer, qkv, T, tok0);
   if (!need_residual) return;
-  be_->cached_attention(layer, qkv, T, tok0, attn);
-  lin(attn, T, W.out, Epi::gated_add, x, gate_msa);
+  be_->cached_attention_linear(layer, qkv, T, tok0, attn, W.out.w, W.out.b, Epi::gated_add, gate_msa, x);
   norm_mlp(x, n, T, D, Norm{pc.norm_eps, {}, {}, shift_mlp, scale_mlp}, W.fc1, mlp_h, W.fc2, Epi::gated_add, x,
            gate_mlp);
 }

@@ -158,6 +158,11 @@ struct Attention {
   float* out = nullptr;           // [tq][heads·dh], row stride ldo
   size_t ldo = 0;
   float scale = 1.f;
+  // When set, the output also goes to out16 ([tq][heads·dh], row stride ldo16) rounded to bf16 as to_bf16_rows
+  // rounds, ready to be the output projection's x16 (this head's dh columns only). On AVX512-BF16 with bf16 packs
+  // and an even dh only out16 is written (out is left as it was); otherwise out, then its bf16 rounding.
+  uint16_t* out16 = nullptr;
+  size_t ldo16 = 0;
 };
 // Scratch floats one call needs (kAttnRows query rows at a time: the scores, and for bf16 packs the bf16 queries
 // and probabilities).

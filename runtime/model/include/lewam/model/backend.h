@@ -203,6 +203,20 @@ class Backend {
   // 1/sqrt(dim_head): with tok0 = 0 (the vision prefix) every query sees all T keys; with tok0 > 0 (the action
   // tokens) query i sees keys [0, tok0 + i] (all vision keys, causal over the actions).
   virtual void cached_attention(size_t layer, View qkv, size_t T, size_t tok0, View out) noexcept = 0;
+  // An attention followed by its output projection: self_attention / cached_attention into out, then
+  // linear(out, T, w, bias, op, gate, y). out's contents are unspecified afterwards: a backend may hand the
+  // attention's output to the GEMM in the form it multiplies and never write out (the CPU with bf16 weights: bf16
+  // from the P·V epilogue, which saves the GEMM's conversion pass). The defaults are the two calls.
+  virtual void self_attention_linear(View qkv, size_t T, size_t heads, size_t dh, float scale, View out, TensorRef w,
+                                     TensorRef bias, Epi op, View gate, View y) noexcept {
+    self_attention(qkv, T, heads, dh, scale, out);
+    linear(out, T, w, bias, op, gate, y);
+  }
+  virtual void cached_attention_linear(size_t layer, View qkv, size_t T, size_t tok0, View out, TensorRef w,
+                                       TensorRef bias, Epi op, View gate, View y) noexcept {
+    cached_attention(layer, qkv, T, tok0, out);
+    linear(out, T, w, bias, op, gate, y);
+  }
 
   // ---- Euler ----
   // x += dt · v over n floats.
