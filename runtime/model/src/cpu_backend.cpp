@@ -339,24 +339,39 @@ class CpuBackend final : public Backend {
   }
   // y = op(x · Wᵀ + b). bf16 weights: the activations are rounded into gemm_a16 first, unless x16_in already holds
   // them (row stride plan_.h16); y16 (row stride plan_.h16): the result goes there as bf16 (Epilogue::y16).
-  // LayerNorm of rows × n into y; with y16, each row is also rounded to bf16 into y16 (row stride plan_.k16) as
-  // soon as it is normalised.
+  // The Norm (its first, then itself) of rows × n into y, row by row while the row is in L1; with y16, each row is
+  // then rounded to bf16 into y16 (row stride plan_.k16).
   void run_layernorm(View xv, View yv, size_t rows, size_t n, const Norm& nm, uint16_t* y16) noexcept {
-    const float *x = p(xv), *wp = f32(nm.w), *bp = f32(nm.b);
-    const float* sh = nm.shift.present() ? p(nm.shift) : nullptr;
-    const float* sc = nm.scale.present() ? p(nm.scale) : nullptr;
+    struct Args {
+      float eps;
+      const float *w, *b, *shift, *scale;
+    };
+    auto args = [&](const Norm& a) {
+      return Args{a.eps, f32(a.w), f32(a.b), a.shift.present() ? p(a.shift) : nullptr,
+                  a.scale.present() ? p(a.scale) : nullptr};
+    };
+    const Args second = args(nm), first = nm.first ? args(*nm.first) : Args{};
+    const float* x = p(xv);
     float* y = p(yv);
     const size_t ldx = xv.ld, ldy = yv.ld, k16 = plan_.k16;
-    par(rows * n * 8, [&](int tid, int nt) {
+    const bool two = nm.first != nullptr;
+    par(rows * n * (two ? 16 : 8), [&](int tid, int nt) {
       size_t r0, r1;
       ThreadPool::split(rows, tid, nt, 1, r0, r1);
-      if (!y16) {
-        kernels::layernorm(x, ldx, y, ldy, n, nm.eps, wp, bp, sh, sc, r0, r1);
+      if (!y16 && !two) {
+        kernels::layernorm(x, ldx, y, ldy, n, second.eps, second.w, second.b, second.shift, second.scale, r0, r1);
         return;
       }
       for (size_t r = r0; r < r1; ++r) {
-        kernels::layernorm(x, ldx, y, ldy, n, nm.eps, wp, bp, sh, sc, r, r + 1);
-        kernels::to_bf16_rows(y, ldy, n, y16, k16, r, r + 1);
+        const float* xr = x;
+        size_t ldr = ldx;
+        if (two) {
+          kernels::layernorm(x, ldx, y, ldy, n, first.eps, first.w, first.b, first.shift, first.scale, r, r + 1);
+          xr = y;
+          ldr = ldy;
+        }
+        kernels::layernorm(xr, ldr, y, ldy, n, second.eps, second.w, second.b, second.shift, second.scale, r, r + 1);
+        if (y16) kernels::to_bf16_rows(y, ldy, n, y16, k16, r, r + 1);
       }
     });
   }

@@ -381,9 +381,9 @@ void PolicyImpl::encoder(StageCapture* cap) {
   const float scale = 1.0f / std::sqrt(static_cast<float>(dhe_));
   for (size_t l = 0; l < L; ++l) {
     const EncLayer& W = enc_[l];
-    norm_lin(h, a, Pe, E, Norm{ln_eps, W.ln1_w, W.ln1_b, kNone, kNone}, W.qkv, Epi::store, qkv);
+    norm_lin(h, a, Pe, E, Norm{ln_eps, W.ln1_w, W.ln1_b, kNone, kNone, nullptr}, W.qkv, Epi::store, qkv);
     be_->self_attention_linear(qkv, Pe, He_, dhe_, scale, a, W.proj.w, W.proj.b, Epi::add, kNone, h);
-    norm_mlp(h, a, Pe, E, Norm{ln_eps, W.ln2_w, W.ln2_b, kNone, kNone}, W.fc1, mlp_h, W.fc2, Epi::add, h);
+    norm_mlp(h, a, Pe, E, Norm{ln_eps, W.ln2_w, W.ln2_b, kNone, kNone, nullptr}, W.fc1, mlp_h, W.fc2, Epi::add, h);
 
     // capture: block outputs, the last one replaced by the final LN (docs/model.md §4.4)
     const bool last = l + 1 == L;
@@ -430,14 +430,15 @@ void PolicyImpl::predictor_block(size_t layer, size_t mod_row, Buf xb, Buf nb, B
   const View shift_mlp = m.at(3 * D), scale_mlp = m.at(4 * D), gate_mlp = m.at(5 * D);
   const View x = whole(xb, D), n = whole(nb, D), qkv = whole(qkvb, 3 * I), attn = whole(attnb, I);
   const View mlp_h = whole(mlpb, F_);
-  ln(x, n, T, D, pc.norm_eps, {}, {}, shift_msa, scale_msa);
-  norm_lin(n, n, T, D, Norm{pc.attn_ln_eps, W.attn_ln_w, W.attn_ln_b, kNone, kNone}, W.qkv, Epi::store, qkv);
+  const Norm modulate{pc.norm_eps, {}, {}, shift_msa, scale_msa, nullptr};
+  norm_lin(x, n, T, D, Norm{pc.attn_ln_eps, W.attn_ln_w, W.attn_ln_b, kNone, kNone, &modulate}, W.qkv, Epi::store,
+           qkv);
   be_->qk_norm_rope(qkv, T, pc.qk_norm_eps, W.q_norm, W.k_norm, tok0);
   be_->kv_write(layer, qkv, T, tok0);
   if (!need_residual) return;
   be_->cached_attention_linear(layer, qkv, T, tok0, attn, W.out.w, W.out.b, Epi::gated_add, gate_msa, x);
-  norm_mlp(x, n, T, D, Norm{pc.norm_eps, {}, {}, shift_mlp, scale_mlp}, W.fc1, mlp_h, W.fc2, Epi::gated_add, x,
-           gate_mlp);
+  const Norm modulate_mlp{pc.norm_eps, {}, {}, shift_mlp, scale_mlp, nullptr};
+  norm_mlp(x, n, T, D, modulate_mlp, W.fc1, mlp_h, W.fc2, Epi::gated_add, x, gate_mlp);
 }
 
 void PolicyImpl::prefill() {
@@ -457,8 +458,8 @@ void PolicyImpl::euler(StageCapture* cap, const ChunkGuidance* guidance) {
     mlp(xs, H_, aproj1_, mlp4, aproj2_, Epi::store, h);
     for (size_t i = 0; i < depth_; ++i)
       predictor_block(i, k + 1, Buf::act_h, Buf::act_n, Buf::act_qkv, Buf::act_attn, Buf::act_mlp, H_, P_, true);
-    norm_mlp(h, n, H_, D_, Norm{pc.final_ln_eps, pred_norm_w_, pred_norm_b_, kNone, kNone}, ahead1_, mlp4, ahead2_,
-             Epi::store, v);
+    const Norm final_norm{pc.final_ln_eps, pred_norm_w_, pred_norm_b_, kNone, kNone, nullptr};
+    norm_mlp(h, n, H_, D_, final_norm, ahead1_, mlp4, ahead2_, Epi::store, v);
     if (k == 0 && cap && cap->first_velocity) be_->download(cap->first_velocity, v, H_, A_);
     const float dt = sched_dt_[k];
     if (!guidance) {

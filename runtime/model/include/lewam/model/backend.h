@@ -93,11 +93,13 @@ struct TensorRef {
 };
 
 // The parameters of one layernorm() call (see there): eps, the affine w / b and the AdaLN shift / scale rows, each
-// optional.
+// optional. first (optional): a LayerNorm applied before this one, so the pair computes LN(LN_first(x)) (the
+// predictor's modulated norm followed by its attention norm).
 struct Norm {
   float eps = 0.0f;
   TensorRef w, b;
   View shift, scale;
+  const Norm* first = nullptr;
 };
 
 enum class Epi : uint8_t {
@@ -176,12 +178,12 @@ class Backend {
   // own conversion pass over y). The defaults are the two calls.
   virtual void norm_linear(View x, View y, size_t m, size_t n, const Norm& norm, TensorRef w, TensorRef bias, Epi op,
                            View gate, View out) noexcept {
-    layernorm(x, y, m, n, norm.eps, norm.w, norm.b, norm.shift, norm.scale);
+    norms(x, y, m, n, norm);
     linear(y, m, w, bias, op, gate, out);
   }
   virtual void norm_mlp(View x, View y, size_t m, size_t n, const Norm& norm, TensorRef w1, TensorRef b1, View h,
                         TensorRef w2, TensorRef b2, Epi op, View gate, View out) noexcept {
-    layernorm(x, y, m, n, norm.eps, norm.w, norm.b, norm.shift, norm.scale);
+    norms(x, y, m, n, norm);
     mlp(y, m, w1, b1, h, w2, b2, op, gate, out);
   }
   // AdaFuse, one layer: acc[r] (= if first, else +=) LN_eps(feat[r]) ⊙ w  (plain LN, no affine).
@@ -225,6 +227,17 @@ class Backend {
   // x̂ = x − σ·v, v' = v − g·w[r]·(y − x̂), x += dt·v'.
   virtual void guided_update(View x, View v, View y, View w, size_t rows, size_t cols, float sigma, float g,
                              float dt) noexcept = 0;
+
+ protected:
+  // y = the Norm (its first, then itself) of x, as layernorm() calls.
+  void norms(View x, View y, size_t m, size_t n, const Norm& norm) noexcept {
+    if (norm.first) {
+      const Norm& f = *norm.first;
+      layernorm(x, y, m, n, f.eps, f.w, f.b, f.shift, f.scale);
+      x = y;
+    }
+    layernorm(x, y, m, n, norm.eps, norm.w, norm.b, norm.shift, norm.scale);
+  }
 
  private:
   std::string note_;
