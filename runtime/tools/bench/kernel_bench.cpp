@@ -165,6 +165,64 @@ void BM_Attention(benchmark::State& st) {
                                               benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
   st.SetLabel(lk::isa_name(lk::active_isa()));
 }
+// The encoder's self-attention as the CPU backend runs it: one piece per head on a pool of 1 or 2 threads, K and V
+// packed from the [T][3·E] qkv rows into the thread's scratch, then the attention (16 heads of 80; bf16 packs when
+// bf16 is set, as on avx512bf16 for a bf16 file).
+void BM_SelfAttention(benchmark::State& st) {
+  const size_t T = static_cast<size_t>(st.range(0)), dh = 80, heads = 16, E = heads * dh;
+  const bool b16 = st.range(1) != 0;
+  const int threads = static_cast<int>(st.range(2));
+  const lk::WType type = b16 ? lk::WType::bf16 : lk::WType::f32;
+  const auto qkv = randn(T * 3 * E, 3);
+  struct Scratch {
+    std::vector<float> kp, vp, s;
+  };
+  std::vector<Scratch> ts(static_cast<size_t>(threads));
+  for (auto& t : ts) {
+    t.kp.resize(lk::k_pack_floats(T, dh, type));
+    t.vp.resize(lk::v_pack_floats(T, dh, type));
+    t.s.resize(lk::attention_scratch_floats(T, dh));
+  }
+  std::vector<float> out(T * E);
+  lk::ThreadPool pool(threads);
+  auto job = [&](int worker, int head, int) {
+    Scratch& t = ts[static_cast<size_t>(worker)];
+    const size_t h = static_cast<size_t>(head);
+    if (b16) {
+      lk::pack_k(qkv.data() + E, 3 * E, h, dh, reinterpret_cast<uint16_t*>(t.kp.data()), 0, T);
+      lk::pack_v(qkv.data() + 2 * E, 3 * E, h, dh, reinterpret_cast<uint16_t*>(t.vp.data()), T, 0, T);
+    } else {
+      lk::pack_k(qkv.data() + E, 3 * E, h, dh, t.kp.data(), 0, T);
+      lk::pack_v(qkv.data() + 2 * E, 3 * E, h, dh, t.vp.data(), T, 0, T);
+    }
+    lk::Attention a;
+    a.q = qkv.data();
+    a.ldq = 3 * E;
+    a.dh = dh;
+    a.kv_type = type;
+    a.kpack = t.kp.data();
+    a.vpack = t.vp.data();
+    a.cap = T;
+    a.tk = T;
+    a.out = out.data();
+    a.ldo = E;
+    a.scale = 0.1118f;
+    lk::attention(a, h, 0, T, t.s.data());
+  };
+  for (auto _ : st) {
+    pool.run_chunks(job, static_cast<int>(heads));
+    benchmark::DoNotOptimize(out.data());
+  }
+  st.counters["GFLOP/s"] = benchmark::Counter(4.0 * static_cast<double>(T * T * dh * heads),
+                                              benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
+  st.SetLabel(lk::isa_name(lk::active_isa()));
+}
+BENCHMARK(BM_SelfAttention)
+    ->ArgNames({"T", "bf16", "threads"})
+    ->ArgsProduct({{256}, {0, 1}, {1, 2}})
+    ->UseRealTime()
+    ->Unit(benchmark::kMicrosecond);
+
 BENCHMARK(BM_Attention)
     ->ArgNames({"tq", "tk", "bf16"})
     ->ArgsProduct({{256}, {256}, {0, 1}})
