@@ -379,6 +379,9 @@ void attention(const Attention& a, size_t head, size_t q0, size_t q1, float* scr
   for (size_t qb = q0; qb < q1; qb += kAttnRows) {
     const size_t rows = std::min(kAttnRows, q1 - qb);
     const float* q = a.q + qb * a.ldq + head * a.dh;
+    // the next block's queries: rows ldq floats apart (a qkv matrix), which the hardware prefetchers do not follow
+    for (size_t i = kAttnRows; i < kAttnRows + std::min(kAttnRows, q1 - std::min(q1, qb + kAttnRows)); ++i)
+      for (size_t c = 0; c < a.dh; c += 16) __builtin_prefetch(q + i * a.ldq + c);
     if (b16) {
       to_bf16_rows(q, a.ldq, a.dh, q16, dh2, 0, rows);
       gemm(nullptr, 0, q16, dh2, rows, kp, store, scratch, tkp, 0, a.tk);

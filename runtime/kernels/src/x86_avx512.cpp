@@ -579,6 +579,11 @@ LEWAM_AVX512BF16 void pack_k_bf16(const float* k, size_t ld, size_t head, size_t
       // A whole panel: 16 keys' words transposed in registers, one 64-byte row per channel pair.
       const float* src = k + (t - t0) * ld + head * dh;
       uint16_t* panel = kpack + (t / 16) * (dh2 * 16);
+      // the next panel's keys: rows ld floats apart, which the hardware prefetchers do not follow
+      if (t + 32 <= t1)
+        for (int i = 0; i < 16; ++i)
+          for (size_t c = 0; c < dh; c += 16)
+            _mm_prefetch(reinterpret_cast<const char*>(src + (16 + i) * ld + c), _MM_HINT_T0);
       for (size_t j0 = 0; j0 < pairs; j0 += 16) {
         __m512i r[16];
 #pragma GCC unroll 16
@@ -610,6 +615,11 @@ LEWAM_AVX512BF16 void pack_v_bf16(const float* v, size_t ld, size_t head, size_t
     const float* src = v + (t - t0) * ld + head * dh;
     if (t % 2 == 0 && t + 1 < t1) {  // a whole token pair: one interleaved row per 16 channels
       const float* src1 = src + ld;
+      if (t + 9 < t1)  // the pair 4 pairs ahead (rows ld floats apart)
+        for (size_t c = 0; c < dh; c += 16) {
+          _mm_prefetch(reinterpret_cast<const char*>(src + 8 * ld + c), _MM_HINT_T0);
+          _mm_prefetch(reinterpret_cast<const char*>(src + 9 * ld + c), _MM_HINT_T0);
+        }
       for (size_t c = 0; c < dh; c += 16) {
         const __mmask16 m = tail_mask(dh - c);
         const __m512i w = (__m512i)_mm512_cvtne2ps_pbh(_mm512_maskz_loadu_ps(m, src1 + c), _mm512_maskz_loadu_ps(m, src + c));
