@@ -213,27 +213,13 @@ class CpuBackend final : public Backend {
     const float* qkv = p(qkvv);
     float* out = p(outv);
     const size_t E = heads * dh, ldq = qkvv.ld, ldo = outv.ld;
-    const kernels::WType kt = plan_.kv_type;
     par_chunks(2 * T * T * E, heads, [&](int worker, int chunk, int) {
       float* ts = scratch(worker);
       float* kp = ts + plan_.ts_enc_k;
       float* vp = ts + plan_.ts_enc_v;
       const size_t hd = static_cast<size_t>(chunk);
       pack_kv(qkv + E, qkv + 2 * E, ldq, hd, dh, kp, vp, T, 0, T);
-      kernels::Attention at;
-      at.q = qkv;
-      at.ldq = ldq;
-      at.dh = dh;
-      at.kv_type = kt;
-      at.kpack = kp;
-      at.vpack = vp;
-      at.cap = T;
-      at.tk = T;
-      at.out = out;
-      at.ldo = ldo;
-      at.scale = scale;
-      at.out16 = out16;
-      at.ldo16 = plan_.k16;
+      const kernels::Attention at = attention_call(qkv, ldq, dh, kp, vp, T, T, 0, out, ldo, scale, out16);
       kernels::attention(at, hd, 0, T, ts + plan_.ts_scores);
     });
   }
@@ -275,25 +261,12 @@ class CpuBackend final : public Backend {
     const size_t ldq = qkvv.ld, ldo = outv.ld;
     float* kv_layer = kv(layer);
     const float scale = 1.0f / std::sqrt(static_cast<float>(dh_));
-    const kernels::WType kt = plan_.kv_type;
     par_chunks(2 * T * (tok0 + T) * I_, heads_, [&](int worker, int chunk, int) {
       const size_t hd = static_cast<size_t>(chunk);
       const float* kp = kv_layer + hd * plan_.kv_head_floats;
-      kernels::Attention at;
-      at.q = qkv;
-      at.ldq = ldq;
-      at.dh = dh_;
-      at.kv_type = kt;
-      at.kpack = kp;
-      at.vpack = kp + plan_.kv_k_floats;
-      at.cap = cap_;
-      at.tk = tok0 + T;
-      at.causal_base = tok0;  // 0 for the vision prefix (full attention)
-      at.out = out;
-      at.ldo = ldo;
-      at.scale = scale;
-      at.out16 = out16;
-      at.ldo16 = plan_.k16;
+      // causal base tok0: 0 for the vision prefix (full attention)
+      const kernels::Attention at =
+          attention_call(qkv, ldq, dh_, kp, kp + plan_.kv_k_floats, cap_, tok0 + T, tok0, out, ldo, scale, out16);
       kernels::attention(at, hd, 0, T, scratch(worker) + plan_.ts_scores);
     });
   }
@@ -421,6 +394,28 @@ class CpuBackend final : public Backend {
     });
   }
 
+  // One head's kernels::attention arguments over this plan's packs (kv_type), the bf16 output (when out16 is set)
+  // at the GEMM operand's row stride.
+  kernels::Attention attention_call(const float* q, size_t ldq, size_t dh, const float* kp, const float* vp,
+                                    size_t cap, size_t tk, size_t causal_base, float* out, size_t ldo, float scale,
+                                    uint16_t* out16) const {
+    kernels::Attention at;
+    at.q = q;
+    at.ldq = ldq;
+    at.dh = dh;
+    at.kv_type = plan_.kv_type;
+    at.kpack = kp;
+    at.vpack = vp;
+    at.cap = cap;
+    at.tk = tk;
+    at.causal_base = causal_base;
+    at.out = out;
+    at.ldo = ldo;
+    at.scale = scale;
+    at.out16 = out16;
+    at.ldo16 = plan_.k16;
+    return at;
+  }
   // K and V of tokens [t0, t1) of one head into its packs (f32 or bf16 per the plan's kv_type; the float* slots
   // hold either).
   void pack_kv(const float* k, const float* v, size_t ld, size_t head, size_t dh, float* kp, float* vp, size_t cap,
