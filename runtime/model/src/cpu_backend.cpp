@@ -310,8 +310,6 @@ class CpuBackend final : public Backend {
     return reinterpret_cast<float*>(arena_ + plan_.thread_scratch.offset +
                                     static_cast<size_t>(tid) * plan_.thread_scratch_stride);
   }
-  // y = op(x · Wᵀ + b). bf16 weights: the activations are rounded into gemm_a16 first, unless x16_in already holds
-  // them (row stride plan_.h16); y16 (row stride plan_.h16): the result goes there as bf16 (Epilogue::y16).
   // The Norm (its first, then itself) of rows × n into y, row by row while the row is in L1; with y16, each row is
   // then rounded to bf16 into y16 (row stride plan_.k16).
   void run_layernorm(View xv, View yv, size_t rows, size_t n, const Norm& nm, uint16_t* y16) noexcept {
@@ -362,7 +360,8 @@ class CpuBackend final : public Backend {
     run_linear(hv, h16, plan_.h16, m, w2, b2, op, gate, yv, nullptr);
   }
 
-  // x16_in: x already rounded to bf16 (row stride ldx16_in) for bf16 weights; else x is converted here.
+  // y = op(x · Wᵀ + b). bf16 weights: the activations are rounded into gemm_a16 first, unless x16_in already holds
+  // them (row stride ldx16_in); y16 (row stride plan_.h16): the result goes there as bf16 (Epilogue::y16).
   void run_linear(View xv, const uint16_t* x16_in, size_t ldx16_in, size_t m, TensorRef w, TensorRef bias, Epi op,
                   View gate, View yv, uint16_t* y16) noexcept {
     const size_t n = w.t->shape[0], k = w.t->shape[1];
