@@ -157,7 +157,8 @@ class PolicyImpl final : public Policy {
           View scale = kNone) {
     be_->layernorm(x, y, rows, n, eps, w, b, shift, scale);
   }
-  // y = LN(x) (rows m × n), then out = op(y · Wᵀ + b) / the MLP on y: the normalised rows feed the GEMM directly.
+  // y = the Norm of x (rows m × n; its first norm, when set, before it), then out = op(y · Wᵀ + b) / the MLP on y:
+  // the normalised rows feed the GEMM directly.
   void norm_lin(View x, View y, size_t m, size_t n, const Norm& nm, const Linear& l, Epi op, View out,
                 View gate = kNone) {
     be_->norm_linear(x, y, m, n, nm, l.w, l.b, op, gate, out);
