@@ -380,8 +380,8 @@ void attention(const Attention& a, size_t head, size_t q0, size_t q1, float* scr
     const size_t rows = std::min(kAttnRows, q1 - qb);
     const float* q = a.q + qb * a.ldq + head * a.dh;
     // the next block's queries: rows ldq floats apart (a qkv matrix), which the hardware prefetchers do not follow
-    for (size_t i = kAttnRows; i < kAttnRows + std::min(kAttnRows, q1 - std::min(q1, qb + kAttnRows)); ++i)
-      for (size_t c = 0; c < a.dh; c += 16) __builtin_prefetch(q + i * a.ldq + c);
+    for (size_t r = qb + kAttnRows; r < std::min(q1, qb + 2 * kAttnRows); ++r)
+      for (size_t c = 0; c < a.dh; c += 16) __builtin_prefetch(a.q + r * a.ldq + head * a.dh + c);
     if (b16) {
       to_bf16_rows(q, a.ldq, a.dh, q16, dh2, 0, rows);
       gemm(nullptr, 0, q16, dh2, rows, kp, store, scratch, tkp, 0, a.tk);
