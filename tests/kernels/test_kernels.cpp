@@ -206,6 +206,54 @@ TEST(Gemm, DoesNotWriteOutsideColumnRange) {
   }
 }
 
+// A GEMM's rows are independent: row i of an m-row result is, bit for bit, row i of the same GEMM over more rows,
+// whatever tiling, k ranges or prefetch the kernel picks for m. The AVX512-BF16 path takes 9–32 rows with k over
+// 1280 in k ranges (accumulators parked between them) and 40 rows in one pass, so this pins the ranged order to
+// the one-pass sum: odd k, a k that leaves a short last range, fc2's 5120; one or two panels in the last column
+// pair; the f32 and the bf16 (y16) epilogues; two column ranges as two threads split them.
+TEST(Gemm, FewRowsEqualTheSameRowsOfALargerGemmBitForBit) {
+  const size_t big = 40;
+  const GemmCase cases[] = {{9, 48, 1283}, {17, 80, 2049}, {32, 144, 5120}, {24, 32, 1922}};
+  uint32_t seed = 500;
+  IsaGuard guard;
+  for (const auto& c : cases)
+    for (auto op : {lk::Epi::store, lk::Epi::gated_add, lk::Epi::gelu}) {
+      const auto w = randn(c.n * c.k, seed++, 1.f / std::sqrt(static_cast<float>(c.k)));
+      const auto x = randn(big * c.k, seed++);
+      const auto bias = randn(c.n, seed++), gate = randn(c.n, seed++), y0 = randn(big * c.n, seed++);
+      std::vector<uint16_t> packed(lk::packed_bytes(c.n, c.k, 2) / 2);
+      lk::pack_panel16_bf16(w.data(), c.n, c.k, packed.data());
+      const lk::Panels p = lk::weight_panels(packed.data(), lk::WType::bf16, c.n, c.k);
+      const size_t ld16 = (c.k + 1) / 2 * 2 + 2, ldy16 = (c.n + 1) / 2 * 2;
+      std::vector<uint16_t> x16(big * ld16);
+      lk::to_bf16_rows(x.data(), c.k, c.k, x16.data(), ld16, 0, big);
+      const size_t half = (c.n / 2) / 16 * 16;
+      for (lk::Isa isa : isas()) {
+        lk::set_isa(isa);
+        for (bool to16 : {false, true}) {
+          if (to16 && op == lk::Epi::gated_add) continue;  // y16 takes store and gelu only
+          std::vector<float> y[2] = {y0, y0};
+          std::vector<uint16_t> y16[2] = {std::vector<uint16_t>(big * ldy16), std::vector<uint16_t>(big * ldy16)};
+          for (int r = 0; r < 2; ++r) {
+            lk::Epilogue ep{op, bias.data(), gate.data()};
+            if (to16) {
+              ep.y16 = y16[r].data();
+              ep.ldy16 = ldy16;
+            }
+            const size_t m = r == 0 ? big : c.m;
+            lk::gemm(nullptr, 0, x16.data(), ld16, m, p, ep, y[r].data(), c.n, 0, half);
+            lk::gemm(nullptr, 0, x16.data(), ld16, m, p, ep, y[r].data(), c.n, half, c.n);
+          }
+          size_t diff = 0;
+          for (size_t i = 0; i < c.m * c.n; ++i) diff += bits(y[0][i]) != bits(y[1][i]);
+          for (size_t i = 0; i < c.m * ldy16; ++i) diff += y16[0][i] != y16[1][i];
+          EXPECT_EQ(diff, 0u) << lk::isa_name(isa) << " m=" << c.m << " n=" << c.n << " k=" << c.k
+                              << " op=" << static_cast<int>(op) << " y16=" << to16;
+        }
+      }
+    }
+}
+
 TEST(Norms, LayerNormVariantsMatchReference) {
   const size_t rows = 5, n = 77;
   const auto x = randn(rows * n, 11, 3.f);

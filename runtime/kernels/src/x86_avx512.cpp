@@ -164,12 +164,16 @@ LEWAM_AVX512 void tile_bf16_widen(const uint16_t* a, size_t lda, const uint16_t*
 template <int MR, int NP>
 LEWAM_AVX512BF16 void tile_bf16_dp(const uint16_t* a, size_t lda, const uint16_t* b, size_t ps, size_t k,
                                    const Epilogue& ep, float* y, size_t ldy, size_t col, size_t n1,
-                                   const uint16_t* pf = nullptr) {  // pf: a panel to prefetch into L2 (k pairs)
+                                   const uint16_t* pf = nullptr,  // pf: a panel to prefetch into L2 (k pairs)
+                                   const float* park_in = nullptr, float* park_out = nullptr) {
+  // park_in: start from these accumulators ([MR][NP][16] floats) instead of zero; park_out: store the accumulators
+  // there ([MR][NP][16]) and skip the epilogue (a k range that is not the last).
   __m512 acc[MR][NP];
 #pragma GCC unroll 8
   for (int r = 0; r < MR; ++r)
 #pragma GCC unroll 2
-    for (int c = 0; c < NP; ++c) acc[r][c] = _mm512_setzero_ps();
+    for (int c = 0; c < NP; ++c)
+      acc[r][c] = park_in ? _mm512_load_ps(park_in + (r * NP + c) * 16) : _mm512_setzero_ps();
   const size_t kp = (k + 1) / 2;
   for (size_t kk = 0; kk < kp; ++kk) {
     __m512i bv[NP];
@@ -184,6 +188,13 @@ LEWAM_AVX512BF16 void tile_bf16_dp(const uint16_t* a, size_t lda, const uint16_t
 #pragma GCC unroll 2
       for (int c = 0; c < NP; ++c) acc[r][c] = _mm512_dpbf16_ps(acc[r][c], (__m512bh)av, (__m512bh)bv[c]);
     }
+  }
+  if (park_out) {
+#pragma GCC unroll 8
+    for (int r = 0; r < MR; ++r)
+#pragma GCC unroll 2
+      for (int c = 0; c < NP; ++c) _mm512_store_ps(park_out + (r * NP + c) * 16, acc[r][c]);
+    return;
   }
 #pragma GCC unroll 2
   for (int c = 0; c < NP; ++c) {
@@ -273,6 +284,56 @@ void gemm_bf16_widen(const uint16_t* x16, size_t ldx16, size_t m, const Panels& 
       });
 }
 
+namespace {
+
+// Few rows and a long k (the Euler steps' fc2, k = 5120): a panel pair is 320 KB, so the three row tiles after the
+// first re-read it from L2 while its lines and the 32 rows' activations (another 320 KB) crowd each other out.
+// This order takes k in ranges of about kRangePairs pairs (40 KB of a panel pair, 10 KB of a row tile's
+// activations: L1-sized): for each panel pair, every range runs over all row tiles before the next range, the
+// accumulators parked in a 4 KB stack buffer between ranges (stored and reloaded as f32: the sum over k is the same
+// sequence of vdpbf16ps, bit for bit). The prefetch streams the next range (the same pair's next k range, or the
+// next pair's first). Measured cold on 2 threads, 32 × 1280 × 5120: 0.64–0.72 → 0.51–0.56 ms; ranges of 160–384
+// pairs read alike, 64 pairs was slower, and the k = 1280 shapes (640 pairs) gained nothing (performance.md).
+constexpr size_t kRangePairs = 320;
+static_assert(kPrefetchRows % kMr == 0);
+
+LEWAM_AVX512BF16 void gemm_bf16_dp_ranges(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w,
+                                          const Epilogue& ep, float* y, size_t ldy, size_t n0, size_t n1) {
+  const size_t ps = w.panel_stride, k = w.k, kp = (k + 1) / 2;
+  const size_t ranges = (kp + kRangePairs - 1) / kRangePairs;
+  const size_t kc = (kp + ranges - 1) / ranges;  // pairs per range; the last range takes the rest
+  alignas(64) float park[kPrefetchRows / kMr][kMr * 2 * 16];
+  const uint16_t* B = static_cast<const uint16_t*>(w.data);
+  for (size_t col = n0; col < n1; col += 32) {
+    const bool pair = col + 16 < n1;
+    const uint16_t* b = B + (col / 16) * ps;
+    for (size_t h = 0; h < ranges; ++h) {
+      const size_t p0 = h * kc;
+      const bool last = h + 1 == ranges;
+      const size_t kk = last ? k - 2 * p0 : 2 * kc;  // elements of k in this range
+      for (size_t i = 0; i < m; i += kMr) {
+        const size_t t = i / kMr;
+        const int mr = static_cast<int>(std::min<size_t>(kMr, m - i));
+        const uint16_t* pf = nullptr;  // row tiles 0 and 1 stream panel t of the next range into L2
+        if (t < 2 && !last && (t == 0 || pair)) pf = b + t * ps + (p0 + kc) * 32;
+        if (t < 2 && last && col + 32 + 16 * t < n1) pf = b + (2 + t) * ps;
+        const Epilogue e = rows_from(ep, i);
+        float* pin = h > 0 ? park[t] : nullptr;
+        float* pout = last ? nullptr : park[t];
+        const uint16_t* a = x16 + i * ldx16 + 2 * p0;
+        float* yy = y + i * ldy;
+        if (pair) {
+          LEWAM_TILE_SWITCH(tile_bf16_dp, 2, mr, a, ldx16, b + p0 * 32, ps, kk, e, yy, ldy, col, n1, pf, pin, pout)
+        } else {
+          LEWAM_TILE_SWITCH(tile_bf16_dp, 1, mr, a, ldx16, b + p0 * 32, ps, kk, e, yy, ldy, col, n1, pf, pin, pout)
+        }
+      }
+    }
+  }
+}
+
+}  // namespace
+
 void gemm_bf16_dp(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, const Epilogue& ep, float* y,
                   size_t ldy, size_t n0, size_t n1) {
   const size_t ps = w.panel_stride, k = w.k;
@@ -281,6 +342,7 @@ void gemm_bf16_dp(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, 
   // next pair into L2 (one prefetch per k pair, at the rate they consume their own), so the stream overlaps the
   // arithmetic. With 256 rows the prefetched lines only crowd the cache (performance.md): not used there.
   const bool prefetch = m > kMr && m <= kPrefetchRows;
+  if (prefetch && (k + 1) / 2 > 2 * kRangePairs) return gemm_bf16_dp_ranges(x16, ldx16, m, w, ep, y, ldy, n0, n1);
   // row tile t = i / kMr prefetches panel t of the next pair, where that panel exists in [n0, n1)
   auto next = [&](const uint16_t* b, size_t col, size_t i) -> const uint16_t* {
     const size_t t = i / kMr;
