@@ -150,17 +150,19 @@ TEST(Gemm, Bf16OutputEpilogueIsTheRoundedResult) {
     }
 }
 
-// From 64 rows the AVX2 bf16 kernel widens the activations into k-blocked packs; below, and on AVX-512F, the pairs
+// From 16 rows the AVX2 bf16 kernel widens the activations into k-blocked packs; below, and on AVX-512F, the pairs
 // are widened in registers. All run, per output element, the same FMAs in the same order (even k then odd k, k
 // ascending), so on a CPU with both paths they must agree bit for bit: on shapes for both AVX2 kernels that cross
-// the packed kernel's k and column blocks and its row-tile balancing (m = 64 → 13 tiles of 5 or 4 rows).
+// the packed kernel's k and column blocks (with the next block's prefetch) and its row-tile balancing (m = 64 → 13
+// tiles of 5 or 4 rows, m = 17 → 5, 4, 4, 4).
 TEST(Gemm, Bf16WideningPathsAgreeBitForBit) {
   const auto l = lk::supported_isas();
   const bool both = std::find(l.begin(), l.end(), lk::Isa::avx2) != l.end() &&
                     std::find(l.begin(), l.end(), lk::Isa::avx512) != l.end();
   if (!both) GTEST_SKIP() << "needs the avx2 and avx512f paths";
   IsaGuard guard;
-  const GemmCase cases[] = {{32, 160, 1280}, {7, 300, 1537}, {64, 300, 1537}, {256, 48, 600}, {1, 17, 2049}};
+  const GemmCase cases[] = {{32, 160, 1280}, {7, 300, 1537}, {64, 300, 1537}, {256, 48, 600},
+                            {1, 17, 2049},   {17, 300, 1537}, {15, 64, 1280}};
   uint32_t seed = 100;
   for (const auto& c : cases)
     for (auto op : {lk::Epi::store, lk::Epi::gelu, lk::Epi::gated_add}) {

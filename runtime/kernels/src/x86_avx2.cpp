@@ -135,9 +135,10 @@ LEWAM_AVX2 void tile_f32(const float* a, size_t lda, const float* b, size_t k, c
   for (int r = 0; r < MR; ++r) finish(ep, col, n1, lo[r], hi[r], y + r * ldy + col);
 }
 
-// bf16 with few rows (the Euler steps' 32): MR rows × one panel, weight pairs and activation pairs both widened in
-// registers. With 32 rows and cold weights this measured 5-8 % faster than the packed kernel below, whose column
-// blocks are streamed from DRAM by one short row tile before the others reuse them.
+// bf16 with few rows (under kPackedMinRows): MR rows × one panel, weight pairs and activation pairs both widened
+// in registers. The Euler steps' 32 rows once ran here too: this measured 5-8 % faster than the packed kernel
+// below while that kernel's column blocks were streamed from DRAM by one row tile before the others reused them;
+// with the next block prefetched (see gemm_bf16) the packed kernel is 6-13 % faster at 32 rows (performance.md).
 template <int MR>
 LEWAM_AVX2 void tile_bf16(const uint16_t* a, size_t lda, const uint16_t* b, size_t k, const Epilogue& ep,
                           float* y, size_t ldy, size_t col, size_t n1) {
@@ -185,12 +186,14 @@ LEWAM_AVX2 void tile_bf16(const uint16_t* a, size_t lda, const uint16_t* b, size
 // Per output element the FMAs run in exactly tile_bf16's order (even k then odd k, k ascending); the accumulators
 // are only parked in acc between k blocks, so both kernels give bit-identical results.
 constexpr int kMrBf16 = 5;
-constexpr size_t kPackedMinRows = 64;  // fewer rows take tile_bf16 (measured: see there)
+constexpr size_t kPackedMinRows = 16;  // fewer rows take tile_bf16 (the adaLN linears' steps + 1 rows)
 constexpr size_t kKcPairs = 256;  // k pairs per block: apack = 5 rows × 512 floats = 10 KB, in L1 beside the weights
 constexpr size_t kApackLd = 2 * kKcPairs;
 
+// pf: a panel's k block to prefetch into L2 (one line per k pair, at the rate this tile consumes its own), or null.
 template <int MR>
-LEWAM_AVX2 void tile_bf16_block(const float* ap, const uint16_t* b, size_t kpc, bool first, float* acc) {
+LEWAM_AVX2 void tile_bf16_block(const float* ap, const uint16_t* b, size_t kpc, bool first, float* acc,
+                                const uint16_t* pf) {
   __m256 lo[MR], hi[MR];
 #pragma GCC unroll 6
   for (int r = 0; r < MR; ++r) {
@@ -201,6 +204,7 @@ LEWAM_AVX2 void tile_bf16_block(const float* ap, const uint16_t* b, size_t kpc, 
   for (size_t kk = 0; kk < kpc; ++kk) {
     // 16 lanes × (even k, odd k): lanes 0..7 in the first 32 bytes, lanes 8..15 in the next.
     const __m256i* bp = reinterpret_cast<const __m256i*>(b + kk * 32);
+    if (pf) _mm_prefetch(reinterpret_cast<const char*>(pf + kk * 32), _MM_HINT_T1);
     const float* a = ap + kk * 2;
     {
       const __m256 e0 = _mm256_castsi256_ps(_mm256_slli_epi32(_mm256_loadu_si256(bp), 16));
@@ -299,8 +303,13 @@ LEWAM_AVX2 void gemm_bf16(const uint16_t* x16, size_t ldx16, size_t m, const Pan
         pack_rows_bf16(x16 + i * ldx16, ldx16, mr, kk0, kpc, apack);
         for (size_t pi = 0; pi < panels; ++pi) {
           const uint16_t* b = B + (cb / 16 + pi) * w.panel_stride + kk0 * 32;
+          // The last row tile over a column block streams the same k block of the next block's panel into L2,
+          // so the next block's first tile does not wait on DRAM.
+          const uint16_t* pf = t + 1 == tiles && cend + pi * 16 < n1
+                                   ? B + (cend / 16 + pi) * w.panel_stride + kk0 * 32
+                                   : nullptr;
           with_rows<kMrBf16>(mr, [&](auto R) {
-            tile_bf16_block<decltype(R)::value>(apack, b, kpc, kk0 == 0, acc[pi]);
+            tile_bf16_block<decltype(R)::value>(apack, b, kpc, kk0 == 0, acc[pi], pf);
           });
         }
       }

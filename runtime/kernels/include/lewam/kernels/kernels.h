@@ -7,8 +7,9 @@
 //   gemm, f32 weights   AVX-512F (8×32 tiles) | AVX2+FMA (6×16) | NEON (4×16) | portable C++ tiles.
 //   gemm, bf16 weights  vdpbf16ps on AVX512-BF16 (8×32; up to 32 rows the next weight panels are prefetched into
 //                       L2 while the current ones are used), BFDOT on NEON with FEAT_BF16 (4×16); on AVX-512F, AVX2
-//                       and plain NEON the bf16 pairs are widened to f32 for the f32 FMA (AVX2 from 64 rows: activations
-//                       widened once per k block, 5×16 tile over L2-sized column blocks); portable C++ otherwise.
+//                       and plain NEON the bf16 pairs are widened to f32 for the f32 FMA (AVX2 from 16 rows: activations
+//                       widened once per k block, 5×16 tile over L2-sized column blocks, the next block prefetched);
+//                       portable C++ otherwise.
 //                       The epilogue (bias, GELU, residual, gated residual) is vectorised in the AVX-512 and AVX2
 //                       tiles, scalar on NEON and portable.
 //   gelu, softmax_rows  AVX-512F and AVX2 code (the same exp / erf polynomials); NEON and portable run the C++ loops.
