@@ -123,9 +123,11 @@ LEWAM_AVX512 inline __m512 widen_bf16_pairs_hi(const uint16_t* p) {
   return _mm512_castsi512_ps(_mm512_and_si512(v, _mm512_set1_epi32(static_cast<int>(0xffff0000u))));
 }
 
+// pf: a panel to prefetch into L2 (k pairs), as tile_bf16_dp.
 template <int MR, int NP>
 LEWAM_AVX512 void tile_bf16_widen(const uint16_t* a, size_t lda, const uint16_t* b, size_t ps, size_t k,
-                                  const Epilogue& ep, float* y, size_t ldy, size_t col, size_t n1) {
+                                  const Epilogue& ep, float* y, size_t ldy, size_t col, size_t n1,
+                                  const uint16_t* pf = nullptr) {
   __m512 acc[MR][NP];
 #pragma GCC unroll 8
   for (int r = 0; r < MR; ++r)
@@ -134,6 +136,7 @@ LEWAM_AVX512 void tile_bf16_widen(const uint16_t* a, size_t lda, const uint16_t*
   const size_t kp = (k + 1) / 2;
   for (size_t kk = 0; kk < kp; ++kk) {
     __m512 lo[NP], hi[NP];
+    if (pf) _mm_prefetch(reinterpret_cast<const char*>(pf + kk * 32), _MM_HINT_T1);
 #pragma GCC unroll 2
     for (int c = 0; c < NP; ++c) {
       lo[c] = widen_bf16_pairs_lo(b + c * ps + kk * 32);
@@ -223,7 +226,14 @@ inline Epilogue rows_from(const Epilogue& ep, size_t i) {
   if (e.y16) e.y16 += i * e.ldy16;
   return e;
 }
-constexpr size_t kPrefetchRows = 32;  // gemm_bf16_dp prefetches the next weight panels up to this many rows
+constexpr size_t kPrefetchRows = 32;  // the bf16 GEMMs prefetch the next weight panels up to this many rows
+
+// The panel that row tile t = i / kMr of a few-row bf16 GEMM (kMr < m ≤ kPrefetchRows) prefetches while it runs
+// over the pair at b: panel t of the next pair, for tiles 0 and 1, where that panel exists in [n0, n1); else null.
+inline const uint16_t* next_pair_panel(const uint16_t* b, size_t ps, size_t m, size_t col, size_t n1, size_t i) {
+  const size_t t = i / kMr;
+  return m > kMr && m <= kPrefetchRows && t < 2 && col + 32 + 16 * t < n1 ? b + (2 + t) * ps : nullptr;
+}
 
 // Loop order: panel pairs outer, rows inner, so a pair of weight panels is reused from cache across all rows.
 template <class T, class Tile1, class Tile2>
@@ -274,13 +284,15 @@ void gemm_f32(const float* x, size_t ldx, size_t m, const Panels& w, const Epilo
 void gemm_bf16_widen(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, const Epilogue& ep, float* y,
                      size_t ldy, size_t n0, size_t n1) {
   const size_t ps = w.panel_stride, k = w.k;
+  // Few rows: the same next-pair prefetch as gemm_bf16_dp (measured 4-11 % faster cold at 32 rows, performance.md).
+  auto next = [&](const uint16_t* b, size_t col, size_t i) { return next_pair_panel(b, ps, m, col, n1, i); };
   drive<uint16_t>(
       x16, ldx16, m, w, y, ldy, n0, n1,
-      [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col, size_t) {
-        LEWAM_TILE_SWITCH(tile_bf16_widen, 1, mr, a, ldx16, b, ps, k, ep, yy, ldy, col, n1)
+      [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col, size_t i) {
+        LEWAM_TILE_SWITCH(tile_bf16_widen, 1, mr, a, ldx16, b, ps, k, ep, yy, ldy, col, n1, next(b, col, i))
       },
-      [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col, size_t) {
-        LEWAM_TILE_SWITCH(tile_bf16_widen, 2, mr, a, ldx16, b, ps, k, ep, yy, ldy, col, n1)
+      [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col, size_t i) {
+        LEWAM_TILE_SWITCH(tile_bf16_widen, 2, mr, a, ldx16, b, ps, k, ep, yy, ldy, col, n1, next(b, col, i))
       });
 }
 
@@ -343,11 +355,7 @@ void gemm_bf16_dp(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, 
   // arithmetic. With 256 rows the prefetched lines only crowd the cache (performance.md): not used there.
   const bool prefetch = m > kMr && m <= kPrefetchRows;
   if (prefetch && (k + 1) / 2 > 2 * kRangePairs) return gemm_bf16_dp_ranges(x16, ldx16, m, w, ep, y, ldy, n0, n1);
-  // row tile t = i / kMr prefetches panel t of the next pair, where that panel exists in [n0, n1)
-  auto next = [&](const uint16_t* b, size_t col, size_t i) -> const uint16_t* {
-    const size_t t = i / kMr;
-    return prefetch && t < 2 && col + 32 + 16 * t < n1 ? b + (2 + t) * ps : nullptr;
-  };
+  auto next = [&](const uint16_t* b, size_t col, size_t i) { return next_pair_panel(b, ps, m, col, n1, i); };
   drive<uint16_t>(
       x16, ldx16, m, w, y, ldy, n0, n1,
       [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col, size_t i) {
