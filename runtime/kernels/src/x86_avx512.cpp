@@ -284,7 +284,7 @@ void gemm_f32(const float* x, size_t ldx, size_t m, const Panels& w, const Epilo
 void gemm_bf16_widen(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, const Epilogue& ep, float* y,
                      size_t ldy, size_t n0, size_t n1) {
   const size_t ps = w.panel_stride, k = w.k;
-  // Few rows: the same next-pair prefetch as gemm_bf16_dp (measured 4-11 % faster cold at 32 rows, performance.md).
+  // Few rows: the same next-pair prefetch as gemm_bf16_dp (cold 32-row shapes 1-13 % faster per run, performance.md).
   auto next = [&](const uint16_t* b, size_t col, size_t i) { return next_pair_panel(b, ps, m, col, n1, i); };
   drive<uint16_t>(
       x16, ldx16, m, w, y, ldy, n0, n1,
@@ -322,22 +322,24 @@ LEWAM_AVX512BF16 void gemm_bf16_dp_ranges(const uint16_t* x16, size_t ldx16, siz
     for (size_t h = 0; h < ranges; ++h) {
       const size_t p0 = h * kc;
       const bool last = h + 1 == ranges;
-      const size_t kk = last ? k - 2 * p0 : 2 * kc;  // elements of k in this range
+      const size_t klen = last ? k - 2 * p0 : 2 * kc;  // elements of k in this range
       for (size_t i = 0; i < m; i += kMr) {
         const size_t t = i / kMr;
         const int mr = static_cast<int>(std::min<size_t>(kMr, m - i));
-        const uint16_t* pf = nullptr;  // row tiles 0 and 1 stream panel t of the next range into L2
-        if (t < 2 && !last && (t == 0 || pair)) pf = b + t * ps + (p0 + kc) * 32;
-        if (t < 2 && last && col + 32 + 16 * t < n1) pf = b + (2 + t) * ps;
+        // row tiles 0 and 1 stream panel t of the next range into L2: this pair's next k range, after the last one
+        // the next pair's first (next_pair_panel)
+        const uint16_t* pf = last ? next_pair_panel(b, ps, m, col, n1, i)
+                             : t < 2 && (t == 0 || pair) ? b + t * ps + (p0 + kc) * 32
+                                                          : nullptr;
         const Epilogue e = rows_from(ep, i);
         float* pin = h > 0 ? park[t] : nullptr;
         float* pout = last ? nullptr : park[t];
         const uint16_t* a = x16 + i * ldx16 + 2 * p0;
         float* yy = y + i * ldy;
         if (pair) {
-          LEWAM_TILE_SWITCH(tile_bf16_dp, 2, mr, a, ldx16, b + p0 * 32, ps, kk, e, yy, ldy, col, n1, pf, pin, pout)
+          LEWAM_TILE_SWITCH(tile_bf16_dp, 2, mr, a, ldx16, b + p0 * 32, ps, klen, e, yy, ldy, col, n1, pf, pin, pout)
         } else {
-          LEWAM_TILE_SWITCH(tile_bf16_dp, 1, mr, a, ldx16, b + p0 * 32, ps, kk, e, yy, ldy, col, n1, pf, pin, pout)
+          LEWAM_TILE_SWITCH(tile_bf16_dp, 1, mr, a, ldx16, b + p0 * 32, ps, klen, e, yy, ldy, col, n1, pf, pin, pout)
         }
       }
     }
