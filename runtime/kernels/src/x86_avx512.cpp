@@ -123,11 +123,11 @@ LEWAM_AVX512 inline __m512 widen_bf16_pairs_hi(const uint16_t* p) {
   return _mm512_castsi512_ps(_mm512_and_si512(v, _mm512_set1_epi32(static_cast<int>(0xffff0000u))));
 }
 
-// pf: a panel to prefetch into L2 (k pairs), as tile_bf16_dp.
+// pf, pfs: lines to prefetch into L2, as tile_bf16_dp.
 template <int MR, int NP>
 LEWAM_AVX512 void tile_bf16_widen(const uint16_t* a, size_t lda, const uint16_t* b, size_t ps, size_t k,
                                   const Epilogue& ep, float* y, size_t ldy, size_t col, size_t n1,
-                                  const uint16_t* pf = nullptr) {
+                                  const uint16_t* pf = nullptr, size_t pfs = 0) {
   __m512 acc[MR][NP];
 #pragma GCC unroll 8
   for (int r = 0; r < MR; ++r)
@@ -136,7 +136,7 @@ LEWAM_AVX512 void tile_bf16_widen(const uint16_t* a, size_t lda, const uint16_t*
   const size_t kp = (k + 1) / 2;
   for (size_t kk = 0; kk < kp; ++kk) {
     __m512 lo[NP], hi[NP];
-    if (pf) _mm_prefetch(reinterpret_cast<const char*>(pf + kk * 32), _MM_HINT_T1);
+    if (pf) _mm_prefetch(reinterpret_cast<const char*>(pf + kk * pfs), _MM_HINT_T1);
 #pragma GCC unroll 2
     for (int c = 0; c < NP; ++c) {
       lo[c] = widen_bf16_pairs_lo(b + c * ps + kk * 32);
@@ -167,7 +167,8 @@ LEWAM_AVX512 void tile_bf16_widen(const uint16_t* a, size_t lda, const uint16_t*
 template <int MR, int NP>
 LEWAM_AVX512BF16 void tile_bf16_dp(const uint16_t* a, size_t lda, const uint16_t* b, size_t ps, size_t k,
                                    const Epilogue& ep, float* y, size_t ldy, size_t col, size_t n1,
-                                   const uint16_t* pf = nullptr,  // pf: a panel to prefetch into L2 (k pairs)
+                                   // pf: prefetch pf + kk·pfs into L2 at pair kk (tile_prefetch)
+                                   const uint16_t* pf = nullptr, size_t pfs = 0,
                                    const float* park_in = nullptr, float* park_out = nullptr) {
   // park_in: start from these accumulators ([MR][NP][16] floats) instead of zero; park_out: store the accumulators
   // there ([MR][NP][16]) and skip the epilogue (a k range that is not the last).
@@ -180,7 +181,7 @@ LEWAM_AVX512BF16 void tile_bf16_dp(const uint16_t* a, size_t lda, const uint16_t
   const size_t kp = (k + 1) / 2;
   for (size_t kk = 0; kk < kp; ++kk) {
     __m512i bv[NP];
-    if (pf) _mm_prefetch(reinterpret_cast<const char*>(pf + kk * 32), _MM_HINT_T1);
+    if (pf) _mm_prefetch(reinterpret_cast<const char*>(pf + kk * pfs), _MM_HINT_T1);
 #pragma GCC unroll 2
     for (int c = 0; c < NP; ++c) bv[c] = _mm512_loadu_si512(b + c * ps + kk * 32);
 #pragma GCC unroll 8
@@ -228,11 +229,31 @@ inline Epilogue rows_from(const Epilogue& ep, size_t i) {
 }
 constexpr size_t kPrefetchRows = 32;  // the bf16 GEMMs prefetch the next weight panels up to this many rows
 
-// The panel that row tile t = i / kMr of a few-row bf16 GEMM (kMr < m ≤ kPrefetchRows) prefetches while it runs
-// over the pair at b: panel t of the next pair, for tiles 0 and 1, where that panel exists in [n0, n1); else null.
-inline const uint16_t* next_pair_panel(const uint16_t* b, size_t ps, size_t m, size_t col, size_t n1, size_t i) {
+// What row tile t = i / kMr of a few-row bf16 GEMM (kMr < m ≤ kPrefetchRows) streams into L2 while it runs: the
+// lines at p + kk·step (uint16 elements) at its k pair kk, p null for none.
+struct TilePrefetch {
+  const uint16_t* p = nullptr;
+  size_t step = 0;
+};
+// The next two panels' first `len` pairs are at q0 and q1 (null where the panel is not in the GEMM's columns). Four
+// row tiles (the Euler steps' 32 rows) share them: tile t takes half t % 2 of panel t / 2, a 64-byte line every
+// second pair (step 16: each line is touched twice, no branch), so the weight stream runs at the same rate through
+// all four tiles. Measured in the full model, six alternating pairs: Euler step 24.8–26.5 → 23.4–24.3 ms against
+// tiles 0 and 1 each taking one panel whole, a line per pair, which is what two or three row tiles still do.
+inline TilePrefetch tile_prefetch(const uint16_t* q0, const uint16_t* q1, size_t len, size_t m, size_t i) {
+  if (m <= kMr || m > kPrefetchRows) return {};
   const size_t t = i / kMr;
-  return m > kMr && m <= kPrefetchRows && t < 2 && col + 32 + 16 * t < n1 ? b + (2 + t) * ps : nullptr;
+  if (m > 3 * kMr) {
+    const uint16_t* q = t / 2 ? q1 : q0;
+    return {q ? q + (t % 2) * ((len + 1) / 2) * 32 : nullptr, 16};
+  }
+  return {t == 0 ? q0 : t == 1 ? q1 : nullptr, 32};
+}
+// tile_prefetch for a tile over the pair at b (panel b / ps, columns col..) streaming the next pair, whose panels
+// exist where their first column is below n1; k pairs each.
+inline TilePrefetch next_pair_prefetch(const uint16_t* b, size_t ps, size_t kp, size_t m, size_t col, size_t n1,
+                                       size_t i) {
+  return tile_prefetch(col + 32 < n1 ? b + 2 * ps : nullptr, col + 48 < n1 ? b + 3 * ps : nullptr, kp, m, i);
 }
 
 // Loop order: panel pairs outer, rows inner, so a pair of weight panels is reused from cache across all rows.
@@ -285,14 +306,17 @@ void gemm_bf16_widen(const uint16_t* x16, size_t ldx16, size_t m, const Panels& 
                      size_t ldy, size_t n0, size_t n1) {
   const size_t ps = w.panel_stride, k = w.k;
   // Few rows: the same next-pair prefetch as gemm_bf16_dp (cold 32-row shapes 1-13 % faster per run, performance.md).
-  auto next = [&](const uint16_t* b, size_t col, size_t i) { return next_pair_panel(b, ps, m, col, n1, i); };
+  const size_t kp = (k + 1) / 2;
+  auto next = [&](const uint16_t* b, size_t col, size_t i) { return next_pair_prefetch(b, ps, kp, m, col, n1, i); };
   drive<uint16_t>(
       x16, ldx16, m, w, y, ldy, n0, n1,
       [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col, size_t i) {
-        LEWAM_TILE_SWITCH(tile_bf16_widen, 1, mr, a, ldx16, b, ps, k, ep, yy, ldy, col, n1, next(b, col, i))
+        const TilePrefetch pf = next(b, col, i);
+        LEWAM_TILE_SWITCH(tile_bf16_widen, 1, mr, a, ldx16, b, ps, k, ep, yy, ldy, col, n1, pf.p, pf.step)
       },
       [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col, size_t i) {
-        LEWAM_TILE_SWITCH(tile_bf16_widen, 2, mr, a, ldx16, b, ps, k, ep, yy, ldy, col, n1, next(b, col, i))
+        const TilePrefetch pf = next(b, col, i);
+        LEWAM_TILE_SWITCH(tile_bf16_widen, 2, mr, a, ldx16, b, ps, k, ep, yy, ldy, col, n1, pf.p, pf.step)
       });
 }
 
@@ -326,20 +350,22 @@ LEWAM_AVX512BF16 void gemm_bf16_dp_ranges(const uint16_t* x16, size_t ldx16, siz
       for (size_t i = 0; i < m; i += kMr) {
         const size_t t = i / kMr;
         const int mr = static_cast<int>(std::min<size_t>(kMr, m - i));
-        // row tiles 0 and 1 stream panel t of the next range into L2: this pair's next k range, after the last one
-        // the next pair's first (next_pair_panel)
-        const uint16_t* pf = last ? next_pair_panel(b, ps, m, col, n1, i)
-                             : t < 2 && (t == 0 || pair) ? b + t * ps + (p0 + kc) * 32
-                                                          : nullptr;
+        // the row tiles stream the next range into L2 (tile_prefetch): this pair's next k range, after the last one
+        // the next pair's first
+        const size_t q = (p0 + kc) * 32;
+        const TilePrefetch pf = last ? next_pair_prefetch(b, ps, kc, m, col, n1, i)
+                                     : tile_prefetch(b + q, pair ? b + ps + q : nullptr, std::min(kc, kp - p0 - kc), m, i);
         const Epilogue e = rows_from(ep, i);
         float* pin = h > 0 ? park[t] : nullptr;
         float* pout = last ? nullptr : park[t];
         const uint16_t* a = x16 + i * ldx16 + 2 * p0;
         float* yy = y + i * ldy;
         if (pair) {
-          LEWAM_TILE_SWITCH(tile_bf16_dp, 2, mr, a, ldx16, b + p0 * 32, ps, klen, e, yy, ldy, col, n1, pf, pin, pout)
+          LEWAM_TILE_SWITCH(tile_bf16_dp, 2, mr, a, ldx16, b + p0 * 32, ps, klen, e, yy, ldy, col, n1, pf.p, pf.step, pin,
+                            pout)
         } else {
-          LEWAM_TILE_SWITCH(tile_bf16_dp, 1, mr, a, ldx16, b + p0 * 32, ps, klen, e, yy, ldy, col, n1, pf, pin, pout)
+          LEWAM_TILE_SWITCH(tile_bf16_dp, 1, mr, a, ldx16, b + p0 * 32, ps, klen, e, yy, ldy, col, n1, pf.p, pf.step, pin,
+                            pout)
         }
       }
     }
@@ -352,21 +378,23 @@ void gemm_bf16_dp(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, 
                   size_t ldy, size_t n0, size_t n1) {
   const size_t ps = w.panel_stride, k = w.k;
   // Few rows (the Euler steps' 32): each weight panel pair serves only m/8 row tiles, so the first tile over a pair
-  // would wait on DRAM while the others run from cache. The first two tiles over a pair each stream one panel of the
-  // next pair into L2 (one prefetch per k pair, at the rate they consume their own), so the stream overlaps the
-  // arithmetic. With 256 rows the prefetched lines only crowd the cache (performance.md): not used there.
+  // would wait on DRAM while the others run from cache. The tiles over a pair stream the next pair into L2 as they
+  // run (tile_prefetch), so the stream overlaps the arithmetic. With 256 rows the prefetched lines only crowd the
+  // cache (performance.md): not used there.
   const bool prefetch = m > kMr && m <= kPrefetchRows;
   if (prefetch && (k + 1) / 2 > 2 * kRangePairs) return gemm_bf16_dp_ranges(x16, ldx16, m, w, ep, y, ldy, n0, n1);
-  auto next = [&](const uint16_t* b, size_t col, size_t i) { return next_pair_panel(b, ps, m, col, n1, i); };
+  const size_t kp = (k + 1) / 2;
   drive<uint16_t>(
       x16, ldx16, m, w, y, ldy, n0, n1,
       [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col, size_t i) {
         const Epilogue e = rows_from(ep, i);
-        LEWAM_TILE_SWITCH(tile_bf16_dp, 1, mr, a, ldx16, b, ps, k, e, yy, ldy, col, n1, next(b, col, i))
+        const TilePrefetch pf = next_pair_prefetch(b, ps, kp, m, col, n1, i);
+        LEWAM_TILE_SWITCH(tile_bf16_dp, 1, mr, a, ldx16, b, ps, k, e, yy, ldy, col, n1, pf.p, pf.step)
       },
       [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col, size_t i) {
         const Epilogue e = rows_from(ep, i);
-        LEWAM_TILE_SWITCH(tile_bf16_dp, 2, mr, a, ldx16, b, ps, k, e, yy, ldy, col, n1, next(b, col, i))
+        const TilePrefetch pf = next_pair_prefetch(b, ps, kp, m, col, n1, i);
+        LEWAM_TILE_SWITCH(tile_bf16_dp, 2, mr, a, ldx16, b, ps, k, e, yy, ldy, col, n1, pf.p, pf.step)
       });
 }
 
