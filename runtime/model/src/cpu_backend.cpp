@@ -225,19 +225,32 @@ class CpuBackend final : public Backend {
   }
 
   void qk_norm_rope(View qkvv, size_t T, float eps, TensorRef qn, TensorRef kn, size_t tok0) noexcept override {
-    const auto& pc = cfg_.predictor;
     float* qkv = p(qkvv);
-    const size_t ld = qkvv.ld, I = I_, half = dh_ / 2;
-    const float *qw = f32(qn), *kw = f32(kn);
-    const float* rc = rope_cos_ + tok0 * half;
-    const float* rs = rope_sin_ + tok0 * half;
-    par(T * I * 16, [&](int tid, int nt) {
+    par(T * I_ * 16, [&](int tid, int nt) {
       size_t r0, r1;
       ThreadPool::split(T, tid, nt, 1, r0, r1);
-      kernels::rmsnorm(qkv, ld, qkv, ld, I, eps, qw, r0, r1);
-      kernels::rmsnorm(qkv + I, ld, qkv + I, ld, I, eps, kw, r0, r1);
-      kernels::rope(qkv, ld, heads_, dh_, rc, rs, half, pc.rope_dt, pc.rope_dh, pc.rope_dw, r0, r1);
-      kernels::rope(qkv + I, ld, heads_, dh_, rc, rs, half, pc.rope_dt, pc.rope_dh, pc.rope_dw, r0, r1);
+      norm_rope_rows(qkv, qkvv.ld, eps, f32(qn), f32(kn), tok0, r0, r1);
+    });
+  }
+  // Each thread normalises and rotates its rows, then packs their K and V while they are in its cache: one fork-join
+  // instead of two, and no row crosses to the other core between the passes. The rows split at multiples of 16 so
+  // that each thread writes whole K panels (16 keys) and whole V token pairs; the result does not depend on the
+  // split (each row's operations are the same).
+  void qk_norm_rope_kv_write(size_t layer, View qkvv, size_t T, float eps, TensorRef qn, TensorRef kn,
+                             size_t tok0) noexcept override {
+    float* qkv = p(qkvv);
+    const size_t ld = qkvv.ld, I = I_;
+    float* kv_layer = kv(layer);
+    par(T * I * 18, [&](int tid, int nt) {
+      size_t r0, r1;
+      ThreadPool::split(T, tid, nt, 16, r0, r1);
+      if (r0 >= r1) return;
+      norm_rope_rows(qkv, ld, eps, f32(qn), f32(kn), tok0, r0, r1);
+      const float* rows = qkv + r0 * ld;
+      for (size_t hd = 0; hd < heads_; ++hd) {
+        float* kp = kv_layer + hd * plan_.kv_head_floats;
+        pack_kv(rows + I, rows + 2 * I, ld, hd, dh_, kp, kp + plan_.kv_k_floats, cap_, tok0 + r0, tok0 + r1);
+      }
     });
   }
 
@@ -417,6 +430,18 @@ class CpuBackend final : public Backend {
   }
   // K and V of tokens [t0, t1) of one head into its packs (f32 or bf16 per the plan's kv_type; the float* slots
   // hold either).
+  // RMSNorm of q and k, then their RoPE, on rows [r0, r1) of a [T][q | k | v] matrix whose row 0 is token tok0.
+  void norm_rope_rows(float* qkv, size_t ld, float eps, const float* qw, const float* kw, size_t tok0, size_t r0,
+                      size_t r1) const noexcept {
+    const auto& pc = cfg_.predictor;
+    const size_t I = I_, half = dh_ / 2;
+    const float* rc = rope_cos_ + tok0 * half;
+    const float* rs = rope_sin_ + tok0 * half;
+    kernels::rmsnorm(qkv, ld, qkv, ld, I, eps, qw, r0, r1);
+    kernels::rmsnorm(qkv + I, ld, qkv + I, ld, I, eps, kw, r0, r1);
+    kernels::rope(qkv, ld, heads_, dh_, rc, rs, half, pc.rope_dt, pc.rope_dh, pc.rope_dw, r0, r1);
+    kernels::rope(qkv + I, ld, heads_, dh_, rc, rs, half, pc.rope_dt, pc.rope_dh, pc.rope_dw, r0, r1);
+  }
   void pack_kv(const float* k, const float* v, size_t ld, size_t head, size_t dh, float* kp, float* vp, size_t cap,
                size_t t0, size_t t1) const {
     if (plan_.kv_type == kernels::WType::bf16) {

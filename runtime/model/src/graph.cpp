@@ -434,8 +434,7 @@ void PolicyImpl::predictor_block(size_t layer, size_t mod_row, Buf xb, Buf nb, B
   const Norm modulate{pc.norm_eps, {}, {}, shift_msa, scale_msa, nullptr};
   norm_lin(x, n, T, D, Norm{pc.attn_ln_eps, W.attn_ln_w, W.attn_ln_b, kNone, kNone, &modulate}, W.qkv, Epi::store,
            qkv);
-  be_->qk_norm_rope(qkv, T, pc.qk_norm_eps, W.q_norm, W.k_norm, tok0);
-  be_->kv_write(layer, qkv, T, tok0);
+  be_->qk_norm_rope_kv_write(layer, qkv, T, pc.qk_norm_eps, W.q_norm, W.k_norm, tok0);
   if (!need_residual) return;
   be_->cached_attention_linear(layer, qkv, T, tok0, attn, W.out.w, W.out.b, Epi::gated_add, gate_msa, x);
   const Norm modulate_mlp{pc.norm_eps, {}, {}, shift_mlp, scale_mlp, nullptr};

@@ -201,6 +201,13 @@ class Backend {
   virtual void qk_norm_rope(View qkv, size_t T, float eps, TensorRef qn, TensorRef kn, size_t tok0) noexcept = 0;
   // Writes K and V of qkv's T tokens to cache slots [tok0, tok0 + T) of predictor layer `layer`.
   virtual void kv_write(size_t layer, View qkv, size_t T, size_t tok0) noexcept = 0;
+  // qk_norm_rope, then kv_write of the same tokens. A backend may run both per token while the row is in cache (the
+  // CPU: one fork-join instead of two, each thread packing the rows it normalised). The default is the two calls.
+  virtual void qk_norm_rope_kv_write(size_t layer, View qkv, size_t T, float eps, TensorRef qn, TensorRef kn,
+                                     size_t tok0) noexcept {
+    qk_norm_rope(qkv, T, eps, qn, kn, tok0);
+    kv_write(layer, qkv, T, tok0);
+  }
   // Queries of qkv's T tokens (cache slots [tok0, tok0 + T)) against the cached keys [0, tok0 + T), scale
   // 1/sqrt(dim_head): with tok0 = 0 (the vision prefix) every query sees all T keys; with tok0 > 0 (the action
   // tokens) query i sees keys [0, tok0 + i] (all vision keys, causal over the actions).
