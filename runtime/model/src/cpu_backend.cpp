@@ -428,8 +428,6 @@ class CpuBackend final : public Backend {
     at.ldo16 = plan_.k16;
     return at;
   }
-  // K and V of tokens [t0, t1) of one head into its packs (f32 or bf16 per the plan's kv_type; the float* slots
-  // hold either).
   // RMSNorm of q and k, then their RoPE, on rows [r0, r1) of a [T][q | k | v] matrix whose row 0 is token tok0.
   void norm_rope_rows(float* qkv, size_t ld, float eps, const float* qw, const float* kw, size_t tok0, size_t r0,
                       size_t r1) const noexcept {
@@ -442,6 +440,8 @@ class CpuBackend final : public Backend {
     kernels::rope(qkv, ld, heads_, dh_, rc, rs, half, pc.rope_dt, pc.rope_dh, pc.rope_dw, r0, r1);
     kernels::rope(qkv + I, ld, heads_, dh_, rc, rs, half, pc.rope_dt, pc.rope_dh, pc.rope_dw, r0, r1);
   }
+  // K and V of tokens [t0, t1) of one head into its packs (f32 or bf16 per the plan's kv_type; the float* slots
+  // hold either).
   void pack_kv(const float* k, const float* v, size_t ld, size_t head, size_t dh, float* kp, float* vp, size_t cap,
                size_t t0, size_t t1) const {
     if (plan_.kv_type == kernels::WType::bf16) {
