@@ -123,7 +123,7 @@ LEWAM_AVX512 inline __m512 widen_bf16_pairs_hi(const uint16_t* p) {
   return _mm512_castsi512_ps(_mm512_and_si512(v, _mm512_set1_epi32(static_cast<int>(0xffff0000u))));
 }
 
-// pf, pfs: lines to prefetch into L2, as tile_bf16_dp.
+// pf, pfs: lines to prefetch (prefetcht1, into L2), as tile_bf16_dp.
 template <int MR, int NP>
 LEWAM_AVX512 void tile_bf16_widen(const uint16_t* a, size_t lda, const uint16_t* b, size_t ps, size_t k,
                                   const Epilogue& ep, float* y, size_t ldy, size_t col, size_t n1,
@@ -167,7 +167,7 @@ LEWAM_AVX512 void tile_bf16_widen(const uint16_t* a, size_t lda, const uint16_t*
 template <int MR, int NP>
 LEWAM_AVX512BF16 void tile_bf16_dp(const uint16_t* a, size_t lda, const uint16_t* b, size_t ps, size_t k,
                                    const Epilogue& ep, float* y, size_t ldy, size_t col, size_t n1,
-                                   // pf: prefetch pf + kk·pfs into L2 at pair kk (tile_prefetch)
+                                   // pf: prefetch pf + kk·pfs at pair kk (tile_prefetch; non-temporal, below)
                                    const uint16_t* pf = nullptr, size_t pfs = 0,
                                    const float* park_in = nullptr, float* park_out = nullptr) {
   // park_in: start from these accumulators ([MR][NP][16] floats) instead of zero; park_out: store the accumulators
@@ -181,7 +181,10 @@ LEWAM_AVX512BF16 void tile_bf16_dp(const uint16_t* a, size_t lda, const uint16_t
   const size_t kp = (k + 1) / 2;
   for (size_t kk = 0; kk < kp; ++kk) {
     __m512i bv[NP];
-    if (pf) _mm_prefetch(reinterpret_cast<const char*>(pf + kk * pfs), _MM_HINT_T1);
+    // Non-temporal: each weight line is used by this GEMM's row tiles and then not again until the next step.
+    // Against prefetcht1, 13 alternating pairs of the full model all read the Euler step faster, by 0.2-0.9 ms
+    // (prefetcht2 read as prefetcht1; the AVX-512F tile_bf16_widen measured alike with both and keeps t1).
+    if (pf) _mm_prefetch(reinterpret_cast<const char*>(pf + kk * pfs), _MM_HINT_NTA);
 #pragma GCC unroll 2
     for (int c = 0; c < NP; ++c) bv[c] = _mm512_loadu_si512(b + c * ps + kk * 32);
 #pragma GCC unroll 8
@@ -229,7 +232,7 @@ inline Epilogue rows_from(const Epilogue& ep, size_t i) {
 }
 constexpr size_t kPrefetchRows = 32;  // the bf16 GEMMs prefetch the next weight panels up to this many rows
 
-// What row tile t = i / kMr of a few-row bf16 GEMM (kMr < m ≤ kPrefetchRows) streams into L2 while it runs: the
+// What row tile t = i / kMr of a few-row bf16 GEMM (kMr < m ≤ kPrefetchRows) prefetches while it runs: the
 // lines at p + kk·step (uint16 elements) at its k pair kk, p null for none.
 struct TilePrefetch {
   const uint16_t* p = nullptr;
@@ -350,7 +353,7 @@ LEWAM_AVX512BF16 void gemm_bf16_dp_ranges(const uint16_t* x16, size_t ldx16, siz
       for (size_t i = 0; i < m; i += kMr) {
         const size_t t = i / kMr;
         const int mr = static_cast<int>(std::min<size_t>(kMr, m - i));
-        // the row tiles stream the next range into L2 (tile_prefetch): this pair's next k range, after the last one
+        // the row tiles prefetch the next range (tile_prefetch): this pair's next k range, after the last one
         // the next pair's first
         const size_t q = (p0 + kc) * 32;
         const TilePrefetch pf = last ? next_pair_prefetch(b, ps, kc, m, col, n1, i)
@@ -378,7 +381,7 @@ void gemm_bf16_dp(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, 
                   size_t ldy, size_t n0, size_t n1) {
   const size_t ps = w.panel_stride, k = w.k;
   // Few rows (the Euler steps' 32): each weight panel pair serves only m/8 row tiles, so the first tile over a pair
-  // would wait on DRAM while the others run from cache. The tiles over a pair stream the next pair into L2 as they
+  // would wait on DRAM while the others run from cache. The tiles over a pair prefetch the next pair as they
   // run (tile_prefetch), so the stream overlaps the arithmetic. With 256 rows the prefetched lines only crowd the
   // cache (performance.md): not used there.
   const bool prefetch = m > kMr && m <= kPrefetchRows;
