@@ -239,29 +239,22 @@ class CpuBackend final : public Backend {
   void qk_norm_rope_kv_write(size_t layer, View qkvv, size_t T, float eps, TensorRef qn, TensorRef kn,
                              size_t tok0) noexcept override {
     float* qkv = p(qkvv);
-    const size_t ld = qkvv.ld, I = I_;
+    const size_t ld = qkvv.ld;
     float* kv_layer = kv(layer);
-    par(T * I * 18, [&](int tid, int nt) {
+    par(T * I_ * 18, [&](int tid, int nt) {
       size_t r0, r1;
       ThreadPool::split(T, tid, nt, 16, r0, r1);
       if (r0 >= r1) return;
       norm_rope_rows(qkv, ld, eps, f32(qn), f32(kn), tok0, r0, r1);
-      const float* rows = qkv + r0 * ld;
-      for (size_t hd = 0; hd < heads_; ++hd) {
-        float* kp = kv_layer + hd * plan_.kv_head_floats;
-        pack_kv(rows + I, rows + 2 * I, ld, hd, dh_, kp, kp + plan_.kv_k_floats, cap_, tok0 + r0, tok0 + r1);
-      }
+      for (size_t hd = 0; hd < heads_; ++hd) cache_kv(kv_layer, qkv + r0 * ld, ld, hd, tok0 + r0, tok0 + r1);
     });
   }
 
   void kv_write(size_t layer, View qkvv, size_t T, size_t tok0) noexcept override {
     const float* qkv = p(qkvv);
-    const size_t ld = qkvv.ld, I = I_;
     float* kv_layer = kv(layer);
-    par_chunks(2 * T * I, heads_, [&](int, int chunk, int) {
-      const size_t hd = static_cast<size_t>(chunk);
-      float* kp = kv_layer + hd * plan_.kv_head_floats;
-      pack_kv(qkv + I, qkv + 2 * I, ld, hd, dh_, kp, kp + plan_.kv_k_floats, cap_, tok0, tok0 + T);
+    par_chunks(2 * T * I_, heads_, [&](int, int chunk, int) {
+      cache_kv(kv_layer, qkv, qkvv.ld, static_cast<size_t>(chunk), tok0, tok0 + T);
     });
   }
 
@@ -451,6 +444,11 @@ class CpuBackend final : public Backend {
       kernels::pack_k(k, ld, head, dh, kp, t0, t1);
       kernels::pack_v(v, ld, head, dh, vp, cap, t0, t1);
     }
+  }
+  // K and V of head hd, tokens [t0, t1), from [q | k | v] rows (the first is token t0) into that layer's cache.
+  void cache_kv(float* kv_layer, const float* rows, size_t ld, size_t hd, size_t t0, size_t t1) const {
+    float* kp = kv_layer + hd * plan_.kv_head_floats;
+    pack_kv(rows + I_, rows + 2 * I_, ld, hd, dh_, kp, kp + plan_.kv_k_floats, cap_, t0, t1);
   }
   float* kv(size_t layer) const {
     return reinterpret_cast<float*>(arena_ + plan_.kv.offset) + layer * heads_ * plan_.kv_head_floats;
