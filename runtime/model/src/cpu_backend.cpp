@@ -125,7 +125,7 @@ class CpuBackend final : public Backend {
       Backend::norm_linear(xv, yv, m, n, norm, w, bias, op, gate, out);
       return;
     }
-    run_linear(yv, norm_to_bf16(xv, yv, m, n, norm), plan_.k16, m, w, bias, op, gate, out, nullptr);
+    run_linear(yv, norm_to_bf16(xv, yv, m, n, norm), a16_stride(n), m, w, bias, op, gate, out, nullptr);
   }
   void norm_mlp(View xv, View yv, size_t m, size_t n, const Norm& norm, TensorRef w1, TensorRef b1, View hv,
                 TensorRef w2, TensorRef b2, Epi op, View gate, View out) noexcept override {
@@ -195,7 +195,7 @@ class CpuBackend final : public Backend {
     }
     uint16_t* a16 = reinterpret_cast<uint16_t*>(arena_ + plan_.gemm_a16.offset);
     run_self_attention(qkvv, T, heads, dh, scale, outv, a16);
-    run_linear(outv, a16, plan_.k16, T, w, bias, op, gate, yv, nullptr);
+    run_linear(outv, a16, a16_stride(heads * dh), T, w, bias, op, gate, yv, nullptr);
   }
   void cached_attention_linear(size_t layer, View qkvv, size_t T, size_t tok0, View outv, TensorRef w,
                                TensorRef bias, Epi op, View gate, View yv) noexcept override {
@@ -205,9 +205,9 @@ class CpuBackend final : public Backend {
     }
     uint16_t* a16 = reinterpret_cast<uint16_t*>(arena_ + plan_.gemm_a16.offset);
     run_cached_attention(layer, qkvv, T, tok0, outv, a16);
-    run_linear(outv, a16, plan_.k16, T, w, bias, op, gate, yv, nullptr);
+    run_linear(outv, a16, a16_stride(I_), T, w, bias, op, gate, yv, nullptr);
   }
-  // out16: also (or, see kernels::Attention, only) the output rounded to bf16, row stride plan_.k16.
+  // out16: also (or, see kernels::Attention, only) the output rounded to bf16, row stride a16_stride(heads · dh).
   void run_self_attention(View qkvv, size_t T, size_t heads, size_t dh, float scale, View outv,
                           uint16_t* out16) noexcept {
     const float* qkv = p(qkvv);
@@ -219,7 +219,8 @@ class CpuBackend final : public Backend {
       float* vp = ts + plan_.ts_enc_v;
       const size_t hd = static_cast<size_t>(chunk);
       pack_kv(qkv + E, qkv + 2 * E, ldq, hd, dh, kp, vp, T, 0, T);
-      const kernels::Attention at = attention_call(qkv, ldq, dh, kp, vp, T, T, 0, out, ldo, scale, out16);
+      const kernels::Attention at =
+          attention_call(qkv, ldq, dh, kp, vp, T, T, 0, out, ldo, scale, out16, a16_stride(E));
       kernels::attention(at, hd, 0, T, ts + plan_.ts_scores);
     });
   }
@@ -272,7 +273,8 @@ class CpuBackend final : public Backend {
       const float* kp = kv_layer + hd * plan_.kv_head_floats;
       // causal base tok0: 0 for the vision prefix (full attention)
       const kernels::Attention at =
-          attention_call(qkv, ldq, dh_, kp, kp + plan_.kv_k_floats, cap_, tok0 + T, tok0, out, ldo, scale, out16);
+          attention_call(qkv, ldq, dh_, kp, kp + plan_.kv_k_floats, cap_, tok0 + T, tok0, out, ldo, scale, out16,
+                         a16_stride(I_));
       kernels::attention(at, hd, 0, T, scratch(worker) + plan_.ts_scores);
     });
   }
@@ -317,7 +319,7 @@ class CpuBackend final : public Backend {
                                     static_cast<size_t>(tid) * plan_.thread_scratch_stride);
   }
   // The Norm (its first, then itself) of rows × n into y, row by row while the row is in L1; with y16, each row is
-  // then rounded to bf16 into y16 (row stride plan_.k16).
+  // then rounded to bf16 into y16 (row stride a16_stride(n)).
   void run_layernorm(View xv, View yv, size_t rows, size_t n, const Norm& nm, uint16_t* y16) noexcept {
     struct Args {
       float eps;
@@ -330,7 +332,7 @@ class CpuBackend final : public Backend {
     const Args second = args(nm), first = nm.first ? args(*nm.first) : Args{};
     const float* x = p(xv);
     float* y = p(yv);
-    const size_t ldx = xv.ld, ldy = yv.ld, k16 = plan_.k16;
+    const size_t ldx = xv.ld, ldy = yv.ld, k16 = a16_stride(n);
     const bool two = nm.first != nullptr;
     par(rows * n * (two ? 16 : 8), [&](int tid, int nt) {
       size_t r0, r1;
@@ -358,11 +360,11 @@ class CpuBackend final : public Backend {
     run_layernorm(xv, yv, rows, n, nm, a16);
     return a16;
   }
-  // mlp() for bf16 files, its input already in bf16 when x16_in is given (row stride plan_.k16).
+  // mlp() for bf16 files, its input already in bf16 when x16_in is given (row stride a16_stride(k)).
   void run_mlp(View xv, const uint16_t* x16_in, size_t m, TensorRef w1, TensorRef b1, View hv, TensorRef w2,
                TensorRef b2, Epi op, View gate, View yv) noexcept {
     uint16_t* h16 = reinterpret_cast<uint16_t*>(arena_ + plan_.gemm_h16.offset);
-    run_linear(xv, x16_in, plan_.k16, m, w1, b1, Epi::gelu, View{}, hv, h16);
+    run_linear(xv, x16_in, a16_stride(w1.t->shape[1]), m, w1, b1, Epi::gelu, View{}, hv, h16);
     run_linear(hv, h16, plan_.h16, m, w2, b2, op, gate, yv, nullptr);
   }
 
@@ -375,7 +377,7 @@ class CpuBackend final : public Backend {
         kernels::weight_panels(w.t->data, bf16_ ? kernels::WType::bf16 : kernels::WType::f32, n, k);
     const float* x = p(xv);
     const uint16_t* x16 = x16_in;
-    const size_t k16 = x16_in ? ldx16_in : plan_.k16;
+    const size_t k16 = x16_in ? ldx16_in : a16_stride(k);
     if (panels.type == kernels::WType::bf16 && !x16_in) {
       uint16_t* a16 = reinterpret_cast<uint16_t*>(arena_ + plan_.gemm_a16.offset);
       const size_t ldx = xv.ld;
@@ -400,10 +402,10 @@ class CpuBackend final : public Backend {
   }
 
   // One head's kernels::attention arguments over this plan's packs (kv_type), the bf16 output (when out16 is set)
-  // at the GEMM operand's row stride.
+  // at row stride ld16 (that of the projection's operand).
   kernels::Attention attention_call(const float* q, size_t ldq, size_t dh, const float* kp, const float* vp,
                                     size_t cap, size_t tk, size_t causal_base, float* out, size_t ldo, float scale,
-                                    uint16_t* out16) const {
+                                    uint16_t* out16, size_t ld16) const {
     kernels::Attention at;
     at.q = q;
     at.ldq = ldq;
@@ -418,7 +420,7 @@ class CpuBackend final : public Backend {
     at.ldo = ldo;
     at.scale = scale;
     at.out16 = out16;
-    at.ldo16 = plan_.k16;
+    at.ldo16 = ld16;
     return at;
   }
   // RMSNorm of q and k, then their RoPE, on rows [r0, r1) of a [T][q | k | v] matrix whose row 0 is token tok0.
