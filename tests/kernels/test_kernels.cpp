@@ -669,6 +669,45 @@ TEST(Bf16, RowConversionIsRoundToNearestEvenOnEveryPath) {
   }
 }
 
+// Stores::streamed (non-temporal stores for whole aligned lines on AVX512-BF16) writes exactly what Stores::cached
+// writes, on every path, for 64-byte-aligned outputs (the streamed stores), a misaligned one (the cached fallback)
+// and token ranges that start or end inside a K panel or a V token pair (the partial-line paths).
+TEST(Stores, StreamedOutputIsTheCachedOutputOnEveryPath) {
+  auto aligned = [](std::vector<uint16_t>& v, size_t shift) {
+    const auto a = (reinterpret_cast<uintptr_t>(v.data()) + 63) / 64 * 64;
+    return reinterpret_cast<uint16_t*>(a) + shift;
+  };
+  const size_t rows = 5, k = 1280 + 7, ld = 1312, dh = 80, cap = 57, head = 1, qld = 2 * dh;
+  const auto x = randn(rows * k, 71, 3.f);
+  const auto src = randn(cap * qld, 72);
+  const size_t kf = 2 * lk::k_pack_floats(cap, dh, lk::WType::bf16), vf = 2 * lk::v_pack_floats(cap, dh, lk::WType::bf16);
+  IsaGuard guard;
+  for (lk::Isa isa : isas()) {
+    lk::set_isa(isa);
+    for (size_t shift : {size_t{0}, size_t{3}}) {
+      std::vector<uint16_t> a(rows * ld + 64, 0xffff), b(rows * ld + 64, 0xffff);
+      uint16_t *pa = aligned(a, shift), *pb = aligned(b, shift);
+      lk::to_bf16_rows(x.data(), k, k, pa, ld, 0, rows, lk::Stores::cached);
+      lk::to_bf16_rows(x.data(), k, k, pb, ld, 0, rows, lk::Stores::streamed);
+      lk::stream_fence();
+      ASSERT_TRUE(std::equal(pa, pa + rows * ld, pb)) << lk::isa_name(isa) << " to_bf16_rows, shift " << shift;
+    }
+    // [0, 16) a whole K panel, [16, 41) a panel then a partial one, [41, 57) odd start (a lone V token first)
+    const size_t cuts[] = {0, 16, 41, cap};
+    std::vector<uint16_t> kc(kf + 64, 0), ks(kf + 64, 0), vc(vf + 64, 0), vs(vf + 64, 0);
+    for (size_t c = 0; c + 1 < std::size(cuts); ++c) {
+      const float* s0 = src.data() + cuts[c] * qld;
+      lk::pack_k(s0, qld, head, dh, aligned(kc, 0), cuts[c], cuts[c + 1], lk::Stores::cached);
+      lk::pack_k(s0, qld, head, dh, aligned(ks, 0), cuts[c], cuts[c + 1], lk::Stores::streamed);
+      lk::pack_v(s0, qld, head, dh, aligned(vc, 0), cap, cuts[c], cuts[c + 1], lk::Stores::cached);
+      lk::pack_v(s0, qld, head, dh, aligned(vs, 0), cap, cuts[c], cuts[c + 1], lk::Stores::streamed);
+    }
+    lk::stream_fence();
+    ASSERT_TRUE(std::equal(aligned(kc, 0), aligned(kc, 0) + kf, aligned(ks, 0))) << lk::isa_name(isa) << " pack_k";
+    ASSERT_TRUE(std::equal(aligned(vc, 0), aligned(vc, 0) + vf, aligned(vs, 0))) << lk::isa_name(isa) << " pack_v";
+  }
+}
+
 // ---- NaN / Inf propagation: a non-finite input must reach the output on every path (the policy's final
 // InferStatus::non_finite check is the only guard; a kernel that turns NaN into a finite number defeats it). ----
 namespace {

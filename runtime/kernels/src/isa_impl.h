@@ -36,15 +36,17 @@ void rmsnorm(const float* x, size_t ldx, float* y, size_t ldy, size_t n, float e
 void rope(float* x, size_t ldx, size_t heads, size_t dh, const float* cos_t, const float* sin_t, size_t ldt,
           size_t dt, size_t dhh, size_t dw, size_t r0, size_t r1);
 // vcvtne2ps2bf16 (round to nearest even), AVX512-BF16 only.
-void to_bf16_rows(const float* x, size_t ldx, size_t k, uint16_t* x16, size_t ldx16, size_t r0, size_t r1);
+void to_bf16_rows(const float* x, size_t ldx, size_t k, uint16_t* x16, size_t ldx16, size_t r0, size_t r1,
+                  Stores st);
 // softmax_rows, then the probabilities rounded to bf16 into p16 (row stride ld16 ≥ n, zero past the valid
 // columns) as to_bf16_rows would, in the normalising pass (AVX512-BF16). s is left holding the exponentials.
 void softmax_rows_bf16(float* s, size_t lds, size_t rows, size_t n, float scale, size_t valid_base,
                        size_t valid_step, uint16_t* p16, size_t ld16);
 // bf16 K/V packs with vcvtne2ps2bf16 (AVX512-BF16 and AVX512BW).
-void pack_k_bf16(const float* k, size_t ld, size_t head, size_t dh, uint16_t* kpack, size_t t0, size_t t1);
+void pack_k_bf16(const float* k, size_t ld, size_t head, size_t dh, uint16_t* kpack, size_t t0, size_t t1,
+                 Stores st);
 void pack_v_bf16(const float* v, size_t ld, size_t head, size_t dh, uint16_t* vpack, size_t cap, size_t t0,
-                 size_t t1);
+                 size_t t1, Stores st);
 }  // namespace avx512
 #endif
 

@@ -167,10 +167,18 @@ void gemm(const float* x, size_t ldx, const uint16_t* x16, size_t ldx16, size_t 
     for (size_t i = 0; i < m; ++i) ep.y16[i * ep.ldy16 + w.n] = 0;  // the next GEMM reads the pair (n − 1, n)
 }
 
-void to_bf16_rows(const float* x, size_t ldx, size_t k, uint16_t* x16, size_t ldx16, size_t r0, size_t r1) {
+void stream_fence() {
+#if defined(__x86_64__)
+  __builtin_ia32_sfence();
+#endif
+}
+
+void to_bf16_rows(const float* x, size_t ldx, size_t k, uint16_t* x16, size_t ldx16, size_t r0, size_t r1,
+                  Stores st) {
+  (void)st;  // streamed stores on AVX512-BF16 only
 #if defined(__x86_64__)
   if (g_table.isa == Isa::avx512_bf16) {
-    avx512::to_bf16_rows(x, ldx, k, x16, ldx16, r0, r1);
+    avx512::to_bf16_rows(x, ldx, k, x16, ldx16, r0, r1, st);
     return;
   }
 #endif
@@ -327,10 +335,12 @@ void pack_v(const float* v, size_t ld, size_t head, size_t dh, float* vpack, siz
   }
 }
 
-void pack_k(const float* k, size_t ld, size_t head, size_t dh, uint16_t* kpack, size_t t0, size_t t1) {
+void pack_k(const float* k, size_t ld, size_t head, size_t dh, uint16_t* kpack, size_t t0, size_t t1,
+            Stores st) {
+  (void)st;  // streamed stores on AVX512-BF16 only
 #if defined(__x86_64__)
   if (g_table.isa == Isa::avx512_bf16) {
-    avx512::pack_k_bf16(k, ld, head, dh, kpack, t0, t1);
+    avx512::pack_k_bf16(k, ld, head, dh, kpack, t0, t1, st);
     return;
   }
 #endif
@@ -344,10 +354,12 @@ void pack_k(const float* k, size_t ld, size_t head, size_t dh, uint16_t* kpack, 
   }
 }
 
-void pack_v(const float* v, size_t ld, size_t head, size_t dh, uint16_t* vpack, size_t cap, size_t t0, size_t t1) {
+void pack_v(const float* v, size_t ld, size_t head, size_t dh, uint16_t* vpack, size_t cap, size_t t0, size_t t1,
+            Stores st) {
+  (void)st;  // streamed stores on AVX512-BF16 only
 #if defined(__x86_64__)
   if (g_table.isa == Isa::avx512_bf16) {
-    avx512::pack_v_bf16(v, ld, head, dh, vpack, cap, t0, t1);
+    avx512::pack_v_bf16(v, ld, head, dh, vpack, cap, t0, t1, st);
     return;
   }
 #endif

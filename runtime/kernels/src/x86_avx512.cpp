@@ -616,16 +616,27 @@ LEWAM_AVX512 void rope(float* x, size_t ldx, size_t heads, size_t dh, const floa
 #endif
 #undef LEWAM_NO_CONTRACT
 
+namespace {
+inline bool line_aligned(const void* p) { return reinterpret_cast<uintptr_t>(p) % 64 == 0; }
+// One 64-byte store: streamed (non-temporal) when asked and p is line-aligned, else cached.
+LEWAM_AVX512BF16 inline void store_line(void* p, __m512i v, bool stream) {
+  if (stream && line_aligned(p))
+    _mm512_stream_si512(static_cast<__m512i*>(p), v);
+  else
+    _mm512_storeu_si512(p, v);
+}
+}  // namespace
+
 LEWAM_AVX512BF16 void to_bf16_rows(const float* x, size_t ldx, size_t k, uint16_t* x16, size_t ldx16, size_t r0,
-                                   size_t r1) {
+                                   size_t r1, Stores st) {
+  const bool stream = st == Stores::streamed;
   for (size_t i = r0; i < r1; ++i) {
     const float* src = x + i * ldx;
     uint16_t* dst = x16 + i * ldx16;
     size_t j = 0;
-    for (; j + 32 <= k; j += 32) {
-      const __m512bh v = _mm512_cvtne2ps_pbh(_mm512_loadu_ps(src + j + 16), _mm512_loadu_ps(src + j));
-      _mm512_storeu_si512(dst + j, (__m512i)v);
-    }
+    for (; j + 32 <= k; j += 32)
+      store_line(dst + j, (__m512i)_mm512_cvtne2ps_pbh(_mm512_loadu_ps(src + j + 16), _mm512_loadu_ps(src + j)),
+                 stream);
     for (; j < k; ++j) dst[j] = f32_to_bf16(src[j]);
     for (; j < ldx16; ++j) dst[j] = 0;
   }
@@ -672,7 +683,8 @@ LEWAM_AVX512BF16 inline __m512i key_words(const float* src, size_t dh, size_t j0
 }  // namespace
 
 LEWAM_AVX512BF16 void pack_k_bf16(const float* k, size_t ld, size_t head, size_t dh, uint16_t* kpack, size_t t0,
-                                    size_t t1) {
+                                    size_t t1, Stores st) {
+  const bool stream = st == Stores::streamed;
   const size_t dh2 = (dh + 1) / 2 * 2, pairs = dh2 / 2;
   const __m512i idx = _mm512_mullo_epi32(_mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
                                          _mm512_set1_epi32(16));
@@ -693,7 +705,7 @@ LEWAM_AVX512BF16 void pack_k_bf16(const float* k, size_t ld, size_t head, size_t
         for (int i = 0; i < 16; ++i) r[i] = key_words(src + i * ld, dh, j0);
         transpose16x16(r);
         const size_t n = std::min<size_t>(16, pairs - j0);
-        for (size_t j = 0; j < n; ++j) _mm512_storeu_si512(panel + (j0 + j) * 32, r[j]);
+        for (size_t j = 0; j < n; ++j) store_line(panel + (j0 + j) * 32, r[j], stream);
       }
       t += 16;
       continue;
@@ -708,7 +720,8 @@ LEWAM_AVX512BF16 void pack_k_bf16(const float* k, size_t ld, size_t head, size_t
 }
 
 LEWAM_AVX512BF16 void pack_v_bf16(const float* v, size_t ld, size_t head, size_t dh, uint16_t* vpack, size_t cap,
-                                    size_t t0, size_t t1) {
+                                    size_t t0, size_t t1, Stores st) {
+  const bool stream = st == Stores::streamed;
   const size_t ps = (cap + 1) / 2 * 2 * 16;
   // word i of the output = (token 2p channel i, token 2p+1 channel i): bf16 lanes 0..15 hold token 2p, 16..31 2p+1
   const __m512i inter = _mm512_set_epi16(31, 15, 30, 14, 29, 13, 28, 12, 27, 11, 26, 10, 25, 9, 24, 8, 23, 7, 22, 6,
@@ -726,8 +739,11 @@ LEWAM_AVX512BF16 void pack_v_bf16(const float* v, size_t ld, size_t head, size_t
       for (size_t c = 0; c < dh; c += 16) {
         const __mmask16 m = tail_mask(dh - c);
         const __m512i w = (__m512i)_mm512_cvtne2ps_pbh(_mm512_maskz_loadu_ps(m, src1 + c), _mm512_maskz_loadu_ps(m, src + c));
-        const __mmask32 m2 = dh - c >= 16 ? 0xffffffffu : (1u << (2 * (dh - c))) - 1u;
-        _mm512_mask_storeu_epi16(vpack + (c / 16) * ps + (t / 2) * 32, m2, _mm512_permutexvar_epi16(inter, w));
+        uint16_t* row = vpack + (c / 16) * ps + (t / 2) * 32;
+        if (dh - c >= 16)
+          store_line(row, _mm512_permutexvar_epi16(inter, w), stream);
+        else
+          _mm512_mask_storeu_epi16(row, (1u << (2 * (dh - c))) - 1u, _mm512_permutexvar_epi16(inter, w));
       }
       ++t;
       continue;

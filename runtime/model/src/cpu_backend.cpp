@@ -6,6 +6,7 @@
 // nothing to wait for and the CPU backend never fails at run time.
 #include <sys/mman.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
@@ -236,7 +237,8 @@ class CpuBackend final : public Backend {
   // Each thread normalises and rotates its rows, then packs their K and V while they are in its cache: one fork-join
   // instead of two, and no row crosses to the other core between the passes. The rows split at multiples of 16 so
   // that each thread writes whole K panels (16 keys) and whole V token pairs; the result does not depend on the
-  // split (each row's operations are the same).
+  // split (each row's operations are the same). The packs are streamed (kernels::Stores): the cache slots were read
+  // by both cores' attention in the step before.
   void qk_norm_rope_kv_write(size_t layer, View qkvv, size_t T, float eps, TensorRef qn, TensorRef kn,
                              size_t tok0) noexcept override {
     float* qkv = p(qkvv);
@@ -247,7 +249,9 @@ class CpuBackend final : public Backend {
       ThreadPool::split(T, tid, nt, 16, r0, r1);
       if (r0 >= r1) return;
       norm_rope_rows(qkv, ld, eps, f32(qn), f32(kn), tok0, r0, r1);
-      for (size_t hd = 0; hd < heads_; ++hd) cache_kv(kv_layer, qkv + r0 * ld, ld, hd, tok0 + r0, tok0 + r1);
+      for (size_t hd = 0; hd < heads_; ++hd)
+        cache_kv(kv_layer, qkv + r0 * ld, ld, hd, tok0 + r0, tok0 + r1, kernels::Stores::streamed);
+      kernels::stream_fence();
     });
   }
 
@@ -255,7 +259,8 @@ class CpuBackend final : public Backend {
     const float* qkv = p(qkvv);
     float* kv_layer = kv(layer);
     par_chunks(2 * T * I_, heads_, [&](int, int chunk, int) {
-      cache_kv(kv_layer, qkv, qkvv.ld, static_cast<size_t>(chunk), tok0, tok0 + T);
+      cache_kv(kv_layer, qkv, qkvv.ld, static_cast<size_t>(chunk), tok0, tok0 + T, kernels::Stores::streamed);
+      kernels::stream_fence();
     });
   }
 
@@ -319,7 +324,8 @@ class CpuBackend final : public Backend {
                                     static_cast<size_t>(tid) * plan_.thread_scratch_stride);
   }
   // The Norm (its first, then itself) of rows × n into y, row by row while the row is in L1; with y16, each row is
-  // then rounded to bf16 into y16 (row stride a16_stride(n)).
+  // then rounded to bf16 into y16 (row stride a16_stride(n)) with streamed stores (kernels::Stores): the GEMM before
+  // read y16 on both cores (an Euler step's 32-row norm: 15.7 → 13.2 µs, in-model timers).
   void run_layernorm(View xv, View yv, size_t rows, size_t n, const Norm& nm, uint16_t* y16) noexcept {
     struct Args {
       float eps;
@@ -350,8 +356,9 @@ class CpuBackend final : public Backend {
           ldr = ldy;
         }
         kernels::layernorm(xr, ldr, y, ldy, n, second.eps, second.w, second.b, second.shift, second.scale, r, r + 1);
-        if (y16) kernels::to_bf16_rows(y, ldy, n, y16, k16, r, r + 1);
+        if (y16) kernels::to_bf16_rows(y, ldy, n, y16, k16, r, r + 1, kernels::Stores::streamed);
       }
+      if (y16) kernels::stream_fence();
     });
   }
   // The LayerNorm into y, its rows rounded to bf16 into the GEMM operand buffer, which is returned.
@@ -438,19 +445,21 @@ class CpuBackend final : public Backend {
   // K and V of tokens [t0, t1) of one head into its packs (f32 or bf16 per the plan's kv_type; the float* slots
   // hold either).
   void pack_kv(const float* k, const float* v, size_t ld, size_t head, size_t dh, float* kp, float* vp, size_t cap,
-               size_t t0, size_t t1) const {
+               size_t t0, size_t t1, kernels::Stores st = kernels::Stores::cached) const {
     if (plan_.kv_type == kernels::WType::bf16) {
-      kernels::pack_k(k, ld, head, dh, reinterpret_cast<uint16_t*>(kp), t0, t1);
-      kernels::pack_v(v, ld, head, dh, reinterpret_cast<uint16_t*>(vp), cap, t0, t1);
+      kernels::pack_k(k, ld, head, dh, reinterpret_cast<uint16_t*>(kp), t0, t1, st);
+      kernels::pack_v(v, ld, head, dh, reinterpret_cast<uint16_t*>(vp), cap, t0, t1, st);
     } else {
       kernels::pack_k(k, ld, head, dh, kp, t0, t1);
       kernels::pack_v(v, ld, head, dh, vp, cap, t0, t1);
     }
   }
-  // K and V of head hd, tokens [t0, t1), from [q | k | v] rows (the first is token t0) into that layer's cache.
-  void cache_kv(float* kv_layer, const float* rows, size_t ld, size_t hd, size_t t0, size_t t1) const {
+  // K and V of head hd, tokens [t0, t1), from [q | k | v] rows (the first is token t0) into that layer's cache
+  // (streamed: the caller fences).
+  void cache_kv(float* kv_layer, const float* rows, size_t ld, size_t hd, size_t t0, size_t t1,
+                kernels::Stores st) const {
     float* kp = kv_layer + hd * plan_.kv_head_floats;
-    pack_kv(rows + I_, rows + 2 * I_, ld, hd, dh_, kp, kp + plan_.kv_k_floats, cap_, t0, t1);
+    pack_kv(rows + I_, rows + 2 * I_, ld, hd, dh_, kp, kp + plan_.kv_k_floats, cap_, t0, t1, st);
   }
   float* kv(size_t layer) const {
     return reinterpret_cast<float*>(arena_ + plan_.kv.offset) + layer * heads_ * plan_.kv_head_floats;

@@ -94,8 +94,19 @@ inline size_t gemm_pieces(size_t m, size_t units, size_t threads) {
   return m >= 64 ? (units < 4 * threads ? units : 4 * threads) : threads;
 }
 
+// How a kernel writes its output. streamed: non-temporal stores for whole 64-byte-aligned lines on the AVX512-BF16
+// paths (the rest of the output, and every other path, as cached). For output whose lines another core has just
+// read: a plain store to such a line waits for that copy's invalidation (7 GB/s from one core to the other measured
+// here, against 26 GB/s to read lines the other core modified), a streamed store does not; the data goes to memory
+// and its next reader fetches it from there. Streamed stores are weakly ordered: the writing thread calls
+// stream_fence() after its last one, before any other thread may read the output (one fence per batch of calls:
+// a fence waits for the stores to drain, about 0.1 µs each, so the kernels do not fence per call).
+enum class Stores { cached, streamed };
+void stream_fence();
+
 // x16[i][0..k) = bf16(x[i][0..k)), x16[i][k..ldx16) = 0, rows [r0, r1).
-void to_bf16_rows(const float* x, size_t ldx, size_t k, uint16_t* x16, size_t ldx16, size_t r0, size_t r1);
+void to_bf16_rows(const float* x, size_t ldx, size_t k, uint16_t* x16, size_t ldx16, size_t r0, size_t r1,
+                  Stores st = Stores::cached);
 
 // LayerNorm over n channels for rows [r0, r1) (biased variance). Then, when given, ·w + b (affine), then the AdaLN
 // modulation ·(1 + scale) + shift (scale/shift broadcast over rows). y may equal x.
@@ -140,8 +151,10 @@ size_t v_pack_floats(size_t cap, size_t dh, WType type = WType::f32);
 // elsewhere) and zero the pad channel of an odd dh; a V pack's pad token (odd cap) is never written.
 void pack_k(const float* k, size_t ld, size_t head, size_t dh, float* kpack, size_t t0, size_t t1);
 void pack_v(const float* v, size_t ld, size_t head, size_t dh, float* vpack, size_t cap, size_t t0, size_t t1);
-void pack_k(const float* k, size_t ld, size_t head, size_t dh, uint16_t* kpack, size_t t0, size_t t1);
-void pack_v(const float* v, size_t ld, size_t head, size_t dh, uint16_t* vpack, size_t cap, size_t t0, size_t t1);
+void pack_k(const float* k, size_t ld, size_t head, size_t dh, uint16_t* kpack, size_t t0, size_t t1,
+            Stores st = Stores::cached);
+void pack_v(const float* v, size_t ld, size_t head, size_t dh, uint16_t* vpack, size_t cap, size_t t0, size_t t1,
+            Stores st = Stores::cached);
 
 struct Attention {
   const float* q = nullptr;   // [tq][heads·dh], row stride ldq
