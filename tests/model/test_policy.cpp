@@ -165,6 +165,11 @@ TEST(Policy, DeterministicAcrossThreadsTasksAndCapture) {
     ASSERT_EQ(run(*p1, 1, a.data()), lewam::InferStatus::ok);
     ASSERT_EQ(run(*p2, 1, b.data()), lewam::InferStatus::ok);
     EXPECT_EQ(a, b) << "thread count changed the result";
+    // the few-row GEMMs' column split follows the threads' measured rates from call to call; the result must not
+    for (int rep = 0; rep < 3; ++rep) {
+      ASSERT_EQ(run(*p2, 1, e.data()), lewam::InferStatus::ok);
+      EXPECT_EQ(a, e) << "call " << rep + 2 << " on 3 threads changed the result";
+    }
     if (dt == lewam::WeightDtype::bf16) continue;  // the rest does not depend on the weight dtype
     ASSERT_EQ(run(*p1, 2, c.data()), lewam::InferStatus::ok);
     EXPECT_NE(a, c) << "task id has no effect";

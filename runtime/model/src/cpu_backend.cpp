@@ -1,12 +1,15 @@
 // CpuBackend: the graph's ops on the CPU kernels (runtime/kernels: AVX-512 / AVX-512-BF16 / AVX2 / NEON / portable,
 // chosen at run time) and a fixed worker pool. Every parallel region is one ThreadPool::run with a static partition
-// (results never depend on the thread count); regions below PolicyOptions::min_parallel_work run on the caller.
+// (results never depend on the thread count), except the few-row GEMMs, whose column split follows the threads'
+// measured rates (balanced_gemm; results never depend on the split either); regions below
+// PolicyOptions::min_parallel_work run on the caller.
 // Memory: one 64-byte-aligned arena laid out by cpu_plan() (logical buffers, K/V cache, bf16 staging, per-thread
 // scratch) plus the image preprocessor's buffers, all allocated in create(). Ops run synchronously: sync() has
 // nothing to wait for and the CPU backend never fails at run time.
 #include <sys/mman.h>
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
@@ -399,13 +402,78 @@ class CpuBackend final : public Backend {
     ep.y16 = y16;
     ep.ldy16 = plan_.h16;
     float* y = p(yv);
-    const size_t grain = n >= 64 ? 32 : 16, ldx = xv.ld, ldy = yv.ld;
-    const size_t pieces = kernels::gemm_pieces(m, (n + grain - 1) / grain, static_cast<size_t>(pool_->size()));
+    const size_t grain = n >= 64 ? 32 : 16, ldx = xv.ld, ldy = yv.ld, units = (n + grain - 1) / grain;
+    const size_t threads = static_cast<size_t>(pool_->size());
+    const size_t pieces = kernels::gemm_pieces(m, units, threads);
+    if (pieces == threads && threads > 1 && m * n * k >= min_work_) {
+      balanced_gemm(balance_for(n, k), units, [&](size_t u0, size_t u1) {
+        kernels::gemm(x, ldx, x16, k16, m, panels, ep, y, ldy, u0 * grain, std::min(n, u1 * grain));
+      });
+      return;
+    }
     par_chunks(m * n * k, pieces, [&](int, int chunk, int nt) {
       size_t c0, c1;
       ThreadPool::split(n, chunk, nt, grain, c0, c1);
       kernels::gemm(x, ldx, x16, k16, m, panels, ep, y, ldy, c0, c1);
     });
+  }
+
+  // A few-row GEMM (kernels::gemm_pieces: one piece per thread) splits its columns once between the threads. An
+  // even split left the thread that finished first waiting 3-5 % of every Euler-step GEMM in calm phases here and
+  // 8-10 % while the host slowed one vCPU, nearly always the same thread. So each GEMM shape keeps its threads'
+  // shares, smoothed toward their measured rates (units done per ns since the dispatch, so a late start counts
+  // too). The split only moves whole 32-column units between threads: every output is computed exactly as before.
+  struct Balance {
+    size_t n = 0, k = 0;  // the shape (0: free slot)
+    float share[kMaxThreads] = {};
+  };
+  Balance* balance_for(size_t n, size_t k) {
+    for (Balance& b : balance_) {
+      if (b.n == n && b.k == k) return &b;
+      if (b.n == 0) {
+        b.n = n;
+        b.k = k;
+        for (int t = 0; t < pool_->size(); ++t) b.share[t] = 1.0f / static_cast<float>(pool_->size());
+        return &b;
+      }
+    }
+    return nullptr;  // more shapes than slots: an even split
+  }
+  // fn(u0, u1) over units [u0, u1): thread t takes the t-th run of units by b's shares (even when b is null).
+  template <class F>
+  void balanced_gemm(Balance* b, size_t units, F fn) {
+    using Clock = std::chrono::steady_clock;
+    const int nt = pool_->size();
+    size_t cut[kMaxThreads + 1];
+    cut[0] = 0;
+    float acc = 0;
+    for (int t = 0; t < nt; ++t) {
+      acc += b ? b->share[t] : 1.0f / static_cast<float>(nt);
+      cut[t + 1] = t + 1 == nt ? units : std::min(units, static_cast<size_t>(acc * static_cast<float>(units) + 0.5f));
+    }
+    int64_t done_ns[kMaxThreads] = {};
+    const auto t0 = Clock::now();
+    par(~size_t{0}, [&](int tid, int) {
+      if (cut[tid] < cut[tid + 1]) fn(cut[tid], cut[tid + 1]);
+      done_ns[tid] = std::chrono::duration_cast<std::chrono::nanoseconds>(Clock::now() - t0).count();
+    });
+    if (!b) return;
+    // rate = units per ns; a thread given no units keeps its share (it has no rate to measure)
+    float rate[kMaxThreads], total = 0;
+    for (int t = 0; t < nt; ++t) {
+      const size_t u = cut[t + 1] - cut[t];
+      rate[t] = u > 0 && done_ns[t] > 0 ? static_cast<float>(u) / static_cast<float>(done_ns[t]) : 0.0f;
+      if (rate[t] == 0.0f) return;
+      total += rate[t];
+    }
+    constexpr float kGain = 0.25f, kMin = 0.5f;  // smoothing; no thread below half its even share
+    float sum = 0;
+    for (int t = 0; t < nt; ++t) {
+      const float even = 1.0f / static_cast<float>(nt);
+      b->share[t] = std::max(kMin * even, b->share[t] + kGain * (rate[t] / total - b->share[t]));
+      sum += b->share[t];
+    }
+    for (int t = 0; t < nt; ++t) b->share[t] /= sum;
   }
 
   // One head's kernels::attention arguments over this plan's packs (kv_type), the bf16 output (when out16 is set)
@@ -494,6 +562,7 @@ class CpuBackend final : public Backend {
   size_t min_work_ = 0;
   bool bf16_ = false;
   size_t dh_ = 0, heads_ = 0, I_ = 0, cap_ = 0;
+  Balance balance_[16];
   const float *rope_cos_ = nullptr, *rope_sin_ = nullptr;
   std::string name_;
 };
