@@ -422,7 +422,8 @@ class CpuBackend final : public Backend {
   // even split left the thread that finished first waiting 3-5 % of every Euler-step GEMM in calm phases here and
   // 8-10 % while the host slowed one vCPU, nearly always the same thread. So each GEMM shape keeps its threads'
   // shares, smoothed toward their measured rates (units done per ns since the dispatch, so a late start counts
-  // too). The split only moves whole 32-column units between threads: every output is computed exactly as before.
+  // too). The split only moves whole units (the GEMM's grain: 32 columns, 16 below 64) between threads, so every
+  // output is computed exactly as before.
   struct Balance {
     size_t n = 0, k = 0;  // the shape (0: free slot)
     float share[kMaxThreads] = {};
