@@ -253,7 +253,7 @@ class CpuBackend final : public Backend {
       if (r0 >= r1) return;
       norm_rope_rows(qkv, ld, eps, f32(qn), f32(kn), tok0, r0, r1);
       for (size_t hd = 0; hd < heads_; ++hd)
-        cache_kv(kv_layer, qkv + r0 * ld, ld, hd, tok0 + r0, tok0 + r1, kernels::Stores::streamed);
+        cache_kv(kv_layer, qkv + r0 * ld, ld, hd, tok0 + r0, tok0 + r1);
       kernels::stream_fence();
     });
   }
@@ -262,7 +262,7 @@ class CpuBackend final : public Backend {
     const float* qkv = p(qkvv);
     float* kv_layer = kv(layer);
     par_chunks(2 * T * I_, heads_, [&](int, int chunk, int) {
-      cache_kv(kv_layer, qkv, qkvv.ld, static_cast<size_t>(chunk), tok0, tok0 + T, kernels::Stores::streamed);
+      cache_kv(kv_layer, qkv, qkvv.ld, static_cast<size_t>(chunk), tok0, tok0 + T);
       kernels::stream_fence();
     });
   }
@@ -523,12 +523,11 @@ class CpuBackend final : public Backend {
       kernels::pack_v(v, ld, head, dh, vp, cap, t0, t1);
     }
   }
-  // K and V of head hd, tokens [t0, t1), from [q | k | v] rows (the first is token t0) into that layer's cache
-  // (streamed: the caller fences).
-  void cache_kv(float* kv_layer, const float* rows, size_t ld, size_t hd, size_t t0, size_t t1,
-                kernels::Stores st) const {
+  // K and V of head hd, tokens [t0, t1), from [q | k | v] rows (the first is token t0) into that layer's cache, with
+  // streamed stores (kernels::Stores; the caller fences): both cores' attention read the cache's lines.
+  void cache_kv(float* kv_layer, const float* rows, size_t ld, size_t hd, size_t t0, size_t t1) const {
     float* kp = kv_layer + hd * plan_.kv_head_floats;
-    pack_kv(rows + I_, rows + 2 * I_, ld, hd, dh_, kp, kp + plan_.kv_k_floats, cap_, t0, t1, st);
+    pack_kv(rows + I_, rows + 2 * I_, ld, hd, dh_, kp, kp + plan_.kv_k_floats, cap_, t0, t1, kernels::Stores::streamed);
   }
   float* kv(size_t layer) const {
     return reinterpret_cast<float*>(arena_ + plan_.kv.offset) + layer * heads_ * plan_.kv_head_floats;

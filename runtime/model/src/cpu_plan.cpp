@@ -57,8 +57,8 @@ CpuPlan cpu_plan(const ModelConfig& cfg, int threads, bool f32_attention) {
   }
   {
     const size_t m_max = std::max({Pe, P, H, steps + 1});
-    L.k16 = a16_stride(std::max({Kpatch, E, Fe, D, I, F, Hd, A}));
-    L.gemm_a16 = pl.take(cfg.weight_dtype == WeightDtype::bf16 ? m_max * L.k16 * sizeof(uint16_t) : 0);
+    const size_t a16_row = a16_stride(std::max({Kpatch, E, Fe, D, I, F, Hd, A}));
+    L.gemm_a16 = pl.take(cfg.weight_dtype == WeightDtype::bf16 ? m_max * a16_row * sizeof(uint16_t) : 0);
     L.h16 = (std::max({Fe, F, Hd}) + 1) / 2 * 2;
     L.gemm_h16 = pl.take(cfg.weight_dtype == WeightDtype::bf16 ? m_max * L.h16 * sizeof(uint16_t) : 0);
   }

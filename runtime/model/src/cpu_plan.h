@@ -28,11 +28,10 @@ struct CpuPlan {
   kernels::WType kv_type = kernels::WType::f32;  // of the cache and the encoder's packs (bf16 for a bf16 model)
   size_t kv_head_floats = 0;   // floats per (layer, head): k_pack + v_pack
   size_t kv_k_floats = 0;      // floats of the K pack inside it
-  // GEMM operand staging (bf16 copy of the activation matrix for the bf16 kernels), u16 [Mmax][k16]. A GEMM over
-  // k columns lays its operand out at row stride a16_stride(k) ≤ k16, not k16: the rounding passes zero each row
-  // from k to its stride, and at k16 (the widest k, 5120) a 1280-column operand had 3840 zeros written per row.
+  // GEMM operand staging (bf16 copy of the activation matrix for the bf16 kernels), u16 [Mmax][a16_stride(Kmax)].
+  // A GEMM over k columns lays its operand out at row stride a16_stride(k), not at the widest k's: the rounding
+  // passes zero each row from k to its stride, and at 5120 a 1280-column operand had 3840 zeros written per row.
   Slot gemm_a16;
-  size_t k16 = 0;              // its capacity per row (elements): a16_stride of the widest k
   // the hidden layer of an MLP kept as the second GEMM's bf16 operand (bf16 files), u16 [Mmax][Hmax_even]
   Slot gemm_h16;
   size_t h16 = 0;              // its row stride (elements)
