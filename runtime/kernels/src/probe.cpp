@@ -23,6 +23,15 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 
+// Independent accumulator chains per probe thread: enough to cover the instruction's latency × its issue rate, or
+// the probe measures the latency instead of the peak. vdpbf16ps needed more than 12 on the Zen 5 guest this was
+// written on: 12 chains read 840 GFLOP/s on 2 threads, 16 and 24 read 916–919, and the GEMM's 8 × 32 tile (16
+// chains) ran at 105–110 % of the 12-chain figure. The FMA probes read the same with 12 and 24 there; 24 leaves
+// room for cores with more pipes (four-pipe NEON cores need 16 or more). AVX2 has 16 ymm registers: 12 chains
+// plus the two operands.
+constexpr int kWideChains = 24;
+constexpr int kNarrowChains = 12;
+
 // Runs body(iterations) on `threads` threads until `seconds` passed; returns (total iterations, wall seconds).
 template <class Body>
 double run_threads(int threads, double seconds, uint64_t chunk, Body body, double& wall) {
@@ -67,39 +76,39 @@ double run_threads(int threads, double seconds, uint64_t chunk, Body body, doubl
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 #endif
 __attribute__((target("avx2,fma"))) double fma256(uint64_t iters, int) {
-  __m256 a[12];
-  for (int i = 0; i < 12; ++i) a[i] = _mm256_set1_ps(1.0f + 1e-7f * static_cast<float>(i));
+  __m256 a[kNarrowChains];
+  for (int i = 0; i < kNarrowChains; ++i) a[i] = _mm256_set1_ps(1.0f + 1e-7f * static_cast<float>(i));
   const __m256 b = _mm256_set1_ps(0.999999f), c = _mm256_set1_ps(1e-7f);
   for (uint64_t it = 0; it < iters; ++it)
 #pragma GCC unroll 12
-    for (int i = 0; i < 12; ++i) a[i] = _mm256_fmadd_ps(a[i], b, c);
+    for (int i = 0; i < kNarrowChains; ++i) a[i] = _mm256_fmadd_ps(a[i], b, c);
   __m256 s = a[0];
-  for (int i = 1; i < 12; ++i) s = _mm256_add_ps(s, a[i]);
+  for (int i = 1; i < kNarrowChains; ++i) s = _mm256_add_ps(s, a[i]);
   float o[8];
   _mm256_storeu_ps(o, s);
   return o[0];
 }
 __attribute__((target("avx512f"))) double fma512(uint64_t iters, int) {
-  __m512 a[12];
-  for (int i = 0; i < 12; ++i) a[i] = _mm512_set1_ps(1.0f + 1e-7f * static_cast<float>(i));
+  __m512 a[kWideChains];
+  for (int i = 0; i < kWideChains; ++i) a[i] = _mm512_set1_ps(1.0f + 1e-7f * static_cast<float>(i));
   const __m512 b = _mm512_set1_ps(0.999999f), c = _mm512_set1_ps(1e-7f);
   for (uint64_t it = 0; it < iters; ++it)
-#pragma GCC unroll 12
-    for (int i = 0; i < 12; ++i) a[i] = _mm512_fmadd_ps(a[i], b, c);
+#pragma GCC unroll 24
+    for (int i = 0; i < kWideChains; ++i) a[i] = _mm512_fmadd_ps(a[i], b, c);
   __m512 s = a[0];
-  for (int i = 1; i < 12; ++i) s = _mm512_add_ps(s, a[i]);
+  for (int i = 1; i < kWideChains; ++i) s = _mm512_add_ps(s, a[i]);
   return _mm512_reduce_add_ps(s);
 }
 __attribute__((target("avx512f,avx512bf16"))) double dpbf16(uint64_t iters, int) {
-  __m512 a[12];
-  for (int i = 0; i < 12; ++i) a[i] = _mm512_setzero_ps();
+  __m512 a[kWideChains];
+  for (int i = 0; i < kWideChains; ++i) a[i] = _mm512_setzero_ps();
   const __m512i b = _mm512_set1_epi32(0x3f803f80);  // bf16 pair (1, 1)
   const __m512i c = _mm512_set1_epi32(0x33d633d6);  // bf16 pair (1e-7, 1e-7)
   for (uint64_t it = 0; it < iters; ++it)
-#pragma GCC unroll 12
-    for (int i = 0; i < 12; ++i) a[i] = _mm512_dpbf16_ps(a[i], (__m512bh)b, (__m512bh)c);
+#pragma GCC unroll 24
+    for (int i = 0; i < kWideChains; ++i) a[i] = _mm512_dpbf16_ps(a[i], (__m512bh)b, (__m512bh)c);
   __m512 s = a[0];
-  for (int i = 1; i < 12; ++i) s = _mm512_add_ps(s, a[i]);
+  for (int i = 1; i < kWideChains; ++i) s = _mm512_add_ps(s, a[i]);
   return _mm512_reduce_add_ps(s);
 }
 #if !defined(__clang__)
@@ -107,27 +116,27 @@ __attribute__((target("avx512f,avx512bf16"))) double dpbf16(uint64_t iters, int)
 #endif
 #elif defined(__aarch64__)
 double fmla128(uint64_t iters, int) {
-  float32x4_t a[12];
-  for (int i = 0; i < 12; ++i) a[i] = vdupq_n_f32(1.0f + 1e-7f * static_cast<float>(i));
+  float32x4_t a[kWideChains];
+  for (int i = 0; i < kWideChains; ++i) a[i] = vdupq_n_f32(1.0f + 1e-7f * static_cast<float>(i));
   const float32x4_t b = vdupq_n_f32(0.999999f), c = vdupq_n_f32(1e-7f);
   for (uint64_t it = 0; it < iters; ++it)
-    for (int i = 0; i < 12; ++i) a[i] = vfmaq_f32(c, a[i], b);
+    for (int i = 0; i < kWideChains; ++i) a[i] = vfmaq_f32(c, a[i], b);
   float32x4_t s = a[0];
-  for (int i = 1; i < 12; ++i) s = vaddq_f32(s, a[i]);
+  for (int i = 1; i < kWideChains; ++i) s = vaddq_f32(s, a[i]);
   return vgetq_lane_f32(s, 0);
 }
 __attribute__((target("arch=armv8.2-a+bf16"))) double bfdot128(uint64_t iters, int) {
-  float32x4_t a[12];
-  for (int i = 0; i < 12; ++i) a[i] = vdupq_n_f32(0.f);
+  float32x4_t a[kWideChains];
+  for (int i = 0; i < kWideChains; ++i) a[i] = vdupq_n_f32(0.f);
   // Through volatiles: GCC 12 otherwise materialises the constants with an FP16 fmov, which FEAT_BF16 does not
   // imply (the assembler rejects it under this target).
   volatile uint16_t one = 0x3f80, tiny = 0x33d6;  // bf16 1.0 and 1e-7
   const bfloat16x8_t b = vreinterpretq_bf16_u16(vdupq_n_u16(one));
   const bfloat16x8_t c = vreinterpretq_bf16_u16(vdupq_n_u16(tiny));
   for (uint64_t it = 0; it < iters; ++it)
-    for (int i = 0; i < 12; ++i) a[i] = vbfdotq_f32(a[i], b, c);
+    for (int i = 0; i < kWideChains; ++i) a[i] = vbfdotq_f32(a[i], b, c);
   float32x4_t s = a[0];
-  for (int i = 1; i < 12; ++i) s = vaddq_f32(s, a[i]);
+  for (int i = 1; i < kWideChains; ++i) s = vaddq_f32(s, a[i]);
   return vgetq_lane_f32(s, 0);
 }
 #endif
@@ -137,14 +146,14 @@ __attribute__((target("arch=armv8.2-a+bf16"))) double bfdot128(uint64_t iters, i
 double probe_peak_gflops(Isa isa, WType type, int threads, double seconds) {
   if (threads < 1) threads = 1;
   double (*body)(uint64_t, int) = nullptr;
-  double flops_per_iter = 0;  // per thread per loop iteration (12 instructions)
+  double flops_per_iter = 0;  // per thread per loop iteration (one instruction per chain)
 #if defined(__x86_64__)
-  if (isa == Isa::avx2) body = &fma256, flops_per_iter = 12.0 * 8 * 2;
-  if (isa == Isa::avx512 || (isa == Isa::avx512_bf16 && type == WType::f32)) body = &fma512, flops_per_iter = 12.0 * 16 * 2;
-  if (isa == Isa::avx512_bf16 && type == WType::bf16) body = &dpbf16, flops_per_iter = 12.0 * 16 * 4;
+  if (isa == Isa::avx2) body = &fma256, flops_per_iter = kNarrowChains * 8 * 2.0;
+  if (isa == Isa::avx512 || (isa == Isa::avx512_bf16 && type == WType::f32)) body = &fma512, flops_per_iter = kWideChains * 16 * 2.0;
+  if (isa == Isa::avx512_bf16 && type == WType::bf16) body = &dpbf16, flops_per_iter = kWideChains * 16 * 4.0;
 #elif defined(__aarch64__)
-  if (isa == Isa::neon || (isa == Isa::neon_bf16 && type == WType::f32)) body = &fmla128, flops_per_iter = 12.0 * 4 * 2;
-  if (isa == Isa::neon_bf16 && type == WType::bf16) body = &bfdot128, flops_per_iter = 12.0 * 4 * 4;
+  if (isa == Isa::neon || (isa == Isa::neon_bf16 && type == WType::f32)) body = &fmla128, flops_per_iter = kWideChains * 4 * 2.0;
+  if (isa == Isa::neon_bf16 && type == WType::bf16) body = &bfdot128, flops_per_iter = kWideChains * 4 * 4.0;
 #endif
   (void)type;
   if (!body) return 0;

@@ -7,10 +7,12 @@
 // over column panels as the CPU backend splits a linear, against the probed peak of that many threads.
 #include <benchmark/benchmark.h>
 
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
 #include <random>
+#include <string>
 #include <vector>
 
 #include "lewam/kernels/kernels.h"
@@ -23,6 +25,18 @@ namespace lk = lewam::kernels;
 namespace {
 double g_peak_f32 = 0, g_peak_bf16 = 0;  // GFLOP/s, one thread, probed in main()
 double g_peak_bf16_threads[3] = {};       // bf16 peak on 1 and 2 threads, probed when BM_GemmCold first runs
+
+// The label of a GEMM benchmark: the kernel path, and a warning when the GEMM ran faster than the probed peak of
+// its instruction (by more than the probes' run-to-run spread), which means the probe reads low and every "% peak"
+// and "% of bound" figure with it (a probe with too few accumulator chains measured the latency once).
+std::string gemm_label(double flop_per_iter, int64_t iters, double seconds, double peak_gflops) {
+  std::string label = lk::isa_name(lk::active_isa());
+  const double pct = seconds > 0 && peak_gflops > 0
+                         ? flop_per_iter * static_cast<double>(iters) / seconds * 1e-9 * 100.0 / peak_gflops
+                         : 0;
+  if (pct > 103.0) label += " WARNING: above the probed peak, the probe reads low";
+  return label;
+}
 
 std::vector<float> randn(size_t n, uint32_t seed) {
   std::mt19937 g(seed);
@@ -54,10 +68,12 @@ void BM_Gemm(benchmark::State& st) {
   std::vector<uint16_t> x16(m * ld16);
   lk::to_bf16_rows(x.data(), k, k, x16.data(), ld16, 0, m);
   std::vector<float> y(m * n);
+  const auto t0 = std::chrono::steady_clock::now();
   for (auto _ : st) {
     lk::gemm(x.data(), k, x16.data(), ld16, m, p, {}, y.data(), n, 0, n);
     benchmark::DoNotOptimize(y.data());
   }
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   st.counters["GFLOP/s"] =
       benchmark::Counter(2.0 * static_cast<double>(m * n * k), benchmark::Counter::kIsIterationInvariantRate,
                          benchmark::Counter::kIs1000);
@@ -65,7 +81,7 @@ void BM_Gemm(benchmark::State& st) {
   if (peak > 0)
     st.counters["% peak"] = benchmark::Counter(2.0 * static_cast<double>(m * n * k) * 100.0 / (peak * 1e9),
                                                benchmark::Counter::kIsIterationInvariantRate);
-  st.SetLabel(lk::isa_name(lk::active_isa()));
+  st.SetLabel(gemm_label(2.0 * static_cast<double>(m * n * k), st.iterations(), seconds, peak));
 }
 BENCHMARK(BM_Gemm)
     ->ArgNames({"M", "N", "K", "bf16"})
@@ -96,10 +112,12 @@ void BM_GemmCold(benchmark::State& st) {
   std::vector<uint16_t> x16(m * ld16);
   lk::to_bf16_rows(x.data(), k, k, x16.data(), ld16, 0, m);
   std::vector<float> y(m * n);
-  lk::ThreadPool pool(threads);
+  // probed before the pool exists, so that no worker of ours shares the cores with the probe's threads
   if (g_peak_bf16_threads[threads] == 0)
     g_peak_bf16_threads[threads] = lk::probe_peak_gflops(lk::active_isa(), lk::WType::bf16, threads);
+  lk::ThreadPool pool(threads);
   size_t c = 0;
+  const auto t0 = std::chrono::steady_clock::now();
   for (auto _ : st) {
     const auto p = lk::weight_panels(w[c].data(), lk::WType::bf16, n, k);
     c = (c + 1) % copies;
@@ -111,13 +129,14 @@ void BM_GemmCold(benchmark::State& st) {
     pool.run_chunks(job, static_cast<int>(lk::gemm_pieces(m, (n + 31) / 32, static_cast<size_t>(threads))));
     benchmark::DoNotOptimize(y.data());
   }
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const double flop = 2.0 * static_cast<double>(m * n * k);
   st.counters["GFLOP/s"] =
       benchmark::Counter(flop, benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
   if (g_peak_bf16_threads[threads] > 0)
     st.counters["% peak"] = benchmark::Counter(flop * 100.0 / (g_peak_bf16_threads[threads] * 1e9),
                                                benchmark::Counter::kIsIterationInvariantRate);
-  st.SetLabel(lk::isa_name(lk::active_isa()));
+  st.SetLabel(gemm_label(flop, st.iterations(), seconds, g_peak_bf16_threads[threads]));
 }
 BENCHMARK(BM_GemmCold)
     ->ArgNames({"M", "N", "K", "threads"})

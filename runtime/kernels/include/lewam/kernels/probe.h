@@ -12,7 +12,8 @@ namespace lewam::kernels {
 // GFLOP/s of `threads` threads (each on its own core when the OS spreads them) issuing only the GEMM's inner
 // instruction of `isa` for `type` weights: FMA on f32 (vfmadd231ps zmm on avx512*, ymm on avx2, fmla on neon), and
 // for bf16 vdpbf16ps on avx512_bf16 (one dot-product = 4 flops per lane) or the FMA peak where the path widens.
-// 12 independent accumulator chains per thread hide the instruction latency. 0 for the portable path (no bound).
+// Enough independent accumulator chains per thread (24; 12 for AVX2's 16 registers) to hide the instruction's
+// latency: too few measure the latency, not the peak. 0 for the portable path (no bound).
 double probe_peak_gflops(Isa isa, WType type, int threads, double seconds = 0.2);
 
 // GB/s of `threads` threads each streaming its share of a `bytes` buffer (≫ last-level cache) with vector loads,
