@@ -175,7 +175,7 @@ LEWAM_AVX512BF16 void tile_bf16_dp(const uint16_t* a, size_t lda, const uint16_t
   __m512 acc[MR][NP];
 #pragma GCC unroll 8
   for (int r = 0; r < MR; ++r)
-#pragma GCC unroll 2
+#pragma GCC unroll 3
     for (int c = 0; c < NP; ++c)
       acc[r][c] = park_in ? _mm512_load_ps(park_in + (r * NP + c) * 16) : _mm512_setzero_ps();
   const size_t kp = (k + 1) / 2;
@@ -185,25 +185,25 @@ LEWAM_AVX512BF16 void tile_bf16_dp(const uint16_t* a, size_t lda, const uint16_t
     // Against prefetcht1, 13 alternating pairs of the full model all read the Euler step faster, by 0.2-0.9 ms
     // (prefetcht2 read as prefetcht1; the AVX-512F tile_bf16_widen measured alike with both and keeps t1).
     if (pf) _mm_prefetch(reinterpret_cast<const char*>(pf + kk * pfs), _MM_HINT_NTA);
-#pragma GCC unroll 2
+#pragma GCC unroll 3
     for (int c = 0; c < NP; ++c) bv[c] = _mm512_loadu_si512(b + c * ps + kk * 32);
 #pragma GCC unroll 8
     for (int r = 0; r < MR; ++r) {
       int32_t pair;
       std::memcpy(&pair, a + r * lda + 2 * kk, 4);
       const __m512i av = _mm512_set1_epi32(pair);
-#pragma GCC unroll 2
+#pragma GCC unroll 3
       for (int c = 0; c < NP; ++c) acc[r][c] = _mm512_dpbf16_ps(acc[r][c], (__m512bh)av, (__m512bh)bv[c]);
     }
   }
   if (park_out) {
 #pragma GCC unroll 8
     for (int r = 0; r < MR; ++r)
-#pragma GCC unroll 2
+#pragma GCC unroll 3
       for (int c = 0; c < NP; ++c) _mm512_store_ps(park_out + (r * NP + c) * 16, acc[r][c]);
     return;
   }
-#pragma GCC unroll 2
+#pragma GCC unroll 3
   for (int c = 0; c < NP; ++c) {
     const size_t cc = col + 16 * c;
     const __mmask16 mask = col_mask(cc, n1);
@@ -387,6 +387,19 @@ void gemm_bf16_dp(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, 
   const bool prefetch = m > kMr && m <= kPrefetchRows;
   if (prefetch && (k + 1) / 2 > 2 * kRangePairs) return gemm_bf16_dp_ranges(x16, ldx16, m, w, ep, y, ldy, n0, n1);
   const size_t kp = (k + 1) / 2;
+  // An odd number of panels (the attention's P·V at dh = 80: five) would end on a one-panel tile, whose 8
+  // accumulator chains are too few to cover vdpbf16ps's latency (it ran at about half the rate of the two-panel
+  // tiles in BM_Attention). Such a range starts with a three-panel tile (24 chains) instead, and the pairs follow.
+  const size_t panels = (n1 - n0 + 15) / 16;
+  if (panels >= 3 && panels % 2 == 1) {
+    const uint16_t* b = static_cast<const uint16_t*>(w.data) + (n0 / 16) * ps;
+    for (size_t i = 0; i < m; i += kMr) {
+      const int mr = static_cast<int>(std::min<size_t>(kMr, m - i));
+      const Epilogue e = rows_from(ep, i);
+      LEWAM_TILE_SWITCH(tile_bf16_dp, 3, mr, x16 + i * ldx16, ldx16, b, ps, k, e, y + i * ldy, ldy, n0, n1)
+    }
+    n0 += 48;
+  }
   drive<uint16_t>(
       x16, ldx16, m, w, y, ldy, n0, n1,
       [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col, size_t i) {
