@@ -259,6 +259,18 @@ inline TilePrefetch next_pair_prefetch(const uint16_t* b, size_t ps, size_t kp, 
   return tile_prefetch(col + 32 < n1 ? b + 2 * ps : nullptr, col + 48 < n1 ? b + 3 * ps : nullptr, kp, m, i);
 }
 
+// Many rows (the encoder's and the prefill's 256: 32 row tiles per pair): row tile t over a panel pair streams the
+// t-th equal share of the next pair (one or two panels, those inside the range), non-temporal as above, so the
+// next pair's first tile finds its lines in cache instead of waiting on DRAM. Measured (performance.md):
+// BM_GemmCold 256 rows 4-5 % faster on 1 and 2 threads, the full model's encoder 421-432 -> 408-414 ms.
+inline TilePrefetch spread_prefetch(const uint16_t* b, size_t ps, size_t kp, size_t m, size_t col, size_t n1,
+                                    size_t i) {
+  if (col + 32 >= n1) return {};
+  const size_t panels = col + 48 < n1 ? 2 : 1;
+  const size_t share = panels * ps / ((m + kMr - 1) / kMr);  // elements of the next pair per row tile
+  return {b + 2 * ps + (i / kMr) * share, std::max<size_t>(1, share / kp)};
+}
+
 // Loop order: panel pairs outer, rows inner, so a pair of weight panels is reused from cache across all rows.
 template <class T, class Tile1, class Tile2>
 inline void drive(const T* x, size_t ldx, size_t m, const Panels& w, float* y, size_t ldy, size_t n0, size_t n1,
@@ -382,8 +394,8 @@ void gemm_bf16_dp(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, 
   const size_t ps = w.panel_stride, k = w.k;
   // Few rows (the Euler steps' 32): each weight panel pair serves only m/8 row tiles, so the first tile over a pair
   // would wait on DRAM while the others run from cache. The tiles over a pair prefetch the next pair as they
-  // run (tile_prefetch), so the stream overlaps the arithmetic. With 256 rows the prefetched lines only crowd the
-  // cache (performance.md): not used there.
+  // run (tile_prefetch), so the stream overlaps the arithmetic. More rows spread the next pair over all their row
+  // tiles (spread_prefetch).
   const bool prefetch = m > kMr && m <= kPrefetchRows;
   if (prefetch && (k + 1) / 2 > 2 * kRangePairs) return gemm_bf16_dp_ranges(x16, ldx16, m, w, ep, y, ldy, n0, n1);
   const size_t kp = (k + 1) / 2;
@@ -409,7 +421,8 @@ void gemm_bf16_dp(const uint16_t* x16, size_t ldx16, size_t m, const Panels& w, 
       },
       [&](int mr, const uint16_t* a, const uint16_t* b, float* yy, size_t col, size_t i) {
         const Epilogue e = rows_from(ep, i);
-        const TilePrefetch pf = next_pair_prefetch(b, ps, kp, m, col, n1, i);
+        const TilePrefetch pf = m > kPrefetchRows ? spread_prefetch(b, ps, kp, m, col, n1, i)
+                                                  : next_pair_prefetch(b, ps, kp, m, col, n1, i);
         LEWAM_TILE_SWITCH(tile_bf16_dp, 2, mr, a, ldx16, b, ps, k, e, yy, ldy, col, n1, pf.p, pf.step)
       });
 }
