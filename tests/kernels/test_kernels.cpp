@@ -17,6 +17,7 @@
 
 #include "lewam/kernels/kernels.h"
 #include "lewam/kernels/pack.h"
+#include "lewam/kernels/probe.h"
 #include "lewam/kernels/reference.h"
 #include "lewam/kernels/thread_pool.h"
 
@@ -892,4 +893,22 @@ TEST(Isa, EveryPathIsSelectableAndNamed) {
   lk::Isa none{};
   EXPECT_FALSE(lk::isa_from_name("avx1024", none));
   EXPECT_FALSE(lk::isa_from_name(nullptr, none));
+}
+
+// The roofline probes answer for every multiply-add path the CPU offers, f32 and bf16, on 1 and 2 threads, and
+// give no bound for the portable C++ path; the read probe reads a positive bandwidth. (Whether a probe reads the
+// peak is a timing question: lewam-kernel-bench warns when a GEMM runs faster than its probe.)
+TEST(Probe, EveryMultiplyAddPathHasAPeakAndPortableHasNone) {
+  for (lk::Isa isa : isas())
+    for (auto type : {lk::WType::f32, lk::WType::bf16})
+      for (int threads : {1, 2}) {
+        const double g = lk::probe_peak_gflops(isa, type, threads, 0.005);
+        if (isa == lk::Isa::portable)
+          EXPECT_EQ(g, 0.0);
+        else
+          EXPECT_TRUE(std::isfinite(g) && g > 0.0) << lk::isa_name(isa) << " type " << static_cast<int>(type)
+                                                   << " threads " << threads << ": " << g;
+      }
+  const double r = lk::probe_read_gbs(size_t{8} << 20, 2, 0.005);
+  EXPECT_TRUE(std::isfinite(r) && r > 0.0) << r;
 }
