@@ -110,6 +110,34 @@ TEST(Policy, InferAllocatesNothing) {
   }
 }
 
+// On the CPU (a synchronous backend) every part of an Euler step is timed, each is counted once: together they
+// cover the steps' time (the gaps between them are a few clock reads per block) and never exceed it. A second call
+// starts from zero (the parts are the last call's, not a running sum).
+TEST(Policy, EulerStepPartsCoverTheSteps) {
+  for (auto dt : {lewam::WeightDtype::f32, lewam::WeightDtype::bf16}) {
+    auto p = make_policy(dt, 2, 0);
+    ASSERT_TRUE(p);
+    Images im(1);
+    std::vector<float> out(static_cast<size_t>(p->horizon() * p->action_dim()));
+    for (int call = 0; call < 2; ++call) {
+      ASSERT_EQ(p->infer(im.view(im.head), im.view(im.left), im.view(im.right), 0, nullptr, out.data()),
+                lewam::InferStatus::ok);
+      const lewam::StageTimings& t = p->last_timings();
+      int64_t sum = 0;
+      for (size_t q = 0; q < lewam::kEulerParts; ++q) {
+        const auto part = static_cast<lewam::EulerPart>(q);
+        EXPECT_GT(t.euler_part_ns[q], 0) << lewam::to_string(part) << " was not timed (call " << call << ")";
+        sum += t.euler_part_ns[q];
+      }
+      EXPECT_LE(sum, t.steps_ns) << "a part counted twice or outside the steps (call " << call << ")";
+      EXPECT_GE(static_cast<double>(sum), 0.8 * static_cast<double>(t.steps_ns))
+          << "the parts leave much of the steps untimed (call " << call << ")";
+    }
+  }
+  EXPECT_STREQ(lewam::to_string(lewam::EulerPart::attention_out), "attention_out");
+  EXPECT_STREQ(lewam::to_string(static_cast<lewam::EulerPart>(lewam::kEulerParts)), "unknown");
+}
+
 TEST(Policy, BadInputsAreRefused) {
   auto p = make_policy(lewam::WeightDtype::f32);
   ASSERT_TRUE(p);

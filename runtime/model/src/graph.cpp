@@ -40,6 +40,18 @@ const char* to_string(InferStatus s) {
   return "unknown";
 }
 
+const char* to_string(EulerPart p) noexcept {
+  switch (p) {
+    case EulerPart::action_in: return "action_in";
+    case EulerPart::norm_qkv: return "norm_qkv";
+    case EulerPart::qk_norm_kv: return "qk_norm_kv";
+    case EulerPart::attention_out: return "attention_out";
+    case EulerPart::norm_ffn: return "norm_ffn";
+    case EulerPart::action_out: return "action_out";
+  }
+  return "unknown";
+}
+
 namespace {
 
 using model::Buf;
@@ -177,7 +189,7 @@ class PolicyImpl final : public Policy {
   void update_task(int task);
   void prefill();
   void predictor_block(size_t layer, size_t mod_row, Buf x, Buf n, Buf qkv, Buf attn, Buf mlp, size_t T,
-                       size_t tok0, bool need_residual);
+                       size_t tok0, bool need_residual, int64_t* part_ns = nullptr);
   void euler(StageCapture* cap, const ChunkGuidance* guidance);
 
   ModelConfig cfg_{};
@@ -421,8 +433,9 @@ void PolicyImpl::update_task(int task) {
 // One ConditionalBlock (docs/model.md §7.2) over T tokens whose K/V go to cache slots [tok0, tok0 + T).
 // Vision tokens (tok0 = 0) attend to themselves; action tokens (tok0 = P) to all vision keys and causally to action
 // keys.
+// part_ns: when set, each part's time is added to part_ns[EulerPart] (synchronous backends only).
 void PolicyImpl::predictor_block(size_t layer, size_t mod_row, Buf xb, Buf nb, Buf qkvb, Buf attnb, Buf mlpb,
-                                 size_t T, size_t tok0, bool need_residual) {
+                                 size_t T, size_t tok0, bool need_residual, int64_t* part_ns) {
   const PredLayer& W = pred_[layer];
   const auto& pc = cfg_.predictor;
   const size_t D = D_, I = I_;
@@ -431,14 +444,25 @@ void PolicyImpl::predictor_block(size_t layer, size_t mod_row, Buf xb, Buf nb, B
   const View shift_mlp = m.at(3 * D), scale_mlp = m.at(4 * D), gate_mlp = m.at(5 * D);
   const View x = whole(xb, D), n = whole(nb, D), qkv = whole(qkvb, 3 * I), attn = whole(attnb, I);
   const View mlp_h = whole(mlpb, F_);
+  Clock::time_point t = part_ns ? Clock::now() : Clock::time_point{};
+  auto part_end = [&](EulerPart part) {
+    if (!part_ns) return;
+    const Clock::time_point now = Clock::now();
+    part_ns[static_cast<size_t>(part)] += std::chrono::duration_cast<std::chrono::nanoseconds>(now - t).count();
+    t = now;
+  };
   const Norm modulate{pc.norm_eps, {}, {}, shift_msa, scale_msa, nullptr};
   norm_lin(x, n, T, D, Norm{pc.attn_ln_eps, W.attn_ln_w, W.attn_ln_b, kNone, kNone, &modulate}, W.qkv, Epi::store,
            qkv);
+  part_end(EulerPart::norm_qkv);
   be_->qk_norm_rope_kv_write(layer, qkv, T, pc.qk_norm_eps, W.q_norm, W.k_norm, tok0);
+  part_end(EulerPart::qk_norm_kv);
   if (!need_residual) return;
   be_->cached_attention_linear(layer, qkv, T, tok0, attn, W.out.w, W.out.b, Epi::gated_add, gate_msa, x);
+  part_end(EulerPart::attention_out);
   const Norm modulate_mlp{pc.norm_eps, {}, {}, shift_mlp, scale_mlp, nullptr};
   norm_mlp(x, n, T, D, modulate_mlp, W.fc1, mlp_h, W.fc2, Epi::gated_add, x, gate_mlp);
+  part_end(EulerPart::norm_ffn);
 }
 
 void PolicyImpl::prefill() {
@@ -453,11 +477,16 @@ void PolicyImpl::euler(StageCapture* cap, const ChunkGuidance* guidance) {
   const View xs = whole(Buf::act_x, A_), v = whole(Buf::act_v, A_), h = whole(Buf::act_h, D_);
   const View n = whole(Buf::act_n, D_), mlp4 = whole(Buf::act_mlp, Hd_);
   const auto& pc = cfg_.predictor;
+  // The parts are timed between the calls, which on a synchronous backend return when their work is done.
+  int64_t* part_ns = be_->synchronous() ? timings_.euler_part_ns : nullptr;
   for (size_t k = 0; k < steps_; ++k) {
     const auto t0 = Clock::now();
     mlp(xs, H_, aproj1_, mlp4, aproj2_, Epi::store, h);
+    if (part_ns) part_ns[static_cast<size_t>(EulerPart::action_in)] += ns_since(t0);
     for (size_t i = 0; i < depth_; ++i)
-      predictor_block(i, k + 1, Buf::act_h, Buf::act_n, Buf::act_qkv, Buf::act_attn, Buf::act_mlp, H_, P_, true);
+      predictor_block(i, k + 1, Buf::act_h, Buf::act_n, Buf::act_qkv, Buf::act_attn, Buf::act_mlp, H_, P_, true,
+                      part_ns);
+    const auto t_out = Clock::now();
     const Norm final_norm{pc.final_ln_eps, pred_norm_w_, pred_norm_b_, kNone, kNone, nullptr};
     norm_mlp(h, n, H_, D_, final_norm, ahead1_, mlp4, ahead2_, Epi::store, v);
     if (k == 0 && cap && cap->first_velocity) be_->download(cap->first_velocity, v, H_, A_);
@@ -474,6 +503,7 @@ void PolicyImpl::euler(StageCapture* cap, const ChunkGuidance* guidance) {
       be_->guided_update(xs, v, whole(Buf::guide_target, A_), whole(Buf::guide_weight, 1), H_, A_, sigma, g, dt);
     }
     const int64_t ns = stage_end(t0);
+    if (part_ns) part_ns[static_cast<size_t>(EulerPart::action_out)] += ns_since(t_out);
     if (k < 64) timings_.step_ns[k] = ns;
     timings_.steps_ns += ns;
   }

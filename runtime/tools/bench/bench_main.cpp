@@ -7,6 +7,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <array>
 #include <cstdlib>
 #include <chrono>
 #include <cstdio>
@@ -53,11 +54,26 @@ double step_weight_bytes(const lewam::ModelConfig& c) {
   return params * (c.weight_dtype == lewam::WeightDtype::bf16 ? 2.0 : 4.0);
 }
 
+// The FLOPs of each lewam::EulerPart of one step (the action in/out MLPs are D → 4D → D-shaped; the attention
+// multiplies all P + H keys, the causal mask applies after the products). They sum to Flops::step.
+std::array<double, lewam::kEulerParts> euler_part_flops(const lewam::ModelConfig& c) {
+  const auto& p = c.predictor;
+  const double D = p.token_dim, I = double(p.heads) * p.dim_head, F = p.mlp, A = p.action_dim, H = p.horizon;
+  const double P = p.context_length, depth = p.depth;
+  std::array<double, lewam::kEulerParts> f{};
+  f[size_t(lewam::EulerPart::action_in)] = 2 * H * (A * 4 * D + 4 * D * D);
+  f[size_t(lewam::EulerPart::norm_qkv)] = depth * 2 * H * D * 3 * I;
+  f[size_t(lewam::EulerPart::attention_out)] = depth * (4 * H * (P + H) * I + 2 * H * I * D);
+  f[size_t(lewam::EulerPart::norm_ffn)] = depth * 4 * H * D * F;
+  f[size_t(lewam::EulerPart::action_out)] = 2 * H * (D * 4 * D + 4 * D * A);
+  return f;
+}
+
 Flops count_flops(const lewam::ModelConfig& c) {
   const auto& e = c.encoder;
   const auto& p = c.predictor;
   const double S = e.image_size, ps = e.patch_size, g = S / ps, Pe = g * g, E = e.hidden, Fe = e.mlp;
-  const double D = p.token_dim, I = double(p.heads) * p.dim_head, F = p.mlp, A = p.action_dim, H = p.horizon;
+  const double D = p.token_dim, I = double(p.heads) * p.dim_head, F = p.mlp;
   const double P = p.context_length, depth = p.depth;
   Flops f;
   f.encoder = 2 * Pe * E * (3 * ps * ps) +
@@ -65,9 +81,7 @@ Flops count_flops(const lewam::ModelConfig& c) {
   f.vision_proj = 2 * P * (E * 4 * D + 4 * D * D);
   const double pre_layer = 2 * P * D * 3 * I + 4 * P * P * I + 2 * P * I * D + 4 * P * D * F;
   f.prefill = (depth - 1) * pre_layer + 2 * P * D * 3 * I;  // last block: K/V only
-  f.step = 2 * H * (A * 4 * D + 4 * D * D) +
-           depth * (2 * H * D * 3 * I + 4 * H * (P + H) * I + 2 * H * I * D + 4 * H * D * F) +
-           2 * H * (D * 4 * D + 4 * D * A);
+  for (double part : euler_part_flops(c)) f.step += part;
   return f;
 }
 
@@ -230,6 +244,7 @@ int main(int argc, char** argv) {
             static_cast<double>(r.ru_utime.tv_usec + r.ru_stime.tv_usec) / 1e3);
   };
   std::vector<std::vector<double>> per_step(steps);
+  std::vector<double> part_ms[lewam::kEulerParts], gap_ms;  // per iteration: ms per step
   for (int it = 0; it < warmup + iterations; ++it) {
     const double c0 = cpu_ms_now();
     const auto st = p.infer(views[0], views[1], views[2], 0, nullptr, out.data());
@@ -251,6 +266,12 @@ int main(int argc, char** argv) {
     vproj.push_back(t.vision_proj_ns / 1e6);
     prefill.push_back(t.prefill_ns / 1e6);
     total.push_back(t.total_ns / 1e6);
+    int64_t gap_ns = t.steps_ns;
+    for (size_t q = 0; q < lewam::kEulerParts; ++q) {
+      part_ms[q].push_back(steps ? t.euler_part_ns[q] / 1e6 / static_cast<double>(steps) : 0.0);
+      gap_ns -= t.euler_part_ns[q];
+    }
+    gap_ms.push_back(steps ? gap_ns / 1e6 / static_cast<double>(steps) : 0.0);
     for (size_t k = 0; k < steps && k < 64; ++k) {
       per_step[k].push_back(t.step_ns[k] / 1e6);
       step_all.push_back(t.step_ns[k] / 1e6);
@@ -306,6 +327,15 @@ int main(int argc, char** argv) {
     if (r.flops <= 0 || peak <= 0 || std::string(r.name) == "total") return 0;
     return 100.0 * gflops(r.flops, r.ms) / peak;
   };
+  // An Euler step by part (synchronous backends): median ms per step of each part, and its % of the compute bound.
+  const auto part_fl = euler_part_flops(cfg);
+  double part_med[lewam::kEulerParts] = {}, part_sum = 0;
+  for (size_t q = 0; q < lewam::kEulerParts; ++q) part_sum += (part_med[q] = median(part_ms[q]));
+  const bool parts_timed = part_sum > 0;
+  auto part_pct = [&](size_t q) {
+    return cpu_backend && peak > 0 && part_fl[q] > 0 && part_med[q] > 0 ? 100.0 * gflops(part_fl[q], part_med[q]) / peak
+                                                                        : 0.0;
+  };
   if (json) {
     nlohmann::json j;
     j["weights"] = weights;
@@ -323,6 +353,11 @@ int main(int argc, char** argv) {
                                  {"pct_of_read_bound", step_ms > 0 ? 100.0 * step_read_ms / step_ms : 0.0},
                                  {"pct_of_compute_bound", step_ms > 0 ? 100.0 * step_compute_ms / step_ms : 0.0}};
     for (size_t k = 0; k < steps; ++k) j["euler_steps_median_ms"].push_back(median(per_step[k]));
+    if (parts_timed)
+      for (size_t q = 0; q < lewam::kEulerParts; ++q)
+        j["euler_step_parts"][lewam::to_string(static_cast<lewam::EulerPart>(q))] = {
+            {"median_ms_per_step", part_med[q]}, {"gflop", part_fl[q] / 1e9}, {"pct_of_compute_bound", part_pct(q)}};
+    if (parts_timed) j["euler_step_between_parts_ms"] = median(gap_ms);
     j["cpu_ms_per_chunk"] = median(cpu);
     j["load_average_1min"] = load1;
     j["peak_rss_mb"] = rss_mb;
@@ -353,6 +388,22 @@ int main(int argc, char** argv) {
       std::printf("%-12s %12.3f %10.2f %10.1f %8s\n", r.name, r.ms, r.flops / 1e9, gflops(r.flops, r.ms), "-");
     else
       std::printf("%-12s %12.3f %10s %10s %8s\n", r.name, r.ms, "-", "-", "-");
+  }
+  if (parts_timed) {
+    std::printf("euler step by part (median over the iterations of ms per step, each part's blocks summed; %zu blocks):\n",
+                static_cast<size_t>(cfg.predictor.depth));
+    for (size_t q = 0; q < lewam::kEulerParts; ++q) {
+      const char* name = lewam::to_string(static_cast<lewam::EulerPart>(q));
+      if (part_fl[q] > 0 && part_pct(q) > 0)
+        std::printf("  %-14s %9.3f %10.2f %10.1f %7.1f%% compute\n", name, part_med[q], part_fl[q] / 1e9,
+                    gflops(part_fl[q], part_med[q]), part_pct(q));
+      else if (part_fl[q] > 0)
+        std::printf("  %-14s %9.3f %10.2f %10.1f %8s\n", name, part_med[q], part_fl[q] / 1e9,
+                    gflops(part_fl[q], part_med[q]), "-");
+      else
+        std::printf("  %-14s %9.3f %10s %10s %8s\n", name, part_med[q], "-", "-", "-");
+    }
+    std::printf("  %-14s %9.3f (a step's time outside the parts)\n", "between parts", median(gap_ms));
   }
   std::printf("process CPU time per chunk %.1f ms (%.1f GFLOP per CPU-second); 1-min load average %.2f\n",
               median(cpu), median(cpu) > 0 ? total_flops / (median(cpu) * 1e6) : 0.0, load1);

@@ -68,12 +68,21 @@ struct ChunkGuidance {
   float max_guidance_weight = kDefaultMaxGuidanceWeight;  // beta: cap of the guidance weight (finite, >= 0)
 };
 
+// The parts of an Euler step, in the order they run (StageTimings::euler_part_ns). The predictor's four per-block
+// parts are summed over its blocks; attention_out is the attention fused with its output projection.
+enum class EulerPart : uint8_t { action_in, norm_qkv, qk_norm_kv, attention_out, norm_ffn, action_out };
+inline constexpr size_t kEulerParts = 6;
+const char* to_string(EulerPart p) noexcept;
+
 // Median-free raw timings of the last infer() call, nanoseconds.
 struct StageTimings {
   // adafuse_ns is 0 on an asynchronous backend (GLES): AdaFuse is then inside encoder_ns.
   int64_t preprocess_ns = 0, encoder_ns = 0, adafuse_ns = 0, vision_proj_ns = 0, prefill_ns = 0;
   int64_t steps_ns = 0;       // all Euler steps together
   int64_t step_ns[64] = {};   // per Euler step
+  // Each EulerPart summed over all steps. Only on a synchronous backend (the CPU): on a GPU queue a call returns
+  // before its work is done, so these stay 0 there. action_out includes the host's state update.
+  int64_t euler_part_ns[kEulerParts] = {};
   int64_t total_ns = 0;
 };
 
