@@ -7,6 +7,8 @@
 // over column panels as the CPU backend splits a linear, against the probed peak of that many threads.
 #include <benchmark/benchmark.h>
 
+#include <atomic>
+
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -241,6 +243,18 @@ BENCHMARK(BM_SelfAttention)
     ->ArgsProduct({{256}, {0, 1}, {1, 2}})
     ->UseRealTime()
     ->Unit(benchmark::kMicrosecond);
+
+// A fork-join of the pool with no work: one run (a chunk per thread, as a GEMM) or 16 chunks claimed as the threads
+// finish (as the per-head attention), 2 threads. What a parallel region costs beyond its work.
+void BM_ForkJoin(benchmark::State& st) {
+  const int chunks = static_cast<int>(st.range(0));
+  lk::ThreadPool pool(2);
+  std::atomic<int> sink{0};
+  auto job = [&](int, int c, int) { if (c < 0) sink.fetch_add(1, std::memory_order_relaxed); };
+  for (auto _ : st) pool.run_chunks(job, chunks);
+  benchmark::DoNotOptimize(sink.load());
+}
+BENCHMARK(BM_ForkJoin)->ArgNames({"chunks"})->Arg(2)->Arg(16)->UseRealTime()->Unit(benchmark::kMicrosecond);
 
 BENCHMARK(BM_Attention)
     ->ArgNames({"tq", "tk", "bf16"})
