@@ -8,7 +8,6 @@
 #include <benchmark/benchmark.h>
 
 #include <atomic>
-
 #include <chrono>
 #include <cmath>
 #include <cstdio>
