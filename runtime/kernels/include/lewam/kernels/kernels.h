@@ -6,8 +6,8 @@
 // gelu, softmax_rows, softmax_rows_bf16, to_bf16_rows, layernorm, rmsnorm, rope and the bf16 pack_k / pack_v:
 //   gemm, f32 weights   AVX-512F (8×32 tiles) | AVX2+FMA (6×16) | NEON (4×16) | portable C++ tiles.
 //   gemm, bf16 weights  vdpbf16ps on AVX512-BF16 (8×32, and 8×48 first where a range has an odd number of
-//                       16-column panels; up to 32 rows the next weight panels are prefetched into
-//                       L2 while the current ones are used), BFDOT on NEON with FEAT_BF16 (4×16); on AVX-512F, AVX2
+//                       16-column panels; from 9 rows the row tiles over a panel pair prefetch the next pair,
+//                       non-temporal, while they run), BFDOT on NEON with FEAT_BF16 (4×16); on AVX-512F, AVX2
 //                       and plain NEON the bf16 pairs are widened to f32 for the f32 FMA (AVX2 from 16 rows: activations
 //                       widened once per k block, 5×16 tile over L2-sized column blocks, the next block prefetched);
 //                       portable C++ otherwise.
