@@ -353,11 +353,12 @@ int main(int argc, char** argv) {
                                  {"pct_of_read_bound", step_ms > 0 ? 100.0 * step_read_ms / step_ms : 0.0},
                                  {"pct_of_compute_bound", step_ms > 0 ? 100.0 * step_compute_ms / step_ms : 0.0}};
     for (size_t k = 0; k < steps; ++k) j["euler_steps_median_ms"].push_back(median(per_step[k]));
-    if (parts_timed)
+    if (parts_timed) {
       for (size_t q = 0; q < lewam::kEulerParts; ++q)
         j["euler_step_parts"][lewam::to_string(static_cast<lewam::EulerPart>(q))] = {
             {"median_ms_per_step", part_med[q]}, {"gflop", part_fl[q] / 1e9}, {"pct_of_compute_bound", part_pct(q)}};
-    if (parts_timed) j["euler_step_between_parts_ms"] = median(gap_ms);
+      j["euler_step_between_parts_ms"] = median(gap_ms);
+    }
     j["cpu_ms_per_chunk"] = median(cpu);
     j["load_average_1min"] = load1;
     j["peak_rss_mb"] = rss_mb;
