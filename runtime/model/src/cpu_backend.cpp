@@ -425,7 +425,8 @@ class CpuBackend final : public Backend {
   // too). The split only moves whole units (the GEMM's grain: 32 columns, 16 below 64) between threads, so every
   // output is computed exactly as before. What is left, the threads' finish times 2-5 % apart, is noise that
   // changes from call to call; work stealing (a unit per call, the kernel prefetching past each call's columns)
-  // shortened the waits but made the qkv, fc1 and fc2 GEMMs 2-9 % slower (performance.md, tenth session).
+  // shortened the waits but made the qkv, fc1 and fc2 GEMMs slower in every run, by up to 9 %: the calls alone
+  // cost 0.5-4 % (performance.md, tenth session).
   struct Balance {
     size_t n = 0, k = 0;  // the shape (0: free slot)
     float share[kMaxThreads] = {};
