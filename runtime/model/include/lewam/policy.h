@@ -71,7 +71,7 @@ struct ChunkGuidance {
 // The parts of an Euler step, in the order they run (StageTimings::euler_part_ns). The predictor's four per-block
 // parts are summed over its blocks; attention_out is the attention fused with its output projection.
 enum class EulerPart : uint8_t { action_in, norm_qkv, qk_norm_kv, attention_out, norm_ffn, action_out };
-inline constexpr size_t kEulerParts = 6;
+inline constexpr size_t kEulerParts = static_cast<size_t>(EulerPart::action_out) + 1;  // action_out stays last
 const char* to_string(EulerPart p) noexcept;
 
 // Median-free raw timings of the last infer() call, nanoseconds.
