@@ -1,6 +1,7 @@
-# lewam_model: the Policy = the LeWAM graph (graph.cpp) written once against the Backend interface
-# (include/lewam/model/backend.h), and its backends: the CPU backend (cpu_backend.cpp on lewam_kernels, its memory
-# plan cpu_plan.cpp, the shared image preprocessing preprocess.cpp + resize.cpp).
+# lewam_model: the Policy = the LeWAM graph (graph.cpp) written once against the Backend interface (src/backend.h,
+# an implementation header: the public API is include/lewam/policy.h), and its backends: the CPU backend
+# (cpu_backend.cpp on lewam_kernels, its memory plan cpu_plan.cpp, the shared image preprocessing preprocess.cpp +
+# resize.cpp).
 add_library(lewam_model STATIC
   src/graph.cpp
   src/backend.cpp

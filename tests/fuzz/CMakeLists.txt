@@ -25,6 +25,7 @@ endfunction()
 lewam_fuzz(weight-file SOURCES fuzz_weight_file.cpp LIBS lewam_model)
 lewam_fuzz(safetensors SOURCES fuzz_safetensors.cpp LIBS lewam_exporter)
 lewam_fuzz(checkpoint-config SOURCES fuzz_checkpoint_config.cpp LIBS lewam_exporter lewam_model)
+target_include_directories(fuzz-checkpoint-config PRIVATE ${PROJECT_SOURCE_DIR}/runtime/model/src)  # backend.h
 lewam_fuzz(piper-codec SOURCES fuzz_piper_codec.cpp LIBS lewam_hal)
 lewam_fuzz(fake-piper-commands SOURCES fuzz_fake_piper_commands.cpp LIBS lewam_fake_piper)
 lewam_fuzz(image SOURCES fuzz_image.cpp LIBS lewam_image lewam_exporter)

@@ -12,7 +12,7 @@
 #include "fuzz_support.h"
 #include "lewam/exporter/export.h"
 #include "lewam/format/weight_file.h"
-#include "lewam/model/backend.h"
+#include "backend.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   using namespace lewam::exporter;

@@ -12,7 +12,7 @@
 
 #include "gles/gles_backend.h"
 #include "gles_test_util.h"
-#include "lewam/model/backend.h"
+#include "backend.h"
 #include "lewam/policy.h"
 
 namespace {

@@ -2,6 +2,7 @@
 # across thread counts / task cache / capture, arena-size refusal.
 add_executable(lewam_policy_test test_policy.cpp)
 target_link_libraries(lewam_policy_test PRIVATE lewam_model lewam_exporter lewam_test_alloc_counter GTest::gtest_main)
+target_include_directories(lewam_policy_test PRIVATE ${PROJECT_SOURCE_DIR}/runtime/model/src)  # backend.h (buffer sizes)
 lewam_target_defaults(lewam_policy_test)
 # Not "arm64": under qemu these take ~10 s each; the arm64 preset covers the model through the parity tests.
 lewam_gtest(lewam_policy_test "model." "sanitize;tsan")

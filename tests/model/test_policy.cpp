@@ -20,7 +20,7 @@
 #include "alloc_counter.h"
 #include "lewam/exporter/export.h"
 #include "lewam/format/weight_file.h"
-#include "lewam/model/backend.h"
+#include "backend.h"
 #include "lewam/kernels/kernels.h"
 #include "lewam/policy.h"
 

@@ -1,4 +1,4 @@
-#include "lewam/model/backend.h"
+#include "backend.h"
 
 #include <algorithm>
 

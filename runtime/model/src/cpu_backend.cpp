@@ -18,8 +18,8 @@
 #include "cpu_plan.h"
 #include "lewam/kernels/kernels.h"
 #include "lewam/kernels/thread_pool.h"
-#include "lewam/model/backend.h"
-#include "lewam/policy.h"
+#include "backend.h"
+#include "lewam/image_view.h"
 #include "preprocess.h"
 
 namespace lewam::model {

@@ -8,7 +8,7 @@
 
 #include "lewam/format/model_config.h"
 #include "lewam/kernels/kernels.h"
-#include "lewam/model/backend.h"
+#include "backend.h"
 #include "lewam/model/limits.h"
 
 namespace lewam::model {

@@ -1,4 +1,4 @@
-// The LeWAM graph (docs/model.md §3–§9), written once against the Backend interface (lewam/model/backend.h): the Policy.
+// The LeWAM graph (docs/model.md §3–§9), written once against the Backend interface (src/backend.h): the Policy.
 //
 // Stage order inside infer(): preprocess (triplet canvas → clamp/normalise → encoder resize) → patchify → I-JEPA
 // encoder (AdaFuse accumulated layer by layer) → vision_proj → prefill (vision K/V cache per layer) → Euler steps
@@ -18,7 +18,7 @@
 
 #include "lewam/format/weight_file.h"
 #include "lewam/kernels/pack.h"
-#include "lewam/model/backend.h"
+#include "backend.h"
 #include "lewam/model/graph.h"
 #include "lewam/model/limits.h"
 #include "noise.h"

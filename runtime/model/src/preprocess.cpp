@@ -6,7 +6,7 @@
 #include "lewam/kernels/kernels.h"
 #include "lewam/kernels/pack.h"
 #include "lewam/model/limits.h"
-#include "lewam/policy.h"
+#include "lewam/image_view.h"
 #include "resize.h"
 
 namespace lewam::model {

@@ -8,7 +8,7 @@
 #include <cstdint>
 #include <string>
 
-#include "lewam/policy.h"
+#include "lewam/image_view.h"
 #include "lewam/status.h"
 
 namespace lewam::image {

@@ -11,18 +11,12 @@
 #include <string>
 
 #include "lewam/format/model_config.h"
-#include "lewam/model/backend.h"
+#include "lewam/image_view.h"
+#include "lewam/model/backend_kind.h"
+#include "lewam/model/limits.h"
 #include "lewam/status.h"
 
 namespace lewam {
-
-// An 8-bit interleaved RGB image (R, G, B order; OpenCV's BGR must be converted by the caller).
-struct ImageView {
-  const uint8_t* data = nullptr;
-  int width = 0;
-  int height = 0;
-  int stride_bytes = 0;  // bytes per row; >= 3 * width
-};
 
 struct PolicyOptions {
   // cpu, gles, or automatic: GLES when a hardware GPU (not a software renderer) offers EGL + GLES 3.1, else CPU.

@@ -26,7 +26,7 @@
 #include "lewam/kernels/pack.h"
 #include "lewam/kernels/thread_pool.h"
 #include "lewam/model/limits.h"
-#include "lewam/policy.h"
+#include "lewam/image_view.h"
 #include "preprocess.h"
 
 namespace lewam::model {

@@ -9,7 +9,7 @@
 #include <memory>
 
 #include "gles_context.h"
-#include "lewam/model/backend.h"
+#include "backend.h"
 
 namespace lewam::model {
 

@@ -1,3 +1,4 @@
+// Implementation header of lewam_model (not installed; a Policy user needs only lewam/policy.h).
 // The backend seam: the LeWAM graph (graph.cpp: preprocess → encoder + AdaFuse → vision_proj → prefill → Euler
 // loop, guided or not) is written once against this interface; a backend executes its ops on its own memory.
 //
@@ -22,11 +23,9 @@
 
 #include "lewam/format/model_config.h"
 #include "lewam/format/weight_file.h"
+#include "lewam/image_view.h"
+#include "lewam/model/backend_kind.h"
 #include "lewam/status.h"
-
-namespace lewam {
-struct ImageView;
-}
 
 namespace lewam::model {
 
@@ -108,11 +107,6 @@ enum class Epi : uint8_t {
   add,        // y += acc + bias             (residual)
   gated_add,  // y += gate[j] · (acc + bias) (gate broadcast over rows)
 };
-
-enum class BackendKind : uint8_t { cpu, gles, automatic };
-const char* to_string(BackendKind k);
-// "cpu" | "gles" | "auto"; false on anything else.
-bool backend_kind_from_name(const std::string& s, BackendKind& out);
 
 struct BackendOptions {
   int threads = 2;              // CPU: workers incl. the caller
