@@ -235,11 +235,22 @@ Result<ExportReport> export_model(Checkpoint& ck, const std::string& out_path, c
     return Status::error("internal: no source for output tensor '" + n + "'");
   };
 
+  // An int8 weight's per-channel scales, computed with its quantization and written as the NAME.w_scale tensor that
+  // follows it in expected_tensors().
+  std::string scale_of;
+  std::vector<float> scales;
+  auto is_scale = [](const std::string& n) { return n.size() > 8 && n.compare(n.size() - 8, 8, ".w_scale") == 0; };
   for (const auto& s : specs) {
     uint64_t elems = 1;
     for (auto d : s.shape) elems *= d;
     logical.assign(elems, 0.0f);
-    if (Status st = fill(s.name); !st) return R(Status::error("exporting '" + s.name + "': " + st.message()));
+    if (is_scale(s.name)) {
+      if (scale_of != s.name.substr(0, s.name.size() - 6) || scales.size() != elems)
+        return R(Status::error("internal: '" + s.name + "' does not follow its int8 weight"));
+      logical = scales;
+    } else if (Status st = fill(s.name); !st) {
+      return R(Status::error("exporting '" + s.name + "': " + st.message()));
+    }
     for (float v : logical)
       if (!std::isfinite(v))
         return R(Status::error(ck.origin + ": tensor for '" + s.name + "' contains NaN or Inf (source checkpoint)"));
@@ -249,10 +260,17 @@ Result<ExportReport> export_model(Checkpoint& ck, const std::string& out_path, c
       const size_t N = s.shape[0], K = s.shape[1];
       nbytes = format::packed_bytes(N, K, format::dtype_bytes(s.dtype));
       stored.resize(nbytes);
-      if (s.dtype == format::DType::bf16)
+      if (s.dtype == format::DType::bf16) {
         format::pack_panel16_bf16(logical.data(), N, K, reinterpret_cast<uint16_t*>(stored.data()));
-      else
+      } else if (s.dtype == format::DType::i8) {
+        scales.assign(N, 0.0f);
+        scale_of = s.name;
+        if (!format::quantize_panel16_i8(logical.data(), N, K, reinterpret_cast<int8_t*>(stored.data()),
+                                         scales.data()))
+          return R(Status::error("internal: '" + s.name + "' not finite after the check"));
+      } else {
         format::pack_panel16_f32(logical.data(), N, K, reinterpret_cast<float*>(stored.data()));
+      }
       data = stored.data();
     } else if (s.dtype == format::DType::bf16) {
       stored.resize(elems * 2);

@@ -17,9 +17,9 @@ namespace {
 
 void usage(FILE* f) {
   std::fputs(
-      "usage: lewam-export CHECKPOINT_DIR -o MODEL.lwm [--dtype f32|bf16] [--steps N] [--shift S]\n"
+      "usage: lewam-export CHECKPOINT_DIR -o MODEL.lwm [--dtype f32|bf16|int8] [--steps N] [--shift S]\n"
       "                    [--action-mode absolute|delta] [--execute-steps N]\n"
-      "       lewam-export --synthetic full|tiny [--seed N] [--dtype f32|bf16] [--steps N] [--shift S] -o MODEL.lwm\n"
+      "       lewam-export --synthetic full|tiny [--seed N] [--dtype f32|bf16|int8] [--steps N] [--shift S] -o MODEL.lwm\n"
       "CHECKPOINT_DIR is the upstream diffusers layout: model_index.json, predictor/{config.json,\n"
       "diffusion_pytorch_model.safetensors}, vision_encoder/{config.json,model.safetensors},\n"
       "scheduler/scheduler_config.json, stats/dataset_stats.json.\n",
@@ -72,10 +72,11 @@ int main(int argc, char** argv) {
     } else if (a == "-o" || a == "--output") {
       output = value("output file");
     } else if (a == "--dtype") {
-      const std::string v = value("f32|bf16");
+      const std::string v = value("f32|bf16|int8");
       if (v == "f32") opt.dtype = WeightDtype::f32;
       else if (v == "bf16") opt.dtype = WeightDtype::bf16;
-      else bad(v.c_str(), "f32 or bf16");
+      else if (v == "int8") opt.dtype = WeightDtype::int8;
+      else bad(v.c_str(), "f32, bf16 or int8");
     } else if (a == "--steps") {
       opt.steps = static_cast<uint32_t>(integer(1, 10000));
     } else if (a == "--shift") {
@@ -144,7 +145,7 @@ int main(int argc, char** argv) {
   std::fprintf(stderr,
                "lewam-export: wrote %s (%.3f GB, %s, %llu of %llu checkpoint parameters used, %u steps, shift %g) in "
                "%.1f s\n",
-               output.c_str(), double(rep->file_bytes) / 1e9, c.weight_dtype == WeightDtype::bf16 ? "bf16" : "f32",
+               output.c_str(), double(rep->file_bytes) / 1e9, c.weight_dtype == WeightDtype::bf16 ? "bf16" : c.weight_dtype == WeightDtype::int8 ? "int8" : "f32",
                static_cast<unsigned long long>(rep->parameters),
                static_cast<unsigned long long>(rep->checkpoint_parameters), c.schedule.steps, double(c.schedule.shift),
                s);

@@ -8,6 +8,8 @@ add_library(lewam_kernels STATIC
   src/x86_avx2.cpp
   src/probe.cpp
   src/neon.cpp
+  src/int8.cpp
+  src/neon_i8.cpp
   src/thread_pool.cpp
   src/reference.cpp)
 target_include_directories(lewam_kernels PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)

@@ -54,7 +54,7 @@ TEST_F(WeightFileTest, RoundTripConfigAndData) {
   ASSERT_TRUE(r.is_ok()) << r.message();
   const WeightFile& f = **r;
   EXPECT_EQ(f.version_major(), kVersionMajor);
-  EXPECT_EQ(f.version_minor(), kVersionMinor);
+  EXPECT_EQ(f.version_minor(), 0);  // an f32 file stays 1.0 (version_minor_for): older readers load it
   EXPECT_EQ(encode_config(f.config()), encode_config(tiny_config()));
   EXPECT_EQ(f.config().arena_bytes, 12345u);
   EXPECT_EQ(f.tensors().size(), expected_tensors(tiny_config()).size());
@@ -164,7 +164,7 @@ TEST_F(WeightFileTest, FlippedVersionByteSaysCorruptedWithBothVersions) {
     EXPECT_NE(e.find("corrupted header"), std::string::npos) << e;
     const std::string v = std::to_string(load_u16(b.data() + hdr::version_major)) + ".0";
     EXPECT_NE(e.find("reads " + v), std::string::npos) << e;
-    EXPECT_NE(e.find("supports 1.0"), std::string::npos) << e;
+    EXPECT_NE(e.find("supports 1." + std::to_string(kVersionMinor)), std::string::npos) << e;
     EXPECT_EQ(e.find("re-export"), std::string::npos) << e;
   }
 }

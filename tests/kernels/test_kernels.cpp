@@ -9,6 +9,7 @@
 #include <cstring>
 #include <limits>
 #include <random>
+#include <string>
 #include <vector>
 
 #if defined(__aarch64__)
@@ -911,4 +912,190 @@ TEST(Probe, EveryMultiplyAddPathHasAPeakAndPortableHasNone) {
       }
   const double r = lk::probe_read_gbs(size_t{8} << 20, 2, 0.005);
   EXPECT_TRUE(std::isfinite(r) && r > 0.0) << r;
+}
+
+// ---- int8 (W8A8) ----
+namespace {
+// An independent statement of the row quantizer (kernels.h quantize_rows, format::i8_scale / i8_factor): the
+// scale, and q = round-half-even(x · 127 / amax) clamped to ±127.
+void quantize_ref(const float* x, size_t k, int* q, float* scale) {
+  float amax = 0;
+  for (size_t j = 0; j < k; ++j) amax = std::max(amax, std::fabs(x[j]));
+  *scale = amax >= 1e-30f ? amax / 127.0f : 0.0f;
+  const float f = amax >= 1e-30f ? 127.0f / amax : 0.0f;
+  for (size_t j = 0; j < k; ++j) q[j] = static_cast<int>(std::clamp(std::nearbyint(x[j] * f), -127.0f, 127.0f));
+}
+// The operand's value q at (row i, col j) in the active path's form.
+int operand_q(const std::vector<uint8_t>& x8, size_t ld, size_t i, size_t j) {
+  const uint8_t b = x8[i * ld + j];
+  return std::string(lk::i8_path_name()).find("vnni") != std::string::npos ? int{b} - 128
+                                                                             : int{static_cast<int8_t>(b)};
+}
+
+struct I8Weights {
+  std::vector<int8_t> packed;
+  std::vector<float> scale;
+  std::vector<int32_t> colsum;
+  lk::Panels p;
+};
+I8Weights make_i8(const std::vector<float>& w, size_t n, size_t k) {
+  I8Weights r;
+  r.packed.resize(lk::packed_bytes(n, k, 1));
+  r.scale.resize(n);
+  r.colsum.resize(n);
+  EXPECT_TRUE(lewam::format::quantize_panel16_i8(w.data(), n, k, r.packed.data(), r.scale.data()));
+  lk::i8_column_sums(r.packed.data(), n, k, r.colsum.data());
+  r.p = lk::weight_panels(r.packed.data(), lk::WType::i8, n, k);
+  r.p.scale = r.scale.data();
+  r.p.colsum = r.colsum.data();
+  return r;
+}
+}  // namespace
+
+TEST(Int8, WeightQuantizationIsPerChannelSymmetricRoundHalfEven) {
+  // Row 0: amax 127 (factor 1), so the ties 2.5 / 3.5 / -2.5 round to 2 / 4 / -2; row 1 all zero; row 2 random.
+  const size_t n = 3, k = 6;
+  std::vector<float> w = {127.0f, 2.5f, 3.5f, -2.5f, -127.0f, 0.49f, 0, 0, 0, 0, 0, 0};
+  const auto r = randn(k, 5);
+  w.insert(w.end(), r.begin(), r.end());
+  const I8Weights q = make_i8(w, n, k);
+  EXPECT_EQ(q.scale[0], 1.0f);
+  EXPECT_EQ(q.scale[1], 0.0f);
+  const int want0[6] = {127, 2, 4, -2, -127, 0};
+  for (size_t c = 0; c < k; ++c) EXPECT_EQ(lk::packed_at_i8(q.packed.data(), n, k, 0, c), want0[c]) << c;
+  for (size_t c = 0; c < k; ++c) EXPECT_EQ(lk::packed_at_i8(q.packed.data(), n, k, 1, c), 0);
+  int qr[6];
+  float sr;
+  quantize_ref(w.data() + 2 * k, k, qr, &sr);
+  EXPECT_EQ(q.scale[2], sr);
+  int sum = 0;
+  for (size_t c = 0; c < k; ++c) {
+    EXPECT_EQ(lk::packed_at_i8(q.packed.data(), n, k, 2, c), qr[c]) << c;
+    sum += qr[c];
+  }
+  EXPECT_EQ(q.colsum[2], sum);
+  EXPECT_EQ(q.colsum[0], 127 + 2 + 4 - 2 - 127);
+  std::vector<float> bad = w;
+  bad[7] = std::numeric_limits<float>::infinity();
+  std::vector<int8_t> dst(lk::packed_bytes(n, k, 1));
+  std::vector<float> s(n);
+  EXPECT_FALSE(lewam::format::quantize_panel16_i8(bad.data(), n, k, dst.data(), s.data()));
+}
+
+TEST(Int8, RowQuantizationIsTheSameOnEveryPath) {
+  const size_t m = 7, k = 37, ld = lk::i8_stride(k);
+  std::vector<float> x = randn(m * k, 11, 3.0f);
+  for (size_t j = 0; j < k; ++j) x[1 * k + j] = 0.0f;                               // an all-zero row
+  for (size_t j = 0; j < k; ++j) x[2 * k + j] = static_cast<float>(j % 9) - 4.5f;  // ties at amax 4.5 ... none exact
+  x[3 * k] = 127.0f, x[3 * k + 1] = 0.5f, x[3 * k + 2] = 1.5f, x[3 * k + 3] = -0.5f;  // factor 1: ties 0, 2, -0
+  x[4 * k + 5] = std::numeric_limits<float>::quiet_NaN();
+  IsaGuard guard;
+  for (lk::Isa isa : isas()) {
+    lk::set_isa(isa);
+    std::vector<uint8_t> x8(m * ld, 0xEE);
+    std::vector<float> scale(m, -1.0f);
+    lk::quantize_rows(x.data(), k, k, x8.data(), ld, scale.data(), 0, m);
+    for (size_t i = 0; i < m; ++i) {
+      if (i == 4) {
+        EXPECT_TRUE(std::isnan(scale[i])) << lk::isa_name(isa);
+        continue;
+      }
+      int q[64];
+      float s;
+      quantize_ref(x.data() + i * k, k, q, &s);
+      EXPECT_EQ(bits(scale[i]), bits(s)) << lk::isa_name(isa) << " row " << i;
+      for (size_t j = 0; j < k; ++j) ASSERT_EQ(operand_q(x8, ld, i, j), q[j]) << lk::isa_name(isa) << " " << i << "," << j;
+      for (size_t j = k; j < (k + 3) / 4 * 4; ++j) EXPECT_EQ(operand_q(x8, ld, i, j), 0);
+    }
+    EXPECT_EQ(operand_q(x8, ld, 3, 1), 0);
+    EXPECT_EQ(operand_q(x8, ld, 3, 2), 2);
+  }
+}
+
+// Exact integer sums on every path; with Epi::store the float epilogue (product of the scales, then the bias) is
+// the same two roundings everywhere, so every path equals this reference bit for bit. The other epilogues within
+// float rounding of it (the AVX-512 gated residual is one FMA).
+TEST(Int8, GemmIsExactOnEveryPathAndEveryShape) {
+  const GemmCase cases[] = {{1, 1, 1}, {3, 14, 7}, {8, 32, 64}, {13, 50, 33}, {32, 80, 96}, {17, 48, 128},
+                            {9, 16, 5}, {11, 300, 1101}, {32, 144, 1280}, {40, 96, 66}};
+  uint32_t seed = 100;
+  IsaGuard guard;
+  for (const auto& c : cases) {
+    const auto w = randn(c.n * c.k, seed++, 1.f / std::sqrt(static_cast<float>(c.k)));
+    const auto x = randn(c.m * c.k, seed++);
+    const auto bias = randn(c.n, seed++);
+    const auto gate = randn(c.n, seed++);
+    const auto y0 = randn(c.m * c.n, seed++);
+    const I8Weights q = make_i8(w, c.n, c.k);
+    std::vector<int> qx(c.m * c.k);
+    std::vector<float> sx(c.m);
+    for (size_t i = 0; i < c.m; ++i) quantize_ref(x.data() + i * c.k, c.k, qx.data() + i * c.k, &sx[i]);
+    for (auto op : {lk::Epi::store, lk::Epi::gelu, lk::Epi::add, lk::Epi::gated_add}) {
+      std::vector<float> want = y0;
+      for (size_t i = 0; i < c.m; ++i)
+        for (size_t j = 0; j < c.n; ++j) {
+          int64_t acc = 0;
+          for (size_t t = 0; t < c.k; ++t) acc += int64_t{qx[i * c.k + t]} * lk::packed_at_i8(q.packed.data(), c.n, c.k, j, t);
+          volatile float prod = static_cast<float>(acc) * (sx[i] * q.scale[j]);  // no FMA with the sum below
+          const float v = prod + bias[j];
+          float& o = want[i * c.n + j];
+          switch (op) {
+            case lk::Epi::store: o = v; break;
+            case lk::Epi::gelu: o = 0.5f * v * (1.0f + std::erf(v * 0.70710678f)); break;
+            case lk::Epi::add: o += v; break;
+            case lk::Epi::gated_add: o += gate[j] * v; break;
+          }
+        }
+      const lk::Epilogue ep{op, bias.data(), gate.data()};
+      for (lk::Isa isa : isas()) {
+        lk::set_isa(isa);
+        const size_t ld = lk::i8_stride(c.k);
+        std::vector<uint8_t> x8(c.m * ld);
+        std::vector<float> xs(c.m);
+        lk::quantize_rows(x.data(), c.k, c.k, x8.data(), ld, xs.data(), 0, c.m);
+        std::vector<float> got = y0;
+        const size_t half = (c.n / 2) / 16 * 16;  // two column ranges, as two threads split it
+        lk::gemm_i8(x8.data(), ld, xs.data(), c.m, q.p, ep, got.data(), c.n, 0, half);
+        lk::gemm_i8(x8.data(), ld, xs.data(), c.m, q.p, ep, got.data(), c.n, half, c.n);
+        const float scale = std::max(1.f, max_abs(want));
+        for (size_t i = 0; i < got.size(); ++i) {
+          if (op == lk::Epi::store)
+            ASSERT_EQ(bits(got[i]), bits(want[i])) << lk::isa_name(isa) << "/" << lk::i8_path_name() << " m=" << c.m
+                                                   << " n=" << c.n << " k=" << c.k << " at " << i;
+          else
+            ASSERT_LE(std::fabs(got[i] - want[i]) / scale, 1e-6f)
+                << lk::isa_name(isa) << "/" << lk::i8_path_name() << " op=" << static_cast<int>(op) << " at " << i;
+        }
+      }
+    }
+  }
+}
+
+TEST(Int8, EveryIntegerDotProductThisCpuHasIsReachable) {
+  IsaGuard guard;
+  std::vector<std::string> paths;
+  for (lk::Isa isa : isas()) {
+    lk::set_isa(isa);
+    paths.push_back(lk::i8_path_name());
+  }
+  EXPECT_EQ(paths.front(), "portable");
+#if defined(__x86_64__)
+  __builtin_cpu_init();
+  auto has = [&](const char* p) { return std::find(paths.begin(), paths.end(), p) != paths.end(); };
+  if (__builtin_cpu_supports("avx512vnni") && __builtin_cpu_supports("avx512bw") &&
+      lk::detected_isa() != lk::Isa::avx2) {
+    EXPECT_TRUE(has("avx512vnni"));
+  }
+  if (__builtin_cpu_supports("avxvnni")) {
+    EXPECT_TRUE(has("avxvnni"));
+  }
+#elif defined(__aarch64__)
+  auto has = [&](const char* p) { return std::find(paths.begin(), paths.end(), p) != paths.end(); };
+  if (getauxval(AT_HWCAP) & HWCAP_ASIMDDP) {
+    EXPECT_TRUE(has("sdot"));
+  }
+  if ((getauxval(AT_HWCAP2) & HWCAP2_I8MM) && lk::detected_isa() == lk::Isa::neon_bf16) {
+    EXPECT_TRUE(has("i8mm"));
+  }
+#endif
 }

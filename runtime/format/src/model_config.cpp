@@ -10,7 +10,7 @@
 
 namespace lewam::format {
 
-size_t dtype_bytes(DType d) { return d == DType::bf16 ? 2 : 4; }
+size_t dtype_bytes(DType d) { return d == DType::bf16 ? 2 : d == DType::i8 ? 1 : 4; }
 
 uint64_t TensorView::elements() const {
   uint64_t n = 1;
@@ -132,6 +132,7 @@ Result<RopeSplit> rope_split(uint32_t dim_head) {
 
 // ---------------------------------------------------------------------------------------------------------------
 std::vector<TensorSpec> expected_tensors(const ModelConfig& cfg) {
+  const bool int8 = cfg.weight_dtype == WeightDtype::int8;
   const DType W = cfg.weight_dtype == WeightDtype::bf16 ? DType::bf16 : DType::f32;
   const auto& e = cfg.encoder;
   const auto& p = cfg.predictor;
@@ -152,6 +153,16 @@ std::vector<TensorSpec> expected_tensors(const ModelConfig& cfg) {
     packed(base + ".w", n, k);
     vec(base + ".b", {n});
   };
+  // The big linears of the encoder and the predictor: i8 with their per-channel scales in an int8 file.
+  auto qpacked = [&](const std::string& base, uint64_t n, uint64_t k) {
+    if (!int8) return packed(base + ".w", n, k);
+    t.push_back({base + ".w", DType::i8, Layout::panel16, {n, k}});
+    vec(base + ".w_scale", {n});
+  };
+  auto qlinear = [&](const std::string& base, uint64_t n, uint64_t k) {
+    qpacked(base, n, k);
+    vec(base + ".b", {n});
+  };
 
   packed("enc.patch.w", E, C * ps * ps);
   vec("enc.patch.b", {E});
@@ -160,12 +171,12 @@ std::vector<TensorSpec> expected_tensors(const ModelConfig& cfg) {
     const std::string b = "enc." + std::to_string(l) + ".";
     vec(b + "ln1.w", {E});
     vec(b + "ln1.b", {E});
-    linear(b + "qkv", 3 * E, E);
-    linear(b + "proj", E, E);
+    qlinear(b + "qkv", 3 * E, E);
+    qlinear(b + "proj", E, E);
     vec(b + "ln2.w", {E});
     vec(b + "ln2.b", {E});
-    linear(b + "fc1", Fe, E);
-    linear(b + "fc2", E, Fe);
+    qlinear(b + "fc1", Fe, E);
+    qlinear(b + "fc2", E, Fe);
   }
   vec("enc.ln.w", {E});
   vec("enc.ln.b", {E});
@@ -174,8 +185,8 @@ std::vector<TensorSpec> expected_tensors(const ModelConfig& cfg) {
     vec("fuse.post.w", {E});
     vec("fuse.post.b", {E});
   }
-  linear("vproj.fc1", 4 * D, E);
-  linear("vproj.fc2", D, 4 * D);
+  qlinear("vproj.fc1", 4 * D, E);
+  qlinear("vproj.fc2", D, 4 * D);
   linear("aproj.fc1", 4 * D, A);
   linear("aproj.fc2", D, 4 * D);
   linear("ahead.fc1", 4 * D, D);
@@ -184,15 +195,15 @@ std::vector<TensorSpec> expected_tensors(const ModelConfig& cfg) {
   vec("time.emb", {S + 1, D});
   for (uint32_t i = 0; i < p.depth; ++i) {
     const std::string b = "pred." + std::to_string(i) + ".";
-    linear(b + "ada", 6 * D, D);
+    qlinear(b + "ada", 6 * D, D);
     vec(b + "attn_ln.w", {D});
     vec(b + "attn_ln.b", {D});
-    packed(b + "qkv.w", 3 * I, D);
+    qpacked(b + "qkv", 3 * I, D);
     vec(b + "q_norm.w", {I});
     vec(b + "k_norm.w", {I});
-    linear(b + "out", D, I);
-    linear(b + "fc1", F, D);
-    linear(b + "fc2", D, F);
+    qlinear(b + "out", D, I);
+    qlinear(b + "fc1", F, D);
+    qlinear(b + "fc2", D, F);
   }
   vec("pred.norm.w", {D});
   vec("pred.norm.b", {D});
@@ -229,8 +240,9 @@ Status validate_config(const ModelConfig& c) {
       bad(o.str());
     }
   };
-  if (static_cast<uint32_t>(c.weight_dtype) > 1)
-    bad("weight_dtype = " + std::to_string(static_cast<uint32_t>(c.weight_dtype)) + ", expected 0 (f32) or 1 (bf16)");
+  if (static_cast<uint32_t>(c.weight_dtype) > 2)
+    bad("weight_dtype = " + std::to_string(static_cast<uint32_t>(c.weight_dtype)) +
+        ", expected 0 (f32), 1 (bf16) or 2 (int8)");
   if (static_cast<uint32_t>(c.action_mode) > 1)
     bad("action_mode = " + std::to_string(static_cast<uint32_t>(c.action_mode)) +
         ", expected 0 (absolute_joints) or 1 (delta_joints)");

@@ -1,5 +1,7 @@
 #include "lewam/format/panel16.h"
 
+#include <algorithm>
+#include <cmath>
 #include <cstring>
 
 namespace lewam::format {
@@ -8,8 +10,12 @@ PackedShape packed_shape(size_t n, size_t k) {
   return {n, k, (n + kPanel - 1) / kPanel * kPanel, (k + 1) / 2 * 2};
 }
 
+PackedShape packed_shape_i8(size_t n, size_t k) {
+  return {n, k, (n + kPanel - 1) / kPanel * kPanel, (k + 3) / 4 * 4};
+}
+
 size_t packed_bytes(size_t n, size_t k, size_t elem_bytes) {
-  const PackedShape s = packed_shape(n, k);
+  const PackedShape s = elem_bytes == 1 ? packed_shape_i8(n, k) : packed_shape(n, k);
   return s.np * s.kp * elem_bytes;
 }
 
@@ -37,6 +43,10 @@ inline size_t panel_index_f32(const PackedShape& s, size_t row, size_t col) {
 inline size_t panel_index_bf16(const PackedShape& s, size_t row, size_t col) {
   return (row / kPanel) * s.kp * kPanel + (col / 2) * (2 * kPanel) + (row % kPanel) * 2 + (col & 1);
 }
+// i8 quads [kq][j][4] flatten to kq*64 + j*4 + (col&3).
+inline size_t panel_index_i8(const PackedShape& s, size_t row, size_t col) {
+  return (row / kPanel) * s.kp * kPanel + (col / 4) * (4 * kPanel) + (row % kPanel) * 4 + (col & 3);
+}
 }  // namespace
 
 void pack_panel16_f32(const float* src, size_t n, size_t k, float* dst) {
@@ -53,12 +63,36 @@ void pack_panel16_bf16(const float* src, size_t n, size_t k, uint16_t* dst) {
     for (size_t c = 0; c < k; ++c) dst[panel_index_bf16(s, r, c)] = f32_to_bf16(src[r * k + c]);
 }
 
+bool quantize_panel16_i8(const float* src, size_t n, size_t k, int8_t* dst, float* scale) {
+  const PackedShape s = packed_shape_i8(n, k);
+  std::memset(dst, 0, s.np * s.kp);
+  for (size_t r = 0; r < n; ++r) {
+    const float* row = src + r * k;
+    float amax = 0.0f;
+    for (size_t c = 0; c < k; ++c) {
+      if (!std::isfinite(row[c])) return false;
+      amax = std::max(amax, std::fabs(row[c]));
+    }
+    scale[r] = i8_scale(amax);
+    const float f = i8_factor(amax);
+    for (size_t c = 0; c < k; ++c) {
+      const float q = std::nearbyint(row[c] * f);  // round half to even (the default rounding mode)
+      dst[panel_index_i8(s, r, c)] = static_cast<int8_t>(std::min(127.0f, std::max(-127.0f, q)));
+    }
+  }
+  return true;
+}
+
 float packed_at_f32(const float* packed, size_t n, size_t k, size_t row, size_t col) {
   return packed[panel_index_f32(packed_shape(n, k), row, col)];
 }
 
 float packed_at_bf16(const uint16_t* packed, size_t n, size_t k, size_t row, size_t col) {
   return bf16_to_f32(packed[panel_index_bf16(packed_shape(n, k), row, col)]);
+}
+
+int8_t packed_at_i8(const int8_t* packed, size_t n, size_t k, size_t row, size_t col) {
+  return packed[panel_index_i8(packed_shape_i8(n, k), row, col)];
 }
 
 }  // namespace lewam::format

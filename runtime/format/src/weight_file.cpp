@@ -32,7 +32,7 @@ std::string shape_str(const uint64_t* s, uint32_t n) {
 }
 std::string shape_str(const std::vector<uint64_t>& s) { return shape_str(s.data(), static_cast<uint32_t>(s.size())); }
 
-const char* dtype_name(DType d) { return d == DType::bf16 ? "bf16" : "f32"; }
+const char* dtype_name(DType d) { return d == DType::bf16 ? "bf16" : d == DType::i8 ? "i8" : "f32"; }
 const char* layout_name(Layout l) { return l == Layout::panel16 ? "panel16" : "row_major"; }
 
 // Stored bytes implied by a directory entry's dtype, layout and logical shape; 0 when the combination is invalid.
@@ -217,6 +217,10 @@ Result<std::unique_ptr<WeightFile>> WeightFile::parse(std::unique_ptr<WeightFile
     return fail("config block checksum mismatch: config_crc32c = " + hex32(stored_ccrc) + ", computed " + hex32(ccrc));
   wf->config_ = decode_config(base + config_offset, config_bytes);
   if (Status s = validate_config(wf->config_); !s) return fail(s.message());
+  if (wf->minor_ < version_minor_for(wf->config_.weight_dtype))
+    return fail("weight_dtype int8 needs format version " + std::to_string(kVersionMajor) + "." +
+                std::to_string(version_minor_for(wf->config_.weight_dtype)) + ", the header says " +
+                std::to_string(wf->major_) + "." + std::to_string(wf->minor_));
   const uint64_t data_offset = load_u64(h + hdr::data_offset);
   const uint64_t min_data = (config_offset + config_bytes + kAlignment - 1) / kAlignment * kAlignment;
   if (data_offset != min_data)
@@ -254,7 +258,7 @@ Result<std::unique_ptr<WeightFile>> WeightFile::parse(std::unique_ptr<WeightFile
     const std::string tn = entry + " ('" + t.name + "')";
     if (!index.emplace(t.name, i).second) return fail(tn + ": duplicate tensor name");
     const uint32_t dt = load_u32(e + ent::dtype), lay = load_u32(e + ent::layout);
-    if (dt > 1) return fail(tn + ": dtype code " + std::to_string(dt) + ", expected 0 (f32) or 1 (bf16)");
+    if (dt > 2) return fail(tn + ": dtype code " + std::to_string(dt) + ", expected 0 (f32), 1 (bf16) or 2 (i8)");
     if (lay > 1) return fail(tn + ": layout code " + std::to_string(lay) + ", expected 0 (row_major) or 1 (panel16)");
     t.dtype = static_cast<DType>(dt);
     t.layout = static_cast<Layout>(lay);

@@ -222,7 +222,7 @@ Status WeightFileWriter::finish() {
   uint8_t h[kHeaderBytes] = {};
   std::memcpy(h + hdr::magic, kMagic.data(), kMagic.size());
   store_u16(h + hdr::version_major, kVersionMajor);
-  store_u16(h + hdr::version_minor, kVersionMinor);
+  store_u16(h + hdr::version_minor, version_minor_for(m.cfg.weight_dtype));
   store_u32(h + hdr::endian, kEndianMarker);
   store_u32(h + hdr::header_bytes, kHeaderBytes);
   store_u32(h + hdr::config_bytes, kConfigBytesV1);

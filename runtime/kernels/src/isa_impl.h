@@ -106,3 +106,55 @@ inline void epilogue_scalar(const Epilogue& ep, size_t col, float acc, float* ou
   }
 }
 }  // namespace lewam::kernels
+
+// ---- int8 ----
+#include <cstdint>
+namespace lewam::kernels {
+// The product v·s with the rounding of a plain multiply kept apart from the sum that follows it: the compiler may
+// not fuse the two into one FMA (every path and the fake-quant oracle round the product, then the sum).
+inline float keep_product(float v) {
+#if defined(__x86_64__)
+  __asm__("" : "+x"(v));
+#elif defined(__aarch64__)
+  __asm__("" : "+w"(v));
+#endif
+  return v;
+}
+
+namespace portable {
+// biased: the operand form of the x86 VNNI paths (q + 128, u8) instead of q (s8).
+void quantize_rows_i8(const float* x, size_t ldx, size_t k, uint8_t* x8, size_t ldx8, float* scale, size_t r0,
+                      size_t r1, bool biased);
+void gemm_i8(const uint8_t* x8, size_t ldx8, const float* xscale, size_t m, const Panels& w, const Epilogue& ep,
+             float* y, size_t ldy, size_t n0, size_t n1, bool biased);
+}  // namespace portable
+
+#if defined(__x86_64__)
+namespace avx512 {
+// AVX512-VNNI vpdpbusd on biased (u8) activations; quantize_rows_u8 is bit-identical to portable's biased form.
+void gemm_i8_vnni(const uint8_t* x8, size_t ldx8, const float* xscale, size_t m, const Panels& w,
+                  const Epilogue& ep, float* y, size_t ldy, size_t n0, size_t n1);
+void quantize_rows_u8(const float* x, size_t ldx, size_t k, uint8_t* x8, size_t ldx8, float* scale, size_t r0,
+                      size_t r1, Stores st);
+bool cpu_has_vnni();  // AVX512-VNNI and AVX512BW
+}  // namespace avx512
+namespace avx2 {
+// AVX-VNNI (the VEX-encoded 256-bit vpdpbusd of Intel client cores since Alder Lake, and of Zen 5).
+void gemm_i8_vnni(const uint8_t* x8, size_t ldx8, const float* xscale, size_t m, const Panels& w,
+                  const Epilogue& ep, float* y, size_t ldy, size_t n0, size_t n1);
+bool cpu_has_avx_vnni();
+}  // namespace avx2
+#endif
+
+#if defined(__aarch64__)
+namespace neon {
+// SDOT (FEAT_DotProd) and SMMLA (FEAT_I8MM) on s8 activations.
+void gemm_i8_sdot(const uint8_t* x8, size_t ldx8, const float* xscale, size_t m, const Panels& w,
+                  const Epilogue& ep, float* y, size_t ldy, size_t n0, size_t n1);
+void gemm_i8_mmla(const uint8_t* x8, size_t ldx8, const float* xscale, size_t m, const Panels& w,
+                  const Epilogue& ep, float* y, size_t ldy, size_t n0, size_t n1);
+bool cpu_has_dotprod();
+bool cpu_has_i8mm();
+}  // namespace neon
+#endif
+}  // namespace lewam::kernels

@@ -18,6 +18,17 @@ using GemmBf16 = void (*)(const uint16_t*, size_t, size_t, const Panels&, const 
                           size_t);
 using Gelu = void (*)(float*, size_t);
 using Softmax = void (*)(float*, size_t, size_t, size_t, float, size_t, size_t);
+using GemmI8 = void (*)(const uint8_t*, size_t, const float*, size_t, const Panels&, const Epilogue&, float*, size_t,
+                        size_t, size_t);
+
+// The int8 path an ISA level runs: chosen by the CPU's integer dot-product features at that level (an AVX-512
+// level with AVX512-VNNI, the AVX2 level with AVX-VNNI, NEON with SDOT, NEON+BF16 with I8MM), so --isa forces each.
+struct I8Path {
+  GemmI8 gemm;
+  const char* name;
+  bool biased;        // the operand is q + 128 (u8): the x86 VNNI paths
+  bool avx512_quant;  // the AVX-512 quantizer (bit-identical to the portable one)
+};
 
 struct Table {
   Isa isa;
@@ -25,7 +36,31 @@ struct Table {
   GemmBf16 gemm_bf16;
   Gelu gelu;
   Softmax softmax;
+  I8Path i8;
 };
+
+void portable_gemm_s8(const uint8_t* x8, size_t ldx8, const float* xs, size_t m, const Panels& w,
+                      const Epilogue& ep, float* y, size_t ldy, size_t n0, size_t n1) {
+  portable::gemm_i8(x8, ldx8, xs, m, w, ep, y, ldy, n0, n1, false);
+}
+
+I8Path i8_path(Isa isa) {
+  I8Path p{&portable_gemm_s8, "portable", false, false};
+#if defined(__x86_64__)
+  if ((isa == Isa::avx512 || isa == Isa::avx512_bf16) && avx512::cpu_has_vnni())
+    p = {&avx512::gemm_i8_vnni, "avx512vnni", true, true};
+  else if (isa == Isa::avx2 && avx2::cpu_has_avx_vnni())
+    p = {&avx2::gemm_i8_vnni, "avxvnni", true, false};
+#elif defined(__aarch64__)
+  if (isa == Isa::neon_bf16 && neon::cpu_has_i8mm())
+    p = {&neon::gemm_i8_mmla, "i8mm", false, false};
+  else if ((isa == Isa::neon || isa == Isa::neon_bf16) && neon::cpu_has_dotprod())
+    p = {&neon::gemm_i8_sdot, "sdot", false, false};
+#else
+  (void)isa;
+#endif
+  return p;
+}
 
 Isa detect() {
 #if defined(__x86_64__)
@@ -45,11 +80,11 @@ Isa detect() {
 }
 
 Table make_table(Isa isa) {
-  Table t{Isa::portable, &portable::gemm_f32, &portable::gemm_bf16, &portable::gelu, &portable::softmax_rows};
+  Table t{Isa::portable, &portable::gemm_f32, &portable::gemm_bf16, &portable::gelu, &portable::softmax_rows, {}};
 #if defined(__x86_64__)
-  if (isa == Isa::avx2) t = {isa, &avx2::gemm_f32, &avx2::gemm_bf16, &avx2::gelu, &avx2::softmax_rows};
+  if (isa == Isa::avx2) t = {isa, &avx2::gemm_f32, &avx2::gemm_bf16, &avx2::gelu, &avx2::softmax_rows, {}};
   if (isa == Isa::avx512 || isa == Isa::avx512_bf16) {
-    t = {isa, &avx512::gemm_f32, &avx512::gemm_bf16_widen, &avx512::gelu, &avx512::softmax_rows};
+    t = {isa, &avx512::gemm_f32, &avx512::gemm_bf16_widen, &avx512::gelu, &avx512::softmax_rows, {}};
     if (isa == Isa::avx512_bf16) t.gemm_bf16 = &avx512::gemm_bf16_dp;
   }
 #elif defined(__aarch64__)
@@ -59,6 +94,7 @@ Table make_table(Isa isa) {
     t.gemm_bf16 = isa == Isa::neon_bf16 ? &neon::gemm_bf16_dot : &neon::gemm_bf16;
   }
 #endif
+  t.i8 = i8_path(t.isa);
   return t;
 }
 
@@ -143,7 +179,7 @@ IsaList supported_isas() {
 }
 
 Panels weight_panels(const void* data, WType type, size_t n, size_t k) {
-  const PackedShape s = packed_shape(n, k);
+  const PackedShape s = type == WType::i8 ? packed_shape_i8(n, k) : packed_shape(n, k);
   return Panels{data, type, n, k, s.kp * kPanel};
 }
 
@@ -166,6 +202,26 @@ void gemm(const float* x, size_t ldx, const uint16_t* x16, size_t ldx16, size_t 
   if (ep.y16 && n1 == w.n && w.n % 2)
     for (size_t i = 0; i < m; ++i) ep.y16[i * ep.ldy16 + w.n] = 0;  // the next GEMM reads the pair (n − 1, n)
 }
+
+void quantize_rows(const float* x, size_t ldx, size_t k, uint8_t* x8, size_t ldx8, float* scale, size_t r0,
+                   size_t r1, Stores st) {
+#if defined(__x86_64__)
+  if (g_table.i8.avx512_quant) {
+    avx512::quantize_rows_u8(x, ldx, k, x8, ldx8, scale, r0, r1, st);
+    return;
+  }
+#endif
+  (void)st;
+  portable::quantize_rows_i8(x, ldx, k, x8, ldx8, scale, r0, r1, g_table.i8.biased);
+}
+
+void gemm_i8(const uint8_t* x8, size_t ldx8, const float* xscale, size_t m, const Panels& w, const Epilogue& ep,
+             float* y, size_t ldy, size_t n0, size_t n1) {
+  if (n1 <= n0 || m == 0) return;
+  g_table.i8.gemm(x8, ldx8, xscale, m, w, ep, y, ldy, n0, n1);
+}
+
+const char* i8_path_name() { return g_table.i8.name; }
 
 void stream_fence() {
 #if defined(__x86_64__)

@@ -384,5 +384,60 @@ LEWAM_AVX2 void softmax_rows(float* s, size_t lds, size_t rows, size_t n, float 
   }
 }
 
+
+// ---- int8: AVX-VNNI (VEX vpdpbusd, 256-bit) ----
+#define LEWAM_AVXVNNI __attribute__((target("avx2,fma,avxvnni")))
+
+bool cpu_has_avx_vnni() {
+  __builtin_cpu_init();
+  return __builtin_cpu_supports("avxvnni");
+}
+
+namespace {
+// MR rows × one panel (16 columns as two halves), the same sums and epilogue arithmetic as the AVX512-VNNI tile.
+template <int MR>
+LEWAM_AVXVNNI void tile_i8(const uint8_t* a, size_t lda, const int8_t* b, const Panels& w, const float* xs,
+                           const Epilogue& ep, float* y, size_t ldy, size_t col, size_t n1) {
+  __m256i lo[MR], hi[MR];
+  for (int r = 0; r < MR; ++r) lo[r] = hi[r] = _mm256_setzero_si256();
+  const size_t kq = (w.k + 3) / 4;
+  for (size_t q = 0; q < kq; ++q) {
+    const __m256i b0 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(b + q * 64));
+    const __m256i b1 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(b + q * 64 + 32));
+    for (int r = 0; r < MR; ++r) {
+      int32_t quad;
+      std::memcpy(&quad, a + r * lda + 4 * q, 4);
+      const __m256i av = _mm256_set1_epi32(quad);
+      lo[r] = _mm256_dpbusd_avx_epi32(lo[r], av, b0);
+      hi[r] = _mm256_dpbusd_avx_epi32(hi[r], av, b1);
+    }
+  }
+  alignas(32) float ws[16] = {};
+  alignas(32) int32_t cs[16] = {};
+  for (size_t j = 0; j < 16 && col + j < n1; ++j) {
+    ws[j] = w.scale[col + j];
+    cs[j] = w.colsum[col + j] * 128;
+  }
+  const __m256 ws0 = _mm256_load_ps(ws), ws1 = _mm256_load_ps(ws + 8);
+  const __m256i c0 = _mm256_load_si256(reinterpret_cast<const __m256i*>(cs));
+  const __m256i c1 = _mm256_load_si256(reinterpret_cast<const __m256i*>(cs + 8));
+  for (int r = 0; r < MR; ++r) {
+    const __m256 x = _mm256_set1_ps(xs[r]);
+    __m256 v0 = _mm256_mul_ps(_mm256_cvtepi32_ps(_mm256_sub_epi32(lo[r], c0)), _mm256_mul_ps(x, ws0));
+    __m256 v1 = _mm256_mul_ps(_mm256_cvtepi32_ps(_mm256_sub_epi32(hi[r], c1)), _mm256_mul_ps(x, ws1));
+    __asm__("" : "+x"(v0), "+x"(v1));  // keep_product: not fused with the bias add
+    finish(ep, col, n1, v0, v1, y + r * ldy + col);
+  }
+}
+}  // namespace
+
+void gemm_i8_vnni(const uint8_t* x8, size_t ldx8, const float* xscale, size_t m, const Panels& w,
+                  const Epilogue& ep, float* y, size_t ldy, size_t n0, size_t n1) {
+  drive<6>(x8, ldx8, m, w, y, ldy, n0, n1, [&](int mr, const uint8_t* a, const uint8_t* b, float* yy, size_t col) {
+    const size_t i = static_cast<size_t>(a - x8) / ldx8;
+    const int8_t* bw = reinterpret_cast<const int8_t*>(b);
+    with_rows<6>(mr, [&](auto R) { tile_i8<decltype(R)::value>(a, ldx8, bw, w, xscale + i, ep, yy, ldy, col, n1); });
+  });
+}
 }  // namespace lewam::kernels::avx2
 #endif  // __x86_64__

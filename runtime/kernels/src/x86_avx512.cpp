@@ -1,16 +1,18 @@
 // AVX-512F FP32 FMA and AVX512-BF16 (vdpbf16ps) kernels. Compiled with per-function target attributes so the
 // portable build carries them and kernels.cpp picks them at run time with __builtin_cpu_supports.
 #if defined(__x86_64__)
-// GCC 12 reports its own _mm512_undefined_* placeholders inside the masked intrinsics as maybe-uninitialized
+// GCC 12 reports its own _mm512_undefined_* placeholders inside the masked intrinsics as (maybe-)uninitialized
 // (clang has no such warning group and would reject the pragma under -Werror).
 #if !defined(__clang__)
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#pragma GCC diagnostic ignored "-Wuninitialized"
 #endif
 #include <immintrin.h>
 
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <limits>
 
 #include "isa_impl.h"
 #include "lewam/kernels/pack.h"
@@ -786,5 +788,110 @@ LEWAM_AVX512BF16 void pack_v_bf16(const float* v, size_t ld, size_t head, size_t
   }
 }
 
+
+// ---- int8: AVX512-VNNI ----
+#define LEWAM_VNNI512 __attribute__((target("avx512f,avx512bw,avx512vl,avx512vnni")))
+
+bool cpu_has_vnni() {
+  __builtin_cpu_init();
+  return __builtin_cpu_supports("avx512vnni") && __builtin_cpu_supports("avx512bw");
+}
+
+namespace {
+// MR rows × NP panels over the whole k, int32 sums of (q_x + 128)·q_w by vpdpbusd; the epilogue removes the 128·Σq_w
+// of the unsigned form, scales by xscale[r]·w.scale[j] and hands the product to the float epilogue. pf / pfs: the
+// next panels' lines as tile_bf16_dp takes them (uint16 units: one 64-byte line per k quad, as per bf16 pair).
+template <int MR, int NP>
+LEWAM_VNNI512 void tile_i8(const uint8_t* a, size_t lda, const int8_t* b, size_t ps, const Panels& w,
+                           const float* xs, const Epilogue& ep, float* y, size_t ldy, size_t col, size_t n1,
+                           const uint16_t* pf = nullptr, size_t pfs = 0) {
+  __m512i acc[MR][NP];
+#pragma GCC unroll 8
+  for (int r = 0; r < MR; ++r)
+#pragma GCC unroll 3
+    for (int c = 0; c < NP; ++c) acc[r][c] = _mm512_setzero_si512();
+  const size_t kq = (w.k + 3) / 4;
+  for (size_t q = 0; q < kq; ++q) {
+    __m512i bv[NP];
+    if (pf) _mm_prefetch(reinterpret_cast<const char*>(pf + q * pfs), _MM_HINT_NTA);
+#pragma GCC unroll 3
+    for (int c = 0; c < NP; ++c) bv[c] = _mm512_loadu_si512(b + c * ps + q * 64);
+#pragma GCC unroll 8
+    for (int r = 0; r < MR; ++r) {
+      int32_t quad;
+      std::memcpy(&quad, a + r * lda + 4 * q, 4);
+      const __m512i av = _mm512_set1_epi32(quad);
+#pragma GCC unroll 3
+      for (int c = 0; c < NP; ++c) acc[r][c] = _mm512_dpbusd_epi32(acc[r][c], av, bv[c]);
+    }
+  }
+#pragma GCC unroll 3
+  for (int c = 0; c < NP; ++c) {
+    const size_t cc = col + 16 * c;
+    const __mmask16 mask = col_mask(cc, n1);
+    const __m512 ws = _mm512_maskz_loadu_ps(mask, w.scale + cc);
+    const __m512i corr = _mm512_slli_epi32(_mm512_maskz_loadu_epi32(mask, w.colsum + cc), 7);
+#pragma GCC unroll 8
+    for (int r = 0; r < MR; ++r) {
+      const __m512 v = _mm512_cvtepi32_ps(_mm512_sub_epi32(acc[r][c], corr));
+      // an explicitly rounded product: the compiler cannot fuse it with the epilogue's bias add (keep_product)
+      const __m512 s = _mm512_mul_ps(_mm512_set1_ps(xs[r]), ws);
+      epilogue(ep, cc, mask, _mm512_mul_round_ps(v, s, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC),
+               y + r * ldy + cc);
+    }
+  }
+}
+}  // namespace
+
+void gemm_i8_vnni(const uint8_t* x8, size_t ldx8, const float* xscale, size_t m, const Panels& w,
+                  const Epilogue& ep, float* y, size_t ldy, size_t n0, size_t n1) {
+  const size_t ps = w.panel_stride, kq = (w.k + 3) / 4;
+  // The weight lines as the bf16 prefetch helpers count them: uint16 units, one 64-byte line per k step.
+  auto as16 = [](const uint8_t* p) { return reinterpret_cast<const uint16_t*>(p); };
+  drive<uint8_t>(
+      x8, ldx8, m, w, y, ldy, n0, n1,
+      [&](int mr, const uint8_t* a, const uint8_t* b, float* yy, size_t col, size_t i) {
+        const TilePrefetch pf = next_pair_prefetch(as16(b), ps / 2, kq, m, col, n1, i);
+        const int8_t* bw = reinterpret_cast<const int8_t*>(b);
+        LEWAM_TILE_SWITCH(tile_i8, 1, mr, a, ldx8, bw, ps, w, xscale + i, ep, yy, ldy, col, n1, pf.p, pf.step)
+      },
+      [&](int mr, const uint8_t* a, const uint8_t* b, float* yy, size_t col, size_t i) {
+        const TilePrefetch pf = m > kPrefetchRows ? spread_prefetch(as16(b), ps / 2, kq, m, col, n1, i)
+                                                  : next_pair_prefetch(as16(b), ps / 2, kq, m, col, n1, i);
+        const int8_t* bw = reinterpret_cast<const int8_t*>(b);
+        LEWAM_TILE_SWITCH(tile_i8, 2, mr, a, ldx8, bw, ps, w, xscale + i, ep, yy, ldy, col, n1, pf.p, pf.step)
+      });
+}
+
+// Bit-identical to portable::quantize_rows_i8(..., biased = true): the same amax (exact in any order), factor, and
+// round-half-even (vcvtps2dq under the default rounding mode).
+LEWAM_VNNI512 void quantize_rows_u8(const float* x, size_t ldx, size_t k, uint8_t* x8, size_t ldx8, float* scale,
+                                    size_t r0, size_t r1, Stores st) {
+  (void)st;
+  const size_t k4 = (k + 3) / 4 * 4;
+  for (size_t i = r0; i < r1; ++i) {
+    const float* xr = x + i * ldx;
+    uint8_t* q = x8 + i * ldx8;
+    __m512 vmax = _mm512_setzero_ps();
+    __mmask16 nan = 0;
+    for (size_t j = 0; j < k; j += 16) {
+      const __mmask16 m = tail_mask(k - j);
+      const __m512 v = _mm512_maskz_loadu_ps(m, xr + j);
+      nan |= _mm512_cmp_ps_mask(v, v, _CMP_UNORD_Q);
+      vmax = _mm512_max_ps(vmax, _mm512_abs_ps(v));
+    }
+    const float amax = nan ? std::numeric_limits<float>::quiet_NaN() : _mm512_reduce_max_ps(vmax);
+    scale[i] = format::i8_scale(amax);
+    const __m512 f = _mm512_set1_ps(format::i8_factor(amax));
+    for (size_t j = 0; j < k; j += 16) {
+      const __mmask16 m = tail_mask(k - j);
+      const __m512 p = _mm512_mul_ps(_mm512_maskz_loadu_ps(m, xr + j), f);
+      const __m512i r = _mm512_cvtps_epi32(_mm512_maskz_mov_ps(_mm512_cmp_ps_mask(p, p, _CMP_ORD_Q), p));
+      const __m512i c = _mm512_min_epi32(_mm512_max_epi32(r, _mm512_set1_epi32(-127)), _mm512_set1_epi32(127));
+      _mm_mask_storeu_epi8(q + j, m, _mm512_cvtepi32_epi8(_mm512_add_epi32(c, _mm512_set1_epi32(128))));
+    }
+    for (size_t j = k; j < k4; ++j) q[j] = 128;
+  }
+}
 }  // namespace lewam::kernels::avx512
 #endif  // __x86_64__

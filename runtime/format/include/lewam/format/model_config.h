@@ -48,14 +48,18 @@
 //   action.mean / action.std      [A]                    f32                   std already clipped at 1e-6
 //
 //   W = the file's weight dtype (f32 or bf16, WeightDtype below); "packed" = layout PANEL16 (lewam/format/panel16.h).
-//   All 1-D tensors and all precomputed tables are f32 in both file dtypes.
+//   All 1-D tensors and all precomputed tables are f32 in every file dtype.
+//   int8 files: W = i8 for the encoder blocks' qkv / proj / fc1 / fc2, vproj.fc1 / fc2 and the predictor blocks' ada /
+//   qkv / out / fc1 / fc2, each with NAME.w_scale [N] f32 (the per-output-channel scale, quantize_panel16_i8); every
+//   other packed weight (enc.patch.w, aproj.*, ahead.*: the image and action ends, 1.3 % of the weights) is f32, as
+//   are the activations between the int8 GEMMs and the attention (docs/format.md "int8 files").
 #pragma once
 
 #include <cstdint>
 
 namespace lewam {
 
-enum class WeightDtype : uint32_t { f32 = 0, bf16 = 1 };
+enum class WeightDtype : uint32_t { f32 = 0, bf16 = 1, int8 = 2 };
 
 // How the policy's output must be interpreted by the control runtime.
 enum class ActionMode : uint32_t {

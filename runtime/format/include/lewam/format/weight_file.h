@@ -18,7 +18,7 @@
 
 namespace lewam::format {
 
-enum class DType : uint32_t { f32 = 0, bf16 = 1 };
+enum class DType : uint32_t { f32 = 0, bf16 = 1, i8 = 2 };
 size_t dtype_bytes(DType d);
 
 constexpr uint32_t kMaxDims = 4;
@@ -38,6 +38,7 @@ struct TensorView {
   uint64_t elements() const;  // product of the logical shape
   const float* f32() const { return static_cast<const float*>(data); }
   const uint16_t* bf16() const { return static_cast<const uint16_t*>(data); }
+  const int8_t* i8() const { return static_cast<const int8_t*>(data); }
 };
 
 // What the architecture needs: every tensor of the config with its logical shape, dtype and layout (the table in

@@ -52,17 +52,23 @@ IsaList supported_isas();
 // True for the paths whose bf16 GEMM multiplies bf16 natively (vdpbf16ps, BFDOT); the others widen to f32.
 bool multiplies_bf16(Isa isa);
 
-enum class WType : uint8_t { f32 = 0, bf16 = 1 };
+enum class WType : uint8_t { f32 = 0, bf16 = 1, i8 = 2 };
 
 // A PANEL16 matrix (pack.h) holding the logical [n][k] W of y = x·Wᵀ. panel_stride = elements between panels
 // (kp·16 for packed weight files; any value ≥ k·16 for panels built at run time, e.g. attention K/V).
+// i8 panels (gemm_i8) also carry their per-column scale (W ≈ q·scale[j]) and colsum[j] = Σ_k q[j][k], which the
+// paths that multiply unsigned activations (x86 VNNI: q + 128) subtract ×128 from their sums.
 struct Panels {
   const void* data = nullptr;
   WType type = WType::f32;
   size_t n = 0, k = 0;
   size_t panel_stride = 0;
+  const float* scale = nullptr;
+  const int32_t* colsum = nullptr;
 };
 Panels weight_panels(const void* data, WType type, size_t n, size_t k);
+// colsum[j] = Σ_k q[j][k] of an i8 PANEL16 matrix (n columns): what Panels::colsum holds.
+void i8_column_sums(const int8_t* packed, size_t n, size_t k, int32_t* colsum);
 
 enum class Epi : uint8_t {
   store,      // y = acc + bias
@@ -104,6 +110,24 @@ inline size_t gemm_pieces(size_t m, size_t units, size_t threads) {
 // a fence waits for the stores to drain, about 0.1 µs each, so the kernels do not fence per call).
 enum class Stores { cached, streamed };
 void stream_fence();
+
+// ---- int8 (W8A8: symmetric per-channel int8 weights, symmetric per-row dynamic int8 activations) ----
+// An i8 GEMM's operand: row i holds q[i][0..k) in [-127, 127] with x[i] ≈ q[i]·scale[i] (scale = amax / 127,
+// q = round_half_even(x · 127 / amax), format::i8_scale / i8_factor), stored in the form the active path multiplies:
+// q + 128 (u8) on the x86 VNNI paths (vpdpbusd multiplies unsigned by signed), q (s8) on SDOT, I8MM and portable.
+// Row stride i8_stride(k) bytes at least; bytes from k to round_up(k, 4) hold q = 0.
+inline size_t i8_stride(size_t k) { return (k + 63) / 64 * 64; }
+// Quantizes rows [r0, r1) of x (k columns) into x8 (row stride ldx8) and their scales into scale[r].
+void quantize_rows(const float* x, size_t ldx, size_t k, uint8_t* x8, size_t ldx8, float* scale, size_t r0,
+                   size_t r1, Stores st = Stores::cached);
+// Rows [0, m), output columns [n0, n1) (n0 a multiple of 16) of op(x·Wᵀ + b) for i8 panels w (w.scale and w.colsum
+// set): acc = Σ_k q_x[i][k]·q_w[j][k] in int32 over the whole k (exact), then
+// v = float(acc) · (xscale[i] · w.scale[j]) + bias[j] (a product, then a sum: no fused multiply-add, so every path
+// and the fake-quant oracle round alike), then the epilogue's op. ep.y16 must be null.
+void gemm_i8(const uint8_t* x8, size_t ldx8, const float* xscale, size_t m, const Panels& w, const Epilogue& ep,
+             float* y, size_t ldy, size_t n0, size_t n1);
+// Which int8 path the active ISA runs: "avx512vnni", "avxvnni", "sdot", "i8mm" or "portable".
+const char* i8_path_name();
 
 // x16[i][0..k) = bf16(x[i][0..k)), x16[i][k..ldx16) = 0, rows [r0, r1).
 void to_bf16_rows(const float* x, size_t ldx, size_t k, uint16_t* x16, size_t ldx16, size_t r0, size_t r1,

@@ -14,11 +14,14 @@ using format::kPanel;
 using format::Layout;
 using format::PackedShape;
 using format::packed_shape;
+using format::packed_shape_i8;
 using format::packed_bytes;
 using format::pack_panel16_f32;
 using format::pack_panel16_bf16;
 using format::packed_at_f32;
 using format::packed_at_bf16;
+using format::packed_at_i8;
+using format::quantize_panel16_i8;
 using format::f32_to_bf16;
 using format::bf16_to_f32;
 
