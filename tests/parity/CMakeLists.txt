@@ -6,7 +6,7 @@
 #   parity.C.generate            make_case.py (fixture setup)                         labels: reference
 #   parity.C.oracle_consistency  cached vs full-sequence oracle, fp32 vs fp64         labels: reference
 #   parity.C.sensitivity         every used tensor / adaLN chunk / stat moves a stage labels: reference
-#   parity.C.f32 / parity.C.bf16 export -> infer --dump-stages -> compare.py, once per CPU kernel path this
+#   parity.C.{f32,bf16,int8}     export -> infer --dump-stages -> compare.py, once per CPU kernel path this
 #                                machine has (--isa all: portable, avx2, avx512f, avx512bf16 / neon) labels: parity;arm64
 #   parity.C.export_{f32,bf16}   lewam-export alone: .lwm weights + tables vs oracle    labels: parity
 #   parity.{a,c}.mutation        mutated gate/query/fuse bias must fail at the right stage, key bias must pass
@@ -69,7 +69,7 @@ foreach(cfg IN LISTS LEWAM_PARITY_CONFIGS)
     set_tests_properties(parity.${cfg}.export_steps3_shift2 PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
                          LABELS "parity" TIMEOUT 120)
   endif()
-  foreach(dtype f32 bf16)
+  foreach(dtype f32 bf16 int8)  # int8: against expected_int8/, the fake-quant oracle (compare.py)
     add_test(NAME parity.${cfg}.${dtype}
              COMMAND ${py} ${CMAKE_CURRENT_SOURCE_DIR}/run_case.py --case ${case_dir}
                      --export $<TARGET_FILE:lewam-export> --infer $<TARGET_FILE:lewam-infer>

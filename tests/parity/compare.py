@@ -28,7 +28,9 @@ import sys
 
 STAGES = ["encoder_input", "encoder_layers", "fused", "vision_tokens", "first_velocity", "normalized_actions",
           "actions"]
-BOUND = {"f32": 1e-4, "bf16": 5e-2}
+BOUND = {"f32": 1e-4, "bf16": 5e-2, "int8": 2e-3}
+# int8 files are compared with <expected>_int8/, the oracle computing the same fake-quantized arithmetic (same scales,
+# same rounding, same per-row activation scales); the error against the fp32 <expected>/ is printed for information.
 
 
 def read_f32(path):
@@ -87,7 +89,8 @@ def main():
     first_bad, failed = None, []
     for s in STAGES:
         shape = list(case["shapes"][s])
-        exp = read_f32(os.path.join(args.case_dir, args.expected, s + ".f32"))
+        exp_dir = args.expected + ("_int8" if args.mode == "int8" else "")
+        exp = read_f32(os.path.join(args.case_dir, exp_dir, s + ".f32"))
         path = os.path.join(args.dump_dir, s + ".f32")
         if not os.path.exists(path):
             print(f"  {s:20s} MISSING dump file {path}")
@@ -113,6 +116,10 @@ def main():
             if os.path.exists(p):
                 e2, sc2, _, _ = stats(got, read_f32(p))
                 extra = f"  [vs bf16-weight oracle {e2 / sc2:.2e}]"
+        if args.mode == "int8":
+            p = os.path.join(args.case_dir, args.expected, s + ".f32")
+            e2, sc2, _, _ = stats(got, read_f32(p))
+            extra = f"  [vs fp32 oracle {e2 / sc2:.2e}]"
         flag = "ok  " if ok else "FAIL"
         nf = f" NON-FINITE x{bad}" if bad else ""
         print(f"  {flag} {s:18s} {str(shape):>14s} {err:10.3e} {scale:8.3f} {err / scale:10.3e}   {where}{nf}{extra}")
@@ -127,7 +134,8 @@ def main():
             if len(acts) != H or any(len(r) != A for r in acts):
                 raise ValueError(f"expected {H} rows of {A} values")
             flat = array.array("f", [float(v) for r in acts for v in r])
-            exp = read_f32(os.path.join(args.case_dir, args.expected, "actions.f32"))
+            exp = read_f32(os.path.join(args.case_dir, args.expected + ("_int8" if args.mode == "int8" else ""),
+                                        "actions.f32"))
             err, scale, wi, bad = stats(flat, exp)
             ok = bad == 0 and err <= bound * scale
             print(f"  {'ok  ' if ok else 'FAIL'} {'ACTIONS.json':18s} {str([H, A]):>14s} {err:10.3e} {scale:8.3f} "

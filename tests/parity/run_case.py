@@ -47,7 +47,7 @@ def main():
     ap.add_argument("--case", required=True)
     ap.add_argument("--export", default=None)
     ap.add_argument("--infer", required=True)
-    ap.add_argument("--dtype", choices=("f32", "bf16"), default="f32")
+    ap.add_argument("--dtype", choices=("f32", "bf16", "int8"), default="f32")
     ap.add_argument("--work", required=True)
     ap.add_argument("--emulator", default="")
     ap.add_argument("--threads", type=int, default=None)

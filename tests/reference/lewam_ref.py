@@ -141,10 +141,56 @@ def linear(x: torch.Tensor, w: torch.Tensor, b: Optional[torch.Tensor] = None) -
     return y + b if b is not None else y
 
 
-def mlp(x: torch.Tensor, p: Dict[str, torch.Tensor], prefix: str) -> torch.Tensor:
+def mlp(x: torch.Tensor, p: Dict[str, torch.Tensor], prefix: str, lin=None) -> torch.Tensor:
     """upstream MLP: net.0 Linear -> net.1 Identity -> net.2 GELU(exact) -> net.3 Linear."""
-    h = gelu(linear(x, p[prefix + ".net.0.weight"], p[prefix + ".net.0.bias"]))
-    return linear(h, p[prefix + ".net.3.weight"], p[prefix + ".net.3.bias"])
+    lin = lin or linear
+    h = gelu(lin(x, p[prefix + ".net.0.weight"], p[prefix + ".net.0.bias"]))
+    return lin(h, p[prefix + ".net.3.weight"], p[prefix + ".net.3.bias"])
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# int8 fake quantization (W8A8), the arithmetic of an int8 .lwm file (docs/format.md "int8 files"):
+#   weights: per output channel, scale = amax/127, q = round_half_even(w * (127/amax)) clamped to +-127;
+#   activations: the same per row (token), computed on the fly from the row the linear receives;
+#   y = float32(sum_k qx*qw) * (sx * sw) + b, the integer sum exact (done in float64 on integer values, < 2^53),
+#   then rounded to float32 as the runtime's int32 -> float conversion rounds, then one product and one sum in fp32.
+# Which linears: the encoder blocks' q/k/v (one fused qkv in the file: per-channel weights and per-row activations
+# make the fusion irrelevant), attention output, fc1, fc2; vision_proj; the predictor blocks' adaLN, to_qkv, to_out,
+# mlp. INT8 = True switches qlinear() from linear() to this.
+# ----------------------------------------------------------------------------------------------------------------
+INT8 = False
+I8_MIN_AMAX = 1e-30
+_i8_weights: Dict[int, Tuple[torch.Tensor, torch.Tensor]] = {}
+
+
+def quantize_rows_i8(x: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Symmetric int8 of each row of a float32 matrix: (q as float32 integers, scale [rows])."""
+    x = x.to(torch.float32)
+    amax = x.abs().amax(dim=-1)
+    ok = amax >= I8_MIN_AMAX
+    one = torch.ones_like(amax)
+    scale = torch.where(ok, amax / torch.tensor(127.0), torch.zeros_like(amax))
+    factor = torch.where(ok, torch.tensor(127.0) / torch.where(ok, amax, one), torch.zeros_like(amax))
+    q = torch.round(x * factor[..., None]).clamp(-127.0, 127.0)
+    return q, scale
+
+
+def qlinear(x: torch.Tensor, w: torch.Tensor, b: Optional[torch.Tensor] = None) -> torch.Tensor:
+    if not INT8:
+        return linear(x, w, b)
+    key = id(w)
+    if key not in _i8_weights or _i8_weights[key][2] is not w:
+        qw, sw = quantize_rows_i8(w)
+        _i8_weights[key] = (qw, sw, w)
+    qw, sw, _ = _i8_weights[key]
+    shape = x.shape
+    x2 = x.reshape(-1, shape[-1])
+    qx, sx = quantize_rows_i8(x2)
+    acc = (qx.to(torch.float64) @ qw.to(torch.float64).t()).to(torch.float32)
+    y = acc * (sx[:, None] * sw[None, :])
+    if b is not None:
+        y = y + b
+    return y.reshape(*shape[:-1], w.shape[0])
 
 
 def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor,
@@ -423,16 +469,16 @@ def ijepa_encoder(ck: Checkpoint, pix: torch.Tensor, dtype) -> Tuple[List[torch.
     for i in range(ck.L):
         pre = f"encoder.layer.{i}."
         a = layer_norm(h, eps, p[pre + "layernorm_before.weight"], p[pre + "layernorm_before.bias"])
-        q = linear(a, p[pre + "attention.attention.query.weight"], p[pre + "attention.attention.query.bias"])
-        k = linear(a, p[pre + "attention.attention.key.weight"], p[pre + "attention.attention.key.bias"])
-        v = linear(a, p[pre + "attention.attention.value.weight"], p[pre + "attention.attention.value.bias"])
+        q = qlinear(a, p[pre + "attention.attention.query.weight"], p[pre + "attention.attention.query.bias"])
+        k = qlinear(a, p[pre + "attention.attention.key.weight"], p[pre + "attention.attention.key.bias"])
+        v = qlinear(a, p[pre + "attention.attention.value.weight"], p[pre + "attention.attention.value.bias"])
         T = h.shape[0]
         q, k, v = (z.view(T, nh, dh).transpose(0, 1) for z in (q, k, v))
         o = attention(q, k, v).transpose(0, 1).reshape(T, E)
-        h = h + linear(o, p[pre + "attention.output.dense.weight"], p[pre + "attention.output.dense.bias"])
+        h = h + qlinear(o, p[pre + "attention.output.dense.weight"], p[pre + "attention.output.dense.bias"])
         m = layer_norm(h, eps, p[pre + "layernorm_after.weight"], p[pre + "layernorm_after.bias"])
-        m = gelu(linear(m, p[pre + "intermediate.dense.weight"], p[pre + "intermediate.dense.bias"]))
-        h = h + linear(m, p[pre + "output.dense.weight"], p[pre + "output.dense.bias"])
+        m = gelu(qlinear(m, p[pre + "intermediate.dense.weight"], p[pre + "intermediate.dense.bias"]))
+        h = h + qlinear(m, p[pre + "output.dense.weight"], p[pre + "output.dense.bias"])
         captured.append(h)
     last = layer_norm(h, eps, p["layernorm.weight"], p["layernorm.bias"])
     captured[-1] = last
@@ -487,7 +533,7 @@ class Predictor:
 
     def _mod(self, i: int, c: torch.Tensor) -> List[torch.Tensor]:
         p = self.p
-        m = linear(silu(c), p[f"transformer.layers.{i}.adaLN_modulation.1.weight"],
+        m = qlinear(silu(c), p[f"transformer.layers.{i}.adaLN_modulation.1.weight"],
                    p[f"transformer.layers.{i}.adaLN_modulation.1.bias"])
         return list(m.chunk(6, dim=-1))  # shift_msa, scale_msa, gate_msa, shift_mlp, scale_mlp, gate_mlp
 
@@ -496,7 +542,7 @@ class Predictor:
         pre = f"transformer.layers.{i}.attn."
         h = modulate(layer_norm(x, 1e-6), shift, scale)                       # norm1 + modulate
         h = layer_norm(h, 1e-5, p[pre + "norm.weight"], p[pre + "norm.bias"])  # attn.norm
-        q, k, v = linear(h, p[pre + "to_qkv.weight"]).chunk(3, dim=-1)
+        q, k, v = qlinear(h, p[pre + "to_qkv.weight"]).chunk(3, dim=-1)
         q = rms_norm(q, p[pre + "norm_q.weight"], 1e-6)
         k = rms_norm(k, p[pre + "norm_k.weight"], 1e-6)
         T = x.shape[0]
@@ -509,10 +555,10 @@ class Predictor:
         pre = f"transformer.layers.{i}."
         T = x.shape[0]
         o = o.transpose(0, 1).reshape(T, -1)
-        x = x + gate * linear(o, p[pre + "attn.to_out.0.weight"], p[pre + "attn.to_out.0.bias"])
+        x = x + gate * qlinear(o, p[pre + "attn.to_out.0.weight"], p[pre + "attn.to_out.0.bias"])
         h = modulate(layer_norm(x, 1e-6), shift_ff, scale_ff)                 # norm2 + modulate
-        h = gelu(linear(h, p[pre + "mlp.net.0.weight"], p[pre + "mlp.net.0.bias"]))
-        return x + gate_ff * linear(h, p[pre + "mlp.net.3.weight"], p[pre + "mlp.net.3.bias"])
+        h = gelu(qlinear(h, p[pre + "mlp.net.0.weight"], p[pre + "mlp.net.0.bias"]))
+        return x + gate_ff * qlinear(h, p[pre + "mlp.net.3.weight"], p[pre + "mlp.net.3.bias"])
 
     def head(self, h: torch.Tensor) -> torch.Tensor:
         p = self.p
@@ -655,7 +701,7 @@ def action_stages(ck: Checkpoint, fused: torch.Tensor, task: int, noise: np.ndar
     sched = flow_match_schedule(steps, shift, int(ck.scfg.get("num_train_timesteps", 1000)))
     out: Dict[str, torch.Tensor] = {}
     pred = Predictor(ck, dtype)
-    z0 = mlp(fused.to(dtype), pred.p, "vision_proj")
+    z0 = mlp(fused.to(dtype), pred.p, "vision_proj", qlinear)
     out["vision_tokens"] = z0
     x = torch.from_numpy(np.asarray(noise, dtype=np.float32).reshape(ck.H, ck.A)).to(dtype)
     std = torch.from_numpy(np.maximum(ck.std, np.float32(1e-6))).to(dtype)

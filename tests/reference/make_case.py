@@ -19,6 +19,8 @@ OUTDIR/
   expected/*.f32, expected/ACTIONS.json                   oracle (fp32 weights exactly as stored)
   expected_bf16w/*.f32                                    oracle with the matrix weights rounded to bf16, i.e. what a
                                                           bf16 export that widens weights to fp32 should reproduce
+  expected_int8/*.f32                                     oracle with the int8 fake quantization of an int8 export
+                                                          (lewam_ref.qlinear: same scales, rounding, per-row scales)
   guided/<run>/{noise,target}.f32, expected_<run>/        RTC-guided runs (config "guided_runs"): the target is the
                                                           unguided chunk above shifted by `delay` rows (what the
                                                           previous chunk commits), sampled from a fresh noise draw
@@ -224,7 +226,8 @@ def main() -> int:
 
     out = args.outdir
     ck = os.path.join(out, "ckpt")
-    for sub in ("predictor", "vision_encoder", "scheduler", "stats", "../expected", "../expected_bf16w", "../run"):
+    for sub in ("predictor", "vision_encoder", "scheduler", "stats", "../expected", "../expected_bf16w",
+                "../expected_int8", "../run"):
         os.makedirs(os.path.normpath(os.path.join(ck, sub)), exist_ok=True)
 
     enc_t = encoder_tensors(r, enc)
@@ -306,6 +309,14 @@ def main() -> int:
     bf.pred = {k: (ref.round_bf16(v) if is_packed_matrix_pred(k) else v) for k, v in bf.pred.items()}
     st_bf = ref.run_pipeline(bf, *imgs, task, noise, path="cached")
     write_expected(os.path.join(out, "expected_bf16w"), st_bf)
+
+    # int8 files: the oracle with the same fake quantization (lewam_ref.qlinear), expected_int8/
+    ref.INT8 = True
+    try:
+        st_q = ref.run_pipeline(ckpt, *imgs, task, noise, path="cached")
+    finally:
+        ref.INT8 = False
+    write_expected(os.path.join(out, "expected_int8"), st_q)
 
     # Extra expected sets for exporter overrides (lewam-export --steps N --shift S): expected_<name>/
     extras = {}

@@ -14,6 +14,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <string>
+#include <vector>
 
 #include "cpu_plan.h"
 #include "lewam/kernels/kernels.h"
@@ -40,13 +41,16 @@ class CpuBackend final : public Backend {
     plan_ = cpu_plan(cfg, opt.threads, opt.f32_attention);
     min_work_ = opt.min_parallel_work;
     bf16_ = cfg.weight_dtype == WeightDtype::bf16;
+    i8_ = cfg.weight_dtype == WeightDtype::int8;
     dh_ = cfg.predictor.dim_head;
     heads_ = cfg.predictor.heads;
     I_ = heads_ * dh_;
     cap_ = size_t{cfg.predictor.context_length} + cfg.predictor.horizon;
     name_ = std::string("cpu (") + kernels::isa_name(kernels::active_isa()) + ", " + std::to_string(opt.threads) +
             (opt.threads == 1 ? " thread" : " threads") +
-            (bf16_ ? plan_.kv_type == kernels::WType::bf16 ? ", bf16 attention)" : ", f32 attention)" : ")");
+            (bf16_ ? plan_.kv_type == kernels::WType::bf16 ? ", bf16 attention)" : ", f32 attention)"
+             : i8_ ? std::string(", int8 ") + kernels::i8_path_name() + ")"
+                   : std::string(")"));
   }
   ~CpuBackend() override {
     pool_.reset();
@@ -125,6 +129,11 @@ class CpuBackend final : public Backend {
   // in a separate pass (and fork-join) over y; the same rounding as that pass, so the results are bit-identical.
   void norm_linear(View xv, View yv, size_t m, size_t n, const Norm& norm, TensorRef w, TensorRef bias, Epi op,
                    View gate, View out) noexcept override {
+    if (is_i8(w)) {  // each row quantized right after its LayerNorm, while it is in L1
+      run_layernorm(xv, yv, m, n, norm, nullptr, true);
+      run_linear_i8(yv, true, m, w, bias, op, gate, out);
+      return;
+    }
     if (!bf16_) {
       Backend::norm_linear(xv, yv, m, n, norm, w, bias, op, gate, out);
       return;
@@ -133,6 +142,12 @@ class CpuBackend final : public Backend {
   }
   void norm_mlp(View xv, View yv, size_t m, size_t n, const Norm& norm, TensorRef w1, TensorRef b1, View hv,
                 TensorRef w2, TensorRef b2, Epi op, View gate, View out) noexcept override {
+    if (is_i8(w1)) {
+      run_layernorm(xv, yv, m, n, norm, nullptr, true);
+      run_linear_i8(yv, true, m, w1, b1, Epi::gelu, View{}, hv);
+      run_linear(hv, nullptr, 0, m, w2, b2, op, gate, out, nullptr);
+      return;
+    }
     if (!bf16_) {
       Backend::norm_mlp(xv, yv, m, n, norm, w1, b1, hv, w2, b2, op, gate, out);
       return;
@@ -329,7 +344,8 @@ class CpuBackend final : public Backend {
   // The Norm (its first, then itself) of rows × n into y, row by row while the row is in L1; with y16, each row is
   // then rounded to bf16 into y16 (row stride a16_stride(n)) with streamed stores (kernels::Stores): the GEMM before
   // read y16 on both cores (an Euler step's 32-row norm: 15.7 → 13.2 µs, in-model timers).
-  void run_layernorm(View xv, View yv, size_t rows, size_t n, const Norm& nm, uint16_t* y16) noexcept {
+  // With q8 (int8 files), each row is quantized into the i8 GEMM operand (gemm_a8, its scales) the same way.
+  void run_layernorm(View xv, View yv, size_t rows, size_t n, const Norm& nm, uint16_t* y16, bool q8 = false) noexcept {
     struct Args {
       float eps;
       const float *w, *b, *shift, *scale;
@@ -346,7 +362,7 @@ class CpuBackend final : public Backend {
     par(rows * n * (two ? 16 : 8), [&](int tid, int nt) {
       size_t r0, r1;
       ThreadPool::split(rows, tid, nt, 1, r0, r1);
-      if (!y16 && !two) {
+      if (!y16 && !two && !q8) {
         kernels::layernorm(x, ldx, y, ldy, n, second.eps, second.w, second.b, second.shift, second.scale, r0, r1);
         return;
       }
@@ -360,6 +376,7 @@ class CpuBackend final : public Backend {
         }
         kernels::layernorm(xr, ldr, y, ldy, n, second.eps, second.w, second.b, second.shift, second.scale, r, r + 1);
         if (y16) kernels::to_bf16_rows(y, ldy, n, y16, k16, r, r + 1, kernels::Stores::streamed);
+        if (q8) kernels::quantize_rows(y, ldy, n, a8(), kernels::i8_stride(n), a8_scale(), r, r + 1);
       }
       if (y16) kernels::stream_fence();
     });
@@ -382,6 +399,10 @@ class CpuBackend final : public Backend {
   // them (row stride ldx16_in); y16 (row stride plan_.h16): the result goes there as bf16 (Epilogue::y16).
   void run_linear(View xv, const uint16_t* x16_in, size_t ldx16_in, size_t m, TensorRef w, TensorRef bias, Epi op,
                   View gate, View yv, uint16_t* y16) noexcept {
+    if (is_i8(w)) {
+      run_linear_i8(xv, false, m, w, bias, op, gate, yv);
+      return;
+    }
     const size_t n = w.t->shape[0], k = w.t->shape[1];
     const kernels::Panels panels =
         kernels::weight_panels(w.t->data, bf16_ ? kernels::WType::bf16 : kernels::WType::f32, n, k);
@@ -402,21 +423,93 @@ class CpuBackend final : public Backend {
     ep.y16 = y16;
     ep.ldy16 = plan_.h16;
     float* y = p(yv);
-    const size_t grain = n >= 64 ? 32 : 16, ldx = xv.ld, ldy = yv.ld, units = (n + grain - 1) / grain;
+    const size_t ldx = xv.ld, ldy = yv.ld;
+    gemm_columns(m, n, k, [&](size_t c0, size_t c1) {
+      kernels::gemm(x, ldx, x16, k16, m, panels, ep, y, ldy, c0, c1);
+    });
+  }
+
+  // y = op(x · Wᵀ + b) for an i8 weight: x's rows quantized per row into gemm_a8 first (one parallel pass), unless
+  // the producer already did (quantized: run_layernorm's q8), then the int8 GEMM.
+  void run_linear_i8(View xv, bool quantized, size_t m, TensorRef w, TensorRef bias, Epi op, View gate,
+                     View yv) noexcept {
+    const size_t n = w.t->shape[0], k = w.t->shape[1], k8 = kernels::i8_stride(k);
+    if (!quantized) {
+      const float* x = p(xv);
+      const size_t ldx = xv.ld;
+      par(m * k * 2, [&](int tid, int nt) {
+        size_t r0, r1;
+        ThreadPool::split(m, tid, nt, 1, r0, r1);
+        kernels::quantize_rows(x, ldx, k, a8(), k8, a8_scale(), r0, r1);
+      });
+    }
+    kernels::Panels panels = kernels::weight_panels(w.t->data, kernels::WType::i8, n, k);
+    const I8Aux& aux = i8_aux_[static_cast<size_t>(w.t - tensors0_)];
+    panels.scale = aux.scale;
+    panels.colsum = aux.colsum;
+    const kernels::Epilogue ep{static_cast<kernels::Epi>(op), f32(bias), gate.present() ? p(gate) : nullptr};
+    float* y = p(yv);
+    const size_t ldy = yv.ld;
+    const uint8_t* x8 = a8();
+    const float* xs = a8_scale();
+    gemm_columns(m, n, k, [&](size_t c0, size_t c1) {
+      kernels::gemm_i8(x8, k8, xs, m, panels, ep, y, ldy, c0, c1);
+    });
+  }
+
+  // gemm(c0, c1) over the output columns [0, n) of an m × n × k GEMM, split between the threads: few rows by the
+  // threads' measured rates (balanced_gemm), more rows as pieces claimed as the threads finish.
+  template <class G>
+  void gemm_columns(size_t m, size_t n, size_t k, G gemm) {
+    const size_t grain = n >= 64 ? 32 : 16, units = (n + grain - 1) / grain;
     const size_t threads = static_cast<size_t>(pool_->size());
     const size_t pieces = kernels::gemm_pieces(m, units, threads);
     if (pieces == threads && threads > 1 && m * n * k >= min_work_) {
-      balanced_gemm(balance_for(n, k), units, [&](size_t u0, size_t u1) {
-        kernels::gemm(x, ldx, x16, k16, m, panels, ep, y, ldy, u0 * grain, std::min(n, u1 * grain));
-      });
+      balanced_gemm(balance_for(n, k), units,
+                    [&](size_t u0, size_t u1) { gemm(u0 * grain, std::min(n, u1 * grain)); });
       return;
     }
     par_chunks(m * n * k, pieces, [&](int, int chunk, int nt) {
       size_t c0, c1;
       ThreadPool::split(n, chunk, nt, grain, c0, c1);
-      kernels::gemm(x, ldx, x16, k16, m, panels, ep, y, ldy, c0, c1);
+      gemm(c0, c1);
     });
   }
+
+ public:
+  // int8 files: each i8 weight's scales (NAME_scale beside it) and column sums, indexed by its place in the file's
+  // tensor list (a pointer difference in the hot path, no lookup by name).
+  Status bind_int8(const format::WeightFile& file) {
+    const auto& ts = file.tensors();
+    tensors0_ = ts.data();
+    i8_aux_.assign(ts.size(), I8Aux{});
+    size_t cols = 0;
+    for (const auto& t : ts)
+      if (t.dtype == format::DType::i8) cols += t.shape[0];
+    colsums_.assign(cols, 0);
+    size_t at = 0;
+    for (size_t i = 0; i < ts.size(); ++i) {
+      const format::TensorView& t = ts[i];
+      if (t.dtype != format::DType::i8) continue;
+      const format::TensorView* s = file.find(t.name + "_scale");
+      if (!s || s->dtype != format::DType::f32 || s->elements() != t.shape[0])
+        return Status::error("int8 weight '" + t.name + "' has no f32 " + t.name + "_scale of " +
+                             std::to_string(t.shape[0]) + " values");
+      kernels::i8_column_sums(t.i8(), t.shape[0], t.shape[1], colsums_.data() + at);
+      i8_aux_[i] = I8Aux{s->f32(), colsums_.data() + at};
+      at += t.shape[0];
+    }
+    return Status::ok();
+  }
+
+ private:
+  struct I8Aux {
+    const float* scale = nullptr;
+    const int32_t* colsum = nullptr;
+  };
+  static bool is_i8(TensorRef w) { return w.t && w.t->dtype == format::DType::i8; }
+  uint8_t* a8() const { return arena_ + plan_.gemm_a8.offset; }
+  float* a8_scale() const { return reinterpret_cast<float*>(arena_ + plan_.gemm_a8_scale.offset); }
 
   // A few-row GEMM (kernels::gemm_pieces: one piece per thread) splits its columns once between the threads. An
   // even split left the thread that finished first waiting 3-5 % of every Euler-step GEMM in calm phases here and
@@ -563,7 +656,10 @@ class CpuBackend final : public Backend {
   bool locked_ = false;
   float* base_[kBufCount] = {};
   size_t min_work_ = 0;
-  bool bf16_ = false;
+  bool bf16_ = false, i8_ = false;
+  const format::TensorView* tensors0_ = nullptr;
+  std::vector<I8Aux> i8_aux_;
+  std::vector<int32_t> colsums_;
   size_t dh_ = 0, heads_ = 0, I_ = 0, cap_ = 0;
   Balance balance_[16];
   const float *rope_cos_ = nullptr, *rope_sin_ = nullptr;
@@ -585,6 +681,7 @@ Result<std::unique_ptr<Backend>> create_cpu_backend(const ModelConfig& cfg, cons
   auto b = std::make_unique<CpuBackend>(cfg, options);
   if (Status s = b->allocate(options); !s) return R(s);
   b->set_rope(rc->f32(), rs->f32());
+  if (Status s = b->bind_int8(file); !s) return R(s);
   return R(std::unique_ptr<Backend>(std::move(b)));
 }
 

@@ -61,6 +61,9 @@ CpuPlan cpu_plan(const ModelConfig& cfg, int threads, bool f32_attention) {
     L.gemm_a16 = pl.take(cfg.weight_dtype == WeightDtype::bf16 ? m_max * a16_row * sizeof(uint16_t) : 0);
     L.h16 = (std::max({Fe, F, Hd}) + 1) / 2 * 2;
     L.gemm_h16 = pl.take(cfg.weight_dtype == WeightDtype::bf16 ? m_max * L.h16 * sizeof(uint16_t) : 0);
+    const bool i8 = cfg.weight_dtype == WeightDtype::int8;
+    L.gemm_a8 = pl.take(i8 ? m_max * kernels::i8_stride(std::max({E, Fe, D, I, F, Hd})) : 0);
+    L.gemm_a8_scale = pl.take(i8 ? m_max * sizeof(float) : 0);
   }
   {
     const size_t dhe = d.dhe;

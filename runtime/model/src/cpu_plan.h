@@ -35,6 +35,9 @@ struct CpuPlan {
   // the hidden layer of an MLP kept as the second GEMM's bf16 operand (bf16 files), u16 [Mmax][Hmax_even]
   Slot gemm_h16;
   size_t h16 = 0;              // its row stride (elements)
+  // int8 files: the quantized operand of an i8 GEMM (kernels::quantize_rows), u8 [Mmax][i8_stride(k)] for a k-column
+  // operand, and its per-row scales, f32 [Mmax]
+  Slot gemm_a8, gemm_a8_scale;
   // per-thread scratch (one per pool thread): encoder K/V packs, attention scores, one row temporary
   Slot thread_scratch;
   size_t thread_scratch_stride = 0;  // bytes per thread

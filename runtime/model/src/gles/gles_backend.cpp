@@ -1145,6 +1145,9 @@ Result<std::unique_ptr<GlesBackend>> create(const ModelConfig& cfg, const format
 Result<std::unique_ptr<Backend>> create_gles_backend(const ModelConfig& cfg, const format::WeightFile& file,
                                                      const BackendOptions& options) {
   using R = Result<std::unique_ptr<Backend>>;
+  if (cfg.weight_dtype == WeightDtype::int8)
+    return R::failure("the GLES backend does not run int8 weight files (" + file.path() +
+                      "): use --backend cpu, or export the checkpoint with --dtype bf16 or f32 for the GPU");
   auto r = gles::create(cfg, file, options);
   if (!r) return R(r.status());
   return R(std::unique_ptr<Backend>(std::move(r.value())));
