@@ -222,6 +222,7 @@ void gemm_i8(const uint8_t* x8, size_t ldx8, const float* xscale, size_t m, cons
 }
 
 const char* i8_path_name() { return g_table.i8.name; }
+const char* i8_path_for(Isa isa) { return i8_path(isa).name; }
 
 void stream_fence() {
 #if defined(__x86_64__)

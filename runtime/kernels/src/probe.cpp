@@ -8,6 +8,7 @@
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
+#include <string>
 #include <thread>
 #include <vector>
 
@@ -111,6 +112,50 @@ __attribute__((target("avx512f,avx512bf16"))) double dpbf16(uint64_t iters, int)
   for (int i = 1; i < kWideChains; ++i) s = _mm512_add_ps(s, a[i]);
   return _mm512_reduce_add_ps(s);
 }
+// Integer dot products: vpdpbusd (4 u8·s8 multiply-adds per int32 lane), AVX512-VNNI and AVX-VNNI, written as the
+// GEMM tiles write them (asm: GCC 12 copies the accumulator around the intrinsic, x86_avx512.cpp dpbusd).
+__attribute__((target("avx512f,avx512bw,avx512vnni"))) inline __m512i dp512(__m512i acc, __m512i a, __m512i b) {
+  __asm__("vpdpbusd %2, %1, %0" : "+v"(acc) : "v"(a), "v"(b));
+  return acc;
+}
+__attribute__((target("avx2,avxvnni"))) inline __m256i dp256(__m256i acc, __m256i a, __m256i b) {
+  __asm__("%{vex%} vpdpbusd %2, %1, %0" : "+x"(acc) : "x"(a), "x"(b));
+  return acc;
+}
+// 24 named accumulators: an array of them stays in memory around the asm statements (GCC 12 does not promote it).
+#define LEWAM_CHAINS24(X) X(0) X(1) X(2) X(3) X(4) X(5) X(6) X(7) X(8) X(9) X(10) X(11) X(12) X(13) X(14) X(15) \
+  X(16) X(17) X(18) X(19) X(20) X(21) X(22) X(23)
+__attribute__((target("avx512f,avx512bw,avx512vnni"))) double dpbusd512(uint64_t iters, int) {
+  static_assert(kWideChains == 24, "LEWAM_CHAINS24 names kWideChains accumulators");
+#define LEWAM_DECL(i) __m512i a##i = _mm512_setzero_si512();
+#define LEWAM_STEP(i) a##i = dp512(a##i, b, c);
+#define LEWAM_SUM(i) s = _mm512_add_epi32(s, a##i);
+  LEWAM_CHAINS24(LEWAM_DECL)
+  const __m512i b = _mm512_set1_epi32(0x01010101), c = _mm512_set1_epi32(0x01ff01ff);
+  for (uint64_t it = 0; it < iters; ++it) {
+    LEWAM_CHAINS24(LEWAM_STEP)
+  }
+  __m512i s = _mm512_setzero_si512();
+  LEWAM_CHAINS24(LEWAM_SUM)
+#undef LEWAM_DECL
+#undef LEWAM_STEP
+#undef LEWAM_SUM
+  return static_cast<double>(_mm512_reduce_add_epi32(s));
+}
+#undef LEWAM_CHAINS24
+__attribute__((target("avx2,avxvnni"))) double dpbusd256(uint64_t iters, int) {
+  __m256i a[kNarrowChains];
+  for (int i = 0; i < kNarrowChains; ++i) a[i] = _mm256_setzero_si256();
+  const __m256i b = _mm256_set1_epi32(0x01010101), c = _mm256_set1_epi32(0x01ff01ff);
+  for (uint64_t it = 0; it < iters; ++it)
+#pragma GCC unroll 12
+    for (int i = 0; i < kNarrowChains; ++i) a[i] = dp256(a[i], b, c);
+  __m256i s = a[0];
+  for (int i = 1; i < kNarrowChains; ++i) s = _mm256_add_epi32(s, a[i]);
+  alignas(32) int32_t v[8];
+  _mm256_store_si256(reinterpret_cast<__m256i*>(v), s);
+  return static_cast<double>(v[0]);
+}
 #if !defined(__clang__)
 #pragma GCC diagnostic pop
 #endif
@@ -139,6 +184,27 @@ __attribute__((target("arch=armv8.2-a+bf16"))) double bfdot128(uint64_t iters, i
   for (int i = 1; i < kWideChains; ++i) s = vaddq_f32(s, a[i]);
   return vgetq_lane_f32(s, 0);
 }
+// SDOT: 16 s8 multiply-adds per instruction; SMMLA: 32.
+__attribute__((target("arch=armv8.2-a+dotprod"))) double sdot128(uint64_t iters, int) {
+  int32x4_t a[kWideChains];
+  for (int i = 0; i < kWideChains; ++i) a[i] = vdupq_n_s32(0);
+  const int8x16_t b = vdupq_n_s8(1), c = vdupq_n_s8(-1);
+  for (uint64_t it = 0; it < iters; ++it)
+    for (int i = 0; i < kWideChains; ++i) a[i] = vdotq_s32(a[i], b, c);
+  int32x4_t s = a[0];
+  for (int i = 1; i < kWideChains; ++i) s = vaddq_s32(s, a[i]);
+  return static_cast<double>(vgetq_lane_s32(s, 0));
+}
+__attribute__((target("arch=armv8.2-a+i8mm"))) double smmla128(uint64_t iters, int) {
+  int32x4_t a[kWideChains];
+  for (int i = 0; i < kWideChains; ++i) a[i] = vdupq_n_s32(0);
+  const int8x16_t b = vdupq_n_s8(1), c = vdupq_n_s8(-1);
+  for (uint64_t it = 0; it < iters; ++it)
+    for (int i = 0; i < kWideChains; ++i) a[i] = vmmlaq_s32(a[i], b, c);
+  int32x4_t s = a[0];
+  for (int i = 1; i < kWideChains; ++i) s = vaddq_s32(s, a[i]);
+  return static_cast<double>(vgetq_lane_s32(s, 0));
+}
 #endif
 
 }  // namespace
@@ -151,9 +217,21 @@ double probe_peak_gflops(Isa isa, WType type, int threads, double seconds) {
   if (isa == Isa::avx2) body = &fma256, flops_per_iter = kNarrowChains * 8 * 2.0;
   if (isa == Isa::avx512 || (isa == Isa::avx512_bf16 && type == WType::f32)) body = &fma512, flops_per_iter = kWideChains * 16 * 2.0;
   if (isa == Isa::avx512_bf16 && type == WType::bf16) body = &dpbf16, flops_per_iter = kWideChains * 16 * 4.0;
+  if (type == WType::i8) {  // the instruction of the int8 path this ISA level runs (kernels.cpp i8_path)
+    body = nullptr;
+    const std::string p = i8_path_for(isa);
+    if (p == "avx512vnni") body = &dpbusd512, flops_per_iter = kWideChains * 16 * 8.0;
+    if (p == "avxvnni") body = &dpbusd256, flops_per_iter = kNarrowChains * 8 * 8.0;
+  }
 #elif defined(__aarch64__)
   if (isa == Isa::neon || (isa == Isa::neon_bf16 && type == WType::f32)) body = &fmla128, flops_per_iter = kWideChains * 4 * 2.0;
   if (isa == Isa::neon_bf16 && type == WType::bf16) body = &bfdot128, flops_per_iter = kWideChains * 4 * 4.0;
+  if (type == WType::i8) {
+    body = nullptr;
+    const std::string p = i8_path_for(isa);
+    if (p == "sdot") body = &sdot128, flops_per_iter = kWideChains * 16 * 2.0;
+    if (p == "i8mm") body = &smmla128, flops_per_iter = kWideChains * 32 * 2.0;
+  }
 #endif
   (void)type;
   if (!body) return 0;

@@ -394,6 +394,12 @@ bool cpu_has_avx_vnni() {
 }
 
 namespace {
+// acc += u8 a · s8 b (VEX vpdpbusd), through asm for the reason given at the AVX512-VNNI tile (x86_avx512.cpp).
+LEWAM_AVXVNNI inline __m256i dpbusd(__m256i acc, __m256i a, __m256i b) {
+  __asm__("%{vex%} vpdpbusd %2, %1, %0" : "+x"(acc) : "x"(a), "x"(b));
+  return acc;
+}
+
 // MR rows × one panel (16 columns as two halves), the same sums and epilogue arithmetic as the AVX512-VNNI tile.
 template <int MR>
 LEWAM_AVXVNNI void tile_i8(const uint8_t* a, size_t lda, const int8_t* b, const Panels& w, const float* xs,
@@ -408,8 +414,8 @@ LEWAM_AVXVNNI void tile_i8(const uint8_t* a, size_t lda, const int8_t* b, const 
       int32_t quad;
       std::memcpy(&quad, a + r * lda + 4 * q, 4);
       const __m256i av = _mm256_set1_epi32(quad);
-      lo[r] = _mm256_dpbusd_avx_epi32(lo[r], av, b0);
-      hi[r] = _mm256_dpbusd_avx_epi32(hi[r], av, b1);
+      lo[r] = dpbusd(lo[r], av, b0);
+      hi[r] = dpbusd(hi[r], av, b1);
     }
   }
   alignas(32) float ws[16] = {};

@@ -798,6 +798,14 @@ bool cpu_has_vnni() {
 }
 
 namespace {
+// acc += u8 a · s8 b by 4-byte groups (vpdpbusd). Through asm: GCC 12 copies the accumulator to a fresh register
+// around every _mm512_dpbusd_epi32, and with a tile's 16-24 accumulators the copies (and the spills they cause)
+// cut the instruction's rate to 0.4 of vdpbf16ps's, against 1.0 written this way (2 per cycle here).
+LEWAM_VNNI512 inline __m512i dpbusd(__m512i acc, __m512i a, __m512i b) {
+  __asm__("vpdpbusd %2, %1, %0" : "+v"(acc) : "v"(a), "v"(b));
+  return acc;
+}
+
 // MR rows × NP panels over the whole k, int32 sums of (q_x + 128)·q_w by vpdpbusd; the epilogue removes the 128·Σq_w
 // of the unsigned form, scales by xscale[r]·w.scale[j] and hands the product to the float epilogue. pf / pfs: the
 // next panels' lines as tile_bf16_dp takes them (uint16 units: one 64-byte line per k quad, as per bf16 pair).
@@ -822,7 +830,7 @@ LEWAM_VNNI512 void tile_i8(const uint8_t* a, size_t lda, const int8_t* b, size_t
       std::memcpy(&quad, a + r * lda + 4 * q, 4);
       const __m512i av = _mm512_set1_epi32(quad);
 #pragma GCC unroll 3
-      for (int c = 0; c < NP; ++c) acc[r][c] = _mm512_dpbusd_epi32(acc[r][c], av, bv[c]);
+      for (int c = 0; c < NP; ++c) acc[r][c] = dpbusd(acc[r][c], av, bv[c]);
     }
   }
 #pragma GCC unroll 3

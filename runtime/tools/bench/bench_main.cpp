@@ -1,5 +1,5 @@
 // lewam-bench: whole-model stage latencies on a .lwm (or the full-size synthetic model, exported on demand).
-//   lewam-bench [--weights M.lwm | --synthetic full|tiny] [--dtype f32|bf16] [--iterations N] [--warmup N]
+//   lewam-bench [--weights M.lwm | --synthetic full|tiny] [--dtype f32|bf16|int8] [--iterations N] [--warmup N]
 //               [--threads N] [--pin CPU] [--json] [--isa portable|avx2|avx512f|avx512bf16|neon|neonbf16] [--actions-out FILE]
 //               [--f32-attention]
 // Prints per-stage median latency and GFLOP/s (FLOPs counted from the config), peak RSS, arena, weights, load time.
@@ -27,7 +27,7 @@
 namespace {
 
 const char* kUsage =
-    "usage: lewam-bench [--weights M.lwm | --synthetic full|tiny] [--dtype f32|bf16] [--iterations N] [--warmup N]\n"
+    "usage: lewam-bench [--weights M.lwm | --synthetic full|tiny] [--dtype f32|bf16|int8] [--iterations N] [--warmup N]\n"
     "                   [--threads N] [--pin CPU] [--json] [--isa portable|avx2|avx512f|avx512bf16|neon|neonbf16]\n"
     "                   [--backend cpu|gles|auto]  (default auto: GLES on a hardware GPU, else CPU)\n"
     "                   [--actions-out FILE]   (actions of the first call, as {\"actions\": [...]}, for parity checks)\n"
@@ -41,6 +41,10 @@ double median(std::vector<double> v) {
   return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
 }
 
+const char* dtype_name(lewam::WeightDtype d) {
+  return d == lewam::WeightDtype::bf16 ? "bf16" : d == lewam::WeightDtype::int8 ? "int8" : "f32";
+}
+
 struct Flops {
   double encoder = 0, vision_proj = 0, prefill = 0, step = 0;
 };
@@ -50,8 +54,10 @@ struct Flops {
 double step_weight_bytes(const lewam::ModelConfig& c) {
   const auto& p = c.predictor;
   const double D = p.token_dim, I = double(p.heads) * p.dim_head, F = p.mlp, A = p.action_dim;
-  const double params = p.depth * (3 * I * D + I * D + 2 * D * F) + (A * 4 * D + 4 * D * D) + (D * 4 * D + 4 * D * A);
-  return params * (c.weight_dtype == lewam::WeightDtype::bf16 ? 2.0 : 4.0);
+  const double blocks = p.depth * (3 * I * D + I * D + 2 * D * F);
+  const double ends = (A * 4 * D + 4 * D * D) + (D * 4 * D + 4 * D * A);  // action in / out: f32 in an int8 file
+  if (c.weight_dtype == lewam::WeightDtype::int8) return blocks * 1.0 + ends * 4.0;
+  return (blocks + ends) * (c.weight_dtype == lewam::WeightDtype::bf16 ? 2.0 : 4.0);
 }
 
 // The FLOPs of each lewam::EulerPart of one step (the action in/out MLPs are D → 4D → D-shaped; the attention
@@ -169,8 +175,8 @@ int main(int argc, char** argv) {
     std::cerr << "lewam-bench: --iterations >= 1, --warmup >= 0, --threads >= 1\n";
     return 2;
   }
-  if (dtype != "f32" && dtype != "bf16") {
-    std::cerr << "lewam-bench: --dtype f32|bf16\n";
+  if (dtype != "f32" && dtype != "bf16" && dtype != "int8") {
+    std::cerr << "lewam-bench: --dtype f32|bf16|int8\n";
     return 2;
   }
   if (!isa.empty()) {
@@ -200,7 +206,9 @@ int main(int argc, char** argv) {
       auto ck = lewam::exporter::make_synthetic_checkpoint(
           synthetic == "full" ? lewam::exporter::SyntheticKind::full : lewam::exporter::SyntheticKind::tiny, 1);
       lewam::exporter::ExportOptions eo;
-      eo.dtype = dtype == "bf16" ? lewam::WeightDtype::bf16 : lewam::WeightDtype::f32;
+      eo.dtype = dtype == "bf16"   ? lewam::WeightDtype::bf16
+                 : dtype == "int8" ? lewam::WeightDtype::int8
+                                   : lewam::WeightDtype::f32;
       eo.progress = true;
       auto r = lewam::exporter::export_model(ck, weights, eo);
       if (!r) {
@@ -302,8 +310,10 @@ int main(int argc, char** argv) {
   const char* isa_used = lewam::kernels::isa_name(lewam::kernels::active_isa());
   // Roofline: probed after the timed runs (so the probe's read buffer is not in the peak RSS above) on the same
   // thread count: the peak of the instruction the active GEMM path issues, and the streaming read bandwidth.
-  const lewam::kernels::WType wt = cfg.weight_dtype == lewam::WeightDtype::bf16 ? lewam::kernels::WType::bf16
-                                                                                : lewam::kernels::WType::f32;
+  // int8 files: the integer dot product's peak (their GEMM FLOPs are the int8 multiply-adds; attention stays f32).
+  const lewam::kernels::WType wt = cfg.weight_dtype == lewam::WeightDtype::bf16   ? lewam::kernels::WType::bf16
+                                   : cfg.weight_dtype == lewam::WeightDtype::int8 ? lewam::kernels::WType::i8
+                                                                                  : lewam::kernels::WType::f32;
   const double peak = lewam::kernels::probe_peak_gflops(lewam::kernels::active_isa(), wt, threads);
   const double read_gbs = lewam::kernels::probe_read_gbs(size_t{512} << 20, threads);
   const double step_bytes = step_weight_bytes(cfg);
@@ -339,7 +349,7 @@ int main(int argc, char** argv) {
   if (json) {
     nlohmann::json j;
     j["weights"] = weights;
-    j["dtype"] = cfg.weight_dtype == lewam::WeightDtype::bf16 ? "bf16" : "f32";
+    j["dtype"] = dtype_name(cfg.weight_dtype);
     j["threads"] = threads;
     j["isa"] = isa_used;
     j["backend"] = p.backend_name();
@@ -369,7 +379,7 @@ int main(int argc, char** argv) {
     return 0;
   }
   std::printf("lewam-bench: %s (%s weights), backend %s, %d threads, kernels %s, %d iterations after %d warm-up\n",
-              weights.c_str(), cfg.weight_dtype == lewam::WeightDtype::bf16 ? "bf16" : "f32", p.backend_name().c_str(),
+              weights.c_str(), dtype_name(cfg.weight_dtype), p.backend_name().c_str(),
               threads, isa_used, iterations, warmup);
   std::printf("roofline probe (%d threads): %s peak %.1f GFLOP/s, streaming read %.1f GB/s; an Euler step streams "
               "%.3f GB of weights\n", threads, isa_used, peak, read_gbs, step_bytes / 1e9);

@@ -25,6 +25,7 @@ namespace lk = lewam::kernels;
 
 namespace {
 double g_peak_f32 = 0, g_peak_bf16 = 0;  // GFLOP/s, one thread, probed in main()
+double g_peak_i8 = 0;                     // GOP/s of the int8 path's dot product, one thread, probed in main()
 double g_peak_bf16_threads[3] = {};       // bf16 peak on 1 and 2 threads, probed when BM_GemmCold first runs
 
 // The label of a GEMM benchmark: the kernel path, and a warning when the GEMM ran faster than the probed peak of
@@ -98,6 +99,54 @@ BENCHMARK(BM_Gemm)
     ->Args({32, 5120, 1280, 1})
     ->Args({32, 1280, 5120, 1})
     ->UseRealTime()  // rates against wall time, like the probes
+    ->Unit(benchmark::kMillisecond);
+
+// The int8 GEMM (W8A8) on the active ISA's int8 path, warm, one thread: multiply-adds per second as GOP/s (2 per
+// multiply-add, like GFLOP/s), and its % of the probed integer dot-product peak.
+void BM_GemmI8(benchmark::State& st) {
+  const size_t m = static_cast<size_t>(st.range(0)), n = static_cast<size_t>(st.range(1)),
+               k = static_cast<size_t>(st.range(2));
+  const auto w = randn(n * k, 1), x = randn(m * k, 2);
+  std::vector<int8_t> q(lk::packed_bytes(n, k, 1));
+  std::vector<float> scale(n);
+  std::vector<int32_t> colsum(n);
+  lk::quantize_panel16_i8(w.data(), n, k, q.data(), scale.data());
+  lk::i8_column_sums(q.data(), n, k, colsum.data());
+  auto p = lk::weight_panels(q.data(), lk::WType::i8, n, k);
+  p.scale = scale.data();
+  p.colsum = colsum.data();
+  const size_t ld8 = lk::i8_stride(k);
+  std::vector<uint8_t> x8(m * ld8);
+  std::vector<float> xs(m);
+  lk::quantize_rows(x.data(), k, k, x8.data(), ld8, xs.data(), 0, m);
+  std::vector<float> y(m * n);
+  const auto t0 = std::chrono::steady_clock::now();
+  for (auto _ : st) {
+    lk::gemm_i8(x8.data(), ld8, xs.data(), m, p, {}, y.data(), n, 0, n);
+    benchmark::DoNotOptimize(y.data());
+  }
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  const double ops = 2.0 * static_cast<double>(m * n * k);
+  st.counters["GOP/s"] =
+      benchmark::Counter(ops, benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
+  if (g_peak_i8 > 0)
+    st.counters["% peak"] =
+        benchmark::Counter(ops * 100.0 / (g_peak_i8 * 1e9), benchmark::Counter::kIsIterationInvariantRate);
+  st.SetLabel(std::string(lk::i8_path_name()) + (g_peak_i8 > 0 && ops * static_cast<double>(st.iterations()) /
+                                                                          seconds * 1e-9 > 1.03 * g_peak_i8
+                                                     ? " WARNING: above the probed peak, the probe reads low"
+                                                     : ""));
+}
+BENCHMARK(BM_GemmI8)
+    ->ArgNames({"M", "N", "K"})
+    ->Args({256, 3840, 1280})
+    ->Args({256, 1280, 1280})
+    ->Args({256, 5120, 1280})
+    ->Args({256, 1280, 5120})
+    ->Args({32, 3840, 1280})
+    ->Args({32, 5120, 1280})
+    ->Args({32, 1280, 5120})
+    ->UseRealTime()
     ->Unit(benchmark::kMillisecond);
 
 void BM_GemmCold(benchmark::State& st) {
@@ -318,6 +367,7 @@ int main(int argc, char** argv) {
   argc = out;
   g_peak_f32 = lk::probe_peak_gflops(lk::active_isa(), lk::WType::f32, 1);
   g_peak_bf16 = lk::probe_peak_gflops(lk::active_isa(), lk::WType::bf16, 1);
+  g_peak_i8 = lk::probe_peak_gflops(lk::active_isa(), lk::WType::i8, 1);
   std::printf("lewam-kernel-bench: kernels %s; probed 1-thread peak %.1f GFLOP/s (f32 GEMM instruction), %.1f GFLOP/s "
               "(bf16 GEMM instruction); streaming read %.1f GB/s\n",
               lk::isa_name(lk::active_isa()), g_peak_f32, g_peak_bf16, lk::probe_read_gbs(size_t{512} << 20, 1));

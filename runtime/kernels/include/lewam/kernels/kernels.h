@@ -126,8 +126,10 @@ void quantize_rows(const float* x, size_t ldx, size_t k, uint8_t* x8, size_t ldx
 // and the fake-quant oracle round alike), then the epilogue's op. ep.y16 must be null.
 void gemm_i8(const uint8_t* x8, size_t ldx8, const float* xscale, size_t m, const Panels& w, const Epilogue& ep,
              float* y, size_t ldy, size_t n0, size_t n1);
-// Which int8 path the active ISA runs: "avx512vnni", "avxvnni", "sdot", "i8mm" or "portable".
+// Which int8 path the active ISA runs: "avx512vnni", "avxvnni", "sdot", "i8mm" or "portable"; i8_path_for: the
+// path an ISA level runs on this CPU (set_isa(isa) would give it).
 const char* i8_path_name();
+const char* i8_path_for(Isa isa);
 
 // x16[i][0..k) = bf16(x[i][0..k)), x16[i][k..ldx16) = 0, rows [r0, r1).
 void to_bf16_rows(const float* x, size_t ldx, size_t k, uint16_t* x16, size_t ldx16, size_t r0, size_t r1,
