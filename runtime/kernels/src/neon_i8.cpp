@@ -121,8 +121,7 @@ LEWAM_I8MM void tile_mmla(const int8_t* a, size_t lda, const int8_t* b, const Pa
 }
 
 template <class Tile>
-inline void drive_i8(const uint8_t* x8, size_t ldx8, size_t m, const Panels& w, float* y, size_t ldy, size_t n0,
-                     size_t n1, Tile tile) {
+inline void drive_i8(const uint8_t* x8, size_t ldx8, size_t m, const Panels& w, size_t n0, size_t n1, Tile tile) {
   const int8_t* B = static_cast<const int8_t*>(w.data);
   for (size_t col = n0; col < n1; col += 16)
     for (size_t i = 0; i < m; i += 4)
@@ -133,7 +132,7 @@ inline void drive_i8(const uint8_t* x8, size_t ldx8, size_t m, const Panels& w, 
 
 void gemm_i8_sdot(const uint8_t* x8, size_t ldx8, const float* xscale, size_t m, const Panels& w,
                   const Epilogue& ep, float* y, size_t ldy, size_t n0, size_t n1) {
-  drive_i8(x8, ldx8, m, w, y, ldy, n0, n1, [&](int mr, const int8_t* a, const int8_t* b, size_t i, size_t col) {
+  drive_i8(x8, ldx8, m, w, n0, n1, [&](int mr, const int8_t* a, const int8_t* b, size_t i, size_t col) {
     with_rows<4>(mr, [&](auto R) {
       tile_sdot<decltype(R)::value>(a, ldx8, b, w, xscale + i, ep, y + i * ldy, ldy, col, n1);
     });
@@ -142,7 +141,7 @@ void gemm_i8_sdot(const uint8_t* x8, size_t ldx8, const float* xscale, size_t m,
 
 void gemm_i8_mmla(const uint8_t* x8, size_t ldx8, const float* xscale, size_t m, const Panels& w,
                   const Epilogue& ep, float* y, size_t ldy, size_t n0, size_t n1) {
-  drive_i8(x8, ldx8, m, w, y, ldy, n0, n1, [&](int mr, const int8_t* a, const int8_t* b, size_t i, size_t col) {
+  drive_i8(x8, ldx8, m, w, n0, n1, [&](int mr, const int8_t* a, const int8_t* b, size_t i, size_t col) {
     with_rows<4>(mr, [&](auto R) {
       tile_mmla<decltype(R)::value>(a, ldx8, b, w, xscale + i, ep, y + i * ldy, ldy, col, n1);
     });
