@@ -3,8 +3,10 @@
 // Only one output tensor (plus its sources) is in memory at a time.
 #include <chrono>
 #include <cmath>
+#include <cstring>
 #include <cstdio>
 #include <functional>
+#include <optional>
 #include <unordered_map>
 
 #include "lewam/exporter/export.h"
@@ -235,6 +237,70 @@ Result<ExportReport> export_model(Checkpoint& ck, const std::string& out_path, c
     return Status::error("internal: no source for output tensor '" + n + "'");
   };
 
+  // --smooth: the smoothing factors of a LayerNorm-fed int8 linear, per group (the LN's gain and bias and the
+  // linear's weight), computed from the three source tensors once, applied to each as it is written.
+  struct SmoothGroup {
+    std::string ln_w, ln_b, lin_w;
+  };
+  auto smooth_group = [&](const std::string& n) -> std::optional<SmoothGroup> {
+    if (!opt.smooth || cfg.weight_dtype != WeightDtype::int8) return std::nullopt;
+    auto layer_prefix = [&](const char* p) -> std::string {
+      if (n.rfind(p, 0) != 0) return {};
+      const size_t dot = n.find('.', std::strlen(p));
+      return dot == std::string::npos ? std::string{} : n.substr(0, dot + 1);
+    };
+    if (std::string b = layer_prefix("enc."); !b.empty() && b != "enc.patch." && b != "enc.ln.") {
+      const std::string what = n.substr(b.size());
+      if (what == "ln1.w" || what == "ln1.b" || what == "qkv.w") return SmoothGroup{b + "ln1.w", b + "ln1.b", b + "qkv.w"};
+      if (what == "ln2.w" || what == "ln2.b" || what == "fc1.w") return SmoothGroup{b + "ln2.w", b + "ln2.b", b + "fc1.w"};
+    }
+    if (std::string b = layer_prefix("pred."); !b.empty() && b != "pred.norm.") {
+      const std::string what = n.substr(b.size());
+      if (what == "attn_ln.w" || what == "attn_ln.b" || what == "qkv.w")
+        return SmoothGroup{b + "attn_ln.w", b + "attn_ln.b", b + "qkv.w"};
+    }
+    return std::nullopt;
+  };
+  std::unordered_map<std::string, std::vector<float>> smooth_cache;  // group (its LN gain's name) → s
+  auto spec_elems = [&](const std::string& name) -> uint64_t {
+    for (const auto& s : specs)
+      if (s.name == name) {
+        uint64_t e = 1;
+        for (auto d : s.shape) e *= d;
+        return e;
+      }
+    return 0;
+  };
+  // Fills a spec tensor into its own buffer (the export loop's `logical` is the fill target).
+  auto fill_into = [&](const std::string& name, std::vector<float>& dst) -> Status {
+    std::vector<float> keep;
+    keep.swap(logical);
+    logical.assign(spec_elems(name), 0.0f);
+    const uint64_t counted = rep.parameters;  // read again when written: count it then
+    Status st = fill(name);
+    rep.parameters = counted;
+    dst.swap(logical);
+    logical.swap(keep);
+    return st;
+  };
+  auto smoothing = [&](const SmoothGroup& g) -> Result<const std::vector<float>*> {
+    using RS = Result<const std::vector<float>*>;
+    auto it = smooth_cache.find(g.ln_w);
+    if (it != smooth_cache.end()) return RS(&it->second);
+    std::vector<float> w, b, lin;
+    for (auto [name, dst] : {std::pair{&g.ln_w, &w}, {&g.ln_b, &b}, {&g.lin_w, &lin}})
+      if (Status st = fill_into(*name, *dst); !st) return RS(st);
+    const size_t k = w.size(), n = k ? lin.size() / k : 0;
+    std::vector<float> s(k);
+    for (size_t j = 0; j < k; ++j) {
+      float wmax = 0.0f;
+      for (size_t r = 0; r < n; ++r) wmax = std::max(wmax, std::fabs(lin[r * k + j]));
+      const float act = std::max(std::fabs(w[j]) + std::fabs(b[j]), 1e-5f);
+      s[j] = std::sqrt(act) / std::sqrt(std::max(wmax, 1e-5f));
+    }
+    return RS(&smooth_cache.emplace(g.ln_w, std::move(s)).first->second);
+  };
+
   // An int8 weight's per-channel scales, computed with its quantization and written as the NAME.w_scale tensor that
   // follows it in expected_tensors().
   std::string scale_of;
@@ -250,6 +316,16 @@ Result<ExportReport> export_model(Checkpoint& ck, const std::string& out_path, c
       logical = scales;
     } else if (Status st = fill(s.name); !st) {
       return R(Status::error("exporting '" + s.name + "': " + st.message()));
+    }
+    if (const auto g = smooth_group(s.name)) {
+      auto sm = smoothing(*g);
+      if (!sm) return R(Status::error("smoothing '" + s.name + "': " + sm.message()));
+      const std::vector<float>& f = *sm.value();
+      if (s.name == g->lin_w) {
+        for (size_t i = 0; i < logical.size(); ++i) logical[i] *= f[i % f.size()];
+      } else {
+        for (size_t j = 0; j < logical.size(); ++j) logical[j] /= f[j];
+      }
     }
     for (float v : logical)
       if (!std::isfinite(v))

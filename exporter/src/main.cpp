@@ -18,8 +18,9 @@ namespace {
 void usage(FILE* f) {
   std::fputs(
       "usage: lewam-export CHECKPOINT_DIR -o MODEL.lwm [--dtype f32|bf16|int8] [--steps N] [--shift S]\n"
-      "                    [--action-mode absolute|delta] [--execute-steps N]\n"
-      "       lewam-export --synthetic full|tiny [--seed N] [--dtype f32|bf16|int8] [--steps N] [--shift S] -o MODEL.lwm\n"
+      "                    [--action-mode absolute|delta] [--execute-steps N] [--smooth]\n"
+      "       lewam-export --synthetic full|tiny [--seed N] [--synthetic-outliers GAIN] [--dtype f32|bf16|int8]\n"
+      "                    [--steps N] [--shift S] -o MODEL.lwm\n"
       "CHECKPOINT_DIR is the upstream diffusers layout: model_index.json, predictor/{config.json,\n"
       "diffusion_pytorch_model.safetensors}, vision_encoder/{config.json,model.safetensors},\n"
       "scheduler/scheduler_config.json, stats/dataset_stats.json.\n",
@@ -41,6 +42,7 @@ int main(int argc, char** argv) {
   using namespace lewam::exporter;
   std::string input, output, synthetic;
   uint64_t seed = 1;
+  double outliers = 1.0;  // --synthetic-outliers: the synthetic encoder's LayerNorm-gain outlier channels
   ExportOptions opt;
   opt.progress = true;
   for (int i = 1; i < argc; ++i) {
@@ -97,6 +99,14 @@ int main(int argc, char** argv) {
     } else if (a == "--synthetic") {
       synthetic = value("full|tiny");
       if (synthetic != "full" && synthetic != "tiny") bad(synthetic.c_str(), "full or tiny");
+    } else if (a == "--smooth") {
+      opt.smooth = true;
+    } else if (a == "--synthetic-outliers") {
+      std::string err;
+      if (!lewam::cli::parse_double(a, value("GAIN"), 1.0, 1000.0, outliers, err)) {
+        std::fprintf(stderr, "lewam-export: %s\n", err.c_str());
+        return 2;
+      }
     } else if (a == "--seed") {
       seed = static_cast<uint64_t>(integer(0, INT64_MAX));
     } else if (a == "--quiet") {
@@ -123,10 +133,15 @@ int main(int argc, char** argv) {
     sigemptyset(&sa.sa_mask);
     ::sigaction(sig, &sa, nullptr);
   }
+  if (opt.smooth && opt.dtype != WeightDtype::int8) {
+    std::fprintf(stderr, "lewam-export: --smooth applies to --dtype int8 only\n");
+    return 2;
+  }
   const auto t0 = std::chrono::steady_clock::now();
   Checkpoint ck;
   if (!synthetic.empty()) {
-    ck = make_synthetic_checkpoint(synthetic == "full" ? SyntheticKind::full : SyntheticKind::tiny, seed);
+    ck = make_synthetic_checkpoint(synthetic == "full" ? SyntheticKind::full : SyntheticKind::tiny, seed,
+                                   static_cast<float>(outliers));
   } else {
     auto r = load_checkpoint_dir(input);
     if (!r) {

@@ -45,7 +45,8 @@ void fill_uniform(uint64_t seed, float* dst, uint64_t n, float lo, float hi) {
 
 class SyntheticSource final : public TensorSource {
  public:
-  SyntheticSource(uint64_t seed, std::string label, const ModelConfig& cfg) : seed_(seed), label_(std::move(label)) {
+  SyntheticSource(uint64_t seed, std::string label, const ModelConfig& cfg, float outlier_gain)
+      : seed_(seed), label_(std::move(label)), outlier_gain_(outlier_gain) {
     for (Component c : {Component::predictor, Component::encoder}) {
       auto& v = infos_[static_cast<int>(c)];
       for (auto& r : required_tensors(c, cfg, true)) v.push_back({r.name, "F32", true, r.shape});
@@ -105,6 +106,9 @@ class SyntheticSource final : public TensorSource {
                              ends_with(name, "norm_q.weight") || ends_with(name, "norm_k.weight");
     if (norm_weight) {
       fill_uniform(s, dst, n, 0.9f, 1.1f);
+      if (outlier_gain_ > 1.0f &&
+          (ends_with(name, "layernorm_before.weight") || ends_with(name, "layernorm_after.weight")) && n >= 4)
+        for (uint64_t c = 7 % (n / 4); c < n; c += n / 4) dst[c] *= outlier_gain_;
       return;
     }
     if (ends_with(name, ".bias")) {
@@ -128,6 +132,7 @@ class SyntheticSource final : public TensorSource {
 
   uint64_t seed_;
   std::string label_;
+  float outlier_gain_ = 1.0f;
   uint64_t grid_ = 0;
   std::vector<SourceTensorInfo> infos_[2];
 };
@@ -210,12 +215,13 @@ void synthetic_configs(SyntheticKind kind, uint64_t seed, Checkpoint& ck) {
   ck.stats = {{"action", {{"default", {{"global_mean", mean}, {"global_std", stdv}}}}}};
 }
 
-Checkpoint make_synthetic_checkpoint(SyntheticKind kind, uint64_t seed) {
+Checkpoint make_synthetic_checkpoint(SyntheticKind kind, uint64_t seed, float outlier_gain) {
   Checkpoint ck;
   synthetic_configs(kind, seed, ck);
+  if (outlier_gain > 1.0f) ck.origin += " with outlier channels x" + std::to_string(outlier_gain);
   auto cfg = build_config(ck, ExportOptions{});
   // The synthetic configs are valid by construction; an error here is a bug in this file.
-  ck.tensors = std::make_unique<SyntheticSource>(seed, ck.origin, cfg ? *cfg : ModelConfig{});
+  ck.tensors = std::make_unique<SyntheticSource>(seed, ck.origin, cfg ? *cfg : ModelConfig{}, outlier_gain);
   return ck;
 }
 

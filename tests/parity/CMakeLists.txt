@@ -6,6 +6,7 @@
 #   parity.C.generate            make_case.py (fixture setup)                         labels: reference
 #   parity.C.oracle_consistency  cached vs full-sequence oracle, fp32 vs fp64         labels: reference
 #   parity.C.sensitivity         every used tensor / adaLN chunk / stat moves a stage labels: reference
+#   parity.C.int8_smooth         the same for lewam-export --dtype int8 --smooth                   labels: parity;arm64
 #   parity.C.{f32,bf16,int8}     export -> infer --dump-stages -> compare.py, once per CPU kernel path this
 #                                machine has (--isa all: portable, avx2, avx512f, avx512bf16 / neon) labels: parity;arm64
 #   parity.C.export_{f32,bf16}   lewam-export alone: .lwm weights + tables vs oracle    labels: parity
@@ -123,6 +124,14 @@ foreach(cfg IN LISTS LEWAM_PARITY_CONFIGS)
       endforeach()
     endforeach()
   endif()
+  # int8 with --smooth (SmoothQuant folded into the LayerNorms): against expected_smooth_int8/, the oracle smoothing
+  # the checkpoint as the exporter does (lewam_ref.smooth_checkpoint)
+  add_test(NAME parity.${cfg}.int8_smooth
+           COMMAND ${py} ${CMAKE_CURRENT_SOURCE_DIR}/run_case.py --case ${case_dir}
+                   --export $<TARGET_FILE:lewam-export> --infer $<TARGET_FILE:lewam-infer>
+                   --dtype int8 --extra smooth --work ${case_dir}/run ${emulator_arg} --isa all)
+  set_tests_properties(parity.${cfg}.int8_smooth PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
+                       LABELS "parity;arm64" TIMEOUT 300)
   if(cfg STREQUAL "a_fuse_4x4")  # exporter overrides: lewam-export --steps 3 --shift 2.0 vs the oracle's schedule
     add_test(NAME parity.${cfg}.f32_steps3_shift2
              COMMAND ${py} ${CMAKE_CURRENT_SOURCE_DIR}/run_case.py --case ${case_dir}

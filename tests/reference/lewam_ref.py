@@ -175,6 +175,29 @@ def quantize_rows_i8(x: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
     return q, scale
 
 
+def smooth_checkpoint(ck: "Checkpoint") -> None:
+    """lewam-export --smooth (int8), in place: for each LayerNorm-fed linear (encoder q/k/v and fc1, predictor to_qkv),
+    s_j = sqrt(max(|g_j| + |b_j|, 1e-5)) / sqrt(max(max_n |W_nj|, 1e-5)) in fp32, then g, b /= s and W[:, j] *= s."""
+    def group(d, ln, mats):
+        g = torch.from_numpy(d[ln + ".weight"]).to(torch.float32)
+        b = torch.from_numpy(d[ln + ".bias"]).to(torch.float32)
+        ws = [torch.from_numpy(d[m]).to(torch.float32) for m in mats]
+        wmax = torch.stack([w.abs().amax(dim=0) for w in ws]).amax(dim=0)
+        act = torch.clamp(g.abs() + b.abs(), min=1e-5)
+        s = torch.sqrt(act) / torch.sqrt(torch.clamp(wmax, min=1e-5))
+        d[ln + ".weight"] = (g / s).numpy()
+        d[ln + ".bias"] = (b / s).numpy()
+        for m, w in zip(mats, ws):
+            d[m] = (w * s[None, :]).numpy()
+    for i in range(ck.L):
+        pre = f"encoder.layer.{i}."
+        group(ck.enc, pre + "layernorm_before", [pre + "attention.attention." + q + ".weight" for q in ("query", "key", "value")])
+        group(ck.enc, pre + "layernorm_after", [pre + "intermediate.dense.weight"])
+    for i in range(ck.depth):
+        pre = f"transformer.layers.{i}.attn."
+        group(ck.pred, pre + "norm", [pre + "to_qkv.weight"])
+
+
 def qlinear(x: torch.Tensor, w: torch.Tensor, b: Optional[torch.Tensor] = None) -> torch.Tensor:
     if not INT8:
         return linear(x, w, b)

@@ -227,7 +227,7 @@ def main() -> int:
     out = args.outdir
     ck = os.path.join(out, "ckpt")
     for sub in ("predictor", "vision_encoder", "scheduler", "stats", "../expected", "../expected_bf16w",
-                "../expected_int8", "../run"):
+                "../expected_int8", "../expected_smooth", "../expected_smooth_int8", "../run"):
         os.makedirs(os.path.normpath(os.path.join(ck, sub)), exist_ok=True)
 
     enc_t = encoder_tensors(r, enc)
@@ -317,9 +317,20 @@ def main() -> int:
     finally:
         ref.INT8 = False
     write_expected(os.path.join(out, "expected_int8"), st_q)
+    # ... and exported with --smooth: the oracle smooths the checkpoint as the exporter does (expected_smooth_int8/;
+    # expected_smooth/ is the fp32 oracle, which smoothing does not change beyond rounding)
+    sm = ref.load_checkpoint(ck)
+    ref.smooth_checkpoint(sm)
+    ref.INT8 = True
+    try:
+        st_qs = ref.run_pipeline(sm, *imgs, task, noise, path="cached")
+    finally:
+        ref.INT8 = False
+    write_expected(os.path.join(out, "expected_smooth"), st)
+    write_expected(os.path.join(out, "expected_smooth_int8"), st_qs)
 
     # Extra expected sets for exporter overrides (lewam-export --steps N --shift S): expected_<name>/
-    extras = {}
+    extras = {"smooth": {"export_args": ["--smooth"]}}  # int8 only (parity.C.int8_smooth)
     for ex in cfg.get("extra_runs", []):
         st_x = ref.action_stages(ckpt, st["fused"], task, noise, steps=ex["steps"], shift=ex["shift"])
         write_expected(os.path.join(out, "expected_" + ex["name"]), {**st, **st_x})

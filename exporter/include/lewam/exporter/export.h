@@ -49,7 +49,10 @@ Result<Checkpoint> load_checkpoint_dir(const std::string& dir);
 enum class SyntheticKind { full, tiny };
 // The released architecture (full, 1.03 B parameters) or a tiny one, with seeded weights scaled like a trained net.
 // Tensors are generated on demand, one at a time, in upstream naming.
-Checkpoint make_synthetic_checkpoint(SyntheticKind kind, uint64_t seed);
+// outlier_gain > 1: the encoder's pre-norm LayerNorm gains (layernorm_before / _after) of 4 channels (c ≡ 7 mod
+// E/4) are that many times the rest, the activation outlier channels trained ViTs show, which per-row int8
+// quantization of the LayerNorm's output suffers from (docs/performance.md, int8 fidelity).
+Checkpoint make_synthetic_checkpoint(SyntheticKind kind, uint64_t seed, float outlier_gain = 1.0f);
 // The upstream-layout JSON configs of a synthetic model (what make_synthetic_checkpoint uses).
 void synthetic_configs(SyntheticKind kind, uint64_t seed, Checkpoint& out);
 
@@ -60,6 +63,11 @@ struct ExportOptions {
   std::optional<ActionMode> action_mode;
   std::optional<uint32_t> execute_steps;  // default: min(24, horizon)
   bool progress = false;           // a line per ~5% on stderr
+  // int8 only: SmoothQuant-style per-input-channel smoothing (alpha 0.5) of the LayerNorm-fed int8 linears (encoder
+  // qkv and fc1, predictor qkv), folded into the LayerNorm's affine: s_j = sqrt(|g_j| + |b_j|) / sqrt(max_n |W_nj|),
+  // g, b /= s and W[:, j] *= s (the same function in f32). Moves the activation outlier channels that the LayerNorm
+  // gains make into the weights, whose per-channel scales absorb them (docs/format.md "int8 files").
+  bool smooth = false;
 };
 
 // Parses and cross-checks every config; the error lists all problems found.
