@@ -2,7 +2,7 @@
 """PyTorch baseline of the LeWAM inference path (full size by default): a benchmark, not a test.
 
 usage: /usr/bin/python3 torch_baseline.py [--tiny] [--threads N] [--iterations N] [--warmup N] [--json]
-                                          [--precision autocast|bf16] [--work upstream|runtime] [--seed N] [--task N]
+                                          [--precision autocast|bf16|int8] [--work upstream|runtime] [--seed N] [--task N]
        /usr/bin/python3 torch_baseline.py --verify
        /usr/bin/python3 torch_baseline.py --compare LEWAM_JSON TORCH_JSON [--compare LEWAM_JSON TORCH_JSON ...]
 
@@ -23,6 +23,8 @@ Precision (--precision):
                       torch 1.13's CPU autocast has no fp32 rule for layer_norm, so its input is cast to fp32 by hand.
   bf16                the whole model in bf16, as upstream deploys it (LeWAMPipeline.from_pretrained(...,
                       torch_dtype=torch.bfloat16)): bf16 activations everywhere, still under autocast.
+  int8                PyTorch's own dynamic int8: every Linear through torch.ops.quantized.linear_dynamic (per-channel
+                      int8 weights, dynamic activations, onednn), the rest fp32 without autocast.
 Work (--work):
   upstream (default)  what upstream's cached path (CachedActionPredictor) computes: the adaLN modulation of every
                       block from the per-token conditioning (6D outputs for each of the P or H tokens) and the time
@@ -217,8 +219,8 @@ def count_gflop(c: Config, work: str) -> Dict[str, float]:
 class TorchLeWAM:
     def __init__(self, c: Config, w: Dict[str, torch.Tensor], mean: torch.Tensor, std: torch.Tensor,
                  precision: str, work: str):
-        if precision not in ("autocast", "bf16", "f32"):
-            raise ValueError(f"precision must be autocast, bf16 or f32, got {precision}")
+        if precision not in ("autocast", "bf16", "f32", "int8"):
+            raise ValueError(f"precision must be autocast, bf16, f32 or int8, got {precision}")
         if work not in ("upstream", "runtime"):
             raise ValueError(f"work must be upstream or runtime, got {work}")
         self.c, self.w, self.precision, self.work = c, w, precision, work
@@ -238,6 +240,21 @@ class TorchLeWAM:
         self.model_t = [float((self.sched.timesteps[k].to(self.act) / 1000.0 * 1000.0).float()) for k in range(c.steps)]
         self.dt = [float(self.sched.dt[k]) for k in range(c.steps)]
         self._mods: Dict[int, List[List[List[torch.Tensor]]]] = {}            # work=runtime: task -> [k][block]
+        # int8: PyTorch's own dynamic quantization of every Linear, what torch.ao.quantization.quantize_dynamic gives
+        # nn.Linear (per-channel symmetric int8 weights, per-tensor dynamic uint8 activations, fp32 out) through
+        # torch.ops.quantized.linear_dynamic on the onednn engine (Debian's torch has onednn and qnnpack, no fbgemm).
+        self.qlinear: Dict[str, object] = {}
+        if precision == "int8":
+            torch.backends.quantized.engine = "onednn"
+            for name, t in w.items():
+                if name.endswith(".weight") and t.dim() == 2 and not name.startswith("task_embed"):
+                    prefix = name[:-len(".weight")]
+                    wf = t.float()
+                    scale = (wf.abs().amax(dim=1) / 127.0).clamp_min(1e-12).double()
+                    q = torch.quantize_per_channel(wf, scale, torch.zeros(wf.shape[0], dtype=torch.long), 0,
+                                                   torch.qint8)
+                    b = w.get(prefix + ".bias")
+                    self.qlinear[prefix] = torch.ops.quantized.linear_prepack(q, None if b is None else b.float())
 
     # --- primitives (native ops, as upstream's modules call them) ---
     def ln(self, x: torch.Tensor, eps: float, wname: Optional[str] = None, bname: Optional[str] = None) -> torch.Tensor:
@@ -248,6 +265,9 @@ class TorchLeWAM:
         return F.layer_norm(x, (x.shape[-1],), w, b, eps)
 
     def linear(self, x: torch.Tensor, prefix: str, bias: bool = True) -> torch.Tensor:
+        if prefix in self.qlinear:  # (the op wants a matrix: a vector input goes as one row)
+            x2 = x.float().reshape(-1, x.shape[-1]).contiguous()
+            return torch.ops.quantized.linear_dynamic(x2, self.qlinear[prefix]).reshape(*x.shape[:-1], -1)
         return F.linear(x, self.w[prefix + ".weight"], self.w[prefix + ".bias"] if bias else None)
 
     def mlp(self, x: torch.Tensor, prefix: str) -> torch.Tensor:
@@ -403,7 +423,7 @@ def inputs(c: Config, seed: int) -> Tuple[torch.Tensor, torch.Tensor, torch.Tens
 
 
 def autocast_ctx(precision: str):
-    return torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision != "f32")
+    return torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision not in ("f32", "int8"))
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -455,8 +475,8 @@ def verify(seed: int) -> int:
     failures = 0
     for precision, work, bound in (("f32", "upstream", 1e-4), ("f32", "runtime", 1e-4),
                                    ("autocast", "upstream", 5e-2), ("autocast", "runtime", 5e-2),
-                                   ("bf16", "upstream", 5e-2)):
-        wd = make_weights(c, seed, torch.float32 if precision == "f32" else torch.bfloat16,
+                                   ("bf16", "upstream", 5e-2), ("int8", "runtime", 5e-2)):
+        wd = make_weights(c, seed, torch.float32 if precision in ("f32", "int8") else torch.bfloat16,
                           torch.bfloat16 if precision == "bf16" else torch.float32)
         m = TorchLeWAM(c, wd, mean, std, precision, work)
         got: Dict[str, torch.Tensor] = {}
@@ -562,7 +582,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     ap.add_argument("--iterations", type=int, default=5, help="timed chunks (default 5)")
     ap.add_argument("--warmup", type=int, default=1, help="untimed chunks first (default 1)")
     ap.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
-    ap.add_argument("--precision", choices=("autocast", "bf16"), default="autocast")
+    ap.add_argument("--precision", choices=("autocast", "bf16", "int8"), default="autocast")
     ap.add_argument("--work", choices=("upstream", "runtime"), default="upstream")
     ap.add_argument("--seed", type=int, default=1, help="weights and inputs seed (default 1)")
     ap.add_argument("--task", type=int, default=0, help="task id (default 0)")
@@ -589,7 +609,8 @@ def main(argv: Optional[List[str]] = None) -> int:
 
     load_start = os.getloadavg()[0]
     s0 = time.perf_counter()
-    w = make_weights(c, a.seed, torch.bfloat16, torch.bfloat16 if a.precision == "bf16" else torch.float32)
+    w = make_weights(c, a.seed, torch.float32 if a.precision == "int8" else torch.bfloat16,
+                     torch.bfloat16 if a.precision == "bf16" else torch.float32)
     setup_s = time.perf_counter() - s0
     params = sum(t.numel() for t in w.values())
     weight_bytes = sum(t.numel() * t.element_size() for t in w.values())
