@@ -309,187 +309,149 @@ CanFrame encode(const Message& m) noexcept {
 }
 
 // ------------------------------------------------------------------------------------------------------- decode --
-DecodeResult decode(const CanFrame& f) noexcept {
-  DecodeResult r;
-  if (f.is_error()) {
-    r.error = DecodeError::error_frame;
-    return r;
-  }
-  if (f.is_rtr()) {
-    r.error = DecodeError::rtr_frame;
-    return r;
-  }
-  if (f.is_extended()) {
-    r.error = DecodeError::extended_id;
-    return r;
-  }
-  const uint32_t cid = f.std_id();
-  const uint8_t* d = f.data;
-  // Unknown id wins over wrong DLC so foreign traffic is classified by id first.
-  const bool known = cid == id::kMotionCtrl1 || cid == id::kMotionCtrl2 ||
-                     (cid >= id::kJointCtrl12 && cid <= id::kJointCtrl56) || cid == id::kGripperCtrl ||
-                     cid == id::kMotorEnable || cid == id::kLimitQuery || cid == id::kJointLimitReply ||
-                     cid == id::kSettingAck || cid == id::kJointAccelReply || cid == id::kFirmware ||
-                     (cid >= id::kArmStatus && cid <= id::kGripperFb) ||
-                     (cid >= id::kDriverHighBase + 1 && cid <= id::kDriverHighBase + 6) ||
-                     (cid >= id::kDriverLowBase + 1 && cid <= id::kDriverLowBase + 6);
-  if (!known) {
-    r.error = DecodeError::unknown_id;
-    return r;
-  }
-  if (f.len != 8) {
-    r.error = DecodeError::wrong_dlc;
-    return r;
-  }
-  switch (cid) {
-    case id::kMotionCtrl1: {
-      MotionCtrl1 m;
-      m.quick_stop = dec<QuickStop>(d[0], kQuickStop);
-      m.trajectory = dec<TrajectoryCmd>(d[1], kTraj);
-      m.teach = dec<TeachState>(d[2], kTeach);
-      m.trajectory_index = d[3];
-      m.package_name_index = get_u16(d + 4);
-      m.package_crc = get_u16(d + 6);
-      std::memcpy(m.raw, d, 3);
-      r.msg = m;
-      return r;
-    }
-    case id::kMotionCtrl2: {
-      MotionCtrl2 m;
-      m.control_mode = dec<ControlMode>(d[0], kControlMode);
-      m.move_mode = dec<MoveMode>(d[1], kMoveMode);
-      m.speed_pct = d[2];
-      m.mit = dec<MitMode>(d[3], kMit);
-      m.dwell_s = d[4];
-      m.install = dec<InstallPose>(d[5], kInstall);
-      std::memcpy(m.raw, d, 6);
-      r.msg = m;
-      return r;
-    }
-    case id::kJointCtrl12:
-    case id::kJointCtrl34:
-    case id::kJointCtrl56: {
-      JointCtrl m;
-      m.pair = static_cast<uint8_t>(cid - id::kJointCtrl12);
-      m.rad = {millideg_to_rad(get_i32(d)), millideg_to_rad(get_i32(d + 4))};
-      r.msg = m;
-      return r;
-    }
-    case id::kGripperCtrl: {
-      GripperCtrl m;
-      m.stroke_m = um_to_m(get_i32(d));
-      m.effort_nm = get_u16(d + 4) * 1e-3;
-      m.control_raw = d[6];
-      m.enable = d[6] & 0x01;
-      m.clear_error = d[6] & 0x02;
-      m.zero_raw = d[7];
-      m.set_zero = d[7] == 0xAE;
-      r.msg = m;
-      return r;
-    }
-    case id::kMotorEnable: {
-      MotorEnable m;
-      m.motor = d[0];
-      m.action = dec<EnableAction>(d[1], kEnableAction);
-      m.action_raw = d[1];
-      r.msg = m;
-      return r;
-    }
-    case id::kLimitQuery: {
-      LimitQuery m;
-      m.joint = d[0];
-      m.kind = dec<LimitQueryKind>(d[1], kLimitKind);
-      m.kind_raw = d[1];
-      r.msg = m;
-      return r;
-    }
-    case id::kJointLimitReply: {
-      JointLimitReply m;
-      m.joint = d[0];
-      m.max_rad = decideg_to_rad(get_i16(d + 1));
-      m.min_rad = decideg_to_rad(get_i16(d + 3));
-      m.max_speed_raw = get_u16(d + 5);
-      m.max_speed_rad_s = m.max_speed_raw * 1e-3;
-      r.msg = m;
-      return r;
-    }
-    case id::kJointAccelReply: {
-      JointAccelReply m;
-      m.joint = d[0];
-      m.max_accel_rad_s2 = get_u16(d + 1) * 1e-3;
-      r.msg = m;
-      return r;
-    }
-    case id::kSettingAck: {
-      SettingAck m;
-      m.command_low = d[0];
-      m.zero_ok = d[1];
-      std::memcpy(m.trajectory.data(), d + 2, 6);
-      r.msg = m;
-      return r;
-    }
-    case id::kFirmware: {
-      FirmwareFrame m;
-      std::memcpy(m.bytes.data(), d, 8);
-      r.msg = m;
-      return r;
-    }
-    case id::kArmStatus: {
-      ArmStatus m;
-      m.control_mode = dec<ControlMode>(d[0], kControlMode);
-      m.status = dec<ArmStatusCode>(d[1], kArmStatus);
-      m.move_mode = dec<MoveMode>(d[2], kMoveMode);
-      m.teach = dec<TeachState>(d[3], kTeach);
-      m.motion = dec<MotionStatus>(d[4], kMotion);
-      m.trajectory_point = d[5];
-      m.error_bits = get_u16(d + 6);
-      std::memcpy(m.raw, d, 5);
-      r.msg = m;
-      return r;
-    }
-    case id::kEndPose1:
-    case id::kEndPose2:
-    case id::kEndPose3: {
-      EndPose m;
-      m.pair = static_cast<uint8_t>(cid - id::kEndPose1);
-      const int32_t a = get_i32(d), b = get_i32(d + 4);
-      m.v[0] = m.pair <= 1 ? um_to_m(a) : millideg_to_rad(a);
-      m.v[1] = m.pair == 0 ? um_to_m(b) : millideg_to_rad(b);
-      r.msg = m;
-      return r;
-    }
-    case id::kJointFb12:
-    case id::kJointFb34:
-    case id::kJointFb56: {
-      JointFeedback m;
-      m.pair = static_cast<uint8_t>(cid - id::kJointFb12);
-      m.raw = {get_i32(d), get_i32(d + 4)};
-      m.rad = {millideg_to_rad(m.raw[0]), millideg_to_rad(m.raw[1])};
-      r.msg = m;
-      return r;
-    }
-    case id::kGripperFb: {
-      GripperFeedback m;
-      m.stroke_raw = get_i32(d);
-      m.stroke_m = um_to_m(m.stroke_raw);
-      m.effort_nm = get_i16(d + 4) * 1e-3;
-      m.status = d[6];
-      r.msg = m;
-      return r;
-    }
-    default:
-      break;
-  }
-  if (cid > id::kDriverHighBase && cid <= id::kDriverHighBase + 6) {
-    DriverHighSpeed m;
-    m.joint = static_cast<uint8_t>(cid - id::kDriverHighBase);
-    m.speed_rad_s = get_i16(d) * 1e-3;
-    m.current_a = get_i16(d + 2) * 1e-3;
-    m.position_raw = get_i32(d + 4);
-    r.msg = m;
-    return r;
-  }
-  // 0x261..0x266 (the only remaining known ids)
+namespace {
+
+// One decoder per message type: `cid` is the frame's standard id (it picks the pair or joint of the multi-id
+// messages), `d` its 8 data bytes.
+Message decode_motion_ctrl1(uint32_t, const uint8_t* d) noexcept {
+  MotionCtrl1 m;
+  m.quick_stop = dec<QuickStop>(d[0], kQuickStop);
+  m.trajectory = dec<TrajectoryCmd>(d[1], kTraj);
+  m.teach = dec<TeachState>(d[2], kTeach);
+  m.trajectory_index = d[3];
+  m.package_name_index = get_u16(d + 4);
+  m.package_crc = get_u16(d + 6);
+  std::memcpy(m.raw, d, 3);
+  return m;
+}
+
+Message decode_motion_ctrl2(uint32_t, const uint8_t* d) noexcept {
+  MotionCtrl2 m;
+  m.control_mode = dec<ControlMode>(d[0], kControlMode);
+  m.move_mode = dec<MoveMode>(d[1], kMoveMode);
+  m.speed_pct = d[2];
+  m.mit = dec<MitMode>(d[3], kMit);
+  m.dwell_s = d[4];
+  m.install = dec<InstallPose>(d[5], kInstall);
+  std::memcpy(m.raw, d, 6);
+  return m;
+}
+
+Message decode_joint_ctrl(uint32_t cid, const uint8_t* d) noexcept {
+  JointCtrl m;
+  m.pair = static_cast<uint8_t>(cid - id::kJointCtrl12);
+  m.rad = {millideg_to_rad(get_i32(d)), millideg_to_rad(get_i32(d + 4))};
+  return m;
+}
+
+Message decode_gripper_ctrl(uint32_t, const uint8_t* d) noexcept {
+  GripperCtrl m;
+  m.stroke_m = um_to_m(get_i32(d));
+  m.effort_nm = get_u16(d + 4) * 1e-3;
+  m.control_raw = d[6];
+  m.enable = d[6] & 0x01;
+  m.clear_error = d[6] & 0x02;
+  m.zero_raw = d[7];
+  m.set_zero = d[7] == 0xAE;
+  return m;
+}
+
+Message decode_motor_enable(uint32_t, const uint8_t* d) noexcept {
+  MotorEnable m;
+  m.motor = d[0];
+  m.action = dec<EnableAction>(d[1], kEnableAction);
+  m.action_raw = d[1];
+  return m;
+}
+
+Message decode_limit_query(uint32_t, const uint8_t* d) noexcept {
+  LimitQuery m;
+  m.joint = d[0];
+  m.kind = dec<LimitQueryKind>(d[1], kLimitKind);
+  m.kind_raw = d[1];
+  return m;
+}
+
+Message decode_joint_limit_reply(uint32_t, const uint8_t* d) noexcept {
+  JointLimitReply m;
+  m.joint = d[0];
+  m.max_rad = decideg_to_rad(get_i16(d + 1));
+  m.min_rad = decideg_to_rad(get_i16(d + 3));
+  m.max_speed_raw = get_u16(d + 5);
+  m.max_speed_rad_s = m.max_speed_raw * 1e-3;
+  return m;
+}
+
+Message decode_joint_accel_reply(uint32_t, const uint8_t* d) noexcept {
+  JointAccelReply m;
+  m.joint = d[0];
+  m.max_accel_rad_s2 = get_u16(d + 1) * 1e-3;
+  return m;
+}
+
+Message decode_setting_ack(uint32_t, const uint8_t* d) noexcept {
+  SettingAck m;
+  m.command_low = d[0];
+  m.zero_ok = d[1];
+  std::memcpy(m.trajectory.data(), d + 2, 6);
+  return m;
+}
+
+Message decode_firmware(uint32_t, const uint8_t* d) noexcept {
+  FirmwareFrame m;
+  std::memcpy(m.bytes.data(), d, 8);
+  return m;
+}
+
+Message decode_arm_status(uint32_t, const uint8_t* d) noexcept {
+  ArmStatus m;
+  m.control_mode = dec<ControlMode>(d[0], kControlMode);
+  m.status = dec<ArmStatusCode>(d[1], kArmStatus);
+  m.move_mode = dec<MoveMode>(d[2], kMoveMode);
+  m.teach = dec<TeachState>(d[3], kTeach);
+  m.motion = dec<MotionStatus>(d[4], kMotion);
+  m.trajectory_point = d[5];
+  m.error_bits = get_u16(d + 6);
+  std::memcpy(m.raw, d, 5);
+  return m;
+}
+
+Message decode_end_pose(uint32_t cid, const uint8_t* d) noexcept {
+  EndPose m;
+  m.pair = static_cast<uint8_t>(cid - id::kEndPose1);
+  const int32_t a = get_i32(d), b = get_i32(d + 4);
+  m.v[0] = m.pair <= 1 ? um_to_m(a) : millideg_to_rad(a);
+  m.v[1] = m.pair == 0 ? um_to_m(b) : millideg_to_rad(b);
+  return m;
+}
+
+Message decode_joint_feedback(uint32_t cid, const uint8_t* d) noexcept {
+  JointFeedback m;
+  m.pair = static_cast<uint8_t>(cid - id::kJointFb12);
+  m.raw = {get_i32(d), get_i32(d + 4)};
+  m.rad = {millideg_to_rad(m.raw[0]), millideg_to_rad(m.raw[1])};
+  return m;
+}
+
+Message decode_gripper_feedback(uint32_t, const uint8_t* d) noexcept {
+  GripperFeedback m;
+  m.stroke_raw = get_i32(d);
+  m.stroke_m = um_to_m(m.stroke_raw);
+  m.effort_nm = get_i16(d + 4) * 1e-3;
+  m.status = d[6];
+  return m;
+}
+
+Message decode_driver_high(uint32_t cid, const uint8_t* d) noexcept {
+  DriverHighSpeed m;
+  m.joint = static_cast<uint8_t>(cid - id::kDriverHighBase);
+  m.speed_rad_s = get_i16(d) * 1e-3;
+  m.current_a = get_i16(d + 2) * 1e-3;
+  m.position_raw = get_i32(d + 4);
+  return m;
+}
+
+Message decode_driver_low(uint32_t cid, const uint8_t* d) noexcept {
   DriverLowSpeed m;
   m.joint = static_cast<uint8_t>(cid - id::kDriverLowBase);
   m.voltage_v = get_u16(d) * 0.1;
@@ -497,7 +459,58 @@ DecodeResult decode(const CanFrame& f) noexcept {
   m.motor_temp_c = static_cast<int8_t>(d[4]);
   m.status = d[5];
   m.bus_current_a = get_u16(d + 6) * 1e-3;
-  r.msg = m;
+  return m;
+}
+
+// The protocol subset: every id range this codec knows and its decoder. An id outside every range is unknown.
+struct DecodeEntry {
+  uint32_t first, last;  // inclusive
+  Message (*decode)(uint32_t cid, const uint8_t* d) noexcept;
+};
+constexpr DecodeEntry kDecoders[] = {
+    {id::kMotionCtrl1, id::kMotionCtrl1, decode_motion_ctrl1},
+    {id::kMotionCtrl2, id::kMotionCtrl2, decode_motion_ctrl2},
+    {id::kJointCtrl12, id::kJointCtrl56, decode_joint_ctrl},
+    {id::kGripperCtrl, id::kGripperCtrl, decode_gripper_ctrl},
+    {id::kMotorEnable, id::kMotorEnable, decode_motor_enable},
+    {id::kLimitQuery, id::kLimitQuery, decode_limit_query},
+    {id::kJointLimitReply, id::kJointLimitReply, decode_joint_limit_reply},
+    {id::kJointAccelReply, id::kJointAccelReply, decode_joint_accel_reply},
+    {id::kSettingAck, id::kSettingAck, decode_setting_ack},
+    {id::kFirmware, id::kFirmware, decode_firmware},
+    {id::kArmStatus, id::kArmStatus, decode_arm_status},
+    {id::kEndPose1, id::kEndPose3, decode_end_pose},
+    {id::kJointFb12, id::kJointFb56, decode_joint_feedback},
+    {id::kGripperFb, id::kGripperFb, decode_gripper_feedback},
+    {id::kDriverHighBase + 1, id::kDriverHighBase + 6, decode_driver_high},
+    {id::kDriverLowBase + 1, id::kDriverLowBase + 6, decode_driver_low},
+};
+
+const DecodeEntry* find_decoder(uint32_t cid) noexcept {
+  for (const DecodeEntry& e : kDecoders)
+    if (cid >= e.first && cid <= e.last) return &e;
+  return nullptr;
+}
+
+DecodeResult failed(DecodeError e) noexcept {
+  DecodeResult r;
+  r.error = e;
+  return r;
+}
+
+}  // namespace
+
+DecodeResult decode(const CanFrame& f) noexcept {
+  if (f.is_error()) return failed(DecodeError::error_frame);
+  if (f.is_rtr()) return failed(DecodeError::rtr_frame);
+  if (f.is_extended()) return failed(DecodeError::extended_id);
+  const uint32_t cid = f.std_id();
+  // Unknown id wins over wrong DLC so foreign traffic is classified by id first.
+  const DecodeEntry* e = find_decoder(cid);
+  if (e == nullptr) return failed(DecodeError::unknown_id);
+  if (f.len != 8) return failed(DecodeError::wrong_dlc);
+  DecodeResult r;
+  r.msg = e->decode(cid, f.data);
   return r;
 }
 
