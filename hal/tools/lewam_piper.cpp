@@ -10,6 +10,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <memory>
+#include <optional>
 #include <string>
 #include <thread>
 #include <vector>
@@ -126,14 +127,38 @@ void print_feedback(const PiperArm& arm) {
               to_string(s.fault.cause));
 }
 
-}  // namespace
-
-int main(int argc, char** argv) {
+// The command line, parsed.
+struct Args {
   std::string iface, command;
   bool sim = false, yes = false, no_gripper = false, also_disable = false;
   double seconds = 5.0, gripper_max_mm = 70.0;
   int speed = 20;
   std::vector<std::string> sim_cmds;
+};
+
+// Strict numbers (lewam/cli.h): the whole text, finite, in range, else exit 2 naming the range.
+double parse_real(const std::string& flag, const char* v, double lo, double hi) {
+  double out = 0;
+  std::string err;
+  if (!cli::parse_double(flag, v, lo, hi, out, err)) {
+    std::fprintf(stderr, "lewam-piper: %s\n", err.c_str());
+    std::exit(2);
+  }
+  return out;
+}
+
+long long parse_integer(const std::string& flag, const char* v, long long lo, long long hi) {
+  long long out = 0;
+  std::string err;
+  if (!cli::parse_int(flag, v, lo, hi, out, err)) {
+    std::fprintf(stderr, "lewam-piper: %s\n", err.c_str());
+    std::exit(2);
+  }
+  return out;
+}
+
+// Fills `args`; an exit code when the program must end here (--help, a bad or missing argument).
+std::optional<int> parse_args(int argc, char** argv, Args& args) {
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto need = [&](const char* what) -> const char* {
@@ -143,38 +168,19 @@ int main(int argc, char** argv) {
       }
       return argv[++i];
     };
-    // Strict numbers (lewam/cli.h): the whole text, finite, in range, else exit 2 naming the range.
-    auto real = [&](const char* v, double lo, double hi) {
-      double out = 0;
-      std::string err;
-      if (!cli::parse_double(a, v, lo, hi, out, err)) {
-        std::fprintf(stderr, "lewam-piper: %s\n", err.c_str());
-        std::exit(2);
-      }
-      return out;
-    };
-    auto integer = [&](const char* v, long long lo, long long hi) {
-      long long out = 0;
-      std::string err;
-      if (!cli::parse_int(a, v, lo, hi, out, err)) {
-        std::fprintf(stderr, "lewam-piper: %s\n", err.c_str());
-        std::exit(2);
-      }
-      return out;
-    };
-    if (a == "--can") iface = need("an interface name");
-    else if (a == "--sim") sim = true;
-    else if (a == "--sim-cmd") sim_cmds.push_back(need("a command line"));
-    else if (a == "--seconds") seconds = real(need("a number"), 0.1, 86400.0);
-    else if (a == "--speed") speed = static_cast<int>(integer(need("a percentage"), 1, 100));  // no wrap to 1 %
-    else if (a == "--gripper-max-mm") gripper_max_mm = real(need("mm"), 1.0, 150.0);
-    else if (a == "--no-gripper") no_gripper = true;
-    else if (a == "--yes") yes = true;
-    else if (a == "--disable") also_disable = true;
+    if (a == "--can") args.iface = need("an interface name");
+    else if (a == "--sim") args.sim = true;
+    else if (a == "--sim-cmd") args.sim_cmds.push_back(need("a command line"));
+    else if (a == "--seconds") args.seconds = parse_real(a, need("a number"), 0.1, 86400.0);
+    else if (a == "--speed") args.speed = static_cast<int>(parse_integer(a, need("a percentage"), 1, 100));
+    else if (a == "--gripper-max-mm") args.gripper_max_mm = parse_real(a, need("mm"), 1.0, 150.0);
+    else if (a == "--no-gripper") args.no_gripper = true;
+    else if (a == "--yes") args.yes = true;
+    else if (a == "--disable") args.also_disable = true;
     else if (a == "--help" || a == "-h") {
       std::fputs(kUsage, stdout);
       return 0;
-    } else if (!a.empty() && a[0] != '-' && command.empty()) command = a;
+    } else if (!a.empty() && a[0] != '-' && args.command.empty()) args.command = a;
     else {
       std::fprintf(stderr, "lewam-piper: unknown argument '%s'\n%s", a.c_str(), kUsage);
       return 2;
@@ -182,135 +188,177 @@ int main(int argc, char** argv) {
   }
   static const char* const kCommands[] = {"status", "enable", "disable", "home", "rest", "monitor", "fk"};
   bool known = false;
-  for (const char* c : kCommands) known = known || command == c;
-  if (!known || (sim == !iface.empty())) {
+  for (const char* c : kCommands) known = known || args.command == c;
+  if (!known || (args.sim == !args.iface.empty())) {
     std::fprintf(stderr, "lewam-piper: give one of --can IF / --sim and one command\n%s", kUsage);
     return 2;
   }
-  if (command == "disable" && !sim && !yes) {
+  if (args.command == "disable" && !args.sim && !args.yes) {
     std::fprintf(stderr, "lewam-piper: disable cuts motor power and the arm DROPS. Support the arm, then add --yes.\n");
     return 2;
   }
-  if (speed < 1 || speed > 100) {
-    std::fprintf(stderr, "lewam-piper: --speed must be 1..100\n");
-    return 2;
+  return std::nullopt;
+}
+
+// The arm's CAN link: a SocketCAN interface, or one end of a socketpair whose other end an in-process simulated arm
+// serves.
+struct Link {
+  std::unique_ptr<CanTransport> transport;
+  std::unique_ptr<SeqpacketTransport> sim_end;
+  std::unique_ptr<FakePiperArm> fake;
+
+  void close() {
+    if (fake) {
+      fake->stop();
+      sim_end->shutdown();
+    }
   }
+};
+
+Status open_link(const Args& args, Link& link) {
+  if (!args.sim) {
+    SocketCanOptions o;
+    o.interface = args.iface;
+    auto t = SocketCanTransport::open(o);
+    if (!t) return Status::error(t.message());
+    link.transport = std::move(t).value();
+    return Status::ok();
+  }
+  auto pair = SeqpacketTransport::create_pair("sim");
+  if (!pair) return Status::error(pair.message());
+  link.transport = std::move(pair.value().first);
+  link.sim_end = std::move(pair.value().second);
+  FakePiperConfig fc;
+  fc.name = "sim";
+  fc.initial_q = {0.1, 0.4, -0.3, 0.0, 0.2, 0.0};
+  link.fake = std::make_unique<FakePiperArm>(*link.sim_end, fc);
+  link.fake->start();
+  for (const auto& c : args.sim_cmds) std::printf("sim> %s -> %s\n", c.c_str(), link.fake->handle_command(c).c_str());
+  return Status::ok();
+}
+
+PiperArmConfig arm_config(const Args& args) {
+  PiperArmConfig cfg;
+  cfg.name = args.sim ? "sim" : args.iface;
+  cfg.limits.upper[kJointsPerArm] = args.gripper_max_mm * 1e-3;
+  if (args.no_gripper) cfg.gripper = GripperPolicy::absent;
+  return cfg;
+}
+
+// Prints the failure; the exit code of a failed command.
+int failed(const Status& s) {
+  std::fprintf(stderr, "lewam-piper: %s\n", s.message().c_str());
+  return 1;
+}
+
+void print_pose(const ArmState& st) {
+  geometry::JointVector q;
+  for (int j = 0; j < kJointsPerArm; ++j) q[j] = st.q[static_cast<size_t>(j)];
+  const Eigen::Isometry3d t = geometry::piper_fk(q);
+  const double tool = geometry::GeometryConfig{}.tool_length;
+  const Eigen::Vector3d tip = t.translation() + tool * t.linear().col(2);
+  const Eigen::Vector3d rpy = geometry::rpy(t.linear());
+  std::printf("q (deg):");
+  for (int j = 0; j < kJointsPerArm; ++j) std::printf(" %8.3f", deg(q[j]));
+  std::printf("\nflange  xyz %.4f %.4f %.4f m  rpy %.2f %.2f %.2f deg (base frame)\n", t.translation().x(),
+              t.translation().y(), t.translation().z(), deg(rpy.x()), deg(rpy.y()), deg(rpy.z()));
+  std::printf("tip     xyz %.4f %.4f %.4f m  (flange + %.3f m along its z axis)\n", tip.x(), tip.y(), tip.z(), tool);
+}
+
+int run_fk(PiperArm& arm) {
+  int rc = 0;
+  if (Status s = arm.connect(); !s) {
+    rc = failed(s);
+  } else {
+    ArmState st;
+    arm.read_state(st);
+    if (!st.valid) rc = failed(Status::error("fk: no joint feedback"));
+    else print_pose(st);
+  }
+  (void)arm.shutdown(StopMode::hold);
+  return rc;
+}
+
+// status: one snapshot after half a second; monitor: feedback and rates once a second for --seconds.
+int run_status_or_monitor(PiperArm& arm, const Args& args) {
+  int rc = 0;
+  if (Status s = arm.connect(); !s) rc = failed(s);
+  if (args.command == "status") {
+    const ArmDiagnostics a = arm.diagnostics();
+    std::this_thread::sleep_for(std::chrono::milliseconds(500));
+    print_status(arm);
+    print_rates(a, arm.diagnostics());
+  } else {
+    const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(args.seconds);
+    while (std::chrono::steady_clock::now() < end && !g_stop.load()) {
+      const ArmDiagnostics a = arm.diagnostics();
+      std::this_thread::sleep_for(std::chrono::seconds(1));
+      print_feedback(arm);
+      print_rates(a, arm.diagnostics());
+    }
+  }
+  (void)arm.shutdown(StopMode::hold);
+  return rc;
+}
+
+int run_enable(PiperArm& arm) {
+  const Status s = arm.enable();
+  const int rc = s ? 0 : failed(s);
+  print_status(arm);
+  std::printf("%s\n", s ? "enabled; the arm stays powered and holds (exit leaves it enabled)" : "enable failed");
+  return rc;
+}
+
+int run_disable(PiperArm& arm) {
+  Status s = arm.connect();
+  if (s) s = arm.disable();
+  const int rc = s ? 0 : failed(s);
+  if (s) std::printf("disabled (all six 0x26x enable bits clear)\n");
+  (void)arm.shutdown(StopMode::hold);
+  return rc;
+}
+
+int run_home_or_rest(PiperArm& arm, const Args& args, const PiperArmConfig& cfg) {
+  int rc = 0;
+  if (Status s = arm.start(); !s) {
+    rc = failed(s);
+  } else if (args.command == "home") {
+    s = arm.move_to(cfg.home_pose, static_cast<uint8_t>(args.speed), cfg.rest_timeout_ns);
+    if (!s) rc = failed(s);
+    else std::printf("at home pose; holding\n");
+    (void)arm.shutdown(StopMode::hold);
+  } else {
+    s = arm.shutdown(args.also_disable ? StopMode::rest_disable : StopMode::rest);
+    if (!s) rc = failed(s);
+    else std::printf("at rest pose; gripper off; %s\n", args.also_disable ? "disabled" : "holding (powered)");
+  }
+  print_feedback(arm);
+  return rc;
+}
+
+int run_command(PiperArm& arm, const Args& args, const PiperArmConfig& cfg) {
+  const std::string& c = args.command;
+  if (c == "fk") return run_fk(arm);
+  if (c == "status" || c == "monitor") return run_status_or_monitor(arm, args);
+  if (c == "enable") return run_enable(arm);
+  if (c == "disable") return run_disable(arm);
+  return run_home_or_rest(arm, args, cfg);
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  Args args;
+  if (const std::optional<int> rc = parse_args(argc, argv, args)) return *rc;
   ::signal(SIGINT, on_signal);
   ::signal(SIGTERM, on_signal);
 
-  std::unique_ptr<CanTransport> link;
-  std::unique_ptr<SeqpacketTransport> sim_end;
-  std::unique_ptr<FakePiperArm> fake;
-  if (sim) {
-    auto pair = SeqpacketTransport::create_pair("sim");
-    if (!pair) {
-      std::fprintf(stderr, "lewam-piper: %s\n", pair.message().c_str());
-      return 1;
-    }
-    link = std::move(pair.value().first);
-    sim_end = std::move(pair.value().second);
-    FakePiperConfig fc;
-    fc.name = "sim";
-    fc.initial_q = {0.1, 0.4, -0.3, 0.0, 0.2, 0.0};
-    fake = std::make_unique<FakePiperArm>(*sim_end, fc);
-    fake->start();
-    for (const auto& c : sim_cmds) std::printf("sim> %s -> %s\n", c.c_str(), fake->handle_command(c).c_str());
-  } else {
-    SocketCanOptions o;
-    o.interface = iface;
-    auto t = SocketCanTransport::open(o);
-    if (!t) {
-      std::fprintf(stderr, "lewam-piper: %s\n", t.message().c_str());
-      return 1;
-    }
-    link = std::move(t).value();
-  }
-
-  PiperArmConfig cfg;
-  cfg.name = sim ? "sim" : iface;
-  cfg.limits.upper[kJointsPerArm] = gripper_max_mm * 1e-3;
-  if (no_gripper) cfg.gripper = GripperPolicy::absent;
-  auto arm = std::make_unique<PiperArm>(*link, cfg);
-  int rc = 0;
-  auto fail = [&](const Status& s) {
-    std::fprintf(stderr, "lewam-piper: %s\n", s.message().c_str());
-    rc = 1;
-  };
-
-  if (command == "fk") {
-    Status s = arm->connect();
-    if (!s) {
-      fail(s);
-    } else {
-      ArmState st;
-      arm->read_state(st);
-      if (!st.valid) {
-        fail(Status::error("fk: no joint feedback"));
-      } else {
-        geometry::JointVector q;
-        for (int j = 0; j < kJointsPerArm; ++j) q[j] = st.q[static_cast<size_t>(j)];
-        const Eigen::Isometry3d t = geometry::piper_fk(q);
-        const double tool = geometry::GeometryConfig{}.tool_length;
-        const Eigen::Vector3d tip = t.translation() + tool * t.linear().col(2);
-        const Eigen::Vector3d rpy = geometry::rpy(t.linear());
-        std::printf("q (deg):");
-        for (int j = 0; j < kJointsPerArm; ++j) std::printf(" %8.3f", deg(q[j]));
-        std::printf("\nflange  xyz %.4f %.4f %.4f m  rpy %.2f %.2f %.2f deg (base frame)\n", t.translation().x(),
-                    t.translation().y(), t.translation().z(), deg(rpy.x()), deg(rpy.y()), deg(rpy.z()));
-        std::printf("tip     xyz %.4f %.4f %.4f m  (flange + %.3f m along its z axis)\n", tip.x(), tip.y(), tip.z(),
-                    tool);
-      }
-    }
-    (void)arm->shutdown(StopMode::hold);
-  } else if (command == "status" || command == "monitor") {
-    Status s = arm->connect();
-    if (!s) fail(s);
-    if (command == "status") {
-      const ArmDiagnostics a = arm->diagnostics();
-      std::this_thread::sleep_for(std::chrono::milliseconds(500));
-      print_status(*arm);
-      print_rates(a, arm->diagnostics());
-    } else {
-      const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
-      while (std::chrono::steady_clock::now() < end && !g_stop.load()) {
-        const ArmDiagnostics a = arm->diagnostics();
-        std::this_thread::sleep_for(std::chrono::seconds(1));
-        print_feedback(*arm);
-        print_rates(a, arm->diagnostics());
-      }
-    }
-    (void)arm->shutdown(StopMode::hold);
-  } else if (command == "enable") {
-    Status s = arm->enable();
-    if (!s) fail(s);
-    print_status(*arm);
-    std::printf("%s\n", s ? "enabled; the arm stays powered and holds (exit leaves it enabled)" : "enable failed");
-  } else if (command == "disable") {
-    Status s = arm->connect();
-    if (s) s = arm->disable();
-    if (!s) fail(s);
-    else std::printf("disabled (all six 0x26x enable bits clear)\n");
-    (void)arm->shutdown(StopMode::hold);
-  } else if (command == "home" || command == "rest") {
-    Status s = arm->start();
-    if (!s) {
-      fail(s);
-    } else if (command == "home") {
-      s = arm->move_to(cfg.home_pose, static_cast<uint8_t>(speed), cfg.rest_timeout_ns);
-      if (!s) fail(s);
-      else std::printf("at home pose; holding\n");
-      (void)arm->shutdown(StopMode::hold);
-    } else {
-      s = arm->shutdown(also_disable ? StopMode::rest_disable : StopMode::rest);
-      if (!s) fail(s);
-      else std::printf("at rest pose; gripper off; %s\n", also_disable ? "disabled" : "holding (powered)");
-    }
-    print_feedback(*arm);
-  }
+  Link link;
+  if (const Status s = open_link(args, link); !s) return failed(s);
+  const PiperArmConfig cfg = arm_config(args);
+  auto arm = std::make_unique<PiperArm>(*link.transport, cfg);
+  const int rc = run_command(*arm, args, cfg);
   arm.reset();
-  if (fake) {
-    fake->stop();
-    sim_end->shutdown();
-  }
+  link.close();
   return rc;
 }
