@@ -106,8 +106,8 @@ struct PiperArm::Impl {
   std::atomic<bool> wd_disarm_request{false};
   std::atomic<bool> monitor_content{false};  // status / enable checks of the running phase
   std::atomic<bool> gripper_fitted{false};
-  std::atomic<bool> gripper_enabled_by_us{false};
-  std::atomic<bool> gripper_monitor{true};  // cleared before the gripper-off frames of shutdown  // step 6 sent 0x159 enable: shutdown sends gripper-off frames
+  std::atomic<bool> gripper_enabled_by_us{false};  // step 6 sent 0x159 enable: shutdown sends gripper-off frames
+  std::atomic<bool> gripper_monitor{true};  // cleared before the gripper-off frames of shutdown
   std::atomic<uint64_t> c_commands{0}, c_sets{0}, c_non_finite{0}, c_out_of_range{0}, c_range_clamped{0},
       c_step_clamped{0};
   WriteFailTracker writes;
@@ -500,55 +500,95 @@ const char* slot_name(int s) {
 
 }  // namespace
 
-Status PiperArm::connect() {
-  Impl& I = *impl_;
-  const char* nm = cfg_.name.c_str();
-  if (I.phase.load() >= kConnected) return Status::ok();
-  if (Status s = cfg_.limits.validate(("arm " + cfg_.name + " configured limits").c_str()); !s) {
-    latch_fault(FaultCause::limit_config, 0);
-    return s;
+namespace {
+
+// Why start-up step 3 refuses to drive the arm (nullptr: it may) and the fault detail (detail_code) it latches.
+struct StatusProblem {
+  const char* why = nullptr;
+  uint32_t detail = 0;
+};
+
+StatusProblem status_problem(const ArmStatusInfo& st, const std::array<uint8_t, kJointsPerArm>& drv) {
+  if (st.control_mode == 0x02) return {"control mode 0x02 = teach (drag) mode", detail_code::kControlMode | 2};
+  if (st.control_mode == 0x06)
+    return {"control mode 0x06 = linkage teaching input (leader arm)", detail_code::kControlMode | 6};
+  if (st.arm_status != 0x00) return {"arm status not normal", detail_code::kArmStatus | st.arm_status};
+  if ((st.error_bits & 0x3F3F) != 0)
+    return {"0x2A1 error bits set (angle limit / joint comm)", detail_code::kErrorBits | st.error_bits};
+  for (int j = 0; j < kJointsPerArm; ++j) {
+    if (drv[j] & (pc::driver_bits::kDriverError | pc::driver_bits::kCollision | pc::driver_bits::kStall))
+      return {"driver error / collision / stall bit in 0x26x",
+              detail_code::kDriver | (static_cast<uint32_t>(j + 1) << 8) | drv[j]};
   }
-  if (!I.rx.joinable()) {
-    // Discard whatever was queued before we started listening (frames buffered since the socket was opened would
-    // otherwise be stamped now and look fresh). Bounded: at most 50 ms or 100k frames.
+  return {};
+}
+
+// connect()'s steps 1-4 (docs/hal.md §2.1), each a function returning the step's error, and what they share.
+struct ConnectSteps {
+  PiperArm& arm;
+  PiperArm::Impl& I;
+  CanTransport& tx;
+  const PiperArmConfig& cfg;
+  const char* nm = cfg.name.c_str();
+  int64_t t0 = 0;  // when listening began: only feedback received after it counts
+  bool gripper_seen = false;
+  std::array<ReportedJointLimit, kJointsPerArm> reported{};
+  // The feedback every arm sends: 0x2A1 status, 0x2A5-0x2A7 joints, 0x261-0x266 drivers.
+  static constexpr int kRequired[] = {static_cast<int>(WatchSlot::status), 0, 1, 2, 4, 5, 6, 7, 8, 9};
+
+  bool fresh(int slot) const { return I.last_rx[slot] > t0; }  // under I.mu
+
+  // Step 1: the receive thread, once the frames queued before it are discarded (they would be stamped now and look
+  // fresh). Bounded: at most 50 ms or 100k frames; link events among them still count (bus-off & co.).
+  void start_receiver() {
+    if (I.rx.joinable()) return;
     const int64_t drain_end = monotonic_ns() + 50'000'000;
     for (int k = 0; k < 100000 && monotonic_ns() < drain_end; ++k) {
-      const RecvResult r = tx_->receive(0);
+      const RecvResult r = tx.receive(0);
       if (r.kind == RecvKind::timeout || r.kind == RecvKind::closed) break;
-      if (r.kind == RecvKind::event) handle_event(*this, I, r);  // keep bus-off & co.
+      if (r.kind == RecvKind::event) handle_event(arm, I, r);
     }
     I.rx_stop.store(false);
-    I.rx = std::thread(rx_loop, this, impl_.get(), tx_, &cfg_);
+    I.rx = std::thread(rx_loop, &arm, &I, &tx, &cfg);
   }
-  // Step 2: listen.
-  const int64_t t0 = monotonic_ns();
-  auto fresh = [&](int slot) { return I.last_rx[slot] > t0; };
-  const int required[] = {static_cast<int>(WatchSlot::status), 0, 1, 2, 4, 5, 6, 7, 8, 9};
-  const bool ok = wait_for(t0 + cfg_.listen_timeout_ns, [&] {
-    if (I.fault_word.load() != 0) return true;
-    std::lock_guard<std::mutex> lk(I.mu);
-    for (int s : required)
-      if (!fresh(s)) return false;
-    return true;
-  });
-  const ArmFault f0 = fault();
-  if (f0.cause == FaultCause::foreign_commander) {
-    std::lock_guard<std::mutex> lk(I.mu);
-    bool any_feedback = false;
-    for (int s : required) any_feedback = any_feedback || fresh(s);
-    return Status::error(fmt("arm %s (%s) start-up step 2 (listen): foreign 0x%03X frames on the bus%s; both arms must "
-                             "be followers (0x470 0xFC) with no leader or other host on the bus",
-                             nm, tx_->name(), f0.detail, any_feedback ? "" : " and no feedback: the arm is a leader"));
+
+  // Step 2: every required feedback id fresh within the listen timeout, then the gripper's.
+  Status listen() {
+    t0 = monotonic_ns();
+    const bool ok = wait_for(t0 + cfg.listen_timeout_ns, [&] {
+      if (I.fault_word.load() != 0) return true;
+      std::lock_guard<std::mutex> lk(I.mu);
+      for (int s : kRequired)
+        if (!fresh(s)) return false;
+      return true;
+    });
+    if (Status s = listen_fault(); !s) return s;
+    if (!ok) return listen_timeout();
+    return listen_gripper();
   }
-  if (f0.cause != FaultCause::none)
-    return Status::error(fmt("arm %s (%s) start-up step 2 (listen): fault %s (detail 0x%X)", nm, tx_->name(),
-                             to_string(f0.cause), f0.detail));
-  if (!ok) {
+
+  Status listen_fault() {
+    const ArmFault f0 = arm.fault();
+    if (f0.cause == FaultCause::foreign_commander) {
+      std::lock_guard<std::mutex> lk(I.mu);
+      bool any_feedback = false;
+      for (int s : kRequired) any_feedback = any_feedback || fresh(s);
+      return Status::error(fmt("arm %s (%s) start-up step 2 (listen): foreign 0x%03X frames on the bus%s; both arms "
+                               "must be followers (0x470 0xFC) with no leader or other host on the bus",
+                               nm, tx.name(), f0.detail, any_feedback ? "" : " and no feedback: the arm is a leader"));
+    }
+    if (f0.cause != FaultCause::none)
+      return Status::error(fmt("arm %s (%s) start-up step 2 (listen): fault %s (detail 0x%X)", nm, tx.name(),
+                               to_string(f0.cause), f0.detail));
+    return Status::ok();
+  }
+
+  Status listen_timeout() {
     std::string missing;
     bool none = true;
     {
       std::lock_guard<std::mutex> lk(I.mu);
-      for (int s : required) {
+      for (int s : kRequired) {
         if (!fresh(s)) {
           if (!missing.empty()) missing += ",";
           missing += slot_name(s);
@@ -557,29 +597,31 @@ Status PiperArm::connect() {
         }
       }
     }
-    latch_fault(FaultCause::startup_timeout, 2);
-    return Status::error(fmt("arm %s (%s) start-up step 2 (listen): %s within %.0f ms (missing %s)%s", nm,
-                             tx_->name(), none ? "no feedback at all" : "incomplete feedback",
-                             cfg_.listen_timeout_ns / 1e6, missing.c_str(),
-                             none ? ": no arm, arm unpowered, or wrong interface" : ""));
+    arm.latch_fault(FaultCause::startup_timeout, 2);
+    return Status::error(fmt("arm %s (%s) start-up step 2 (listen): %s within %.0f ms (missing %s)%s", nm, tx.name(),
+                             none ? "no feedback at all" : "incomplete feedback", cfg.listen_timeout_ns / 1e6,
+                             missing.c_str(), none ? ": no arm, arm unpowered, or wrong interface" : ""));
   }
-  // The gripper reports at the high rate: give it a few more cycles.
-  bool gripper_seen = false;
-  if (cfg_.gripper != GripperPolicy::absent) {
-    gripper_seen = wait_for(monotonic_ns() + 50'000'000, [&] {
-      std::lock_guard<std::mutex> lk(I.mu);
-      return fresh(static_cast<int>(WatchSlot::gripper));
-    });
-    if (!gripper_seen && cfg_.gripper == GripperPolicy::required) {
-      latch_fault(FaultCause::startup_timeout, 2);
-      return Status::error(fmt("arm %s (%s) start-up step 2 (listen): no gripper feedback 0x2A8 but the gripper is "
-                               "configured as required", nm, tx_->name()));
-    }
-  }
-  I.gripper_fitted.store(gripper_seen);
 
-  // Step 3: status check.
-  {
+  // The gripper reports at the high rate: give it a few more cycles.
+  Status listen_gripper() {
+    if (cfg.gripper != GripperPolicy::absent) {
+      gripper_seen = wait_for(monotonic_ns() + 50'000'000, [&] {
+        std::lock_guard<std::mutex> lk(I.mu);
+        return fresh(static_cast<int>(WatchSlot::gripper));
+      });
+      if (!gripper_seen && cfg.gripper == GripperPolicy::required) {
+        arm.latch_fault(FaultCause::startup_timeout, 2);
+        return Status::error(fmt("arm %s (%s) start-up step 2 (listen): no gripper feedback 0x2A8 but the gripper is "
+                                 "configured as required", nm, tx.name()));
+      }
+    }
+    I.gripper_fitted.store(gripper_seen);
+    return Status::ok();
+  }
+
+  // Step 3: the arm reports a state we may drive from (status_problem).
+  Status check_status() {
     ArmStatusInfo st;
     std::array<uint8_t, kJointsPerArm> drv{};
     {
@@ -587,41 +629,26 @@ Status PiperArm::connect() {
       st = I.diag.status;
       drv = I.diag.driver_status;
     }
-    const char* why = nullptr;
-    uint32_t detail = 0;
-    if (st.control_mode == 0x02) why = "control mode 0x02 = teach (drag) mode", detail = detail_code::kControlMode | 2;
-    else if (st.control_mode == 0x06)
-      why = "control mode 0x06 = linkage teaching input (leader arm)", detail = detail_code::kControlMode | 6;
-    else if (st.arm_status != 0x00)
-      why = "arm status not normal", detail = detail_code::kArmStatus | st.arm_status;
-    else if ((st.error_bits & 0x3F3F) != 0)
-      why = "0x2A1 error bits set (angle limit / joint comm)", detail = detail_code::kErrorBits | st.error_bits;
-    for (int j = 0; j < kJointsPerArm && !why; ++j) {
-      if (drv[j] & (pc::driver_bits::kDriverError | pc::driver_bits::kCollision | pc::driver_bits::kStall)) {
-        why = "driver error / collision / stall bit in 0x26x";
-        detail = detail_code::kDriver | (static_cast<uint32_t>(j + 1) << 8) | drv[j];
-      }
-    }
-    if (why) {
-      latch_fault(FaultCause::arm_status, detail);
-      return Status::error(fmt("arm %s (%s) start-up step 3 (status): %s (control mode 0x%02X, status 0x%02X, error bits "
-                               "0x%04X); needs an operator reset", nm, tx_->name(), why, st.control_mode,
-                               st.arm_status, st.error_bits));
-    }
+    const StatusProblem p = status_problem(st, drv);
+    if (!p.why) return Status::ok();
+    arm.latch_fault(FaultCause::arm_status, p.detail);
+    return Status::error(fmt("arm %s (%s) start-up step 3 (status): %s (control mode 0x%02X, status 0x%02X, error bits "
+                             "0x%04X); needs an operator reset", nm, tx.name(), p.why, st.control_mode, st.arm_status,
+                             st.error_bits));
   }
 
-  // Step 4: firmware version and limits.
-  std::array<ReportedJointLimit, kJointsPerArm> reported{};
-  if (cfg_.query_firmware_limits) {
+  // Step 4: firmware version (0x4AF) and each joint's limits (0x472 -> 0x473) into `reported`.
+  Status query_firmware_limits() {
+    if (!cfg.query_firmware_limits) return Status::ok();
     const int64_t tq = monotonic_ns();
-    send_counted(*tx_, *this, I.writes, cfg_.watchdog, pc::encode(pc::FirmwareFrame::query()));
+    send_counted(tx, arm, I.writes, cfg.watchdog, pc::encode(pc::FirmwareFrame::query()));
     for (int j = 1; j <= kJointsPerArm; ++j) {
       pc::LimitQuery q;
       q.joint = static_cast<uint8_t>(j);
       q.kind = pc::LimitQueryKind::angle_and_speed;
-      send_counted(*tx_, *this, I.writes, cfg_.watchdog, pc::encode(q));
+      send_counted(tx, arm, I.writes, cfg.watchdog, pc::encode(q));
     }
-    const bool all = wait_for(tq + cfg_.query_timeout_ns, [&] {
+    const bool all = wait_for(tq + cfg.query_timeout_ns, [&] {
       std::lock_guard<std::mutex> lk(I.mu);
       for (int j = 0; j < kJointsPerArm; ++j)
         if (I.limit_reply_stamp[j] <= tq) return false;
@@ -635,13 +662,30 @@ Status PiperArm::connect() {
         else missing += fmt("%sj%d", missing.empty() ? "" : ",", j + 1);
       }
     }
-    if (!all && !missing.empty() && cfg_.require_firmware_limits) {
-      latch_fault(FaultCause::startup_timeout, 4);
+    if (!all && !missing.empty() && cfg.require_firmware_limits) {
+      arm.latch_fault(FaultCause::startup_timeout, 4);
       return Status::error(fmt("arm %s (%s) start-up step 4 (query): no 0x473 limit reply for %s within %.0f ms", nm,
-                               tx_->name(), missing.c_str(), cfg_.query_timeout_ns / 1e6));
+                               tx.name(), missing.c_str(), cfg.query_timeout_ns / 1e6));
     }
+    return Status::ok();
   }
-  const ArmLimits eff = intersect(cfg_.limits, reported);
+};
+
+}  // namespace
+
+Status PiperArm::connect() {
+  Impl& I = *impl_;
+  if (I.phase.load() >= kConnected) return Status::ok();
+  if (Status s = cfg_.limits.validate(("arm " + cfg_.name + " configured limits").c_str()); !s) {
+    latch_fault(FaultCause::limit_config, 0);
+    return s;
+  }
+  ConnectSteps steps{*this, I, *tx_, cfg_};
+  steps.start_receiver();
+  if (Status s = steps.listen(); !s) return s;
+  if (Status s = steps.check_status(); !s) return s;
+  if (Status s = steps.query_firmware_limits(); !s) return s;
+  const ArmLimits eff = intersect(cfg_.limits, steps.reported);
   if (Status s = eff.validate(("arm " + cfg_.name + " limits (configured intersected with 0x473)").c_str()); !s) {
     latch_fault(FaultCause::limit_config, 0);
     return s;
@@ -650,7 +694,7 @@ Status PiperArm::connect() {
   {
     std::lock_guard<std::mutex> lk(I.mu);
     I.diag.effective = eff;
-    I.diag.gripper_fitted = gripper_seen;
+    I.diag.gripper_fitted = steps.gripper_seen;
   }
   I.phase.store(kConnected);
   return Status::ok();
