@@ -41,6 +41,40 @@ inline int wait_readable(int fd, int wake_fd, int64_t timeout_ns, short* revents
   }
 }
 
+// The wait of one receive() call on an fd back end. A receive loops when it drops what it read (a malformed
+// record, an own echo, a spurious wake-up); the timeout is one deadline over all those rounds, so dropped records
+// cannot stretch it. timeout_ns > 0: until the deadline; 0: poll once per round; < 0: no timeout.
+class ReceiveWait {
+ public:
+  explicit ReceiveWait(int64_t timeout_ns) noexcept
+      : timeout_ns_(timeout_ns), deadline_(timeout_ns > 0 ? monotonic_ns() + timeout_ns : 0) {}
+
+  // True when fd is readable (or poll failed: the read that follows reports it); false with r.kind set when the
+  // receive must return: closed (the wake eventfd fired, i.e. shutdown) or timeout.
+  bool readable(int fd, int wake_fd, RecvResult& r) const noexcept {
+    int64_t left = timeout_ns_;
+    if (timeout_ns_ > 0) {
+      left = deadline_ - monotonic_ns();
+      if (left < 0) left = 0;
+    }
+    short revents = 0;
+    const int w = wait_readable(fd, wake_fd, left, &revents);
+    if (w == -1) {
+      r.kind = RecvKind::closed;
+      return false;
+    }
+    if (w == 0) {
+      r.kind = RecvKind::timeout;
+      return false;
+    }
+    return true;
+  }
+
+ private:
+  int64_t timeout_ns_;
+  int64_t deadline_;
+};
+
 inline void wake(int wake_fd) noexcept {
   if (wake_fd < 0) return;
   const uint64_t one = 1;

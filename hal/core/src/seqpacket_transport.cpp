@@ -174,27 +174,13 @@ SendResult SeqpacketTransport::send(const CanFrame& f) noexcept {
 
 RecvResult SeqpacketTransport::receive(int64_t timeout_ns) noexcept {
   RecvResult r;
-  const int64_t deadline = timeout_ns > 0 ? monotonic_ns() + timeout_ns : 0;
+  const detail::ReceiveWait wait(timeout_ns);
   for (;;) {
     if (shut_.load(std::memory_order_acquire) || link_down_reported_) {
       r.kind = RecvKind::closed;
       return r;
     }
-    int64_t left = timeout_ns;
-    if (timeout_ns > 0) {
-      left = deadline - monotonic_ns();
-      if (left < 0) left = 0;
-    }
-    short revents = 0;
-    const int w = detail::wait_readable(fd_, wake_fd_, left, &revents);
-    if (w == -1) {
-      r.kind = RecvKind::closed;
-      return r;
-    }
-    if (w == 0) {
-      r.kind = RecvKind::timeout;
-      return r;
-    }
+    if (!wait.readable(fd_, wake_fd_, r)) return r;
     CanFrame f;
     ssize_t n;
     do {
