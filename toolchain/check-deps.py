@@ -306,7 +306,7 @@ def main() -> int:
             continue
         done.add(names)
         checked += 1
-        # Every candidate it could run (a session-local wrapper or shim earlier on PATH does not make the packaged
+        # Every candidate it could run (a shell-local wrapper or shim earlier on PATH does not make the packaged
         # program absent; a fresh machine has only the packaged one).
         cands = []
         dirs = only if only is not None else os.environ.get("PATH", "").split(os.pathsep)

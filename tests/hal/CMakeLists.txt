@@ -30,7 +30,7 @@ add_dependencies(hal_fake_piper_process_test lewam-fake-piper)
 lewam_target_defaults(hal_fake_piper_process_test)
 lewam_gtest(hal_fake_piper_process_test "hal." "sanitize;tsan")
 
-# lewam-piper's numbers are strict (issue 14): --speed 4294967297 once wrapped to 1 %, --seconds inf|abc ran.
+# lewam-piper's numbers are strict: --speed 4294967297 must not wrap to 1 %, --seconds inf|abc must not run.
 foreach(c "speed_wrap|--speed|4294967297|--speed: expected an integer in \\[1, 100\\], got '4294967297'"
           "seconds_inf|--seconds|inf|--seconds: expected a number in \\[0.1, 86400\\], got 'inf'"
           "seconds_abc|--seconds|abc|--seconds: expected a number in \\[0.1, 86400\\], got 'abc'")

@@ -590,7 +590,8 @@ TEST(FakePiperThreaded, RealTimeOverSocketpair) {
   arm.stop();
 }
 
-// Issue 14: a NaN start pose once reported q = nan forever; an in-process caller's non-finite value starts at 0.
+// A non-finite start pose would stay in q forever (q = nan in every report): an in-process caller's non-finite
+// value starts at 0.
 TEST(FakePiper, NonFiniteStartPoseStartsAtZero) {
   FakePiperConfig cfg;
   cfg.initial_q = {0.1, std::nan(""), 0.0, INFINITY, 0.0, -0.2};
@@ -604,7 +605,8 @@ TEST(FakePiper, NonFiniteStartPoseStartsAtZero) {
   for (double v : r.host_q()) EXPECT_TRUE(std::isfinite(v));
 }
 
-// Issue 14: a zero-length SEQPACKET record from the driver ended the simulator as if the peer had closed.
+// A zero-length SEQPACKET record from the driver is malformed traffic: it must not end the simulator as if the peer
+// had closed.
 TEST(FakePiper, ZeroLengthRecordDoesNotEndTheSimulator) {
   auto fds = SeqpacketTransport::make_socketpair();
   ASSERT_TRUE(fds.is_ok());

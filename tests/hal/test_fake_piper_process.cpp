@@ -143,7 +143,7 @@ TEST(FakePiperProcess, ExitsWhenPeerClosesTheLink) {
   EXPECT_EQ((*p)->finish(), 0);
 }
 
-// Issue 10: spawn() once set SIGPIPE to SIG_IGN for the whole process, a library changing a process-wide signal
+// spawn() must not set SIGPIPE to SIG_IGN for the whole process: a library may not change a process-wide signal
 // disposition. The test puts SIGPIPE at its default action and unblocked, so the process would die if the library
 // raised it: with the child killed, a command must come back as an EPIPE error, the disposition must still be the
 // default after spawn, command and the failed command, and no SIGPIPE may be pending.
@@ -261,7 +261,7 @@ std::pair<int, std::string> run_exe(std::vector<std::string> args, int64_t timeo
 }
 }  // namespace
 
-// Issue 14: --socket PATH once unlinked whatever PATH was. Only a stale socket is replaced.
+// --socket PATH must not delete whatever PATH is: only a stale socket is replaced.
 TEST(FakePiperProcess, SocketPathThatIsAFileOrALiveSocketIsRefused) {
   const std::string path = "/tmp/lewam_fake_piper_keep_" + std::to_string(::getpid());
   ::unlink(path.c_str());
@@ -289,7 +289,7 @@ TEST(FakePiperProcess, SocketPathThatIsAFileOrALiveSocketIsRefused) {
   EXPECT_NE(err.find("is a live socket"), std::string::npos) << err;
 }
 
-// Issue 14: numbers are strict; a NaN start pose (which reported q=nan forever) is a usage error; the help text
+// Numbers are strict; a NaN start pose (it would report q = nan forever) is a usage error; the help text
 // prints "100 %", not "100 %%".
 TEST(FakePiperProcess, BadNumbersAreUsageErrors) {
   for (auto [args, want] : std::vector<std::pair<std::vector<std::string>, std::string>>{

@@ -545,7 +545,7 @@ TEST(CanLinkInfo, QueriesTheKernel) {
   EXPECT_NE(none.message().find("no such interface"), std::string::npos);
 }
 
-// Issue 14: recv() returns 0 for a zero-length SEQPACKET record too. A live peer's empty record is a malformed
+// recv() returns 0 for a zero-length SEQPACKET record too. A live peer's empty record is a malformed
 // frame (counted, skipped), not a closed link; the real close still reads as link down.
 TEST(SeqpacketTransport, ZeroLengthRecordIsMalformedNotLinkDown) {
   auto fds = SeqpacketTransport::make_socketpair();
@@ -568,7 +568,7 @@ TEST(SeqpacketTransport, ZeroLengthRecordIsMalformedNotLinkDown) {
   EXPECT_TRUE(r.event.has(kEvLinkDown));
 }
 
-// Issue 14: listen() replaces only a stale socket; a regular file or a live socket at the path is refused and kept.
+// listen() replaces only a stale socket; a regular file or a live socket at the path is refused and kept.
 TEST(SeqpacketTransport, ListenReplacesOnlyAStaleSocket) {
   const std::string path = "/tmp/lewam_hal_stale_" + std::to_string(::getpid()) + ".sock";
   ::unlink(path.c_str());

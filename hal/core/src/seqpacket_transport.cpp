@@ -200,8 +200,8 @@ RecvResult SeqpacketTransport::receive(int64_t timeout_ns) noexcept {
     }
     if (n == 0 && !shut_.load(std::memory_order_acquire)) {
       // recv() returns 0 both for EOF and for a zero-length SEQPACKET record. Only a shut-down peer sets
-      // POLLRDHUP/POLLHUP; an empty record from a live peer is a malformed frame, not a closed link (it once ended
-      // the simulator as if its driver had gone).
+      // POLLRDHUP/POLLHUP; an empty record from a live peer is a malformed frame, not a closed link (read as EOF,
+      // one stray record would end the simulator as if its driver had gone).
       pollfd hup{fd_, POLLRDHUP, 0};
       if (::poll(&hup, 1, 0) >= 0 && !(hup.revents & (POLLRDHUP | POLLHUP | POLLERR))) {
         stats_.malformed.fetch_add(1, std::memory_order_relaxed);
@@ -261,7 +261,7 @@ Result<std::unique_ptr<SeqpacketListener>> SeqpacketListener::listen(const std::
     return R::failure("seqpacket: socket path '" + path + "' is empty or too long");
   std::memcpy(addr.sun_path, path.c_str(), path.size() + 1);
   // Only a stale socket (one nobody listens on) is replaced: a regular file, directory or other file at PATH is
-  // refused, and so is a live socket (another simulator serving it). It once unlinked whatever PATH was.
+  // refused, and so is a live socket (another simulator serving it): a mistyped PATH must not delete a file.
   struct stat st {};
   if (::lstat(path.c_str(), &st) == 0) {
     if (!S_ISSOCK(st.st_mode))

@@ -2,7 +2,7 @@
 // SocketCAN read/write, a SOCK_SEQPACKET record and an in-memory queue entry are the same bytes
 // (docs/piper-protocol.md §13.1, §14).
 //   id        u32 in HOST byte order: bit31 EFF (extended), bit30 RTR, bit29 ERR (error frame), low 11 bits = ID
-//   len       payload length 0..8 (formerly can_dlc)
+//   len       payload length 0..8 (`can_dlc` in older Linux headers)
 //   data[8]   payload; Piper fields inside it are big-endian (the codec handles that)
 // Header-only, no Linux headers needed (static_asserts against <linux/can.h> live in core/src/can_frame.cpp).
 #pragma once
