@@ -7,6 +7,6 @@ add_library(lewam_hal STATIC
   src/piper_arm.cpp
   src/dual_arm.cpp
 )
-target_include_directories(lewam_hal PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/../include)
+target_include_directories(lewam_hal PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(lewam_hal PUBLIC lewam_hal_core lewam_common Threads::Threads)
 lewam_target_defaults(lewam_hal)

@@ -7,6 +7,11 @@
 
 #include "lewam/hal/piper_codec.h"
 
+// lewam_hal_core exports only hal/core/include: neither the driver's nor the simulator's headers.
+#if __has_include("lewam/hal/piper_arm.h") || __has_include("lewam/hal/fake_piper.h")
+#error "lewam_hal_core must not put the driver or simulator headers on its users' include path"
+#endif
+
 using namespace lewam::hal;
 using namespace lewam::hal::piper;
 

@@ -13,6 +13,11 @@
 #include "lewam/hal/dual_arm.h"
 #include "lewam/hal/memory_transport.h"
 
+// The production driver exports its own headers and the core's, none of the simulator's (hal/sim/include).
+#if __has_include("lewam/hal/fake_piper.h") || __has_include("lewam/hal/sim_dual_arm.h")
+#error "lewam_hal must not put the simulator headers on its users' include path"
+#endif
+
 namespace lewam::hal {
 namespace {
 
