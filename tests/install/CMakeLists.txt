@@ -2,8 +2,10 @@
 #   install.consumer     cmake --install this build into a temporary prefix, then configure, build and run
 #                        consumer/ against that prefix alone: find_package(lewam CONFIG REQUIRED COMPONENTS ...),
 #                        lewam::lewam (a Policy from the installed demo weights, one infer() on synthetic images),
-#                        lewam::hal + lewam::hal_sim + lewam::control (simulated arms behind the safety layer); then
-#                        a find_package asking for a component the package lacks must fail
+#                        lewam::hal + lewam::hal_sim + lewam::control (simulated arms behind the safety layer); a
+#                        consumer of lewam::lewam alone (no components) must build without the package finding
+#                        OpenCV, Eigen or JSON; then a find_package asking for a component the package lacks must
+#                        fail
 #   install.package_deb  the host .deb (cpack into a temporary directory) holds the same package: every CLI, the
 #                        libraries, the headers and the CMake config (tests/arm64/arm64_check.py deb)
 # Both need the whole build first (every installed file). Not registered for cross or sanitizer builds.

@@ -22,6 +22,11 @@ run("build the consumer" ${CMAKE_COMMAND} --build ${build} --parallel 2)
 run("lewam::lewam: Policy::create + infer" ${build}/lewam_consumer_policy ${prefix}/${DATADIR}/lewam/demo.lwm)
 run("lewam::hal + lewam::hal_sim + lewam::control" ${build}/lewam_consumer_arms)
 
+# lewam::lewam alone: no component named, so none of OpenCV, Eigen or JSON may be found; it must still build.
+run("configure the lewam::lewam-only consumer" ${CMAKE_COMMAND} -S ${SOURCE} -B ${WORK}/policy_only ${consumer_args}
+    -DLEWAM_CONSUMER_POLICY_ONLY=ON)
+run("build the lewam::lewam-only consumer" ${CMAKE_COMMAND} --build ${WORK}/policy_only --parallel 2)
+
 # A component the package does not have: find_package(... REQUIRED COMPONENTS) must refuse it by name.
 execute_process(COMMAND ${CMAKE_COMMAND} -S ${SOURCE} -B ${WORK}/bogus ${consumer_args}
                         -DLEWAM_CONSUMER_EXTRA_COMPONENT=no_such_component

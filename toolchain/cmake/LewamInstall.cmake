@@ -72,59 +72,97 @@ foreach(_d IN LISTS _lewam_pkg_include_dirs)
 endforeach()
 install(EXPORT lewamTargets NAMESPACE lewam:: DESTINATION ${LEWAM_INSTALL_CMAKEDIR} FILE lewamTargets.cmake)
 
-# What lewamConfig.cmake must find before it loads the targets: the imported targets the libraries link (their
-# INTERFACE_LINK_LIBRARIES; a static library's private ones are there too, as $<LINK_ONLY:...>). The config finds
-# Threads, Eigen3, nlohmann_json and OpenCV (opencv_<module>), and the pkg-config modules named here by the prefix
-# of their PkgConfig::<prefix> target (pkg_check_modules(<prefix> ... IMPORTED_TARGET <modules>), as the component
-# that links it does). Any other imported target fails the configure here rather than the consumer's.
+# What lewamConfig.cmake must find before it loads the targets, per component: the imported targets a library links
+# (its INTERFACE_LINK_LIBRARIES; a static library's private ones are there too, as $<LINK_ONLY:...>), its own and
+# those of the package libraries it links, transitively. The config finds them only for the components a consumer
+# asks for, and always for lewam::lewam, so a program on the model runtime alone needs no OpenCV, Eigen or JSON.
+# A dependency is recorded as a key:
+#   Threads, Eigen3, nlohmann_json   the package of that name (versions in lewamConfig.cmake.in)
+#   OpenCV:<module>                  an opencv_<module> target: find_dependency(OpenCV COMPONENTS <modules>)
+#   pkg:<prefix>                     a PkgConfig::<prefix> target: pkg_check_modules(<prefix> ... <modules>), the
+#                                    modules named for that prefix in LEWAM_PKGCONFIG_DEPENDENCIES
+# (PkgConfig:: targets are not GLOBAL: they are visible only in the directory that created them, hence the names
+# here.) Any other imported target fails the configure here rather than the consumer's.
 set(LEWAM_PKGCONFIG_DEPENDENCIES "LEWAM_EGL=egl" "LEWAM_GLESV2=glesv2")
-set(_lewam_known_imported "^(Threads::Threads|Eigen3::Eigen|nlohmann_json::nlohmann_json|opencv_[a-z0-9_]+)$")
-set(LEWAM_CONFIG_EXTRA_DEPENDENCIES "")
-set(_lewam_pkgconfig_used "")
-foreach(_t IN LISTS _lewam_pkg_libs)
-  get_target_property(_items ${_t} INTERFACE_LINK_LIBRARIES)
-  if(NOT _items)
-    continue()
+
+# _lewam_dependency_key(<lib> <item> <out>): the key of one link item of <lib> that is no package library; "" when
+# it needs nothing found (a plain library name or flag, a target of this build).
+function(_lewam_dependency_key lib item out)
+  set(${out} "" PARENT_SCOPE)
+  if(item MATCHES "^::@")
+    return()
+  elseif(item STREQUAL "Threads::Threads")
+    set(${out} Threads PARENT_SCOPE)
+    return()
+  elseif(item STREQUAL "Eigen3::Eigen")
+    set(${out} Eigen3 PARENT_SCOPE)
+    return()
+  elseif(item STREQUAL "nlohmann_json::nlohmann_json")
+    set(${out} nlohmann_json PARENT_SCOPE)
+    return()
+  elseif(item MATCHES "^opencv_([a-z0-9_]+)$")
+    set(${out} OpenCV:${CMAKE_MATCH_1} PARENT_SCOPE)
+    return()
+  elseif(item MATCHES "^PkgConfig::(.+)$")
+    set(prefix ${CMAKE_MATCH_1})
+    foreach(e IN LISTS LEWAM_PKGCONFIG_DEPENDENCIES)
+      if(e MATCHES "^${prefix}=")
+        set(${out} pkg:${prefix} PARENT_SCOPE)
+        return()
+      endif()
+    endforeach()
+  elseif(NOT item MATCHES "::")
+    if(NOT TARGET "${item}")
+      return()  # a plain library name or a flag
+    endif()
+    get_target_property(imported "${item}" IMPORTED)
+    if(NOT imported)
+      return()
+    endif()
   endif()
-  foreach(_i IN LISTS _items)
-    string(REGEX REPLACE "^\\$<LINK_ONLY:(.+)>$" "\\1" _i "${_i}")
-    if("${_i}" IN_LIST _lewam_pkg_libs OR _i MATCHES "${_lewam_known_imported}" OR _i MATCHES "^::@")
-      continue()
-    endif()
-    # (PkgConfig:: targets are not GLOBAL: they are visible only in the directory that created them.)
-    if(_i MATCHES "^PkgConfig::(.+)$")
-      set(_prefix ${CMAKE_MATCH_1})
-      set(_modules "")
-      foreach(_e IN LISTS LEWAM_PKGCONFIG_DEPENDENCIES)
-        if(_e MATCHES "^${_prefix}=(.+)$")
-          set(_modules ${CMAKE_MATCH_1})
+  message(FATAL_ERROR "LewamInstall: ${lib} links the imported target ${item}, which lewamConfig.cmake does not find: "
+                      "add it to LEWAM_PKGCONFIG_DEPENDENCIES (a PkgConfig:: target) or to _lewam_dependency_key and "
+                      "toolchain/cmake/lewamConfig.cmake.in")
+endfunction()
+
+# _lewam_dependency_keys(<lib> <out>): the keys of <lib> and of every package library it links.
+function(_lewam_dependency_keys lib out)
+  set(keys "")
+  get_target_property(items ${lib} INTERFACE_LINK_LIBRARIES)
+  if(items)
+    foreach(i IN LISTS items)
+      string(REGEX REPLACE "^\\$<LINK_ONLY:(.+)>$" "\\1" i "${i}")
+      if(TARGET "${i}")
+        get_target_property(aliased "${i}" ALIASED_TARGET)
+        if(aliased)
+          set(i ${aliased})
         endif()
-      endforeach()
-      if(_modules)
-        if(NOT _prefix IN_LIST _lewam_pkgconfig_used)
-          list(APPEND _lewam_pkgconfig_used ${_prefix})
-          string(APPEND LEWAM_CONFIG_EXTRA_DEPENDENCIES
-                 "pkg_check_modules(${_prefix} REQUIRED QUIET IMPORTED_TARGET ${_modules})\n")
-        endif()
-        continue()
       endif()
-    elseif(NOT _i MATCHES "::")
-      if(NOT TARGET "${_i}")
-        continue()  # a plain library name or a flag
+      if("${i}" IN_LIST _lewam_pkg_libs OR i STREQUAL "lewam_runtime")
+        _lewam_dependency_keys(${i} sub)
+        list(APPEND keys ${sub})
+      else()
+        _lewam_dependency_key(${lib} "${i}" k)
+        list(APPEND keys ${k})
       endif()
-      get_target_property(_imported "${_i}" IMPORTED)
-      if(NOT _imported)
-        continue()
-      endif()
-    endif()
-    message(FATAL_ERROR "LewamInstall: ${_t} links the imported target ${_i}, which lewamConfig.cmake does not find: "
-                        "add it to LEWAM_PKGCONFIG_DEPENDENCIES (a PkgConfig:: target) or a find_dependency to "
-                        "toolchain/cmake/lewamConfig.cmake.in")
-  endforeach()
+    endforeach()
+  endif()
+  list(REMOVE_DUPLICATES keys)
+  set(${out} "${keys}" PARENT_SCOPE)
+endfunction()
+
+set(LEWAM_CONFIG_DEPENDENCIES "")
+foreach(_t IN LISTS _lewam_pkg_libs ITEMS lewam_runtime)
+  get_target_property(_name ${_t} EXPORT_NAME)
+  _lewam_dependency_keys(${_t} _keys)
+  string(APPEND LEWAM_CONFIG_DEPENDENCIES "set(_lewam_needs_${_name} \"${_keys}\")\n")
 endforeach()
-if(LEWAM_CONFIG_EXTRA_DEPENDENCIES)
-  string(PREPEND LEWAM_CONFIG_EXTRA_DEPENDENCIES "find_dependency(PkgConfig)\n")
-endif()
+foreach(_e IN LISTS LEWAM_PKGCONFIG_DEPENDENCIES)
+  string(REPLACE "=" ";" _e "${_e}")
+  list(GET _e 0 _prefix)
+  list(GET _e 1 _modules)
+  string(APPEND LEWAM_CONFIG_DEPENDENCIES "set(_lewam_pkgconfig_${_prefix} \"${_modules}\")\n")
+endforeach()
 configure_package_config_file(${CMAKE_CURRENT_LIST_DIR}/lewamConfig.cmake.in
                               ${CMAKE_BINARY_DIR}/cmake/lewamConfig.cmake
                               INSTALL_DESTINATION ${LEWAM_INSTALL_CMAKEDIR})
