@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <cstring>
 #include <string>
+#include <variant>
 
 #include "lewam/hal/piper_codec.h"
 
@@ -235,6 +236,121 @@ void publish(PiperArm::Impl& I) {
 
 }  // namespace
 
+namespace {
+
+// What one decoded feedback frame updates, a function per message type (std::visit), under I.mu. `content`: the
+// running phase's status and enable checks are on (they latch faults); `gripper`: also for the gripper.
+struct FeedbackUpdate {
+  PiperArm& arm;
+  PiperArm::Impl& I;
+  int64_t now;
+  bool content, gripper;
+
+  void operator()(const pc::JointFeedback& jf) const {
+    const int p = jf.pair;
+    if (p < 0 || p > 2) return;
+    if (std::abs(jf.raw[0]) > pc::kJointFeedbackAbsurdRaw || std::abs(jf.raw[1]) > pc::kJointFeedbackAbsurdRaw) {
+      ++I.diag.decode_errors;  // corrupt-value filter (docs/piper-protocol.md §4.2): unused, not counted as fresh
+      return;
+    }
+    I.rx_snap.q[2 * p] = jf.rad[0];
+    I.rx_snap.q[2 * p + 1] = jf.rad[1];
+    I.seen_joint[p] = true;
+    I.joint_stamp[p] = now;
+    I.rx_snap.joints_stamp_ns = now;
+    I.rx_snap.valid = I.seen_joint[0] && I.seen_joint[1] && I.seen_joint[2];
+    publish(I);
+  }
+
+  void operator()(const pc::ArmStatus& st) const {
+    I.status_stamp = now;
+    I.diag.have_status = true;
+    I.diag.status.control_mode = st.raw[0];
+    I.diag.status.arm_status = st.raw[1];
+    I.diag.status.move_mode = st.raw[2];
+    I.diag.status.teach_state = st.raw[3];
+    I.diag.status.motion_status = st.raw[4];
+    I.diag.status.trajectory_point = st.trajectory_point;
+    I.diag.status.error_bits = st.error_bits;
+    if (!content) return;
+    if (st.control_mode != pc::ControlMode::can_command)
+      arm.latch_fault(FaultCause::arm_status, detail_code::kControlMode | st.raw[0]);
+    else if (st.move_mode != pc::MoveMode::j)
+      arm.latch_fault(FaultCause::arm_status, detail_code::kMoveMode | st.raw[2]);
+    else if (st.status != pc::ArmStatusCode::normal)
+      arm.latch_fault(FaultCause::arm_status, detail_code::kArmStatus | st.raw[1]);
+    else if ((st.error_bits & 0x3F3F) != 0)
+      arm.latch_fault(FaultCause::arm_status, detail_code::kErrorBits | st.error_bits);
+  }
+
+  void operator()(const pc::DriverLowSpeed& lo) const {
+    const int j = lo.joint - 1;
+    if (j < 0 || j >= kJointsPerArm) return;
+    I.diag.driver_status[j] = lo.status;
+    I.diag.driver_voltage[j] = lo.voltage_v;
+    I.diag.driver_temp[j] = lo.driver_temp_c;
+    I.diag.motor_temp[j] = lo.motor_temp_c;
+    const bool was_all = I.rx_snap.enabled;
+    I.diag.joint_enabled[j] = lo.enabled();
+    I.joint_enable[j].push(now, lo.enabled());
+    bool all = true;
+    for (bool e : I.diag.joint_enabled) all = all && e;
+    I.rx_snap.enabled = all;
+    if (all != was_all) publish(I);
+    if (!content) return;
+    if (!lo.enabled()) {
+      arm.latch_fault(FaultCause::enable_lost, static_cast<uint32_t>(j + 1));
+    } else if (lo.status & (pc::driver_bits::kDriverError | pc::driver_bits::kCollision | pc::driver_bits::kStall)) {
+      arm.latch_fault(FaultCause::arm_status, detail_code::kDriver | (static_cast<uint32_t>(j + 1) << 8) | lo.status);
+    }
+  }
+
+  void operator()(const pc::DriverHighSpeed& hi) const {
+    const int j = hi.joint - 1;
+    if (j < 0 || j >= kJointsPerArm) return;
+    I.diag.speed[j] = hi.speed_rad_s;
+    I.diag.current[j] = hi.current_a;
+  }
+
+  void operator()(const pc::GripperFeedback& g) const {
+    if (std::abs(g.stroke_m) > pc::kGripperAbsurdStrokeM) {
+      ++I.diag.decode_errors;
+      return;
+    }
+    I.diag.gripper_status = g.status;
+    I.diag.gripper_effort = g.effort_nm;
+    I.diag.gripper_enabled = g.enabled();
+    I.gripper_enable.push(now, g.enabled());
+    I.gripper_stroke = g.stroke_m;
+    I.gripper_stamp = now;
+    I.rx_snap.gripper_m = g.stroke_m;
+    publish(I);
+    if (!content || !gripper) return;
+    if (!g.enabled()) arm.latch_fault(FaultCause::enable_lost, 7);
+    else if (g.status & 0x20) arm.latch_fault(FaultCause::arm_status, detail_code::kGripper | g.status);
+  }
+
+  void operator()(const pc::JointLimitReply& lr) const {
+    const int j = lr.joint - 1;
+    if (j < 0 || j >= kJointsPerArm) return;
+    I.diag.reported[j] = ReportedJointLimit{true, lr.min_rad, lr.max_rad, lr.max_speed_rad_s};
+    I.limit_reply_stamp[j] = now;
+  }
+
+  void operator()(const pc::FirmwareFrame& fwf) const {
+    if (fwf.is_query()) return;
+    I.fw.add(fwf);
+    char v[16];
+    if (I.diag.firmware.empty() && I.fw.version(v, sizeof v)) I.diag.firmware = v;  // start-up only, once
+  }
+
+  // Every other message (end poses, setting acks, the host's own requests seen on the bus) updates nothing.
+  template <class Other>
+  void operator()(const Other&) const {}
+};
+
+}  // namespace
+
 static void handle_frame(PiperArm& arm, PiperArm::Impl& I, const RecvResult& r, bool content, bool gripper) {
   const CanFrame& f = r.frame;
   const int64_t now = r.stamp_ns;
@@ -256,7 +372,7 @@ static void handle_frame(PiperArm& arm, PiperArm::Impl& I, const RecvResult& r, 
   const int slot = watch_slot_of(id);
   if (slot >= 0) I.wd.on_frame(static_cast<WatchSlot>(slot), now);
 
-  pc::DecodeResult d = pc::decode(f);
+  const pc::DecodeResult d = pc::decode(f);
   std::lock_guard<std::mutex> lk(I.mu);
   ++I.diag.frames_received;
   if (id >= 0x250 && id < 0x2B0) ++I.diag.per_id[id - 0x250]; else ++I.diag.per_id_other;
@@ -265,97 +381,7 @@ static void handle_frame(PiperArm& arm, PiperArm::Impl& I, const RecvResult& r, 
     return;
   }
   if (slot >= 0) I.last_rx[slot] = now;
-
-  if (auto* jf = std::get_if<pc::JointFeedback>(&d.msg)) {
-    const int p = jf->pair;
-    if (p < 0 || p > 2) return;
-    if (std::abs(jf->raw[0]) > pc::kJointFeedbackAbsurdRaw || std::abs(jf->raw[1]) > pc::kJointFeedbackAbsurdRaw) {
-      ++I.diag.decode_errors;  // corrupt-value filter (docs/piper-protocol.md §4.2): unused, not counted as fresh
-      return;
-    }
-    I.rx_snap.q[2 * p] = jf->rad[0];
-    I.rx_snap.q[2 * p + 1] = jf->rad[1];
-    I.seen_joint[p] = true;
-    I.joint_stamp[p] = now;
-    I.rx_snap.joints_stamp_ns = now;
-    I.rx_snap.valid = I.seen_joint[0] && I.seen_joint[1] && I.seen_joint[2];
-    publish(I);
-  } else if (auto* st = std::get_if<pc::ArmStatus>(&d.msg)) {
-    I.status_stamp = now;
-    I.diag.have_status = true;
-    I.diag.status.control_mode = st->raw[0];
-    I.diag.status.arm_status = st->raw[1];
-    I.diag.status.move_mode = st->raw[2];
-    I.diag.status.teach_state = st->raw[3];
-    I.diag.status.motion_status = st->raw[4];
-    I.diag.status.trajectory_point = st->trajectory_point;
-    I.diag.status.error_bits = st->error_bits;
-    if (content) {
-      if (st->control_mode != pc::ControlMode::can_command)
-        arm.latch_fault(FaultCause::arm_status, detail_code::kControlMode | st->raw[0]);
-      else if (st->move_mode != pc::MoveMode::j)
-        arm.latch_fault(FaultCause::arm_status, detail_code::kMoveMode | st->raw[2]);
-      else if (st->status != pc::ArmStatusCode::normal)
-        arm.latch_fault(FaultCause::arm_status, detail_code::kArmStatus | st->raw[1]);
-      else if ((st->error_bits & 0x3F3F) != 0)
-        arm.latch_fault(FaultCause::arm_status, detail_code::kErrorBits | st->error_bits);
-    }
-  } else if (auto* lo = std::get_if<pc::DriverLowSpeed>(&d.msg)) {
-    const int j = lo->joint - 1;
-    if (j < 0 || j >= kJointsPerArm) return;
-    I.diag.driver_status[j] = lo->status;
-    I.diag.driver_voltage[j] = lo->voltage_v;
-    I.diag.driver_temp[j] = lo->driver_temp_c;
-    I.diag.motor_temp[j] = lo->motor_temp_c;
-    const bool was_all = I.rx_snap.enabled;
-    I.diag.joint_enabled[j] = lo->enabled();
-    I.joint_enable[j].push(now, lo->enabled());
-    bool all = true;
-    for (bool e : I.diag.joint_enabled) all = all && e;
-    I.rx_snap.enabled = all;
-    if (all != was_all) publish(I);
-    if (content) {
-      if (!lo->enabled()) {
-        arm.latch_fault(FaultCause::enable_lost, static_cast<uint32_t>(j + 1));
-      } else if (lo->status & (pc::driver_bits::kDriverError | pc::driver_bits::kCollision | pc::driver_bits::kStall)) {
-        arm.latch_fault(FaultCause::arm_status,
-                        detail_code::kDriver | (static_cast<uint32_t>(j + 1) << 8) | lo->status);
-      }
-    }
-  } else if (auto* hi = std::get_if<pc::DriverHighSpeed>(&d.msg)) {
-    const int j = hi->joint - 1;
-    if (j < 0 || j >= kJointsPerArm) return;
-    I.diag.speed[j] = hi->speed_rad_s;
-    I.diag.current[j] = hi->current_a;
-  } else if (auto* g = std::get_if<pc::GripperFeedback>(&d.msg)) {
-    if (std::abs(g->stroke_m) > pc::kGripperAbsurdStrokeM) {
-      ++I.diag.decode_errors;
-      return;
-    }
-    I.diag.gripper_status = g->status;
-    I.diag.gripper_effort = g->effort_nm;
-    I.diag.gripper_enabled = g->enabled();
-    I.gripper_enable.push(now, g->enabled());
-    I.gripper_stroke = g->stroke_m;
-    I.gripper_stamp = now;
-    I.rx_snap.gripper_m = g->stroke_m;
-    publish(I);
-    if (content && gripper) {
-      if (!g->enabled()) arm.latch_fault(FaultCause::enable_lost, 7);
-      else if (g->status & 0x20) arm.latch_fault(FaultCause::arm_status, detail_code::kGripper | g->status);
-    }
-  } else if (auto* lr = std::get_if<pc::JointLimitReply>(&d.msg)) {
-    const int j = lr->joint - 1;
-    if (j < 0 || j >= kJointsPerArm) return;
-    I.diag.reported[j] = ReportedJointLimit{true, lr->min_rad, lr->max_rad, lr->max_speed_rad_s};
-    I.limit_reply_stamp[j] = now;
-  } else if (auto* fwf = std::get_if<pc::FirmwareFrame>(&d.msg)) {
-    if (!fwf->is_query()) {
-      I.fw.add(*fwf);
-      char v[16];
-      if (I.diag.firmware.empty() && I.fw.version(v, sizeof v)) I.diag.firmware = v;  // start-up only, once
-    }
-  }
+  std::visit(FeedbackUpdate{arm, I, now, content, gripper}, d.msg);
 }
 
 static void handle_event(PiperArm& arm, PiperArm::Impl& I, const RecvResult& r) {
@@ -700,52 +726,67 @@ Status PiperArm::connect() {
   return Status::ok();
 }
 
-Status PiperArm::enable() {
-  Impl& I = *impl_;
-  const char* nm = cfg_.name.c_str();
-  if (I.phase.load() < kConnected)
-    if (Status s = connect(); !s) return s;
-  // Step 5: 0x471 enable, resent at a bounded rate, until N enabled reports per joint received after the first send.
-  const int64_t epoch = monotonic_ns();
-  int64_t next_send = epoch;
-  const int64_t deadline = epoch + cfg_.enable_timeout_ns;
-  bool ok = false;
-  for (;;) {
-    const int64_t now = monotonic_ns();
-    if (I.fault_word.load() != 0) break;
-    if (now >= next_send) {
-      send_counted(*tx_, *this, I.writes, cfg_.watchdog, pc::encode(pc::MotorEnable::enable_all()));
-      next_send = now + cfg_.enable_resend_ns;
-    }
-    {
-      std::lock_guard<std::mutex> lk(I.mu);
-      ok = true;
-      for (int j = 0; j < kJointsPerArm; ++j)
-        ok = ok && I.joint_enable[j].confirmed(true, cfg_.enable_confirmations, epoch);
-    }
-    if (ok || now >= deadline) break;
-    sleep_ns(1'000'000);
+namespace {
+
+// enable()'s steps 5 and 6 (docs/hal.md §2.1) and what they share.
+struct EnableSteps {
+  PiperArm& arm;
+  PiperArm::Impl& I;
+  CanTransport& tx;
+  const PiperArmConfig& cfg;
+  const char* nm = cfg.name.c_str();
+
+  bool joints_confirmed(int64_t epoch) const {  // under I.mu
+    bool ok = true;
+    for (int j = 0; j < kJointsPerArm; ++j)
+      ok = ok && I.joint_enable[j].confirmed(true, cfg.enable_confirmations, epoch);
+    return ok;
   }
-  if (!ok) {
-    const ArmFault f = fault();
+
+  // Step 5: 0x471 enable, resent at a bounded rate, until N enabled reports per joint received after the first send.
+  Status joints() {
+    const int64_t epoch = monotonic_ns();
+    int64_t next_send = epoch;
+    const int64_t deadline = epoch + cfg.enable_timeout_ns;
+    bool ok = false;
+    for (;;) {
+      const int64_t now = monotonic_ns();
+      if (I.fault_word.load() != 0) break;
+      if (now >= next_send) {
+        send_counted(tx, arm, I.writes, cfg.watchdog, pc::encode(pc::MotorEnable::enable_all()));
+        next_send = now + cfg.enable_resend_ns;
+      }
+      {
+        std::lock_guard<std::mutex> lk(I.mu);
+        ok = joints_confirmed(epoch);
+      }
+      if (ok || now >= deadline) break;
+      sleep_ns(1'000'000);
+    }
+    return ok ? Status::ok() : joints_failed(epoch);
+  }
+
+  Status joints_failed(int64_t epoch) {
+    const ArmFault f = arm.fault();
     std::string which;
     {
       std::lock_guard<std::mutex> lk(I.mu);
       for (int j = 0; j < kJointsPerArm; ++j)
-        if (!I.joint_enable[j].confirmed(true, cfg_.enable_confirmations, epoch)) which += fmt(" j%d", j + 1);
+        if (!I.joint_enable[j].confirmed(true, cfg.enable_confirmations, epoch)) which += fmt(" j%d", j + 1);
     }
-    send_counted(*tx_, *this, I.writes, cfg_.watchdog, pc::encode(pc::MotorEnable::disable_all()));
+    send_counted(tx, arm, I.writes, cfg.watchdog, pc::encode(pc::MotorEnable::disable_all()));
     if (f.cause != FaultCause::none)
-      return Status::error(fmt("arm %s (%s) start-up step 5 (enable): fault %s (detail 0x%X)", nm, tx_->name(),
+      return Status::error(fmt("arm %s (%s) start-up step 5 (enable): fault %s (detail 0x%X)", nm, tx.name(),
                                to_string(f.cause), f.detail));
-    latch_fault(FaultCause::startup_timeout, 5);
+    arm.latch_fault(FaultCause::startup_timeout, 5);
     return Status::error(fmt("arm %s (%s) start-up step 5 (enable): joints%s did not report enabled (0x26x bit6, %d "
-                             "times after the request) within %.0f ms; disable sent", nm, tx_->name(), which.c_str(),
-                             cfg_.enable_confirmations, cfg_.enable_timeout_ns / 1e6));
+                             "times after the request) within %.0f ms; disable sent", nm, tx.name(), which.c_str(),
+                             cfg.enable_confirmations, cfg.enable_timeout_ns / 1e6));
   }
 
-  // Step 6: gripper enable at the measured stroke.
-  if (I.gripper_fitted.load()) {
+  // Step 6: gripper enable at the measured stroke, resent until 0x2A8 reports it enabled.
+  Status gripper() {
+    if (!I.gripper_fitted.load()) return Status::ok();
     double stroke;
     uint8_t gst;
     {
@@ -753,7 +794,7 @@ Status PiperArm::enable() {
       stroke = I.gripper_stroke;
       gst = I.diag.gripper_status;
     }
-    stroke = std::clamp(stroke, limits_.lower[kJointsPerArm], limits_.upper[kJointsPerArm]);
+    stroke = std::clamp(stroke, arm.limits().lower[kJointsPerArm], arm.limits().upper[kJointsPerArm]);
     const int64_t gepoch = monotonic_ns();
     int64_t gnext = gepoch;
     bool gok = false;
@@ -764,38 +805,52 @@ Status PiperArm::enable() {
       if (now >= gnext) {
         pc::GripperCtrl g;
         g.stroke_m = stroke;
-        g.effort_nm = cfg_.gripper_effort_nm;
+        g.effort_nm = cfg.gripper_effort_nm;
         g.enable = true;
         g.clear_error = first && (gst & 0x3F) != 0;  // clear a latched gripper error once
         first = false;
-        send_counted(*tx_, *this, I.writes, cfg_.watchdog, pc::encode(g));
+        send_counted(tx, arm, I.writes, cfg.watchdog, pc::encode(g));
         I.gripper_enabled_by_us.store(true);
-        gnext = now + cfg_.enable_resend_ns;
+        gnext = now + cfg.enable_resend_ns;
       }
       {
         std::lock_guard<std::mutex> lk(I.mu);
         gok = I.gripper_enable.confirmed(true, 1, gepoch);
       }
-      if (gok || now >= gepoch + cfg_.gripper_enable_timeout_ns) break;
+      if (gok || now >= gepoch + cfg.gripper_enable_timeout_ns) break;
       sleep_ns(1'000'000);
     }
-    if (!gok) {
-      const ArmFault f = fault();
-      if (f.cause != FaultCause::none)
-        return Status::error(fmt("arm %s (%s) start-up step 6 (gripper): fault %s", nm, tx_->name(), to_string(f.cause)));
-      if (cfg_.gripper == GripperPolicy::required) {
-        latch_fault(FaultCause::startup_timeout, 6);
-        return Status::error(fmt("arm %s (%s) start-up step 6 (gripper enable): 0x2A8 bit6 not seen within %.0f ms",
-                                 nm, tx_->name(), cfg_.gripper_enable_timeout_ns / 1e6));
-      }
-      std::fprintf(stderr, "lewam-hal: arm %s: gripper did not enable within %.0f ms; running without gripper\n", nm,
-                   cfg_.gripper_enable_timeout_ns / 1e6);
-      I.gripper_fitted.store(false);
-      std::lock_guard<std::mutex> lk(I.mu);
-      I.diag.gripper_fitted = false;
-    }
+    return gok ? Status::ok() : gripper_failed();
   }
-  return Status::ok();
+
+  // A required gripper fails the start-up; an optional one is dropped with a warning.
+  Status gripper_failed() {
+    const ArmFault f = arm.fault();
+    if (f.cause != FaultCause::none)
+      return Status::error(fmt("arm %s (%s) start-up step 6 (gripper): fault %s", nm, tx.name(), to_string(f.cause)));
+    if (cfg.gripper == GripperPolicy::required) {
+      arm.latch_fault(FaultCause::startup_timeout, 6);
+      return Status::error(fmt("arm %s (%s) start-up step 6 (gripper enable): 0x2A8 bit6 not seen within %.0f ms",
+                               nm, tx.name(), cfg.gripper_enable_timeout_ns / 1e6));
+    }
+    std::fprintf(stderr, "lewam-hal: arm %s: gripper did not enable within %.0f ms; running without gripper\n", nm,
+                 cfg.gripper_enable_timeout_ns / 1e6);
+    I.gripper_fitted.store(false);
+    std::lock_guard<std::mutex> lk(I.mu);
+    I.diag.gripper_fitted = false;
+    return Status::ok();
+  }
+};
+
+}  // namespace
+
+Status PiperArm::enable() {
+  Impl& I = *impl_;
+  if (I.phase.load() < kConnected)
+    if (Status s = connect(); !s) return s;
+  EnableSteps steps{*this, I, *tx_, cfg_};
+  if (Status s = steps.joints(); !s) return s;
+  return steps.gripper();
 }
 
 Status PiperArm::start() {
