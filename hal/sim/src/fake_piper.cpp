@@ -9,6 +9,7 @@
 #include <random>
 #include <sstream>
 #include <string>
+#include <variant>
 #include <vector>
 
 #include "lewam/hal/sim_link.h"
@@ -121,20 +122,20 @@ double approach(double x, double target, double max_delta) {
 
 }  // namespace
 
-void FakePiperArm::handle_locked(const CanFrame& f, int64_t now) {
-  State& s = *st_;
-  const DecodeResult d = decode(f);
-  if (!d.ok()) {
-    ++s.rx_other;
-    return;
-  }
-  const bool obey = !s.leader && !s.bus_off;
-  if (const auto* m1 = std::get_if<MotionCtrl1>(&d.msg)) {
+// handle_locked's steps: one function per command the arm obeys, each counting the frame first. `obey`: neither a
+// leader nor bus-off (such an arm still counts what it receives).
+struct FakePiperArm::FrameHandler {
+  FakePiperArm& arm;
+  State& s;
+  int64_t now;
+  bool obey;
+
+  void operator()(const MotionCtrl1& m1) const {
     ++s.rx_m1;
     if (!obey) return;
-    if (m1->quick_stop == QuickStop::estop) {
+    if (m1.quick_stop == QuickStop::estop) {
       s.estop = true;
-    } else if (m1->quick_stop == QuickStop::reset) {
+    } else if (m1.quick_stop == QuickStop::reset) {
       for (int j = 0; j < 6; ++j) s.power_cut(j);
       s.estop = false;
       s.ctrl = ControlMode::standby;
@@ -142,90 +143,116 @@ void FakePiperArm::handle_locked(const CanFrame& f, int64_t now) {
       s.over_limit = {};
       s.gripper_enabled = false;
     }
-  } else if (const auto* m2 = std::get_if<MotionCtrl2>(&d.msg)) {
+  }
+
+  void operator()(const MotionCtrl2& m2) const {
     ++s.rx_m2;
     if (!obey) return;
-    s.ctrl = m2->control_mode;
-    s.move = m2->move_mode;
-    s.speed_pct = m2->speed_pct > 100 ? 100 : m2->speed_pct;
-    s.mit = m2->mit;
-  } else if (const auto* jc = std::get_if<JointCtrl>(&d.msg)) {
+    s.ctrl = m2.control_mode;
+    s.move = m2.move_mode;
+    s.speed_pct = m2.speed_pct > 100 ? 100 : m2.speed_pct;
+    s.mit = m2.mit;
+  }
+
+  void operator()(const JointCtrl& jc) const {
     ++s.rx_joint;
-    if (jc->pair == 2) ++s.rx_sets;
-    const int j0 = jc->pair * 2;
-    s.last_cmd[j0] = jc->rad[0];
-    s.last_cmd[j0 + 1] = jc->rad[1];
+    if (jc.pair == 2) ++s.rx_sets;
+    const int j0 = jc.pair * 2;
+    s.last_cmd[j0] = jc.rad[0];
+    s.last_cmd[j0 + 1] = jc.rad[1];
     if (!obey) return;
     if (!(s.all_enabled() && s.ctrl == ControlMode::can_command && s.move == MoveMode::j && !s.estop)) return;
     bool inside = true;
     for (int k = 0; k < 2; ++k) {
       const auto& lim = s.cfg.limits[j0 + k];
-      if (!(jc->rad[k] >= lim.min_rad - 1e-9 && jc->rad[k] <= lim.max_rad + 1e-9)) inside = false;
+      if (!(jc.rad[k] >= lim.min_rad - 1e-9 && jc.rad[k] <= lim.max_rad + 1e-9)) inside = false;
     }
     s.over_limit[j0] = s.over_limit[j0 + 1] = !inside;
     if (inside) {
-      s.target[j0] = jc->rad[0];
-      s.target[j0 + 1] = jc->rad[1];
+      s.target[j0] = jc.rad[0];
+      s.target[j0 + 1] = jc.rad[1];
     }
-  } else if (const auto* gc = std::get_if<GripperCtrl>(&d.msg)) {
+  }
+
+  void operator()(const GripperCtrl& gc) const {
     ++s.rx_grip;
     if (!obey) return;
-    if (gc->set_zero && !gc->enable) {
+    if (gc.set_zero && !gc.enable) {
       s.gripper_zero += s.gripper;
       s.gripper = 0;
       s.gripper_target = 0;
       s.homed = true;
     }
-    s.gripper_enabled = gc->enable;
-    s.gripper_target = std::clamp(gc->stroke_m, 0.0, s.cfg.gripper_max_m);
-    s.gripper_effort = gc->effort_nm;
-  } else if (const auto* me = std::get_if<MotorEnable>(&d.msg)) {
+    s.gripper_enabled = gc.enable;
+    s.gripper_target = std::clamp(gc.stroke_m, 0.0, s.cfg.gripper_max_m);
+    s.gripper_effort = gc.effort_nm;
+  }
+
+  void operator()(const MotorEnable& me) const {
     ++s.rx_en;
     if (!obey) return;
-    const bool all = me->motor == 7 || me->motor == 0xFF;
+    const bool all = me.motor == 7 || me.motor == 0xFF;
     for (int j = 0; j < 6; ++j) {
-      if (!all && me->motor != j + 1) continue;
-      if (me->action == EnableAction::enable) {
+      if (!all && me.motor != j + 1) continue;
+      if (me.action == EnableAction::enable) {
         s.lost[j] = false;
         if (s.enabled[j] || s.enable_at[j] != 0 || s.cfg.never_enable) continue;
         int64_t delay = s.cfg.enable_delay_ns;
         if (s.cfg.enable_one_by_one && all) delay = s.cfg.enable_delay_ns * (j + 1) / 6;
         s.enable_at[j] = now + delay;
         if (s.enable_at[j] == 0) s.enable_at[j] = 1;
-      } else if (me->action == EnableAction::disable) {
+      } else if (me.action == EnableAction::disable) {
         s.power_cut(j);
       }
     }
-    if (me->motor == 0xFF && me->action == EnableAction::disable) s.gripper_enabled = false;
-  } else if (const auto* lq = std::get_if<LimitQuery>(&d.msg)) {
+    if (me.motor == 0xFF && me.action == EnableAction::disable) s.gripper_enabled = false;
+  }
+
+  void operator()(const LimitQuery& lq) const {
     ++s.rx_lq;
-    if (!obey || lq->joint < 1 || lq->joint > 6) return;
-    const auto& lim = s.cfg.limits[lq->joint - 1];
-    if (lq->kind == LimitQueryKind::angle_and_speed) {
+    if (!obey || lq.joint < 1 || lq.joint > 6) return;
+    const auto& lim = s.cfg.limits[lq.joint - 1];
+    if (lq.kind == LimitQueryKind::angle_and_speed) {
       JointLimitReply rep;
-      rep.joint = lq->joint;
+      rep.joint = lq.joint;
       rep.max_rad = lim.max_rad;
       rep.min_rad = lim.min_rad;
       rep.max_speed_rad_s = lim.max_speed_rad_s;
-      emit(encode(rep));
-    } else if (lq->kind == LimitQueryKind::max_acceleration) {
+      arm.emit(encode(rep));
+    } else if (lq.kind == LimitQueryKind::max_acceleration) {
       JointAccelReply rep;
-      rep.joint = lq->joint;
+      rep.joint = lq.joint;
       rep.max_accel_rad_s2 = lim.max_accel_rad_s2;
-      emit(encode(rep));
+      arm.emit(encode(rep));
     }
-  } else if (const auto* fw = std::get_if<FirmwareFrame>(&d.msg)) {
+  }
+
+  void operator()(const FirmwareFrame& fw) const {
     ++s.rx_fw;
-    if (!obey || !fw->is_query()) return;
+    if (!obey || !fw.is_query()) return;
     const std::string& text = s.cfg.firmware;
     for (size_t off = 0; off < text.size(); off += 8) {
       FirmwareFrame rep;
       for (size_t i = 0; i < 8 && off + i < text.size(); ++i) rep.bytes[i] = static_cast<uint8_t>(text[off + i]);
-      emit(encode(rep));
+      arm.emit(encode(rep));
     }
-  } else {
+  }
+
+  // Feedback and replies (another arm's, or our own echoed) are only counted.
+  template <class Other>
+  void operator()(const Other&) const {
     ++s.rx_other;
   }
+};
+
+void FakePiperArm::handle_locked(const CanFrame& f, int64_t now) {
+  State& s = *st_;
+  const DecodeResult d = decode(f);
+  if (!d.ok()) {
+    ++s.rx_other;
+    return;
+  }
+  std::visit(FrameHandler{*this, s, now, !s.leader && !s.bus_off}, d.msg);
 }
 
 void FakePiperArm::step(int64_t now_ns) {
@@ -241,7 +268,23 @@ void FakePiperArm::step_locked(int64_t now) {
     s.next_high = now;
     s.next_low = now;
   }
-  // 1. Commands waiting on the link.
+  receive_locked(now);
+  advance_locked(now);
+  if (now >= s.next_high) {
+    s.next_high += s.cfg.high_period_ns;
+    if (s.next_high <= now) s.next_high = now + s.cfg.high_period_ns;  // fell behind: no bursts
+    if (s.leader) emit_leader_locked();
+    else emit_high_rate_locked();
+  }
+  if (now >= s.next_low) {
+    s.next_low += s.cfg.low_period_ns;
+    if (s.next_low <= now) s.next_low = now + s.cfg.low_period_ns;
+    if (!s.leader) emit_low_rate_locked();
+  }
+}
+
+// The commands waiting on the link.
+void FakePiperArm::receive_locked(int64_t now) {
   for (int guard = 0; guard < 100000; ++guard) {
     const RecvResult r = transport_.receive(0);
     if (r.kind == RecvKind::timeout) break;
@@ -251,8 +294,12 @@ void FakePiperArm::step_locked(int64_t now) {
     }
     if (r.kind == RecvKind::frame) handle_locked(r.frame, now);
   }
+}
 
-  // 2. Physics from s.now to now.
+// The physics from s.now to now: pending enables, joints toward their targets (or sinking on e-stop, falling
+// without power), the gripper toward its target.
+void FakePiperArm::advance_locked(int64_t now) {
+  State& s = *st_;
   const double dt = now > s.now ? static_cast<double>(now - s.now) * 1e-9 : 0.0;
   s.now = std::max(s.now, now);
   for (int j = 0; j < 6; ++j) {
@@ -277,77 +324,77 @@ void FakePiperArm::step_locked(int64_t now) {
     s.vel[j] = dt > 0 ? (s.q[j] - before) / dt : 0.0;
   }
   if (s.gripper_enabled) s.gripper = approach(s.gripper, s.gripper_target, s.cfg.gripper_speed_m_s * dt);
+}
 
-  // 3. Feedback that is due.
-  if (now >= s.next_high) {
-    s.next_high += s.cfg.high_period_ns;
-    if (s.next_high <= now) s.next_high = now + s.cfg.high_period_ns;  // fell behind: no bursts
-    if (s.leader) {
-      MotionCtrl2 m2;
-      m2.control_mode = ControlMode::can_command;
-      m2.move_mode = MoveMode::j;
-      m2.speed_pct = 0;
-      m2.mit = MitMode::mit;
-      emit(encode(m2));
-      for (uint8_t p = 0; p < 3; ++p) emit(encode(JointCtrl{p, {s.q[p * 2], s.q[p * 2 + 1]}}));
-      GripperCtrl gc;
-      gc.stroke_m = s.gripper;
-      gc.effort_nm = 1.0;
-      gc.enable = true;
-      emit(encode(gc));
-    } else {
-      ArmStatus as;
-      as.control_mode = s.ctrl;
-      as.status = ArmStatusCode::normal;
-      as.move_mode = s.move;
-      as.raw[1] = s.status_byte();
-      as.status = ArmStatusCode::unknown;  // encode writes raw[1] verbatim
-      bool reached = true;
-      for (int j = 0; j < 6; ++j)
-        if (std::fabs(s.q[j] - s.target[j]) > 1e-4) reached = false;
-      as.motion = reached ? MotionStatus::reached : MotionStatus::not_reached;
-      as.error_bits = s.error_bits();
-      emit(encode(as));
-      const bool torn = s.torn_p > 0 && s.uniform() < s.torn_p;
-      for (uint8_t p = 0; p < 3; ++p) {
-        if (torn && p > 0) break;
-        JointFeedback jf;
-        jf.pair = p;
-        jf.rad = {s.q[p * 2], s.q[p * 2 + 1]};
-        if (s.out_of_range && p == 0) jf.rad[0] = 4000.0 * kPi / 180.0;
-        emit(encode(jf));
-      }
-      GripperFeedback gf;
-      gf.stroke_m = s.out_of_range ? 0.200 : s.gripper;
-      gf.effort_nm = s.gripper_enabled ? s.gripper_effort * 0.5 : 0.0;
-      gf.status = static_cast<uint8_t>((s.gripper_enabled ? 0x40 : 0) | (s.homed ? 0x80 : 0));
-      emit(encode(gf));
-      for (uint8_t j = 1; j <= 6; ++j) {
-        DriverHighSpeed hs;
-        hs.joint = j;
-        hs.speed_rad_s = s.vel[j - 1];
-        hs.current_a = (s.enabled[j - 1] ? 0.3 : 0.0) + 0.5 * std::fabs(s.vel[j - 1]);
-        hs.position_raw = rad_to_millideg(s.q[j - 1]);
-        emit(encode(hs));
-      }
-    }
+// A leader arm sends commands of its own pose instead of feedback.
+void FakePiperArm::emit_leader_locked() {
+  const State& s = *st_;
+  MotionCtrl2 m2;
+  m2.control_mode = ControlMode::can_command;
+  m2.move_mode = MoveMode::j;
+  m2.speed_pct = 0;
+  m2.mit = MitMode::mit;
+  emit(encode(m2));
+  for (uint8_t p = 0; p < 3; ++p) emit(encode(JointCtrl{p, {s.q[p * 2], s.q[p * 2 + 1]}}));
+  GripperCtrl gc;
+  gc.stroke_m = s.gripper;
+  gc.effort_nm = 1.0;
+  gc.enable = true;
+  emit(encode(gc));
+}
+
+// The high-rate feedback: 0x2A1 status, 0x2A5-0x2A7 joints (a torn set stops after the first), 0x2A8 gripper,
+// 0x251-0x256 drivers.
+void FakePiperArm::emit_high_rate_locked() {
+  State& s = *st_;
+  ArmStatus as;
+  as.control_mode = s.ctrl;
+  as.status = ArmStatusCode::normal;
+  as.move_mode = s.move;
+  as.raw[1] = s.status_byte();
+  as.status = ArmStatusCode::unknown;  // encode writes raw[1] verbatim
+  bool reached = true;
+  for (int j = 0; j < 6; ++j)
+    if (std::fabs(s.q[j] - s.target[j]) > 1e-4) reached = false;
+  as.motion = reached ? MotionStatus::reached : MotionStatus::not_reached;
+  as.error_bits = s.error_bits();
+  emit(encode(as));
+  const bool torn = s.torn_p > 0 && s.uniform() < s.torn_p;
+  for (uint8_t p = 0; p < 3; ++p) {
+    if (torn && p > 0) break;
+    JointFeedback jf;
+    jf.pair = p;
+    jf.rad = {s.q[p * 2], s.q[p * 2 + 1]};
+    if (s.out_of_range && p == 0) jf.rad[0] = 4000.0 * kPi / 180.0;
+    emit(encode(jf));
   }
-  if (now >= s.next_low) {
-    s.next_low += s.cfg.low_period_ns;
-    if (s.next_low <= now) s.next_low = now + s.cfg.low_period_ns;
-    if (!s.leader) {
-      const uint8_t mask = s.enabled_mask();
-      for (uint8_t j = 1; j <= 6; ++j) {
-        DriverLowSpeed ls;
-        ls.joint = j;
-        ls.voltage_v = 24.0;
-        ls.driver_temp_c = 30;
-        ls.motor_temp_c = 35;
-        ls.status = (mask >> (j - 1)) & 1 ? driver_bits::kEnabled : 0;
-        ls.bus_current_a = 0.1;
-        emit(encode(ls));
-      }
-    }
+  GripperFeedback gf;
+  gf.stroke_m = s.out_of_range ? 0.200 : s.gripper;
+  gf.effort_nm = s.gripper_enabled ? s.gripper_effort * 0.5 : 0.0;
+  gf.status = static_cast<uint8_t>((s.gripper_enabled ? 0x40 : 0) | (s.homed ? 0x80 : 0));
+  emit(encode(gf));
+  for (uint8_t j = 1; j <= 6; ++j) {
+    DriverHighSpeed hs;
+    hs.joint = j;
+    hs.speed_rad_s = s.vel[j - 1];
+    hs.current_a = (s.enabled[j - 1] ? 0.3 : 0.0) + 0.5 * std::fabs(s.vel[j - 1]);
+    hs.position_raw = rad_to_millideg(s.q[j - 1]);
+    emit(encode(hs));
+  }
+}
+
+// The low-rate feedback: 0x261-0x266 with each joint's enable bit.
+void FakePiperArm::emit_low_rate_locked() {
+  const uint8_t mask = st_->enabled_mask();
+  for (uint8_t j = 1; j <= 6; ++j) {
+    DriverLowSpeed ls;
+    ls.joint = j;
+    ls.voltage_v = 24.0;
+    ls.driver_temp_c = 30;
+    ls.motor_temp_c = 35;
+    ls.status = (mask >> (j - 1)) & 1 ? driver_bits::kEnabled : 0;
+    ls.bus_current_a = 0.1;
+    emit(encode(ls));
   }
 }
 

@@ -193,8 +193,15 @@ class FakePiperArm {
 
  private:
   struct State;
+  struct FrameHandler;  // handle_locked's per-command steps (fake_piper.cpp)
   void run();
+  // step(): receive_locked, advance_locked, then the feedback that is due.
   void step_locked(int64_t now_ns);
+  void receive_locked(int64_t now_ns);
+  void advance_locked(int64_t now_ns);
+  void emit_leader_locked();
+  void emit_high_rate_locked();
+  void emit_low_rate_locked();
   void handle_locked(const CanFrame& f, int64_t now_ns);
   void emit(const CanFrame& f);
 
