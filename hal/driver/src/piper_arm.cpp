@@ -549,8 +549,9 @@ StatusProblem status_problem(const ArmStatusInfo& st, const std::array<uint8_t, 
   return {};
 }
 
-// connect()'s steps 1-4 (docs/hal.md §2.1), each a function returning the step's error, and what they share.
-struct ConnectSteps {
+// The start-up steps 1-6 (docs/hal.md §2.1) of connect() and enable(), each a function returning the step's error,
+// and what they share.
+struct StartupSteps {
   PiperArm& arm;
   PiperArm::Impl& I;
   CanTransport& tx;
@@ -695,46 +696,6 @@ struct ConnectSteps {
     }
     return Status::ok();
   }
-};
-
-}  // namespace
-
-Status PiperArm::connect() {
-  Impl& I = *impl_;
-  if (I.phase.load() >= kConnected) return Status::ok();
-  if (Status s = cfg_.limits.validate(("arm " + cfg_.name + " configured limits").c_str()); !s) {
-    latch_fault(FaultCause::limit_config, 0);
-    return s;
-  }
-  ConnectSteps steps{*this, I, *tx_, cfg_};
-  steps.start_receiver();
-  if (Status s = steps.listen(); !s) return s;
-  if (Status s = steps.check_status(); !s) return s;
-  if (Status s = steps.query_firmware_limits(); !s) return s;
-  const ArmLimits eff = intersect(cfg_.limits, steps.reported);
-  if (Status s = eff.validate(("arm " + cfg_.name + " limits (configured intersected with 0x473)").c_str()); !s) {
-    latch_fault(FaultCause::limit_config, 0);
-    return s;
-  }
-  limits_ = eff;
-  {
-    std::lock_guard<std::mutex> lk(I.mu);
-    I.diag.effective = eff;
-    I.diag.gripper_fitted = steps.gripper_seen;
-  }
-  I.phase.store(kConnected);
-  return Status::ok();
-}
-
-namespace {
-
-// enable()'s steps 5 and 6 (docs/hal.md §2.1) and what they share.
-struct EnableSteps {
-  PiperArm& arm;
-  PiperArm::Impl& I;
-  CanTransport& tx;
-  const PiperArmConfig& cfg;
-  const char* nm = cfg.name.c_str();
 
   bool joints_confirmed(int64_t epoch) const {  // under I.mu
     bool ok = true;
@@ -744,7 +705,7 @@ struct EnableSteps {
   }
 
   // Step 5: 0x471 enable, resent at a bounded rate, until N enabled reports per joint received after the first send.
-  Status joints() {
+  Status enable_joints() {
     const int64_t epoch = monotonic_ns();
     int64_t next_send = epoch;
     const int64_t deadline = epoch + cfg.enable_timeout_ns;
@@ -763,10 +724,10 @@ struct EnableSteps {
       if (ok || now >= deadline) break;
       sleep_ns(1'000'000);
     }
-    return ok ? Status::ok() : joints_failed(epoch);
+    return ok ? Status::ok() : enable_joints_failed(epoch);
   }
 
-  Status joints_failed(int64_t epoch) {
+  Status enable_joints_failed(int64_t epoch) {
     const ArmFault f = arm.fault();
     std::string which;
     {
@@ -785,7 +746,7 @@ struct EnableSteps {
   }
 
   // Step 6: gripper enable at the measured stroke, resent until 0x2A8 reports it enabled.
-  Status gripper() {
+  Status enable_gripper() {
     if (!I.gripper_fitted.load()) return Status::ok();
     double stroke;
     uint8_t gst;
@@ -820,11 +781,11 @@ struct EnableSteps {
       if (gok || now >= gepoch + cfg.gripper_enable_timeout_ns) break;
       sleep_ns(1'000'000);
     }
-    return gok ? Status::ok() : gripper_failed();
+    return gok ? Status::ok() : enable_gripper_failed();
   }
 
   // A required gripper fails the start-up; an optional one is dropped with a warning.
-  Status gripper_failed() {
+  Status enable_gripper_failed() {
     const ArmFault f = arm.fault();
     if (f.cause != FaultCause::none)
       return Status::error(fmt("arm %s (%s) start-up step 6 (gripper): fault %s", nm, tx.name(), to_string(f.cause)));
@@ -844,13 +805,40 @@ struct EnableSteps {
 
 }  // namespace
 
+Status PiperArm::connect() {
+  Impl& I = *impl_;
+  if (I.phase.load() >= kConnected) return Status::ok();
+  if (Status s = cfg_.limits.validate(("arm " + cfg_.name + " configured limits").c_str()); !s) {
+    latch_fault(FaultCause::limit_config, 0);
+    return s;
+  }
+  StartupSteps steps{*this, I, *tx_, cfg_};
+  steps.start_receiver();
+  if (Status s = steps.listen(); !s) return s;
+  if (Status s = steps.check_status(); !s) return s;
+  if (Status s = steps.query_firmware_limits(); !s) return s;
+  const ArmLimits eff = intersect(cfg_.limits, steps.reported);
+  if (Status s = eff.validate(("arm " + cfg_.name + " limits (configured intersected with 0x473)").c_str()); !s) {
+    latch_fault(FaultCause::limit_config, 0);
+    return s;
+  }
+  limits_ = eff;
+  {
+    std::lock_guard<std::mutex> lk(I.mu);
+    I.diag.effective = eff;
+    I.diag.gripper_fitted = steps.gripper_seen;
+  }
+  I.phase.store(kConnected);
+  return Status::ok();
+}
+
 Status PiperArm::enable() {
   Impl& I = *impl_;
   if (I.phase.load() < kConnected)
     if (Status s = connect(); !s) return s;
-  EnableSteps steps{*this, I, *tx_, cfg_};
-  if (Status s = steps.joints(); !s) return s;
-  return steps.gripper();
+  StartupSteps steps{*this, I, *tx_, cfg_};
+  if (Status s = steps.enable_joints(); !s) return s;
+  return steps.enable_gripper();
 }
 
 Status PiperArm::start() {
