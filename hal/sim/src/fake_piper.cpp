@@ -637,6 +637,139 @@ bool parse_errno_name(const std::string& t, SendStatus& out) {
 
 }  // namespace
 
+// One text command line, split into tokens, and a member function per command (they reach FakePiperArm's private
+// state), picked by name from the table in run(). Every answer is "ok...", or "error: <command>: <why>" with nothing
+// changed.
+struct FakePiperArm::TextCommand {
+  FakePiperArm& arm;
+  const std::vector<std::string>& tok;
+  bool* quit;
+  uint64_t u = 0;
+  bool b = false;
+  double p = 0;
+
+  const std::string& c() const { return tok[0]; }
+  size_t n() const { return tok.size(); }
+  const std::string& arg(size_t i) const {
+    static const std::string empty;
+    return i < tok.size() ? tok[i] : empty;
+  }
+  std::string bad(const std::string& why) const { return "error: " + c() + ": " + why; }
+
+  std::string run() {
+    using Handler = std::string (TextCommand::*)();
+    static constexpr std::pair<const char*, Handler> kCommands[] = {
+        {"silence", &TextCommand::silence},         {"unsilence", &TextCommand::unsilence},
+        {"leader", &TextCommand::switch_on_off},    {"out_of_range", &TextCommand::switch_on_off},
+        {"never_enable", &TextCommand::switch_on_off}, {"status", &TextCommand::status},
+        {"error_bits", &TextCommand::error_bits},   {"enable_loss", &TextCommand::enable_loss},
+        {"bus_off", &TextCommand::bus_event},       {"error_passive", &TextCommand::bus_event},
+        {"error_active", &TextCommand::bus_event},  {"ack_error", &TextCommand::bus_event},
+        {"rx_overflow", &TextCommand::bus_event},   {"send_fail", &TextCommand::send_fail},
+        {"send_fail_ms", &TextCommand::send_fail},  {"drop", &TextCommand::drop},
+        {"torn", &TextCommand::torn},               {"enable_delay_ms", &TextCommand::enable_delay_ms},
+        {"clear", &TextCommand::clear},             {"snapshot", &TextCommand::snapshot},
+        {"quit", &TextCommand::quit_line},
+    };
+    for (const auto& [name, handler] : kCommands)
+      if (c() == name) return (this->*handler)();
+    return "error: unknown command '" + c() + "'";
+  }
+
+  std::string silence() {
+    if (n() != 2) return bad("usage: silence all|ID");
+    if (arg(1) == "all") {
+      arm.silence_all(true);
+      return "ok";
+    }
+    if (!parse_uint(arg(1), 0x7FF, u)) return bad("expected 'all' or a CAN id 0..0x7FF, got '" + arg(1) + "'");
+    arm.silence_id(static_cast<uint32_t>(u), true);
+    return "ok";
+  }
+  std::string unsilence() {
+    if (n() != 1) return bad("takes no argument");
+    std::lock_guard<std::mutex> lk(arm.mu_);
+    arm.st_->silence_all = false;
+    arm.st_->silenced.reset();
+    return "ok";
+  }
+  std::string switch_on_off() {  // leader, out_of_range, never_enable
+    if (n() != 2 || !parse_onoff(arg(1), b)) return bad("usage: " + c() + " on|off");
+    if (c() == "leader") arm.set_leader(b);
+    if (c() == "out_of_range") arm.set_out_of_range(b);
+    if (c() == "never_enable") arm.set_never_enable(b);
+    return "ok";
+  }
+  std::string status() {
+    if (n() != 2 || !parse_uint(arg(1), 0xFF, u)) return bad("usage: status B (0..0xFF)");
+    arm.set_status_override(static_cast<int>(u));
+    return "ok";
+  }
+  std::string error_bits() {
+    if (n() != 2 || !parse_uint(arg(1), 0xFFFF, u)) return bad("usage: error_bits W (0..0xFFFF)");
+    arm.set_error_bits_override(static_cast<int>(u));
+    return "ok";
+  }
+  std::string enable_loss() {
+    if (n() != 2 || !parse_uint(arg(1), 6, u)) return bad("usage: enable_loss N (1..6, 0 = restore all)");
+    arm.lose_enable(static_cast<int>(u));
+    return "ok";
+  }
+  std::string bus_event() {  // bus_off, error_passive, error_active, ack_error, rx_overflow
+    if (n() != 1) return bad("takes no argument");
+    if (c() == "bus_off") arm.inject_bus_off();
+    if (c() == "error_passive") arm.inject_error_passive();
+    if (c() == "error_active") arm.inject_error_active();
+    if (c() == "ack_error") arm.inject_ack_error();
+    if (c() == "rx_overflow") arm.inject_rx_overflow();
+    return "ok";
+  }
+  std::string send_fail() {  // send_fail N, send_fail_ms T
+    SendStatus st;
+    const bool count = c() == "send_fail";
+    if ((n() != 2 && n() != 3) || !parse_uint(arg(1), count ? 0xFFFF : 3'600'000, u) || !parse_errno_name(arg(2), st))
+      return bad("usage: " + c() + (count ? " N" : " T_MS") + " [enobufs|enetdown|eagain]");
+    if (count)
+      arm.inject_peer_send_failures(st, static_cast<uint32_t>(u), 0);
+    else
+      arm.inject_peer_send_failures(st, 0, static_cast<int64_t>(u) * 1'000'000);
+    return "ok";
+  }
+  std::string drop() {
+    if (n() != 3 || !parse_uint(arg(1), 0x7FF, u) || !parse_prob(arg(2), p)) return bad("usage: drop ID P (P in 0..1)");
+    arm.set_drop(static_cast<uint32_t>(u), p);
+    return "ok";
+  }
+  std::string torn() {
+    if (n() != 2) return bad("usage: torn on|off|P");
+    if (parse_onoff(arg(1), b))
+      arm.set_torn(b ? 1.0 : 0.0);
+    else if (parse_prob(arg(1), p))
+      arm.set_torn(p);
+    else
+      return bad("usage: torn on|off|P");
+    return "ok";
+  }
+  std::string enable_delay_ms() {
+    if (n() != 2 || !parse_uint(arg(1), 3'600'000, u)) return bad("usage: enable_delay_ms T");
+    arm.set_enable_delay_ns(static_cast<int64_t>(u) * 1'000'000);
+    return "ok";
+  }
+  std::string clear() {
+    if (n() != 1) return bad("takes no argument");
+    arm.clear_faults();
+    return "ok";
+  }
+  std::string snapshot() {
+    if (n() != 1) return bad("takes no argument");
+    return "ok " + arm.snapshot_line();
+  }
+  std::string quit_line() {
+    if (quit) *quit = true;
+    return "ok";
+  }
+};
+
 std::string FakePiperArm::handle_command(std::string_view line, bool* quit) {
   std::vector<std::string> tok;
   {
@@ -645,109 +778,7 @@ std::string FakePiperArm::handle_command(std::string_view line, bool* quit) {
     while (is >> t) tok.push_back(t);
   }
   if (tok.empty() || tok[0][0] == '#') return "ok";
-  const std::string& c = tok[0];
-  const size_t n = tok.size();
-  auto arg = [&](size_t i) -> const std::string& {
-    static const std::string empty;
-    return i < n ? tok[i] : empty;
-  };
-  auto bad = [&](const std::string& why) { return "error: " + c + ": " + why; };
-  uint64_t u = 0;
-  bool b = false;
-  double p = 0;
-  if (c == "silence") {
-    if (n != 2) return bad("usage: silence all|ID");
-    if (arg(1) == "all") {
-      silence_all(true);
-      return "ok";
-    }
-    if (!parse_uint(arg(1), 0x7FF, u)) return bad("expected 'all' or a CAN id 0..0x7FF, got '" + arg(1) + "'");
-    silence_id(static_cast<uint32_t>(u), true);
-    return "ok";
-  }
-  if (c == "unsilence") {
-    if (n != 1) return bad("takes no argument");
-    std::lock_guard<std::mutex> lk(mu_);
-    st_->silence_all = false;
-    st_->silenced.reset();
-    return "ok";
-  }
-  if (c == "leader" || c == "out_of_range" || c == "never_enable") {
-    if (n != 2 || !parse_onoff(arg(1), b)) return bad("usage: " + c + " on|off");
-    if (c == "leader") set_leader(b);
-    if (c == "out_of_range") set_out_of_range(b);
-    if (c == "never_enable") set_never_enable(b);
-    return "ok";
-  }
-  if (c == "status") {
-    if (n != 2 || !parse_uint(arg(1), 0xFF, u)) return bad("usage: status B (0..0xFF)");
-    set_status_override(static_cast<int>(u));
-    return "ok";
-  }
-  if (c == "error_bits") {
-    if (n != 2 || !parse_uint(arg(1), 0xFFFF, u)) return bad("usage: error_bits W (0..0xFFFF)");
-    set_error_bits_override(static_cast<int>(u));
-    return "ok";
-  }
-  if (c == "enable_loss") {
-    if (n != 2 || !parse_uint(arg(1), 6, u)) return bad("usage: enable_loss N (1..6, 0 = restore all)");
-    lose_enable(static_cast<int>(u));
-    return "ok";
-  }
-  if (c == "bus_off" || c == "error_passive" || c == "error_active" || c == "ack_error" || c == "rx_overflow") {
-    if (n != 1) return bad("takes no argument");
-    if (c == "bus_off") inject_bus_off();
-    if (c == "error_passive") inject_error_passive();
-    if (c == "error_active") inject_error_active();
-    if (c == "ack_error") inject_ack_error();
-    if (c == "rx_overflow") inject_rx_overflow();
-    return "ok";
-  }
-  if (c == "send_fail" || c == "send_fail_ms") {
-    SendStatus st;
-    if ((n != 2 && n != 3) || !parse_uint(arg(1), c == "send_fail" ? 0xFFFF : 3'600'000, u) ||
-        !parse_errno_name(arg(2), st))
-      return bad("usage: " + c + (c == "send_fail" ? " N" : " T_MS") + " [enobufs|enetdown|eagain]");
-    if (c == "send_fail")
-      inject_peer_send_failures(st, static_cast<uint32_t>(u), 0);
-    else
-      inject_peer_send_failures(st, 0, static_cast<int64_t>(u) * 1'000'000);
-    return "ok";
-  }
-  if (c == "drop") {
-    if (n != 3 || !parse_uint(arg(1), 0x7FF, u) || !parse_prob(arg(2), p)) return bad("usage: drop ID P (P in 0..1)");
-    set_drop(static_cast<uint32_t>(u), p);
-    return "ok";
-  }
-  if (c == "torn") {
-    if (n != 2) return bad("usage: torn on|off|P");
-    if (parse_onoff(arg(1), b))
-      set_torn(b ? 1.0 : 0.0);
-    else if (parse_prob(arg(1), p))
-      set_torn(p);
-    else
-      return bad("usage: torn on|off|P");
-    return "ok";
-  }
-  if (c == "enable_delay_ms") {
-    if (n != 2 || !parse_uint(arg(1), 3'600'000, u)) return bad("usage: enable_delay_ms T");
-    set_enable_delay_ns(static_cast<int64_t>(u) * 1'000'000);
-    return "ok";
-  }
-  if (c == "clear") {
-    if (n != 1) return bad("takes no argument");
-    clear_faults();
-    return "ok";
-  }
-  if (c == "snapshot") {
-    if (n != 1) return bad("takes no argument");
-    return "ok " + snapshot_line();
-  }
-  if (c == "quit") {
-    if (quit) *quit = true;
-    return "ok";
-  }
-  return "error: unknown command '" + c + "'";
+  return TextCommand{*this, tok, quit}.run();
 }
 
 }  // namespace lewam::hal

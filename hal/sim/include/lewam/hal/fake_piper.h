@@ -194,6 +194,7 @@ class FakePiperArm {
  private:
   struct State;
   struct FrameHandler;  // handle_locked's per-command steps (fake_piper.cpp)
+  struct TextCommand;   // handle_command's commands (fake_piper.cpp)
   void run();
   // step(): receive_locked, advance_locked, then the feedback that is due.
   void step_locked(int64_t now_ns);
