@@ -9,6 +9,7 @@
 #include <random>
 #include <sstream>
 #include <string>
+#include <variant>
 #include <vector>
 
 #include "lewam/hal/sim_link.h"
@@ -121,20 +122,20 @@ double approach(double x, double target, double max_delta) {
 
 }  // namespace
 
-void FakePiperArm::handle_locked(const CanFrame& f, int64_t now) {
-  State& s = *st_;
-  const DecodeResult d = decode(f);
-  if (!d.ok()) {
-    ++s.rx_other;
-    return;
-  }
-  const bool obey = !s.leader && !s.bus_off;
-  if (const auto* m1 = std::get_if<MotionCtrl1>(&d.msg)) {
+// handle_locked's steps: one function per command the arm obeys, each counting the frame first. `obey`: neither a
+// leader nor bus-off (such an arm still counts what it receives).
+struct FakePiperArm::FrameHandler {
+  FakePiperArm& arm;
+  State& s;
+  int64_t now;
+  bool obey;
+
+  void operator()(const MotionCtrl1& m1) const {
     ++s.rx_m1;
     if (!obey) return;
-    if (m1->quick_stop == QuickStop::estop) {
+    if (m1.quick_stop == QuickStop::estop) {
       s.estop = true;
-    } else if (m1->quick_stop == QuickStop::reset) {
+    } else if (m1.quick_stop == QuickStop::reset) {
       for (int j = 0; j < 6; ++j) s.power_cut(j);
       s.estop = false;
       s.ctrl = ControlMode::standby;
@@ -142,90 +143,116 @@ void FakePiperArm::handle_locked(const CanFrame& f, int64_t now) {
       s.over_limit = {};
       s.gripper_enabled = false;
     }
-  } else if (const auto* m2 = std::get_if<MotionCtrl2>(&d.msg)) {
+  }
+
+  void operator()(const MotionCtrl2& m2) const {
     ++s.rx_m2;
     if (!obey) return;
-    s.ctrl = m2->control_mode;
-    s.move = m2->move_mode;
-    s.speed_pct = m2->speed_pct > 100 ? 100 : m2->speed_pct;
-    s.mit = m2->mit;
-  } else if (const auto* jc = std::get_if<JointCtrl>(&d.msg)) {
+    s.ctrl = m2.control_mode;
+    s.move = m2.move_mode;
+    s.speed_pct = m2.speed_pct > 100 ? 100 : m2.speed_pct;
+    s.mit = m2.mit;
+  }
+
+  void operator()(const JointCtrl& jc) const {
     ++s.rx_joint;
-    if (jc->pair == 2) ++s.rx_sets;
-    const int j0 = jc->pair * 2;
-    s.last_cmd[j0] = jc->rad[0];
-    s.last_cmd[j0 + 1] = jc->rad[1];
+    if (jc.pair == 2) ++s.rx_sets;
+    const int j0 = jc.pair * 2;
+    s.last_cmd[j0] = jc.rad[0];
+    s.last_cmd[j0 + 1] = jc.rad[1];
     if (!obey) return;
     if (!(s.all_enabled() && s.ctrl == ControlMode::can_command && s.move == MoveMode::j && !s.estop)) return;
     bool inside = true;
     for (int k = 0; k < 2; ++k) {
       const auto& lim = s.cfg.limits[j0 + k];
-      if (!(jc->rad[k] >= lim.min_rad - 1e-9 && jc->rad[k] <= lim.max_rad + 1e-9)) inside = false;
+      if (!(jc.rad[k] >= lim.min_rad - 1e-9 && jc.rad[k] <= lim.max_rad + 1e-9)) inside = false;
     }
     s.over_limit[j0] = s.over_limit[j0 + 1] = !inside;
     if (inside) {
-      s.target[j0] = jc->rad[0];
-      s.target[j0 + 1] = jc->rad[1];
+      s.target[j0] = jc.rad[0];
+      s.target[j0 + 1] = jc.rad[1];
     }
-  } else if (const auto* gc = std::get_if<GripperCtrl>(&d.msg)) {
+  }
+
+  void operator()(const GripperCtrl& gc) const {
     ++s.rx_grip;
     if (!obey) return;
-    if (gc->set_zero && !gc->enable) {
+    if (gc.set_zero && !gc.enable) {
       s.gripper_zero += s.gripper;
       s.gripper = 0;
       s.gripper_target = 0;
       s.homed = true;
     }
-    s.gripper_enabled = gc->enable;
-    s.gripper_target = std::clamp(gc->stroke_m, 0.0, s.cfg.gripper_max_m);
-    s.gripper_effort = gc->effort_nm;
-  } else if (const auto* me = std::get_if<MotorEnable>(&d.msg)) {
+    s.gripper_enabled = gc.enable;
+    s.gripper_target = std::clamp(gc.stroke_m, 0.0, s.cfg.gripper_max_m);
+    s.gripper_effort = gc.effort_nm;
+  }
+
+  void operator()(const MotorEnable& me) const {
     ++s.rx_en;
     if (!obey) return;
-    const bool all = me->motor == 7 || me->motor == 0xFF;
+    const bool all = me.motor == 7 || me.motor == 0xFF;
     for (int j = 0; j < 6; ++j) {
-      if (!all && me->motor != j + 1) continue;
-      if (me->action == EnableAction::enable) {
+      if (!all && me.motor != j + 1) continue;
+      if (me.action == EnableAction::enable) {
         s.lost[j] = false;
         if (s.enabled[j] || s.enable_at[j] != 0 || s.cfg.never_enable) continue;
         int64_t delay = s.cfg.enable_delay_ns;
         if (s.cfg.enable_one_by_one && all) delay = s.cfg.enable_delay_ns * (j + 1) / 6;
         s.enable_at[j] = now + delay;
         if (s.enable_at[j] == 0) s.enable_at[j] = 1;
-      } else if (me->action == EnableAction::disable) {
+      } else if (me.action == EnableAction::disable) {
         s.power_cut(j);
       }
     }
-    if (me->motor == 0xFF && me->action == EnableAction::disable) s.gripper_enabled = false;
-  } else if (const auto* lq = std::get_if<LimitQuery>(&d.msg)) {
+    if (me.motor == 0xFF && me.action == EnableAction::disable) s.gripper_enabled = false;
+  }
+
+  void operator()(const LimitQuery& lq) const {
     ++s.rx_lq;
-    if (!obey || lq->joint < 1 || lq->joint > 6) return;
-    const auto& lim = s.cfg.limits[lq->joint - 1];
-    if (lq->kind == LimitQueryKind::angle_and_speed) {
+    if (!obey || lq.joint < 1 || lq.joint > 6) return;
+    const auto& lim = s.cfg.limits[lq.joint - 1];
+    if (lq.kind == LimitQueryKind::angle_and_speed) {
       JointLimitReply rep;
-      rep.joint = lq->joint;
+      rep.joint = lq.joint;
       rep.max_rad = lim.max_rad;
       rep.min_rad = lim.min_rad;
       rep.max_speed_rad_s = lim.max_speed_rad_s;
-      emit(encode(rep));
-    } else if (lq->kind == LimitQueryKind::max_acceleration) {
+      arm.emit(encode(rep));
+    } else if (lq.kind == LimitQueryKind::max_acceleration) {
       JointAccelReply rep;
-      rep.joint = lq->joint;
+      rep.joint = lq.joint;
       rep.max_accel_rad_s2 = lim.max_accel_rad_s2;
-      emit(encode(rep));
+      arm.emit(encode(rep));
     }
-  } else if (const auto* fw = std::get_if<FirmwareFrame>(&d.msg)) {
+  }
+
+  void operator()(const FirmwareFrame& fw) const {
     ++s.rx_fw;
-    if (!obey || !fw->is_query()) return;
+    if (!obey || !fw.is_query()) return;
     const std::string& text = s.cfg.firmware;
     for (size_t off = 0; off < text.size(); off += 8) {
       FirmwareFrame rep;
       for (size_t i = 0; i < 8 && off + i < text.size(); ++i) rep.bytes[i] = static_cast<uint8_t>(text[off + i]);
-      emit(encode(rep));
+      arm.emit(encode(rep));
     }
-  } else {
+  }
+
+  // Feedback and replies (another arm's, or our own echoed) are only counted.
+  template <class Other>
+  void operator()(const Other&) const {
     ++s.rx_other;
   }
+};
+
+void FakePiperArm::handle_locked(const CanFrame& f, int64_t now) {
+  State& s = *st_;
+  const DecodeResult d = decode(f);
+  if (!d.ok()) {
+    ++s.rx_other;
+    return;
+  }
+  std::visit(FrameHandler{*this, s, now, !s.leader && !s.bus_off}, d.msg);
 }
 
 void FakePiperArm::step(int64_t now_ns) {
@@ -241,7 +268,23 @@ void FakePiperArm::step_locked(int64_t now) {
     s.next_high = now;
     s.next_low = now;
   }
-  // 1. Commands waiting on the link.
+  receive_locked(now);
+  advance_locked(now);
+  if (now >= s.next_high) {
+    s.next_high += s.cfg.high_period_ns;
+    if (s.next_high <= now) s.next_high = now + s.cfg.high_period_ns;  // fell behind: no bursts
+    if (s.leader) emit_leader_locked();
+    else emit_high_rate_locked();
+  }
+  if (now >= s.next_low) {
+    s.next_low += s.cfg.low_period_ns;
+    if (s.next_low <= now) s.next_low = now + s.cfg.low_period_ns;
+    if (!s.leader) emit_low_rate_locked();
+  }
+}
+
+// The commands waiting on the link.
+void FakePiperArm::receive_locked(int64_t now) {
   for (int guard = 0; guard < 100000; ++guard) {
     const RecvResult r = transport_.receive(0);
     if (r.kind == RecvKind::timeout) break;
@@ -251,8 +294,12 @@ void FakePiperArm::step_locked(int64_t now) {
     }
     if (r.kind == RecvKind::frame) handle_locked(r.frame, now);
   }
+}
 
-  // 2. Physics from s.now to now.
+// The physics from s.now to now: pending enables, joints toward their targets (or sinking on e-stop, falling
+// without power), the gripper toward its target.
+void FakePiperArm::advance_locked(int64_t now) {
+  State& s = *st_;
   const double dt = now > s.now ? static_cast<double>(now - s.now) * 1e-9 : 0.0;
   s.now = std::max(s.now, now);
   for (int j = 0; j < 6; ++j) {
@@ -277,77 +324,77 @@ void FakePiperArm::step_locked(int64_t now) {
     s.vel[j] = dt > 0 ? (s.q[j] - before) / dt : 0.0;
   }
   if (s.gripper_enabled) s.gripper = approach(s.gripper, s.gripper_target, s.cfg.gripper_speed_m_s * dt);
+}
 
-  // 3. Feedback that is due.
-  if (now >= s.next_high) {
-    s.next_high += s.cfg.high_period_ns;
-    if (s.next_high <= now) s.next_high = now + s.cfg.high_period_ns;  // fell behind: no bursts
-    if (s.leader) {
-      MotionCtrl2 m2;
-      m2.control_mode = ControlMode::can_command;
-      m2.move_mode = MoveMode::j;
-      m2.speed_pct = 0;
-      m2.mit = MitMode::mit;
-      emit(encode(m2));
-      for (uint8_t p = 0; p < 3; ++p) emit(encode(JointCtrl{p, {s.q[p * 2], s.q[p * 2 + 1]}}));
-      GripperCtrl gc;
-      gc.stroke_m = s.gripper;
-      gc.effort_nm = 1.0;
-      gc.enable = true;
-      emit(encode(gc));
-    } else {
-      ArmStatus as;
-      as.control_mode = s.ctrl;
-      as.status = ArmStatusCode::normal;
-      as.move_mode = s.move;
-      as.raw[1] = s.status_byte();
-      as.status = ArmStatusCode::unknown;  // encode writes raw[1] verbatim
-      bool reached = true;
-      for (int j = 0; j < 6; ++j)
-        if (std::fabs(s.q[j] - s.target[j]) > 1e-4) reached = false;
-      as.motion = reached ? MotionStatus::reached : MotionStatus::not_reached;
-      as.error_bits = s.error_bits();
-      emit(encode(as));
-      const bool torn = s.torn_p > 0 && s.uniform() < s.torn_p;
-      for (uint8_t p = 0; p < 3; ++p) {
-        if (torn && p > 0) break;
-        JointFeedback jf;
-        jf.pair = p;
-        jf.rad = {s.q[p * 2], s.q[p * 2 + 1]};
-        if (s.out_of_range && p == 0) jf.rad[0] = 4000.0 * kPi / 180.0;
-        emit(encode(jf));
-      }
-      GripperFeedback gf;
-      gf.stroke_m = s.out_of_range ? 0.200 : s.gripper;
-      gf.effort_nm = s.gripper_enabled ? s.gripper_effort * 0.5 : 0.0;
-      gf.status = static_cast<uint8_t>((s.gripper_enabled ? 0x40 : 0) | (s.homed ? 0x80 : 0));
-      emit(encode(gf));
-      for (uint8_t j = 1; j <= 6; ++j) {
-        DriverHighSpeed hs;
-        hs.joint = j;
-        hs.speed_rad_s = s.vel[j - 1];
-        hs.current_a = (s.enabled[j - 1] ? 0.3 : 0.0) + 0.5 * std::fabs(s.vel[j - 1]);
-        hs.position_raw = rad_to_millideg(s.q[j - 1]);
-        emit(encode(hs));
-      }
-    }
+// A leader arm sends commands of its own pose instead of feedback.
+void FakePiperArm::emit_leader_locked() {
+  const State& s = *st_;
+  MotionCtrl2 m2;
+  m2.control_mode = ControlMode::can_command;
+  m2.move_mode = MoveMode::j;
+  m2.speed_pct = 0;
+  m2.mit = MitMode::mit;
+  emit(encode(m2));
+  for (uint8_t p = 0; p < 3; ++p) emit(encode(JointCtrl{p, {s.q[p * 2], s.q[p * 2 + 1]}}));
+  GripperCtrl gc;
+  gc.stroke_m = s.gripper;
+  gc.effort_nm = 1.0;
+  gc.enable = true;
+  emit(encode(gc));
+}
+
+// The high-rate feedback: 0x2A1 status, 0x2A5-0x2A7 joints (a torn set stops after the first), 0x2A8 gripper,
+// 0x251-0x256 drivers.
+void FakePiperArm::emit_high_rate_locked() {
+  State& s = *st_;
+  ArmStatus as;
+  as.control_mode = s.ctrl;
+  as.status = ArmStatusCode::normal;
+  as.move_mode = s.move;
+  as.raw[1] = s.status_byte();
+  as.status = ArmStatusCode::unknown;  // encode writes raw[1] verbatim
+  bool reached = true;
+  for (int j = 0; j < 6; ++j)
+    if (std::fabs(s.q[j] - s.target[j]) > 1e-4) reached = false;
+  as.motion = reached ? MotionStatus::reached : MotionStatus::not_reached;
+  as.error_bits = s.error_bits();
+  emit(encode(as));
+  const bool torn = s.torn_p > 0 && s.uniform() < s.torn_p;
+  for (uint8_t p = 0; p < 3; ++p) {
+    if (torn && p > 0) break;
+    JointFeedback jf;
+    jf.pair = p;
+    jf.rad = {s.q[p * 2], s.q[p * 2 + 1]};
+    if (s.out_of_range && p == 0) jf.rad[0] = 4000.0 * kPi / 180.0;
+    emit(encode(jf));
   }
-  if (now >= s.next_low) {
-    s.next_low += s.cfg.low_period_ns;
-    if (s.next_low <= now) s.next_low = now + s.cfg.low_period_ns;
-    if (!s.leader) {
-      const uint8_t mask = s.enabled_mask();
-      for (uint8_t j = 1; j <= 6; ++j) {
-        DriverLowSpeed ls;
-        ls.joint = j;
-        ls.voltage_v = 24.0;
-        ls.driver_temp_c = 30;
-        ls.motor_temp_c = 35;
-        ls.status = (mask >> (j - 1)) & 1 ? driver_bits::kEnabled : 0;
-        ls.bus_current_a = 0.1;
-        emit(encode(ls));
-      }
-    }
+  GripperFeedback gf;
+  gf.stroke_m = s.out_of_range ? 0.200 : s.gripper;
+  gf.effort_nm = s.gripper_enabled ? s.gripper_effort * 0.5 : 0.0;
+  gf.status = static_cast<uint8_t>((s.gripper_enabled ? 0x40 : 0) | (s.homed ? 0x80 : 0));
+  emit(encode(gf));
+  for (uint8_t j = 1; j <= 6; ++j) {
+    DriverHighSpeed hs;
+    hs.joint = j;
+    hs.speed_rad_s = s.vel[j - 1];
+    hs.current_a = (s.enabled[j - 1] ? 0.3 : 0.0) + 0.5 * std::fabs(s.vel[j - 1]);
+    hs.position_raw = rad_to_millideg(s.q[j - 1]);
+    emit(encode(hs));
+  }
+}
+
+// The low-rate feedback: 0x261-0x266 with each joint's enable bit.
+void FakePiperArm::emit_low_rate_locked() {
+  const uint8_t mask = st_->enabled_mask();
+  for (uint8_t j = 1; j <= 6; ++j) {
+    DriverLowSpeed ls;
+    ls.joint = j;
+    ls.voltage_v = 24.0;
+    ls.driver_temp_c = 30;
+    ls.motor_temp_c = 35;
+    ls.status = (mask >> (j - 1)) & 1 ? driver_bits::kEnabled : 0;
+    ls.bus_current_a = 0.1;
+    emit(encode(ls));
   }
 }
 
@@ -590,6 +637,139 @@ bool parse_errno_name(const std::string& t, SendStatus& out) {
 
 }  // namespace
 
+// One text command line, split into tokens, and a member function per command (they reach FakePiperArm's private
+// state), picked by name from the table in run(). Every answer is "ok...", or "error: <command>: <why>" with nothing
+// changed.
+struct FakePiperArm::TextCommand {
+  FakePiperArm& arm;
+  const std::vector<std::string>& tok;
+  bool* quit;
+  uint64_t u = 0;
+  bool b = false;
+  double p = 0;
+
+  const std::string& c() const { return tok[0]; }
+  size_t n() const { return tok.size(); }
+  const std::string& arg(size_t i) const {
+    static const std::string empty;
+    return i < tok.size() ? tok[i] : empty;
+  }
+  std::string bad(const std::string& why) const { return "error: " + c() + ": " + why; }
+
+  std::string run() {
+    using Handler = std::string (TextCommand::*)();
+    static constexpr std::pair<const char*, Handler> kCommands[] = {
+        {"silence", &TextCommand::silence},         {"unsilence", &TextCommand::unsilence},
+        {"leader", &TextCommand::switch_on_off},    {"out_of_range", &TextCommand::switch_on_off},
+        {"never_enable", &TextCommand::switch_on_off}, {"status", &TextCommand::status},
+        {"error_bits", &TextCommand::error_bits},   {"enable_loss", &TextCommand::enable_loss},
+        {"bus_off", &TextCommand::bus_event},       {"error_passive", &TextCommand::bus_event},
+        {"error_active", &TextCommand::bus_event},  {"ack_error", &TextCommand::bus_event},
+        {"rx_overflow", &TextCommand::bus_event},   {"send_fail", &TextCommand::send_fail},
+        {"send_fail_ms", &TextCommand::send_fail},  {"drop", &TextCommand::drop},
+        {"torn", &TextCommand::torn},               {"enable_delay_ms", &TextCommand::enable_delay_ms},
+        {"clear", &TextCommand::clear},             {"snapshot", &TextCommand::snapshot},
+        {"quit", &TextCommand::quit_line},
+    };
+    for (const auto& [name, handler] : kCommands)
+      if (c() == name) return (this->*handler)();
+    return "error: unknown command '" + c() + "'";
+  }
+
+  std::string silence() {
+    if (n() != 2) return bad("usage: silence all|ID");
+    if (arg(1) == "all") {
+      arm.silence_all(true);
+      return "ok";
+    }
+    if (!parse_uint(arg(1), 0x7FF, u)) return bad("expected 'all' or a CAN id 0..0x7FF, got '" + arg(1) + "'");
+    arm.silence_id(static_cast<uint32_t>(u), true);
+    return "ok";
+  }
+  std::string unsilence() {
+    if (n() != 1) return bad("takes no argument");
+    std::lock_guard<std::mutex> lk(arm.mu_);
+    arm.st_->silence_all = false;
+    arm.st_->silenced.reset();
+    return "ok";
+  }
+  std::string switch_on_off() {  // leader, out_of_range, never_enable
+    if (n() != 2 || !parse_onoff(arg(1), b)) return bad("usage: " + c() + " on|off");
+    if (c() == "leader") arm.set_leader(b);
+    if (c() == "out_of_range") arm.set_out_of_range(b);
+    if (c() == "never_enable") arm.set_never_enable(b);
+    return "ok";
+  }
+  std::string status() {
+    if (n() != 2 || !parse_uint(arg(1), 0xFF, u)) return bad("usage: status B (0..0xFF)");
+    arm.set_status_override(static_cast<int>(u));
+    return "ok";
+  }
+  std::string error_bits() {
+    if (n() != 2 || !parse_uint(arg(1), 0xFFFF, u)) return bad("usage: error_bits W (0..0xFFFF)");
+    arm.set_error_bits_override(static_cast<int>(u));
+    return "ok";
+  }
+  std::string enable_loss() {
+    if (n() != 2 || !parse_uint(arg(1), 6, u)) return bad("usage: enable_loss N (1..6, 0 = restore all)");
+    arm.lose_enable(static_cast<int>(u));
+    return "ok";
+  }
+  std::string bus_event() {  // bus_off, error_passive, error_active, ack_error, rx_overflow
+    if (n() != 1) return bad("takes no argument");
+    if (c() == "bus_off") arm.inject_bus_off();
+    if (c() == "error_passive") arm.inject_error_passive();
+    if (c() == "error_active") arm.inject_error_active();
+    if (c() == "ack_error") arm.inject_ack_error();
+    if (c() == "rx_overflow") arm.inject_rx_overflow();
+    return "ok";
+  }
+  std::string send_fail() {  // send_fail N, send_fail_ms T
+    SendStatus st;
+    const bool count = c() == "send_fail";
+    if ((n() != 2 && n() != 3) || !parse_uint(arg(1), count ? 0xFFFF : 3'600'000, u) || !parse_errno_name(arg(2), st))
+      return bad("usage: " + c() + (count ? " N" : " T_MS") + " [enobufs|enetdown|eagain]");
+    if (count)
+      arm.inject_peer_send_failures(st, static_cast<uint32_t>(u), 0);
+    else
+      arm.inject_peer_send_failures(st, 0, static_cast<int64_t>(u) * 1'000'000);
+    return "ok";
+  }
+  std::string drop() {
+    if (n() != 3 || !parse_uint(arg(1), 0x7FF, u) || !parse_prob(arg(2), p)) return bad("usage: drop ID P (P in 0..1)");
+    arm.set_drop(static_cast<uint32_t>(u), p);
+    return "ok";
+  }
+  std::string torn() {
+    if (n() != 2) return bad("usage: torn on|off|P");
+    if (parse_onoff(arg(1), b))
+      arm.set_torn(b ? 1.0 : 0.0);
+    else if (parse_prob(arg(1), p))
+      arm.set_torn(p);
+    else
+      return bad("usage: torn on|off|P");
+    return "ok";
+  }
+  std::string enable_delay_ms() {
+    if (n() != 2 || !parse_uint(arg(1), 3'600'000, u)) return bad("usage: enable_delay_ms T");
+    arm.set_enable_delay_ns(static_cast<int64_t>(u) * 1'000'000);
+    return "ok";
+  }
+  std::string clear() {
+    if (n() != 1) return bad("takes no argument");
+    arm.clear_faults();
+    return "ok";
+  }
+  std::string snapshot() {
+    if (n() != 1) return bad("takes no argument");
+    return "ok " + arm.snapshot_line();
+  }
+  std::string quit_line() {
+    if (quit) *quit = true;
+    return "ok";
+  }
+};
+
 std::string FakePiperArm::handle_command(std::string_view line, bool* quit) {
   std::vector<std::string> tok;
   {
@@ -598,109 +778,7 @@ std::string FakePiperArm::handle_command(std::string_view line, bool* quit) {
     while (is >> t) tok.push_back(t);
   }
   if (tok.empty() || tok[0][0] == '#') return "ok";
-  const std::string& c = tok[0];
-  const size_t n = tok.size();
-  auto arg = [&](size_t i) -> const std::string& {
-    static const std::string empty;
-    return i < n ? tok[i] : empty;
-  };
-  auto bad = [&](const std::string& why) { return "error: " + c + ": " + why; };
-  uint64_t u = 0;
-  bool b = false;
-  double p = 0;
-  if (c == "silence") {
-    if (n != 2) return bad("usage: silence all|ID");
-    if (arg(1) == "all") {
-      silence_all(true);
-      return "ok";
-    }
-    if (!parse_uint(arg(1), 0x7FF, u)) return bad("expected 'all' or a CAN id 0..0x7FF, got '" + arg(1) + "'");
-    silence_id(static_cast<uint32_t>(u), true);
-    return "ok";
-  }
-  if (c == "unsilence") {
-    if (n != 1) return bad("takes no argument");
-    std::lock_guard<std::mutex> lk(mu_);
-    st_->silence_all = false;
-    st_->silenced.reset();
-    return "ok";
-  }
-  if (c == "leader" || c == "out_of_range" || c == "never_enable") {
-    if (n != 2 || !parse_onoff(arg(1), b)) return bad("usage: " + c + " on|off");
-    if (c == "leader") set_leader(b);
-    if (c == "out_of_range") set_out_of_range(b);
-    if (c == "never_enable") set_never_enable(b);
-    return "ok";
-  }
-  if (c == "status") {
-    if (n != 2 || !parse_uint(arg(1), 0xFF, u)) return bad("usage: status B (0..0xFF)");
-    set_status_override(static_cast<int>(u));
-    return "ok";
-  }
-  if (c == "error_bits") {
-    if (n != 2 || !parse_uint(arg(1), 0xFFFF, u)) return bad("usage: error_bits W (0..0xFFFF)");
-    set_error_bits_override(static_cast<int>(u));
-    return "ok";
-  }
-  if (c == "enable_loss") {
-    if (n != 2 || !parse_uint(arg(1), 6, u)) return bad("usage: enable_loss N (1..6, 0 = restore all)");
-    lose_enable(static_cast<int>(u));
-    return "ok";
-  }
-  if (c == "bus_off" || c == "error_passive" || c == "error_active" || c == "ack_error" || c == "rx_overflow") {
-    if (n != 1) return bad("takes no argument");
-    if (c == "bus_off") inject_bus_off();
-    if (c == "error_passive") inject_error_passive();
-    if (c == "error_active") inject_error_active();
-    if (c == "ack_error") inject_ack_error();
-    if (c == "rx_overflow") inject_rx_overflow();
-    return "ok";
-  }
-  if (c == "send_fail" || c == "send_fail_ms") {
-    SendStatus st;
-    if ((n != 2 && n != 3) || !parse_uint(arg(1), c == "send_fail" ? 0xFFFF : 3'600'000, u) ||
-        !parse_errno_name(arg(2), st))
-      return bad("usage: " + c + (c == "send_fail" ? " N" : " T_MS") + " [enobufs|enetdown|eagain]");
-    if (c == "send_fail")
-      inject_peer_send_failures(st, static_cast<uint32_t>(u), 0);
-    else
-      inject_peer_send_failures(st, 0, static_cast<int64_t>(u) * 1'000'000);
-    return "ok";
-  }
-  if (c == "drop") {
-    if (n != 3 || !parse_uint(arg(1), 0x7FF, u) || !parse_prob(arg(2), p)) return bad("usage: drop ID P (P in 0..1)");
-    set_drop(static_cast<uint32_t>(u), p);
-    return "ok";
-  }
-  if (c == "torn") {
-    if (n != 2) return bad("usage: torn on|off|P");
-    if (parse_onoff(arg(1), b))
-      set_torn(b ? 1.0 : 0.0);
-    else if (parse_prob(arg(1), p))
-      set_torn(p);
-    else
-      return bad("usage: torn on|off|P");
-    return "ok";
-  }
-  if (c == "enable_delay_ms") {
-    if (n != 2 || !parse_uint(arg(1), 3'600'000, u)) return bad("usage: enable_delay_ms T");
-    set_enable_delay_ns(static_cast<int64_t>(u) * 1'000'000);
-    return "ok";
-  }
-  if (c == "clear") {
-    if (n != 1) return bad("takes no argument");
-    clear_faults();
-    return "ok";
-  }
-  if (c == "snapshot") {
-    if (n != 1) return bad("takes no argument");
-    return "ok " + snapshot_line();
-  }
-  if (c == "quit") {
-    if (quit) *quit = true;
-    return "ok";
-  }
-  return "error: unknown command '" + c + "'";
+  return TextCommand{*this, tok, quit}.run();
 }
 
 }  // namespace lewam::hal
