@@ -11,6 +11,7 @@
 
 #include "lewam/exporter/export.h"
 #include "lewam/format/panel16.h"
+#include "lewam/format/file_layout.h"
 #include "lewam/format/weight_file.h"
 #include "tiny_checkpoint.h"
 
@@ -26,6 +27,7 @@ struct Exported {
   test::TinyCheckpoint ck;
   std::unique_ptr<WeightFile> file;
   std::string error;
+  std::string path;
 };
 
 class ExportTest : public ::testing::Test {
@@ -44,6 +46,7 @@ class ExportTest : public ::testing::Test {
       return e;
     }
     const std::string out = dir + "/model.lwm";
+    e.path = out;
     auto rep = exporter::export_model(*ck, out, opt);
     if (!rep) {
       e.error = rep.message();
@@ -74,6 +77,7 @@ std::vector<float> logical(const format::TensorView& t) {
       float x;
       if (t.layout == format::Layout::panel16)
         x = t.dtype == format::DType::bf16 ? format::packed_at_bf16(t.bf16(), n, k, r, c)
+            : t.dtype == format::DType::i8 ? float(format::packed_at_i8(t.i8(), n, k, r, c))
                                            : format::packed_at_f32(t.f32(), n, k, r, c);
       else
         x = t.f32()[r * k + c];
@@ -284,6 +288,84 @@ TEST_F(ExportTest, Bf16ExportRoundsToNearestEvenAndKeepsVectorsF32) {
       EXPECT_EQ(got, want) << name;
     }
   }
+}
+
+// int8: the quantized linears are i8 with their per-channel scales (q·scale within half a step of every weight,
+// and the row maximum exactly ±127), every other packed weight and every vector f32 and exact; the file is 1.1
+// and a 1.0 header on it is refused.
+TEST_F(ExportTest, Int8ExportQuantizesTheBigLinearsPerChannelAndKeepsTheRestExact) {
+  TinySpec s;
+  ExportOptions o;
+  o.dtype = WeightDtype::int8;
+  Exported e = run(s, o);
+  ASSERT_TRUE(e.error.empty()) << e.error;
+  EXPECT_EQ(e.file->config().weight_dtype, WeightDtype::int8);
+  EXPECT_EQ(e.file->version_minor(), 1);
+  size_t quantized = 0;
+  for (const auto& [name, want] : expected_copies(e.ck, s)) {
+    const auto* t = e.file->find(name);
+    ASSERT_NE(t, nullptr);
+    if (t->dtype != format::DType::i8) {
+      EXPECT_EQ(t->dtype, format::DType::f32) << name;
+      EXPECT_EQ(logical(*t), want) << name;
+      continue;
+    }
+    ++quantized;
+    const auto* sc = e.file->find(name + "_scale");
+    ASSERT_NE(sc, nullptr) << name;
+    const size_t n = t->shape[0], k = t->shape[1];
+    for (size_t r = 0; r < n; ++r) {
+      int qmax = 0;
+      for (size_t c = 0; c < k; ++c) {
+        const int q = format::packed_at_i8(t->i8(), n, k, r, c);
+        qmax = std::max(qmax, std::abs(q));
+        ASSERT_LE(std::fabs(q * sc->f32()[r] - want[r * k + c]), 0.5f * sc->f32()[r] * 1.0001f) << name << " " << r;
+      }
+      EXPECT_EQ(qmax, sc->f32()[r] > 0 ? 127 : 0) << name << " row " << r;
+    }
+  }
+  EXPECT_GE(quantized, 10u);
+  EXPECT_EQ(e.file->find("enc.patch.w")->dtype, format::DType::f32);
+  EXPECT_EQ(e.file->find("ahead.fc2.w")->dtype, format::DType::f32);
+  EXPECT_EQ(e.file->find("pred.0.qkv.w")->dtype, format::DType::i8);
+
+  {
+    std::fstream f(e.path, std::ios::in | std::ios::out | std::ios::binary);
+    uint8_t h[format::kHeaderBytes];
+    f.read(reinterpret_cast<char*>(h), sizeof h);
+    format::store_u16(h + format::hdr::version_minor, 0);
+    format::reseal_header(h);
+    f.seekp(0);
+    f.write(reinterpret_cast<const char*>(h), sizeof h);
+  }
+  auto r = format::WeightFile::open(e.path);
+  ASSERT_FALSE(r.is_ok());
+  EXPECT_NE(r.message().find("weight_dtype int8 needs format version 1.1"), std::string::npos) << r.message();
+}
+
+// --smooth leaves the function of every LayerNorm + linear pair unchanged (g, b / s and W[:, j] · s) and changes
+// nothing else; an f32 export ignores it.
+TEST_F(ExportTest, SmoothingFoldsIntoTheLayerNormsOnlyForInt8) {
+  TinySpec s;
+  ExportOptions o;
+  o.dtype = WeightDtype::int8;
+  Exported plain = run(s, o);
+  o.smooth = true;
+  Exported sm = run(s, o);
+  ASSERT_TRUE(plain.error.empty() && sm.error.empty()) << plain.error << sm.error;
+  const auto* g0 = plain.file->find("enc.0.ln1.w");
+  const auto* g1 = sm.file->find("enc.0.ln1.w");
+  ASSERT_TRUE(g0 && g1);
+  EXPECT_NE(logical(*g0), logical(*g1));
+  EXPECT_EQ(logical(*plain.file->find("enc.0.ln1.w")).size(), logical(*sm.file->find("enc.0.ln1.w")).size());
+  EXPECT_EQ(logical(*plain.file->find("enc.0.proj.w_scale")), logical(*sm.file->find("enc.0.proj.w_scale")));
+  EXPECT_NE(logical(*plain.file->find("pred.0.attn_ln.b")), logical(*sm.file->find("pred.0.attn_ln.b")));
+  ExportOptions f;
+  f.smooth = true;
+  Exported f32 = run(s, f);
+  Exported f32_plain = run(s);
+  ASSERT_TRUE(f32.error.empty()) << f32.error;
+  EXPECT_EQ(logical(*f32.file->find("enc.0.ln1.w")), logical(*f32_plain.file->find("enc.0.ln1.w")));
 }
 
 TEST_F(ExportTest, Bf16AndF16SourcesWidenExactly) {

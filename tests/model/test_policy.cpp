@@ -34,10 +34,12 @@ std::string temp_path(const std::string& name) {
 }
 
 const std::string& tiny_model(lewam::WeightDtype dtype) {
-  static std::string paths[2];
+  static std::string paths[3];
   std::string& p = paths[static_cast<int>(dtype)];
   if (p.empty()) {
-    p = temp_path(dtype == lewam::WeightDtype::bf16 ? "tiny_bf16.lwm" : "tiny_f32.lwm");
+    p = temp_path(dtype == lewam::WeightDtype::bf16   ? "tiny_bf16.lwm"
+                  : dtype == lewam::WeightDtype::int8 ? "tiny_int8.lwm"
+                                                      : "tiny_f32.lwm");
     auto ck = lewam::exporter::make_synthetic_checkpoint(lewam::exporter::SyntheticKind::tiny, 7);
     lewam::exporter::ExportOptions opt;
     opt.dtype = dtype;
@@ -83,7 +85,7 @@ std::unique_ptr<lewam::Policy> make_policy(lewam::WeightDtype dt, int threads = 
 }  // namespace
 
 TEST(Policy, InferAllocatesNothing) {
-  for (auto dt : {lewam::WeightDtype::f32, lewam::WeightDtype::bf16}) {
+  for (auto dt : {lewam::WeightDtype::f32, lewam::WeightDtype::bf16, lewam::WeightDtype::int8}) {
     auto p = make_policy(dt);
     ASSERT_TRUE(p);
     Images im(1);
@@ -114,7 +116,7 @@ TEST(Policy, InferAllocatesNothing) {
 // cover the steps' time (the gaps between them are a few clock reads per block) and never exceed it. A second call
 // starts from zero (the parts are the last call's, not a running sum).
 TEST(Policy, EulerStepPartsCoverTheSteps) {
-  for (auto dt : {lewam::WeightDtype::f32, lewam::WeightDtype::bf16}) {
+  for (auto dt : {lewam::WeightDtype::f32, lewam::WeightDtype::bf16, lewam::WeightDtype::int8}) {
     auto p = make_policy(dt, 2, 0);
     ASSERT_TRUE(p);
     Images im(1);
@@ -179,7 +181,7 @@ TEST(Policy, BadInputsAreRefused) {
 }
 
 TEST(Policy, DeterministicAcrossThreadsTasksAndCapture) {
-  for (auto dt : {lewam::WeightDtype::f32, lewam::WeightDtype::bf16}) {
+  for (auto dt : {lewam::WeightDtype::f32, lewam::WeightDtype::bf16, lewam::WeightDtype::int8}) {
     auto p1 = make_policy(dt, 1);
     auto p2 = make_policy(dt, 3, 0);  // every region on the pool, so the partitioning is exercised
     ASSERT_TRUE(p1 && p2);
@@ -198,7 +200,7 @@ TEST(Policy, DeterministicAcrossThreadsTasksAndCapture) {
       ASSERT_EQ(run(*p2, 1, e.data()), lewam::InferStatus::ok);
       EXPECT_EQ(a, e) << "call " << rep + 2 << " on 3 threads changed the result";
     }
-    if (dt == lewam::WeightDtype::bf16) continue;  // the rest does not depend on the weight dtype
+    if (dt != lewam::WeightDtype::f32) continue;  // the rest does not depend on the weight dtype
     ASSERT_EQ(run(*p1, 2, c.data()), lewam::InferStatus::ok);
     EXPECT_NE(a, c) << "task id has no effect";
     const auto& cfg = p1->config();
@@ -556,4 +558,18 @@ TEST(PolicyGuidance, GuidanceBuffersAreLogicalBuffersOfTheGraph) {
   EXPECT_EQ(lewam::model::buffer_floats(cfg, lewam::model::Buf::guide_target), H * A);
   EXPECT_EQ(lewam::model::buffer_floats(cfg, lewam::model::Buf::guide_weight), H);
   EXPECT_EQ(lewam::model::buffer_floats(cfg, lewam::model::Buf::act_x), H * A);
+}
+
+// The GLES backend has no int8 kernels: asked for explicitly it refuses an int8 file by name (before touching EGL);
+// automatic runs it on the CPU.
+TEST(Policy, GlesRefusesInt8FilesAndAutomaticRunsThemOnTheCpu) {
+  lewam::PolicyOptions o;
+  o.backend = lewam::model::BackendKind::gles;
+  auto r = lewam::Policy::create(tiny_model(lewam::WeightDtype::int8), o);
+  ASSERT_FALSE(r.is_ok());
+  EXPECT_NE(r.message().find("does not run int8 weight files"), std::string::npos) << r.message();
+  o.backend = lewam::model::BackendKind::automatic;
+  auto a = lewam::Policy::create(tiny_model(lewam::WeightDtype::int8), o);
+  ASSERT_TRUE(a.is_ok()) << a.message();
+  EXPECT_NE(a.value()->backend_name().find("int8"), std::string::npos) << a.value()->backend_name();
 }

@@ -22,7 +22,12 @@
 //                       does at the build's baseline ISA (SSE2 on x86-64 unless LEWAM_NATIVE).
 //   attention           a driver over gemm (f32 or bf16 K/V panels), to_bf16_rows and softmax_rows, so it runs on
 //                       their paths.
-// Tests compare every path supported_isas() lists against scalar double-precision references
+//   gemm_i8, quantize_rows  int8 (W8A8): vpdpbusd zmm (8×32 tiles) where an AVX-512 level has AVX512-VNNI, vpdpbusd
+//                       ymm (AVX-VNNI, 6×16) at the AVX2 level, SDOT (4×16) at the NEON level, SMMLA (I8MM, 4×16 of
+//                       2×2 blocks) at the NEON+BF16 level, portable C++ otherwise (i8_path_name); quantize_rows in
+//                       AVX-512 where the VNNI-512 path runs, C++ elsewhere (bit-identical).
+// Tests compare every path supported_isas() lists against scalar double-precision references (gemm_i8: against an
+// exact integer reference, bit for bit with Epi::store)
 // (lewam/kernels/reference.h: gemm, layernorm, rmsnorm, gelu, silu, softmax_rows, rope, attention); to_bf16_rows is
 // checked against f32_to_bf16, and pack_k/pack_v through attention.
 #pragma once
