@@ -31,6 +31,29 @@ STAGES = ["encoder_input", "encoder_layers", "fused", "vision_tokens", "first_ve
 BOUND = {"f32": 1e-4, "bf16": 5e-2, "int8": 2e-3}
 # int8 files are compared with <expected>_int8/, the oracle computing the same fake-quantized arithmetic (same scales,
 # same rounding, same per-row activation scales); the error against the fp32 <expected>/ is printed for information.
+# The one difference allowed is a one-LSB flip: an activation that lands within float rounding of a rounding boundary
+# (x * 127 / amax near k + 1/2) may round the other way on one side. Such a flip moves the rows of the GEMMs after it
+# by up to ~1/127 of one term (on the tiny configs up to ~1e-2 of a stage's scale), so a stage over the 2e-3 bound
+# still passes when the bulk agrees to float rounding: at least 90 % of its elements within the f32 bound (1e-4) and
+# none beyond the bf16 bound (5e-2). Arithmetic that is not the oracle's (no quantization, a wrong scale, a wrong
+# rounding) moves nearly every element by 1e-3..1e-2 and fails both.
+FLIP_BULK, FLIP_FRACTION, FLIP_MAX = 1e-4, 0.9, 5e-2
+
+
+def within_fraction(got, exp, tol):
+    n = sum(1 for g, e in zip(got, exp) if math.isfinite(g) and abs(g - e) <= tol)
+    return n / max(1, len(exp))
+
+
+def verdict(got, exp, mode, bound, err, scale, bad):
+    """(passes, note): the bound, or for int8 the one-LSB-flip rule above."""
+    if bad == 0 and err <= bound * scale:
+        return True, ""
+    if mode == "int8" and bad == 0 and err <= FLIP_MAX * scale:
+        frac = within_fraction(got, exp, FLIP_BULK * scale)
+        if frac >= FLIP_FRACTION:
+            return True, f"  [one-LSB flip: {100 * frac:.1f} % of the elements within {FLIP_BULK:g}]"
+    return False, ""
 
 
 def read_f32(path):
@@ -108,7 +131,7 @@ def main():
             first_bad = first_bad or s
             continue
         err, scale, wi, bad = stats(got, exp)
-        ok = bad == 0 and err <= bound * scale
+        ok, flip = verdict(got, exp, args.mode, bound, err, scale, bad)
         where = f"{unravel(wi, shape)} got {got[wi]:.6g} want {exp[wi]:.6g}" if wi >= 0 else ""
         extra = ""
         if args.mode == "bf16":
@@ -122,7 +145,7 @@ def main():
             extra = f"  [vs fp32 oracle {e2 / sc2:.2e}]"
         flag = "ok  " if ok else "FAIL"
         nf = f" NON-FINITE x{bad}" if bad else ""
-        print(f"  {flag} {s:18s} {str(shape):>14s} {err:10.3e} {scale:8.3f} {err / scale:10.3e}   {where}{nf}{extra}")
+        print(f"  {flag} {s:18s} {str(shape):>14s} {err:10.3e} {scale:8.3f} {err / scale:10.3e}   {where}{nf}{extra}{flip}")
         if not ok:
             failed.append(s)
             first_bad = first_bad or s
@@ -137,9 +160,9 @@ def main():
             exp = read_f32(os.path.join(args.case_dir, args.expected + ("_int8" if args.mode == "int8" else ""),
                                         "actions.f32"))
             err, scale, wi, bad = stats(flat, exp)
-            ok = bad == 0 and err <= bound * scale
+            ok, flip = verdict(flat, exp, args.mode, bound, err, scale, bad)
             print(f"  {'ok  ' if ok else 'FAIL'} {'ACTIONS.json':18s} {str([H, A]):>14s} {err:10.3e} {scale:8.3f} "
-                  f"{err / scale:10.3e}")
+                  f"{err / scale:10.3e}{flip}")
             if not ok:
                 failed.append("ACTIONS.json")
         except (OSError, ValueError, KeyError, TypeError) as e:

@@ -405,7 +405,8 @@ class CpuBackend final : public Backend {
     }
     const size_t n = w.t->shape[0], k = w.t->shape[1];
     const kernels::Panels panels =
-        kernels::weight_panels(w.t->data, bf16_ ? kernels::WType::bf16 : kernels::WType::f32, n, k);
+        kernels::weight_panels(w.t->data, w.t->dtype == format::DType::bf16 ? kernels::WType::bf16 : kernels::WType::f32,
+                               n, k);
     const float* x = p(xv);
     const uint16_t* x16 = x16_in;
     const size_t k16 = x16_in ? ldx16_in : a16_stride(k);
