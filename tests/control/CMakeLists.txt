@@ -47,3 +47,5 @@ add_test(NAME control.recorder_cli
                  ${CMAKE_BINARY_DIR}/share/lewam/demo.lwm $<TARGET_FILE:lewam-export>
                  ${CMAKE_CURRENT_BINARY_DIR}/recorder_cli_work)
 set_tests_properties(control.recorder_cli PROPERTIES LABELS "control" RUN_SERIAL TRUE TIMEOUT 180)
+# Camera sources that must not hang (FIFOs in an image folder) or abort (an index beyond int).
+lewam_control_test(test_control_camera "control" test_camera.cpp)

@@ -190,11 +190,31 @@ TEST(GeometryConfig, ParsesAndNamesBadFields) {
                         Case{R"({"clearance": 1e999})", "number overflow"},
                         Case{R"({"max_consecutive_rejections": 0})", "max_consecutive_rejections"},
                         Case{R"({"max_consecutive_rejections": 2.5})", "max_consecutive_rejections: expected an integer"},
-                        Case{R"([1, 2])", "expected an object"}}) {
+                        Case{R"([1, 2])", "expected an object"},
+                        Case{R"({"clearance": 0.5, "clearance": 0.0})", "duplicate key \"clearance\""},
+                        Case{R"({"link_radii": {"tool": 0.05, "tool": 0}})", "duplicate key \"tool\""}}) {
     auto r = g::parse_geometry_config(c.json);
     ASSERT_FALSE(r) << c.json;
     EXPECT_NE(r.message().find(c.field), std::string::npos) << c.json << " -> " << r.message();
   }
+}
+
+TEST(GeometryConfig, HostileJsonGetsAShortError) {
+  const std::string deep = std::string(100000, '[') + std::string(100000, ']');  // before: dump() recursed to SIGSEGV
+  auto d = g::parse_geometry_config(deep);
+  ASSERT_FALSE(d);
+  EXPECT_NE(d.message().find("nested deeper than 64 levels"), std::string::npos) << d.message().substr(0, 200);
+  const std::string big = R"({"clearance": ")" + std::string(1 << 20, 'x') + R"("})";  // before: echoed whole
+  auto b = g::parse_geometry_config(big);
+  ASSERT_FALSE(b);
+  EXPECT_LT(b.message().size(), 300u);
+  EXPECT_NE(b.message().find("a string of 1048576 bytes"), std::string::npos) << b.message();
+  std::string arr = R"({"link_radii": [0)";
+  for (int i = 0; i < 100000; ++i) arr += ",0";
+  arr += "]}";
+  auto a = g::parse_geometry_config(arr);
+  ASSERT_FALSE(a);
+  EXPECT_LT(a.message().size(), 300u) << a.message().substr(0, 300);
 }
 
 TEST(GeometryConfig, WorkspaceFlag) {

@@ -10,7 +10,9 @@
 #include <opencv2/imgproc.hpp>
 #include <opencv2/videoio.hpp>
 
+#include "lewam/cli.h"
 #include "lewam/control/realtime.h"
+#include "lewam/regular_file.h"
 
 namespace lewam::control {
 
@@ -31,6 +33,32 @@ Status geometry_error(CameraId id, const std::string& what, int w, int h, int ch
   return Status::error(std::string("camera ") + to_string(id) + " (" + what + "): delivers " + size_str(w, h) + " with " +
                        std::to_string(ch) + " channel(s), expected " + size_str(spec.width, spec.height) +
                        " 3-channel (set --camera-size WxH to match the source, or fix the source)");
+}
+
+bool has_image_extension(const std::string& path) {
+  std::string ext = std::filesystem::path(path).extension().string();
+  std::transform(ext.begin(), ext.end(), ext.begin(), [](unsigned char c) { return static_cast<char>(std::tolower(c)); });
+  return ext == ".png" || ext == ".jpg" || ext == ".jpeg" || ext == ".bmp";
+}
+
+// Decodes one image of a folder. The file is read through open_regular_file, never by name in OpenCV: a FIFO put in
+// the folder would block imread forever, and the camera thread with it (and the join at stop). The buffer is the
+// source's own and keeps its capacity, so steady replay does not reallocate it.
+bool decode_image_file(const std::string& path, int flags, std::vector<uint8_t>& buf, cv::Mat& out, std::string& why) {
+  uint64_t size = 0;
+  const int fd = open_regular_file(path, size, why);
+  if (fd < 0) return false;
+  bool ok = size > 0 && size <= (uint64_t(256) << 20);
+  if (!ok) why = size == 0 ? "empty file" : "larger than 256 MiB";
+  if (ok) {
+    buf.resize(static_cast<size_t>(size));
+    ok = read_exact(fd, buf.data(), buf.size(), why);
+  }
+  ::close(fd);
+  if (!ok) return false;
+  out = cv::imdecode(cv::Mat(1, static_cast<int>(buf.size()), CV_8UC1, buf.data()), flags);
+  if (out.empty()) why = "cannot decode it as an image";
+  return !out.empty();
 }
 
 // Paces replay sources on the absolute monotonic grid.
@@ -96,7 +124,20 @@ class CaptureSource final : public FrameSource {
     const std::string& s = spec_.source;
     if (device_) {
       const bool index = !s.empty() && std::all_of(s.begin(), s.end(), [](char c) { return std::isdigit(static_cast<unsigned char>(c)); });
-      ok = index ? cap_.open(std::stoi(s), cv::CAP_V4L2) : cap_.open(s, cv::CAP_V4L2);
+      long long n = 0;
+      std::string err;
+      if (index && !cli::parse_int(std::string("camera ") + to_string(id_), s, 0, 1023, n, err))
+        return Status::error(err + " (a V4L2 device index, as in /dev/videoN)");
+      if (!index) {
+        struct stat st {};  // a FIFO or a file under /dev/ would block or confuse the V4L2 open
+        const int e = ::stat(s.c_str(), &st) != 0 ? errno : 0;
+        if (e != 0 || !S_ISCHR(st.st_mode))
+          return Status::error(std::string("camera ") + to_string(id_) + ": '" + s + "' " +
+                               (e != 0 ? std::string("cannot be opened: ") + std::strerror(e)
+                                       : std::string("is ") + file_kind(st.st_mode)) +
+                               ", expected a V4L2 device");
+      }
+      ok = index ? cap_.open(static_cast<int>(n), cv::CAP_V4L2) : cap_.open(s, cv::CAP_V4L2);
       if (ok) {
         cap_.set(cv::CAP_PROP_FRAME_WIDTH, spec_.width);
         cap_.set(cv::CAP_PROP_FRAME_HEIGHT, spec_.height);
@@ -107,6 +148,10 @@ class CaptureSource final : public FrameSource {
       if (!std::filesystem::is_regular_file(s, ec)) {
         return Status::error(std::string("camera ") + to_string(id_) + ": '" + s +
                              "' is neither 'synthetic', a V4L2 device, an image folder nor an existing video file");
+      }
+      if (has_image_extension(s)) {  // OpenCV would open it as a one-frame video that then stops delivering
+        return Status::error(std::string("camera ") + to_string(id_) + ": '" + s +
+                             "' is a single image; a camera needs a folder of images, a video file or a device");
       }
       ok = cap_.open(s);
     }
@@ -158,15 +203,15 @@ class FolderSource final : public FrameSource {
   Status open() override {
     std::error_code ec;
     for (const auto& e : std::filesystem::directory_iterator(spec_.source, ec)) {
-      std::string ext = e.path().extension().string();
-      std::transform(ext.begin(), ext.end(), ext.begin(), [](unsigned char c) { return static_cast<char>(std::tolower(c)); });
-      if (ext == ".png" || ext == ".jpg" || ext == ".jpeg" || ext == ".bmp") files_.push_back(e.path().string());
+      std::error_code kind;
+      if (has_image_extension(e.path().string()) && e.is_regular_file(kind)) files_.push_back(e.path().string());
     }
     if (ec) return Status::error(std::string("camera ") + to_string(id_) + ": cannot list '" + spec_.source + "': " + ec.message());
     if (files_.empty()) return Status::error(std::string("camera ") + to_string(id_) + ": no png/jpg/bmp images in '" + spec_.source + "'");
     std::sort(files_.begin(), files_.end());
-    cv::Mat first = cv::imread(files_[0], cv::IMREAD_UNCHANGED);
-    if (first.empty()) return Status::error(std::string("camera ") + to_string(id_) + ": cannot decode '" + files_[0] + "'");
+    cv::Mat first;
+    if (std::string why; !decode_image_file(files_[0], cv::IMREAD_UNCHANGED, buf_, first, why))
+      return Status::error(std::string("camera ") + to_string(id_) + ": '" + files_[0] + "': " + why);
     if (first.cols != spec_.width || first.rows != spec_.height || first.channels() != 3 || first.depth() != CV_8U) {
       return geometry_error(id_, files_[0], first.cols, first.rows, first.channels(), spec_);
     }
@@ -174,9 +219,10 @@ class FolderSource final : public FrameSource {
   }
   bool grab(cv::Mat& rgb, int64_t& stamp_ns) override {
     stamp_ns = pacer_.wait();
-    bgr_ = cv::imread(files_[next_ % files_.size()], cv::IMREAD_COLOR);
+    std::string why;
+    const bool ok = decode_image_file(files_[next_ % files_.size()], cv::IMREAD_COLOR, buf_, bgr_, why);
     ++next_;
-    if (bgr_.cols != rgb.cols || bgr_.rows != rgb.rows) return false;
+    if (!ok || bgr_.cols != rgb.cols || bgr_.rows != rgb.rows) return false;
     cv::cvtColor(bgr_, rgb, cv::COLOR_BGR2RGB);
     return true;
   }
@@ -190,6 +236,7 @@ class FolderSource final : public FrameSource {
   Pacer pacer_;
   std::vector<std::string> files_;
   size_t next_ = 0;
+  std::vector<uint8_t> buf_;
   cv::Mat bgr_;
 };
 

@@ -6,12 +6,12 @@
 #endif
 
 #include <cmath>
-#include <fstream>
-#include <sstream>
 
 #include <nlohmann/json.hpp>
 
 #include "lewam/cli.h"
+#include "lewam/regular_file.h"
+#include "lewam/strict_json.h"
 
 namespace lewam::geometry {
 
@@ -24,7 +24,7 @@ struct Bad {
 };
 
 double number(const json& j, const std::string& field) {
-  if (!j.is_number()) throw Bad{field + ": expected a number, got " + j.dump()};
+  if (!j.is_number()) throw Bad{field + ": expected a number, got " + json_excerpt(j)};
   const double v = j.get<double>();
   if (!std::isfinite(v)) throw Bad{field + ": expected a finite number"};
   return v;
@@ -32,7 +32,7 @@ double number(const json& j, const std::string& field) {
 
 template <size_t N>
 std::array<double, N> numbers(const json& j, const std::string& field) {
-  if (!j.is_array()) throw Bad{field + ": expected an array of " + std::to_string(N) + " numbers, got " + j.dump()};
+  if (!j.is_array()) throw Bad{field + ": expected an array of " + std::to_string(N) + " numbers, got " + json_excerpt(j)};
   if (j.size() != N) {
     throw Bad{field + ": expected " + std::to_string(N) + " numbers, got " + std::to_string(j.size())};
   }
@@ -49,14 +49,14 @@ Box box_from(const std::array<double, 6>& v) {
 }
 
 void check_keys(const json& j, const std::string& field, std::initializer_list<const char*> keys) {
-  if (!j.is_object()) throw Bad{field + ": expected an object, got " + j.dump()};
+  if (!j.is_object()) throw Bad{field + ": expected an object, got " + json_excerpt(j)};
   for (auto it = j.begin(); it != j.end(); ++it) {
     bool known = false;
     for (const char* k : keys) known = known || it.key() == k;
     if (!known) {
       std::string list;
       for (const char* k : keys) list += std::string(list.empty() ? "" : ", ") + k;
-      throw Bad{(field.empty() ? "" : field + ".") + it.key() + ": unknown key (expected one of " + list + ")"};
+      throw Bad{(field.empty() ? "" : field + ".") + (it.key().size() > 40 ? it.key().substr(0, 40) + "..." : it.key()) + ": unknown key (expected one of " + list + ")"};
     }
   }
 }
@@ -79,11 +79,7 @@ Pose pose_from(const json& j, const std::string& field, Pose p) {
 Result<GeometryConfig> parse_geometry_config(std::string_view text, const GeometryConfig& base,
                                              const std::string& origin) {
   json j;
-  try {
-    j = json::parse(text.begin(), text.end());
-  } catch (const json::exception& e) {
-    return Status::error(origin + ": not valid JSON: " + e.what());
-  }
+  if (std::string err; !parse_json_strict(text, j, err)) return Status::error(origin + ": not valid JSON: " + err);
   GeometryConfig c = base;
   try {
     check_keys(j, "", {"workspace", "left_workspace", "right_workspace", "table_height", "table_margin", "clearance",
@@ -108,7 +104,7 @@ Result<GeometryConfig> parse_geometry_config(std::string_view text, const Geomet
     if (j.contains("right_base")) c.base[1] = pose_from(j["right_base"], "right_base", c.base[1]);
     if (j.contains("max_consecutive_rejections")) {
       const json& m = j["max_consecutive_rejections"];
-      if (!m.is_number_integer()) throw Bad{"max_consecutive_rejections: expected an integer, got " + m.dump()};
+      if (!m.is_number_integer()) throw Bad{"max_consecutive_rejections: expected an integer, got " + json_excerpt(m)};
       const long long v = m.get<long long>();
       if (v < 1 || v > 1'000'000) throw Bad{"max_consecutive_rejections: expected an integer in [1, 1000000]"};
       c.max_consecutive_rejections = static_cast<int>(v);
@@ -123,11 +119,9 @@ Result<GeometryConfig> parse_geometry_config(std::string_view text, const Geomet
 }
 
 Result<GeometryConfig> load_geometry_config(const std::string& path, const GeometryConfig& base) {
-  std::ifstream f(path);
-  if (!f) return Status::error("safety config " + path + ": cannot open");
-  std::stringstream ss;
-  ss << f.rdbuf();
-  return parse_geometry_config(ss.str(), base, "safety config " + path);
+  std::string text, why;  // a FIFO must not hang the start-up; a safety config is a few hundred bytes
+  if (!read_small_regular_file(path, 1 << 20, text, why)) return Status::error("safety config " + path + ": " + why);
+  return parse_geometry_config(text, base, "safety config " + path);
 }
 
 Result<Box> parse_workspace(std::string_view flag, std::string_view text) {
