@@ -49,3 +49,9 @@ add_test(NAME control.recorder_cli
 set_tests_properties(control.recorder_cli PROPERTIES LABELS "control" RUN_SERIAL TRUE TIMEOUT 180)
 # Camera sources that must not hang (FIFOs in an image folder) or abort (an index beyond int).
 lewam_control_test(test_control_camera "control" test_camera.cpp)
+# lewam-run / lewam-replay / lewam-infer: command-line and start-up refusals (never a hang, a crash, a silent default).
+add_test(NAME control.run_cli
+         COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/test_run_cli.sh $<TARGET_FILE:lewam-run> $<TARGET_FILE:lewam-replay>
+                 $<TARGET_FILE:lewam-infer> ${CMAKE_BINARY_DIR}/share/lewam/demo.lwm
+                 ${CMAKE_CURRENT_BINARY_DIR}/run_cli_work)
+set_tests_properties(control.run_cli PROPERTIES LABELS "control" TIMEOUT 300)

@@ -4,6 +4,7 @@
 // generator.
 #include <gtest/gtest.h>
 
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <cstdio>
@@ -16,6 +17,7 @@
 #include "fake_policy.h"
 #include "lewam/control/fake_arm_system.h"
 #include "lewam/control/recorder.h"
+#include "lewam/format/weight_file.h"
 #include "rollout_fixture.h"
 
 using namespace lewam;
@@ -139,8 +141,10 @@ TEST(Recorder, RoundTripKeepsEveryField) {
       ASSERT_EQ(std::memcmp(d.frames[static_cast<size_t>(c)].data() + y * 3 * Input::W,
                             a.px[c].data() + y * a.views[c].stride_bytes, 3 * Input::W), 0);
   }
-  // Unguided, no state: recorded as such.
-  auto r2 = Recorder::create(options(dir, 2, true));
+  // Unguided, no state: recorded as such (into the same folder: the earlier recording is replaced).
+  RecorderOptions o2 = options(dir, 2, true);
+  o2.overwrite = true;
+  auto r2 = Recorder::create(o2);
   ASSERT_TRUE(r2.is_ok());
   Input b(9);
   b.in.guidance = nullptr;
@@ -254,6 +258,241 @@ TEST(Recorder, RolloutRunsItsTicksWhenTheRecorderNeverDrains) {
   EXPECT_GE(s.chunks_used, 3u);
   EXPECT_EQ((*rec)->accepted(), 1u);
   EXPECT_GE((*rec)->dropped(), 2u);
+  fs::remove_all(dir);
+}
+
+namespace {
+
+// A recording of `n` records (requests 1..n) with its final manifest, as lewam-run leaves it.
+Manifest make_recording(const std::string& dir, uint32_t n) {
+  auto r = Recorder::create(options(dir, 4, true));
+  EXPECT_TRUE(r.is_ok()) << r.message();
+  for (uint32_t i = 1; i <= n; ++i) {
+    Input a(i);
+    EXPECT_TRUE((*r)->try_record(a.in));
+  }
+  (*r)->close();
+  Manifest m;
+  m.weights_path = "w.lwm";
+  m.recording_id = (*r)->recording_id();
+  set_record_counts(**r, m);
+  EXPECT_TRUE(write_manifest(dir, m).is_ok());
+  return m;
+}
+
+// What lewam-replay does before it runs anything: read every record, then check_recording.
+Status check_dir(const std::string& dir, bool partial, std::string* notes_out = nullptr) {
+  auto m = read_manifest(dir);
+  if (!m) return Status::error(m.message());
+  auto files = list_records(dir);
+  if (!files) return Status::error(files.message());
+  std::vector<RecordData> records;
+  for (const std::string& f : *files) {
+    auto r = read_record(f);
+    if (!r) return Status::error(r.message());
+    records.push_back(std::move(*r));
+  }
+  std::string notes;
+  Status s = check_recording(*m, records, partial, notes);
+  if (notes_out) *notes_out = notes;
+  return s;
+}
+
+std::string rec(const std::string& dir, int n) {
+  char b[32];
+  std::snprintf(b, sizeof(b), "/req-%06d.lwr", n);
+  return dir + b;
+}
+
+// Sets header bytes [at, at + n) and recomputes the header CRC (a tamperer who knows the format).
+void patch_header(const std::string& path, size_t at, const void* bytes, size_t n) {
+  std::fstream f(path, std::ios::in | std::ios::out | std::ios::binary);
+  uint8_t h[kRecordHeaderBytes];
+  f.read(reinterpret_cast<char*>(h), sizeof(h));
+  std::memcpy(h + at, bytes, n);
+  const uint32_t crc = format::crc32c(h, 60);
+  std::memcpy(h + 60, &crc, 4);
+  f.seekp(0);
+  f.write(reinterpret_cast<const char*>(h), sizeof(h));
+}
+
+}  // namespace
+
+TEST(Recorder, NonEmptyFolderIsRefusedUnlessOverwrite) {
+  const std::string dir = fresh_dir("nonempty");
+  make_recording(dir, 3);
+  RecorderOptions o = options(dir, 2, true);
+  auto refused = Recorder::create(o);
+  ASSERT_FALSE(refused.is_ok());
+  EXPECT_NE(refused.message().find("is not empty"), std::string::npos) << refused.message();
+  EXPECT_NE(refused.message().find("--record-overwrite"), std::string::npos) << refused.message();
+  std::ofstream(dir + "/notes.txt") << "kept";
+  o.overwrite = true;
+  auto r = Recorder::create(o);
+  ASSERT_TRUE(r.is_ok()) << r.message();
+  EXPECT_FALSE(fs::exists(rec(dir, 1)));  // the earlier records and manifest are gone, other files stay
+  EXPECT_FALSE(fs::exists(dir + "/manifest.json"));
+  EXPECT_TRUE(fs::exists(dir + "/notes.txt"));
+  fs::remove_all(dir);
+}
+
+TEST(Recorder, TemporaryNamesNeverFollowALink) {
+  const std::string dir = fresh_dir("link"), victim = fresh_dir("link_victim");
+  std::ofstream(victim) << "precious";
+  auto r = Recorder::create(options(dir, 2, true));
+  ASSERT_TRUE(r.is_ok()) << r.message();
+  fs::create_symlink(victim, dir + "/.req-000005.lwr.tmp");
+  fs::create_symlink(victim, dir + "/.manifest.json.tmp");
+  Input a(5);
+  ASSERT_TRUE((*r)->try_record(a.in));
+  (*r)->close();
+  Manifest m;
+  m.recording_id = (*r)->recording_id();
+  ASSERT_TRUE(write_manifest(dir, m).is_ok());
+  std::ifstream v(victim);
+  std::string text;
+  std::getline(v, text);
+  EXPECT_EQ(text, "precious");
+  EXPECT_TRUE(fs::is_regular_file(fs::symlink_status(rec(dir, 5))));
+  EXPECT_TRUE(fs::is_regular_file(fs::symlink_status(dir + "/manifest.json")));
+  EXPECT_TRUE(read_record(rec(dir, 5)).is_ok());
+  fs::remove_all(dir);
+  fs::remove(victim);
+}
+
+TEST(Recorder, WholeRecordingPassesAndEveryTamperingIsSeen) {
+  const std::string dir = fresh_dir("whole"), work = fresh_dir("whole_work");
+  const Manifest m = make_recording(dir, 4);
+  EXPECT_EQ(m.records, 4);
+  auto first = read_record(rec(dir, 1));
+  ASSERT_TRUE(first.is_ok()) << first.message();
+  EXPECT_EQ(first->recording_id, m.recording_id);
+  EXPECT_EQ(first->sequence, 0u);
+  EXPECT_EQ(read_record(rec(dir, 4))->sequence, 3u);
+  ASSERT_TRUE(check_dir(dir, false).is_ok()) << check_dir(dir, false).message();
+  auto variant = [&](const char* what, auto&& change, const char* expect) {
+    fs::remove_all(work);
+    fs::copy(dir, work);
+    change();
+    const Status s = check_dir(work, false);
+    EXPECT_FALSE(s.is_ok()) << what;
+    EXPECT_NE(s.message().find(expect), std::string::npos) << what << ": " << s.message();
+  };
+  variant("deleted", [&] { fs::remove(rec(work, 2)); }, "1 record(s) missing (sequence 1");
+  variant("deleted last", [&] { fs::remove(rec(work, 4)); }, "missing (sequence 3");
+  variant("renumbered", [&] { fs::rename(rec(work, 2), rec(work, 9)); }, "its name says 9");
+  variant("duplicated", [&] { fs::copy_file(rec(work, 2), rec(work, 7)); }, "its name says 7");
+  variant("swapped", [&] {
+    fs::rename(rec(work, 2), work + "/x");
+    fs::rename(rec(work, 3), rec(work, 2));
+    fs::rename(work + "/x", rec(work, 3));
+  }, "its name says 2");
+  variant("duplicated, sequence kept", [&] {  // a copy edited to a new request number keeps its sequence
+    fs::copy_file(rec(work, 2), rec(work, 7));
+    std::fstream f(rec(work, 7), std::ios::in | std::ios::out | std::ios::binary);
+    f.seekp(kRecordHeaderBytes);
+    const uint32_t req = 7;
+    f.write(reinterpret_cast<const char*>(&req), 4);
+  }, "CRC32C");
+  variant("reserved byte", [&] {
+    const uint8_t one = 1;
+    patch_header(rec(work, 3), 57, &one, 1);
+  }, "reserved header field not zero");
+  variant("out of order", [&] {
+    const uint64_t seq = 0;
+    patch_header(rec(work, 3), 48, &seq, 8);
+  }, "out of order");
+  variant("foreign", [&] {
+    uint8_t id[kRecordingIdBytes] = {1, 2, 3};
+    patch_header(rec(work, 2), 32, id, sizeof(id));
+  }, "from another recording");
+  variant("unfinished", [&] {
+    Manifest u = m;
+    u.records = -1;
+    ASSERT_TRUE(write_manifest(work, u).is_ok());
+  }, "did not finish");
+  // --partial: an unfinished recording with a record lost replays what is there and says so.
+  fs::remove_all(work);
+  fs::copy(dir, work);
+  Manifest u = m;
+  u.records = -1;
+  ASSERT_TRUE(write_manifest(work, u).is_ok());
+  fs::remove(rec(work, 2));
+  std::string notes;
+  ASSERT_TRUE(check_dir(work, true, &notes).is_ok());
+  EXPECT_NE(notes.find("1 record(s) missing (sequence 1"), std::string::npos) << notes;
+  EXPECT_NE(notes.find("did not finish"), std::string::npos) << notes;
+  fs::remove_all(dir);
+  fs::remove_all(work);
+}
+
+TEST(Recorder, ManifestIsReadStrictly) {
+  const std::string dir = fresh_dir("manifest");
+  const Manifest m = make_recording(dir, 1);
+  auto good = read_manifest(dir);
+  ASSERT_TRUE(good.is_ok()) << good.message();
+  EXPECT_EQ(good->recording_id, m.recording_id);
+  EXPECT_EQ(good->records, 1);
+  std::ifstream in(dir + "/manifest.json");
+  const std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  auto with = [&](const std::string& from, const std::string& to, const char* expect) {
+    std::string t = text;
+    const size_t at = t.find(from);
+    ASSERT_NE(at, std::string::npos) << from;
+    t.replace(at, from.size(), to);
+    std::ofstream(dir + "/manifest.json", std::ios::trunc) << t;
+    auto r = read_manifest(dir);
+    ASSERT_FALSE(r.is_ok()) << to;
+    EXPECT_NE(r.message().find(expect), std::string::npos) << to << ": " << r.message();
+  };
+  with("\"version\": 2", "\"version\": 4294967298", "version 4294967298");
+  with("\"version\": 2", "\"version\": 2.0", "version 2.0");
+  with("\"version\": 2", "\"version\": 2, \"version\": 2", "duplicate key \"version\"");
+  with("\"task\": 0", "\"task\": 4294967296", "task: out of range");
+  with("\"rtc\": false", "\"rtc\": 0", "rtc: wrong type");
+  fs::remove(dir + "/manifest.json");
+  ASSERT_EQ(::mkfifo((dir + "/manifest.json").c_str(), 0644), 0);
+  auto fifo = read_manifest(dir);  // before: blocked in open for a writer
+  ASSERT_FALSE(fifo.is_ok());
+  EXPECT_NE(fifo.message().find("is a FIFO"), std::string::npos) << fifo.message();
+  fs::remove(dir + "/manifest.json");
+  fs::create_directory(dir + "/manifest.json");
+  EXPECT_NE(read_manifest(dir).message().find("is a directory"), std::string::npos);
+  fs::remove(dir + "/manifest.json");
+  EXPECT_NE(read_manifest(dir).message().find("missing"), std::string::npos);
+  fs::remove_all(dir);
+}
+
+TEST(Recorder, RecordThatIsNoFileOrJunkIsRefusedCheaply) {
+  const std::string dir = fresh_dir("junk");
+  fs::create_directories(dir + "/req-000001.lwr");  // before: an uncaught ios_base::failure
+  auto d = read_record(dir + "/req-000001.lwr");
+  ASSERT_FALSE(d.is_ok());
+  EXPECT_NE(d.message().find("is a directory"), std::string::npos) << d.message();
+  ASSERT_EQ(::mkfifo((dir + "/req-000002.lwr").c_str(), 0644), 0);
+  auto f = read_record(dir + "/req-000002.lwr");  // before: blocked in open
+  ASSERT_FALSE(f.is_ok());
+  EXPECT_NE(f.message().find("is a FIFO"), std::string::npos) << f.message();
+  {  // 3 GiB of sparse zeros: the header is refused before anything else is read (before: read whole, bad_alloc)
+    std::ofstream(dir + "/req-000003.lwr");
+    fs::resize_file(dir + "/req-000003.lwr", uint64_t(3) << 30);
+  }
+  auto z = read_record(dir + "/req-000003.lwr");
+  ASSERT_FALSE(z.is_ok());
+  EXPECT_NE(z.message().find("magic"), std::string::npos) << z.message();
+  fs::remove_all(dir);
+}
+
+TEST(Recorder, ManifestWithAPathJsonCannotHoldIsAnError) {
+  const std::string dir = fresh_dir("utf8");
+  fs::create_directories(dir);
+  Manifest m;
+  m.weights_path = "w\xff.lwm";  // before: an uncaught type_error.316 out of lewam-run after the arms started
+  const Status s = write_manifest(dir, m);
+  ASSERT_FALSE(s.is_ok());
+  EXPECT_NE(s.message().find("not valid UTF-8"), std::string::npos) << s.message();
+  EXPECT_FALSE(fs::exists(dir + "/manifest.json"));
+  EXPECT_FALSE(fs::exists(dir + "/.manifest.json.tmp"));
   fs::remove_all(dir);
 }
 

@@ -1,7 +1,8 @@
 #!/bin/bash
 # Flight recorder end to end with the demo model: lewam-run --record then lewam-replay (all bit-identical); a run
-# killed with SIGKILL mid-rollout leaves only complete records (every one replays, no temporary file counts); replay
-# refuses another weight file, a truncated record and a missing manifest.
+# killed with SIGKILL mid-rollout leaves only complete records (replay refuses the unfinished recording, and with
+# --partial every record replays, no temporary file counts); replay refuses another weight file, a truncated record,
+# a deleted record, a recording mixed with another and a missing manifest.
 # usage: test_recorder_cli.sh LEWAM_RUN LEWAM_REPLAY DEMO_LWM LEWAM_EXPORT WORKDIR
 set -u
 run=$1 replay=$2 demo=$3 export=$4 work=$5
@@ -34,9 +35,12 @@ kill -9 $pid; wait $pid 2>/dev/null
 k=$(ls "$work/killed" | grep -c '^req-[0-9]*\.lwr$')
 [ "$k" -ge 4 ] || fail "only $k records before the kill"
 echo partial > "$work/killed/.req-999999.lwr.tmp"  # what a kill inside a write leaves
-"$replay" "$work/killed" > "$work/killed_replay.txt" 2>&1; rc=$?
+"$replay" "$work/killed" > "$work/killed_refused.txt" 2>&1; rc=$?
+cat "$work/killed_refused.txt"
+[ $rc -eq 2 ] && grep -q "did not finish" "$work/killed_refused.txt" || fail "unfinished recording not refused"
+"$replay" "$work/killed" --partial > "$work/killed_replay.txt" 2>&1; rc=$?
 cat "$work/killed_replay.txt"
-[ $rc -eq 0 ] || fail "replay of the killed recording: exit $rc"
+[ $rc -eq 0 ] || fail "replay --partial of the killed recording: exit $rc"
 k2=$(ls "$work/killed" | grep -c '^req-[0-9]*\.lwr$')
 grep -q "^$k2 of $k2 chunks bit-identical" "$work/killed_replay.txt" || fail "killed recording: not all bit-identical"
 
@@ -51,6 +55,23 @@ truncate -s -100 "$f"
 "$replay" "$work/trunc" > "$work/r2.txt" 2>&1; rc=$?
 cat "$work/r2.txt"
 [ $rc -eq 2 ] && grep -q "truncated" "$work/r2.txt" || fail "truncated record not refused"
+cp -r "$work/rec" "$work/gap"
+del=$(basename "$(ls "$work/gap"/req-*.lwr | sed -n 2p)")
+rm "$work/gap/$del"
+"$replay" "$work/gap" > "$work/r4.txt" 2>&1; rc=$?
+cat "$work/r4.txt"
+[ $rc -eq 2 ] && grep -q "1 record(s) missing" "$work/r4.txt" || fail "deleted record not refused"
+[ -f "$work/killed/$del" ] || fail "the killed recording has no $del"
+cp "$work/killed/$del" "$work/gap/$del"  # the same request of another run
+"$replay" "$work/gap" --partial > "$work/r5.txt" 2>&1; rc=$?
+cat "$work/r5.txt"
+[ $rc -eq 2 ] && grep -q "from another recording" "$work/r5.txt" || fail "foreign record not refused"
+grep -q '"backend": "cpu"' "$work/rec/manifest.json" || fail "manifest backend"
+# --backend gles is a backend of this build (whether this machine's EGL runs it is another matter).
+timeout -k 5 120 "$replay" "$work/rec" --backend=gles > "$work/r6.txt" 2>&1; rc=$?
+cat "$work/r6.txt"
+[ $rc -ne 64 ] && [ $rc -ne 124 ] && ! grep -q "only cpu" "$work/r6.txt" || fail "--backend gles refused: exit $rc"
+grep -q '"records": '"$n" "$work/rec/manifest.json" || fail "manifest record count"
 rm "$work/trunc/manifest.json"
 "$replay" "$work/trunc" > "$work/r3.txt" 2>&1; rc=$?
 cat "$work/r3.txt"

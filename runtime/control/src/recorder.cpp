@@ -4,6 +4,7 @@
 #include <fcntl.h>
 #include <pthread.h>
 #include <sched.h>
+#include <sys/random.h>
 #include <sys/resource.h>
 #include <sys/stat.h>
 #include <sys/syscall.h>
@@ -14,13 +15,18 @@
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
-#include <fstream>
-#include <sstream>
+#include <functional>
+#include <limits>
+#include <type_traits>
+#include <new>
 
 #include <nlohmann/json.hpp>
 
+#include "lewam/control/realtime.h"
 #include "lewam/format/file_layout.h"
 #include "lewam/format/weight_file.h"
+#include "lewam/regular_file.h"
+#include "lewam/strict_json.h"
 
 #ifndef LEWAM_BUILD_VERSION
 #define LEWAM_BUILD_VERSION "unknown"
@@ -95,11 +101,90 @@ bool record_name(const char* name, uint64_t& number) {
   if (n < 9 || std::strncmp(name, "req-", 4) != 0 || std::strcmp(name + n - 4, ".lwr") != 0) return false;
   uint64_t v = 0;
   for (size_t i = 4; i < n - 4; ++i) {
-    if (name[i] < '0' || name[i] > '9') return false;
+    if (name[i] < '0' || name[i] > '9' || v > (UINT64_MAX - 9) / 10) return false;
     v = v * 10 + static_cast<uint64_t>(name[i] - '0');
   }
   number = v;
   return true;
+}
+
+std::string hex_bytes(const uint8_t* b, size_t n) {
+  std::string s;
+  char d[3];
+  for (size_t i = 0; i < n; ++i) {
+    std::snprintf(d, sizeof(d), "%02x", b[i]);
+    s += d;
+  }
+  return s;
+}
+
+// Record files, their temporaries and the manifest: what a recording consists of.
+bool recording_file(const char* name) {
+  uint64_t n = 0;
+  if (record_name(name, n)) return true;
+  const size_t len = std::strlen(name);
+  if (len > 5 && std::strcmp(name + len - 4, ".tmp") == 0 && name[0] == '.') {
+    const std::string inner(name + 1, len - 5);
+    if (record_name(inner.c_str(), n) || inner == "manifest.json") return true;
+  }
+  return std::strcmp(name, "manifest.json") == 0;
+}
+
+// An existing folder may hold a recording only when it is empty, or when overwrite removes the earlier recording.
+Status prepare_dir(int dir_fd, const RecorderOptions& o) {
+  const int scan = ::dup(dir_fd);
+  DIR* d = scan >= 0 ? ::fdopendir(scan) : nullptr;
+  if (!d) {
+    if (scan >= 0) ::close(scan);
+    return Status::error("recorder: cannot list " + o.dir + ": " + errno_text());
+  }
+  std::vector<std::string> others, earlier;
+  while (dirent* e = ::readdir(d)) {
+    if (std::strcmp(e->d_name, ".") == 0 || std::strcmp(e->d_name, "..") == 0) continue;
+    (recording_file(e->d_name) ? earlier : others).emplace_back(e->d_name);
+  }
+  ::closedir(d);
+  if (others.empty() && earlier.empty()) return Status::ok();
+  if (!o.overwrite) {
+    const std::string& example = earlier.empty() ? others.front() : earlier.front();
+    return Status::error("recorder: " + o.dir + " is not empty (" + std::to_string(others.size() + earlier.size()) +
+                         " entries, e.g. '" + example +
+                         "'): an earlier run's records would replay as part of this one; name a new folder or pass "
+                         "--record-overwrite");
+  }
+  for (const std::string& n : earlier) {
+    if (::unlinkat(dir_fd, n.c_str(), 0) != 0 && errno != ENOENT)
+      return Status::error("recorder: cannot remove the earlier " + o.dir + "/" + n + ": " + errno_text());
+  }
+  return Status::ok();
+}
+
+void random_id(uint8_t* id) {
+  if (::getrandom(id, kRecordingIdBytes, 0) == static_cast<ssize_t>(kRecordingIdBytes)) return;
+  // No entropy source: time and pid still tell one run from the next.
+  uint64_t x = static_cast<uint64_t>(mono_ns()) ^ (static_cast<uint64_t>(::getpid()) << 40);
+  for (size_t i = 0; i < kRecordingIdBytes; ++i) {
+    x += 0x9E3779B97F4A7C15ull;
+    uint64_t z = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ull;
+    id[i] = static_cast<uint8_t>((z ^ (z >> 31)) >> 24);
+  }
+}
+
+// Creates dir/name exclusively (no link at the name is followed), writes n bytes, fsyncs and renames it to final.
+// On failure the temporary is removed and why names the step and errno.
+bool write_file_atomically(int dir_fd, const char* tmp, const char* final_name, const uint8_t* p, size_t n,
+                           const char*& what, int& err) noexcept {
+  ::unlinkat(dir_fd, tmp, 0);  // a kill mid-write leaves one; a planted link is removed, never followed
+  const int fd = ::openat(dir_fd, tmp, O_WRONLY | O_CREAT | O_EXCL | O_NOFOLLOW | O_CLOEXEC, 0644);
+  bool ok = fd >= 0;
+  what = "open";
+  err = ok ? 0 : errno;
+  if (ok && !write_all(fd, p, n)) ok = false, what = "write", err = errno;
+  if (ok && ::fsync(fd) != 0) ok = false, what = "fsync", err = errno;
+  if (fd >= 0 && ::close(fd) != 0 && ok) ok = false, what = "close", err = errno;
+  if (ok && ::renameat(dir_fd, tmp, dir_fd, final_name) != 0) ok = false, what = "rename", err = errno;
+  if (!ok && fd >= 0) ::unlinkat(dir_fd, tmp, 0);
+  return ok;
 }
 
 }  // namespace
@@ -117,9 +202,15 @@ Result<std::unique_ptr<Recorder>> Recorder::create(const RecorderOptions& o) {
     return Status::error("recorder: cannot create " + o.dir + ": " + errno_text());
   const int fd = ::open(o.dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
   if (fd < 0) return Status::error("recorder: cannot open " + o.dir + ": " + errno_text());
+  if (Status s = prepare_dir(fd, o); !s) {
+    ::close(fd);
+    return s;
+  }
   std::unique_ptr<Recorder> r(new Recorder());
   r->opt_ = o;
   r->dir_fd_ = fd;
+  random_id(r->id_);
+  r->id_hex_ = hex_bytes(r->id_, kRecordingIdBytes);
   const size_t ha = static_cast<size_t>(o.horizon) * static_cast<size_t>(o.action_dim) * sizeof(float);
   r->slot_capacity_ = kRecordHeaderBytes + kMetaBytes + 3 * ha + 3 * frames_bytes(o.max_width, o.max_height);
   r->slots_.resize(static_cast<size_t>(o.slots));
@@ -180,7 +271,11 @@ bool Recorder::try_record(const RecordInput& in) noexcept {
   w.v<uint32_t>(kRecordVersion);
   w.v<uint32_t>(static_cast<uint32_t>(kRecordHeaderBytes));
   w.v<uint64_t>(payload);
-  std::memset(w.p, 0, kRecordHeaderBytes - 24);
+  w.v<uint32_t>(0);  // payload CRC: the writer's
+  w.v<uint32_t>(0);  // reserved
+  w.bytes(id_, kRecordingIdBytes);
+  w.v<uint64_t>(accepted_.load(std::memory_order_relaxed));  // sequence: one producer, so no race on the count
+  std::memset(w.p, 0, 8);  // reserved, header CRC (the writer's)
   w.p = s.bytes.get() + kRecordHeaderBytes;
   w.v<uint32_t>(in.request);
   w.v<int32_t>(in.task_id);
@@ -252,21 +347,13 @@ bool Recorder::write_slot(Slot& s) noexcept {
   char tmp[64], name[64];
   std::snprintf(tmp, sizeof(tmp), ".req-%06u.lwr.tmp", s.request);
   std::snprintf(name, sizeof(name), "req-%06u.lwr", s.request);
-  const int fd = ::openat(dir_fd_, tmp, O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-  bool ok = fd >= 0;
   const char* what = "open";
-  if (ok && !write_all(fd, b, s.size)) ok = false, what = "write";
-  if (ok && ::fsync(fd) != 0) ok = false, what = "fsync";
-  const int err = errno;
-  if (fd >= 0 && ::close(fd) != 0 && ok) ok = false, what = "close";
-  if (ok && ::renameat(dir_fd_, tmp, dir_fd_, name) != 0) ok = false, what = "rename";
-  if (!ok) {
-    ::unlinkat(dir_fd_, tmp, 0);
-    if (last_error_.empty()) {
-      try {
-        last_error_ = opt_.dir + "/" + tmp + ": " + what + ": " + std::strerror(err ? err : errno);
-      } catch (...) {
-      }
+  int err = 0;
+  const bool ok = write_file_atomically(dir_fd_, tmp, name, b, s.size, what, err);
+  if (!ok && last_error_.empty()) {
+    try {
+      last_error_ = opt_.dir + "/" + tmp + ": " + what + ": " + std::strerror(err);
+    } catch (...) {
     }
   }
   return ok;
@@ -285,33 +372,33 @@ std::string Recorder::summary_line() const {
   return s;
 }
 
-Result<RecordData> read_record(const std::string& path) {
-  auto bad = [&](const std::string& why) { return Status::error(path + ": " + why); };
-  std::ifstream f(path, std::ios::binary);
-  if (!f) return bad("cannot open: " + errno_text());
-  std::vector<uint8_t> bytes((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
-  if (bytes.size() < kRecordHeaderBytes)
-    return bad("truncated: " + std::to_string(bytes.size()) + " bytes, the header alone is " +
-               std::to_string(kRecordHeaderBytes));
-  const uint8_t* b = bytes.data();
+namespace {
+
+// The 64-byte header of a record: checked before anything else is read (a junk or huge file costs 64 bytes).
+Status check_header(const uint8_t* b, uint64_t file_bytes, uint64_t& payload, uint32_t& pcrc,
+                    const std::function<Status(const std::string&)>& bad) {
   if (std::memcmp(b, kMagic, 8) != 0) return bad("not a LeWAM record (magic)");
-  uint32_t version, hbytes, pcrc, hcrc;
-  uint64_t payload;
+  uint32_t version, hbytes, hcrc, reserved0, reserved1;
   std::memcpy(&version, b + 8, 4);
   std::memcpy(&hbytes, b + 12, 4);
   std::memcpy(&payload, b + 16, 8);
   std::memcpy(&pcrc, b + 24, 4);
+  std::memcpy(&reserved0, b + 28, 4);
+  std::memcpy(&reserved1, b + 56, 4);
   std::memcpy(&hcrc, b + 60, 4);
   if (format::crc32c(b, 60) != hcrc) return bad("header CRC32C mismatch (corrupt header)");
   if (version != kRecordVersion)
     return bad("version " + std::to_string(version) + " (this build reads " + std::to_string(kRecordVersion) + ")");
   if (hbytes != kRecordHeaderBytes) return bad("header_bytes " + std::to_string(hbytes));
-  if (payload != bytes.size() - kRecordHeaderBytes)
+  if (reserved0 != 0 || reserved1 != 0) return bad("reserved header field not zero");
+  if (payload != file_bytes - kRecordHeaderBytes)
     return bad("truncated: payload_bytes says " + std::to_string(payload) + ", the file holds " +
-               std::to_string(bytes.size() - kRecordHeaderBytes));
-  if (format::crc32c(b + kRecordHeaderBytes, payload) != pcrc) return bad("payload CRC32C mismatch (corrupt record)");
-  RecordData r;
-  Get g{b + kRecordHeaderBytes, b + bytes.size()};
+               std::to_string(file_bytes - kRecordHeaderBytes));
+  return Status::ok();
+}
+
+// The fixed payload fields and the arrays after them.
+Status parse_payload(Get& g, RecordData& r, const std::function<Status(const std::string&)>& bad) {
   r.request = g.v<uint32_t>();
   r.task_id = g.v<int32_t>();
   const int32_t st = g.v<int32_t>();
@@ -338,14 +425,13 @@ Result<RecordData> read_record(const std::string& path) {
   if (r.horizon < 1 || r.horizon > 4096 || r.action_dim < 1 || r.action_dim > 4096)
     return bad("horizon/action_dim outside 1..4096");
   if (r.guide_rows < 0 || r.guide_rows > r.horizon) return bad("guide_rows " + std::to_string(r.guide_rows));
-  for (int i = 0; i < 3; ++i) {
-    if (r.width[static_cast<size_t>(i)] < 1 || r.width[static_cast<size_t>(i)] > kMaxDim ||
-        r.height[static_cast<size_t>(i)] < 1 || r.height[static_cast<size_t>(i)] > kMaxDim)
+  for (size_t i = 0; i < 3; ++i) {
+    if (r.width[i] < 1 || r.width[i] > kMaxDim || r.height[i] < 1 || r.height[i] > kMaxDim)
       return bad("frame " + std::to_string(i) + " size outside 1.." + std::to_string(kMaxDim));
   }
   const size_t ha = static_cast<size_t>(r.horizon) * static_cast<size_t>(r.action_dim);
   size_t need = (2 * ha + static_cast<size_t>(r.guide_rows) * static_cast<size_t>(r.action_dim)) * sizeof(float);
-  for (int i = 0; i < 3; ++i) need += frames_bytes(r.width[static_cast<size_t>(i)], r.height[static_cast<size_t>(i)]);
+  for (size_t i = 0; i < 3; ++i) need += frames_bytes(r.width[i], r.height[i]);
   if (static_cast<size_t>(g.end - g.p) != need)
     return bad("payload size disagrees with its horizon, action_dim, guide_rows and frame sizes");
   r.noise.resize(ha);
@@ -358,6 +444,53 @@ Result<RecordData> read_record(const std::string& path) {
     r.frames[i].resize(frames_bytes(r.width[i], r.height[i]));
     g.bytes(r.frames[i].data(), r.frames[i].size());
   }
+  return Status::ok();
+}
+
+// A record's payload is at most three 16384² RGB frames plus the arrays; anything larger is not one.
+constexpr uint64_t kMaxPayloadBytes = uint64_t(1) << 31;
+
+}  // namespace
+
+Result<RecordData> read_record(const std::string& path) {
+  const std::function<Status(const std::string&)> bad = [&](const std::string& why) {
+    return Status::error(path + ": " + why);
+  };
+  uint64_t size = 0;
+  std::string why;
+  const int fd = open_regular_file(path, size, why);
+  if (fd < 0) return bad(why);
+  struct Closer {
+    int fd;
+    ~Closer() { ::close(fd); }
+  } closer{fd};
+  if (size < kRecordHeaderBytes)
+    return bad("truncated: " + std::to_string(size) + " bytes, the header alone is " +
+               std::to_string(kRecordHeaderBytes));
+  uint8_t header[kRecordHeaderBytes];
+  if (!read_exact(fd, header, sizeof(header), why)) return bad(why);
+  uint64_t payload = 0;
+  uint32_t pcrc = 0;
+  if (Status s = check_header(header, size, payload, pcrc, bad); !s) return s;
+  if (payload > kMaxPayloadBytes) return bad("payload of " + std::to_string(payload) + " bytes is larger than any record");
+  std::vector<uint8_t> body;
+  try {
+    body.resize(static_cast<size_t>(payload));
+  } catch (const std::bad_alloc&) {
+    return bad("no memory for a payload of " + std::to_string(payload) + " bytes");
+  }
+  if (!read_exact(fd, body.data(), body.size(), why)) return bad(why);
+  if (format::crc32c(body.data(), body.size()) != pcrc) return bad("payload CRC32C mismatch (corrupt record)");
+  RecordData r;
+  r.recording_id = hex_bytes(header + 32, kRecordingIdBytes);
+  std::memcpy(&r.sequence, header + 48, 8);
+  Get g{body.data(), body.data() + body.size()};
+  if (Status s = parse_payload(g, r, bad); !s) return s;
+  const size_t slash = path.find_last_of('/');
+  const std::string base = slash == std::string::npos ? path : path.substr(slash + 1);
+  if (uint64_t n = 0; record_name(base.c_str(), n) && n != r.request)
+    return bad("holds request " + std::to_string(r.request) + ", its name says " + std::to_string(n) +
+               " (renamed or edited)");
   return r;
 }
 
@@ -377,11 +510,14 @@ Result<std::vector<std::string>> list_records(const std::string& dir) {
 }
 
 Status read_weights_identity(const std::string& path, Manifest& m) {
-  std::ifstream f(path, std::ios::binary);
-  if (!f) return Status::error(path + ": cannot open the weight file: " + errno_text());
+  uint64_t size = 0;
+  std::string why;
+  const int fd = open_regular_file(path, size, why);
+  if (fd < 0) return Status::error(path + ": the weight file " + why);
   uint8_t h[format::kHeaderBytes];
-  if (!f.read(reinterpret_cast<char*>(h), sizeof(h)))
-    return Status::error(path + ": shorter than a .lwm header");
+  const bool got = size >= sizeof(h) && read_exact(fd, h, sizeof(h), why);
+  ::close(fd);
+  if (!got) return Status::error(path + ": shorter than a .lwm header");
   if (std::memcmp(h, format::kMagic.data(), format::kMagic.size()) != 0)
     return Status::error(path + ": not a .lwm weight file (magic)");
   std::memcpy(&m.weights_bytes, h + format::hdr::file_bytes, 8);
@@ -396,12 +532,34 @@ std::string hex32(uint32_t v) {
   std::snprintf(b, sizeof(b), "%08x", v);
   return b;
 }
+
+// Reads a field of the manifest, refusing another type (1.9 or 4294967297 for a small integer, "1" for a number).
+template <class T>
+T field(const nlohmann::json& j, const char* key, const T& fallback, bool required = false) {
+  const auto it = j.find(key);
+  if (it == j.end()) {
+    if (required) throw std::runtime_error(std::string(key) + ": missing");
+    return fallback;
+  }
+  const bool ok = std::is_same_v<T, bool>          ? it->is_boolean()
+                  : std::is_same_v<T, std::string> ? it->is_string()
+                  : std::is_integral_v<T>          ? it->is_number_integer()
+                                                   : it->is_number();
+  if (!ok) throw std::runtime_error(std::string(key) + ": wrong type, got " + json_excerpt(*it));
+  if constexpr (std::is_integral_v<T> && !std::is_same_v<T, bool>) {
+    if (it->is_number_unsigned() ? it->get<uint64_t>() > static_cast<uint64_t>(std::numeric_limits<T>::max())
+                                 : it->get<int64_t>() < static_cast<int64_t>(std::numeric_limits<T>::min()))
+      throw std::runtime_error(std::string(key) + ": out of range, got " + json_excerpt(*it));
+  }
+  return it->get<T>();
+}
 }  // namespace
 
 Status write_manifest(const std::string& dir, const Manifest& m) {
   nlohmann::json j;
   j["format"] = "lewam-recording";
   j["version"] = kRecordVersion;
+  j["recording_id"] = m.recording_id;
   j["weights"] = {{"path", m.weights_path},
                   {"bytes", m.weights_bytes},
                   {"body_crc32c", hex32(m.weights_body_crc32c)},
@@ -415,58 +573,134 @@ Status write_manifest(const std::string& dir, const Manifest& m) {
   j["task"] = m.task_id;
   j["noise_seed"] = m.noise_seed;
   j["ticks"] = m.ticks_file;
-  const std::string tmp = dir + "/.manifest.json.tmp", path = dir + "/manifest.json";
-  {
-    std::ofstream f(tmp, std::ios::trunc);
-    if (!f) return Status::error(tmp + ": cannot write: " + errno_text());
-    f << j.dump(2) << "\n";
-    if (!f.flush()) return Status::error(tmp + ": write failed");
+  if (m.records >= 0) {
+    j["records"] = m.records;
+    j["dropped"] = {{"ring_full", m.dropped_ring_full}, {"too_large", m.dropped_too_large},
+                    {"write_failed", m.write_failed}};
   }
-  const int fd = ::open(tmp.c_str(), O_RDONLY | O_CLOEXEC);
-  if (fd >= 0) {
-    ::fsync(fd);
-    ::close(fd);
+  std::string text;
+  try {
+    text = j.dump(2) + "\n";
+  } catch (const nlohmann::json::exception&) {
+    return Status::error(dir + "/manifest.json: a path or name is not valid UTF-8 and JSON cannot hold it (weights '" +
+                         json_excerpt(nlohmann::json(m.weights_path)) + "', ticks '" +
+                         json_excerpt(nlohmann::json(m.ticks_file)) + "'): rename it");
   }
-  if (std::rename(tmp.c_str(), path.c_str()) != 0) return Status::error(path + ": rename failed: " + errno_text());
+  const int dfd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  if (dfd < 0) return Status::error(dir + ": cannot open the recording directory: " + errno_text());
+  const char* what = "open";
+  int err = 0;
+  const bool ok = write_file_atomically(dfd, ".manifest.json.tmp", "manifest.json",
+                                        reinterpret_cast<const uint8_t*>(text.data()), text.size(), what, err);
+  if (ok) ::fsync(dfd);
+  ::close(dfd);
+  if (!ok) return Status::error(dir + "/.manifest.json.tmp: " + what + ": " + std::strerror(err));
   return Status::ok();
 }
 
 Result<Manifest> read_manifest(const std::string& dir) {
   const std::string path = dir + "/manifest.json";
-  std::ifstream f(path);
-  if (!f) return Status::error(path + ": missing (not a recording made by lewam-run --record?)");
+  std::string text, why;
+  if (!read_small_regular_file(path, 1 << 20, text, why)) {
+    if (why == std::string("cannot open: ") + std::strerror(ENOENT))
+      return Status::error(path + ": missing (not a recording made by lewam-run --record?)");
+    return Status::error(path + ": " + why);
+  }
+  nlohmann::json j;
+  if (std::string err; !parse_json_strict(text, j, err)) return Status::error(path + ": not valid JSON: " + err);
   Manifest m;
   try {
-    nlohmann::json j = nlohmann::json::parse(f);
-    if (j.value("format", std::string()) != "lewam-recording") return Status::error(path + ": format is not lewam-recording");
-    if (j.at("version").get<uint32_t>() != kRecordVersion)
-      return Status::error(path + ": version " + j.at("version").dump() + " (this build reads " +
+    if (!j.is_object()) throw std::runtime_error("expected a JSON object");
+    if (field<std::string>(j, "format", "") != "lewam-recording") return Status::error(path + ": format is not lewam-recording");
+    const auto& v = j.at("version");
+    if (!v.is_number_unsigned() || v.get<uint64_t>() != kRecordVersion)
+      return Status::error(path + ": version " + json_excerpt(v) + " (this build reads " +
                            std::to_string(kRecordVersion) + ")");
+    m.recording_id = field<std::string>(j, "recording_id", "", true);
+    if (m.recording_id.size() != 2 * kRecordingIdBytes ||
+        m.recording_id.find_first_not_of("0123456789abcdef") != std::string::npos)
+      throw std::runtime_error("recording_id: not 32 lowercase hex digits");
     const auto& w = j.at("weights");
-    m.weights_path = w.at("path").get<std::string>();
-    m.weights_bytes = w.at("bytes").get<uint64_t>();
+    if (!w.is_object()) throw std::runtime_error("weights: expected an object");
+    m.weights_path = field<std::string>(w, "path", "", true);
+    m.weights_bytes = field<uint64_t>(w, "bytes", 0, true);
     auto crc = [&](const char* key, uint32_t& out) {
-      const std::string s = w.at(key).get<std::string>();
+      const std::string s = field<std::string>(w, key, "", true);
       char* end = nullptr;
-      const unsigned long v = std::strtoul(s.c_str(), &end, 16);
+      const unsigned long x = std::strtoul(s.c_str(), &end, 16);
       if (s.size() != 8 || end != s.c_str() + 8) throw std::runtime_error(std::string("weights.") + key + ": not 8 hex digits");
-      out = static_cast<uint32_t>(v);
+      out = static_cast<uint32_t>(x);
     };
     crc("body_crc32c", m.weights_body_crc32c);
     crc("header_crc32c", m.weights_header_crc32c);
-    m.build = j.value("build", std::string());
-    m.isa = j.value("isa", std::string());
-    m.backend = j.value("backend", std::string("cpu"));
-    m.threads = j.value("threads", 0);
-    m.schedule = j.value("schedule", std::string());
-    m.rtc = j.value("rtc", false);
-    m.task_id = j.value("task", 0);
-    m.noise_seed = j.value("noise_seed", uint64_t{0});
-    m.ticks_file = j.value("ticks", std::string());
+    m.build = field<std::string>(j, "build", "");
+    m.isa = field<std::string>(j, "isa", "");
+    m.backend = field<std::string>(j, "backend", "cpu");
+    m.threads = field<int>(j, "threads", 0);
+    m.schedule = field<std::string>(j, "schedule", "");
+    m.rtc = field<bool>(j, "rtc", false);
+    m.task_id = field<int>(j, "task", 0);
+    m.noise_seed = field<uint64_t>(j, "noise_seed", 0);
+    m.ticks_file = field<std::string>(j, "ticks", "");
+    m.records = field<int64_t>(j, "records", -1);
+    if (j.contains("records") && m.records < 0) throw std::runtime_error("records: negative");
+    if (const auto d = j.find("dropped"); d != j.end()) {
+      if (!d->is_object()) throw std::runtime_error("dropped: expected an object");
+      m.dropped_ring_full = field<uint64_t>(*d, "ring_full", 0);
+      m.dropped_too_large = field<uint64_t>(*d, "too_large", 0);
+      m.write_failed = field<uint64_t>(*d, "write_failed", 0);
+    }
   } catch (const std::exception& e) {
     return Status::error(path + ": " + e.what());
   }
   return m;
+}
+
+void set_record_counts(const Recorder& r, Manifest& m) {
+  m.records = static_cast<int64_t>(r.accepted());
+  m.dropped_ring_full = r.dropped_ring_full();
+  m.dropped_too_large = r.dropped_too_large();
+  m.write_failed = r.write_failed();
+}
+
+Status check_recording(const Manifest& m, const std::vector<RecordData>& records, bool partial, std::string& notes) {
+  notes.clear();
+  auto name = [](const RecordData& r) {
+    char b[32];
+    std::snprintf(b, sizeof(b), "req-%06u.lwr", r.request);
+    return std::string(b);
+  };
+  std::vector<uint64_t> missing;
+  uint64_t expect = 0;
+  for (const RecordData& r : records) {
+    if (r.recording_id != m.recording_id)
+      return Status::error(name(r) + ": from another recording (id " + r.recording_id + ", the manifest's is " +
+                           m.recording_id + ")");
+    if (r.sequence < expect)
+      return Status::error(name(r) + ": sequence " + std::to_string(r.sequence) +
+                           (r.sequence + 1 == expect ? " repeats (a duplicated record)" : " out of order (records swapped or renumbered)"));
+    if (m.records >= 0 && r.sequence >= static_cast<uint64_t>(m.records))
+      return Status::error(name(r) + ": sequence " + std::to_string(r.sequence) + ", but the manifest counts " +
+                           std::to_string(m.records) + " records");
+    for (; expect < r.sequence && missing.size() < 1000000; ++expect) missing.push_back(expect);
+    expect = r.sequence + 1;
+  }
+  if (m.records >= 0)
+    for (; expect < static_cast<uint64_t>(m.records) && missing.size() < 1000000; ++expect) missing.push_back(expect);
+  std::string list;
+  for (size_t i = 0; i < missing.size() && i < 8; ++i) list += (i ? ", " : "") + std::to_string(missing[i]);
+  if (missing.size() > 8) list += ", ...";
+  std::string problem;
+  if (!missing.empty())
+    problem = std::to_string(missing.size()) + " record(s) missing (sequence " + list + "; " +
+              std::to_string(m.write_failed) + " failed to write during the run, the rest were deleted)";
+  if (m.records < 0)
+    problem += std::string(problem.empty() ? "" : "; ") +
+               "the recording did not finish (the manifest has no record count: the run was killed or is still running)";
+  if (problem.empty()) return Status::ok();
+  if (!partial) return Status::error("incomplete recording: " + problem + " (--partial replays the records present)");
+  notes = "partial recording: " + problem;
+  return Status::ok();
 }
 
 }  // namespace lewam::control

@@ -40,28 +40,13 @@ const char* kUsage =
     "  --guide-delay D: rows [0, D) get full weight; --guide-horizon S >= D: rows [D, S) a decaying weight\n"
     "  --guide-max-weight B: cap of the guidance weight (default 10)\n";
 
-int usage(const std::string& msg) {
+[[noreturn]] void usage_error(const std::string& msg) {
   std::cerr << "lewam-infer: " << msg << "\n" << kUsage;
-  return 2;
+  std::exit(2);
 }
 int fail(const std::string& msg) {
   std::cerr << "lewam-infer: " << msg << "\n";
   return 1;
-}
-
-bool parse_int(const std::string& s, long& out) {
-  char* end = nullptr;
-  errno = 0;
-  out = std::strtol(s.c_str(), &end, 10);
-  return errno == 0 && end && *end == '\0' && !s.empty();
-}
-
-// A whole finite number in [lo, hi].
-bool parse_real(const std::string& s, double lo, double hi, double& out) {
-  char* end = nullptr;
-  errno = 0;
-  out = std::strtod(s.c_str(), &end);
-  return errno == 0 && end && *end == '\0' && !s.empty() && std::isfinite(out) && out >= lo && out <= hi;
 }
 
 // Reads a whole raw float32 file (noise, guidance target). O_NONBLOCK + fstat first: a FIFO would block the open
@@ -110,72 +95,85 @@ bool write_f32(const std::string& path, const std::vector<float>& v, std::string
   return true;
 }
 
-}  // namespace
-
-int main(int argc, char** argv) {
+struct Args {
   std::string weights, head, left, right, noise_path, output, dump_dir, guide_path;
   long task = -1, threads = 2;
   bool have_task = false;
   long guide_delay = -1, guide_horizon = -1;
   double guide_beta = lewam::ChunkGuidance::kDefaultMaxGuidanceWeight;
   lewam::model::BackendKind backend = lewam::model::BackendKind::automatic;
-  for (int i = 1; i < argc; ++i) {
-    const std::string a = argv[i];
-    if (a == "-h" || a == "--help") {
-      std::cout << kUsage;
-      return 0;
-    }
-    if (i + 1 >= argc) return usage("missing value after " + a);
-    const std::string v = argv[++i];
-    if (a == "--weights") weights = v;
-    else if (a == "--head") head = v;
-    else if (a == "--left") left = v;
-    else if (a == "--right") right = v;
-    else if (a == "--noise") noise_path = v;
-    else if (a == "--output") output = v;
-    else if (a == "--dump-stages") dump_dir = v;
-    else if (a == "--backend") {
-      if (!lewam::model::backend_kind_from_name(v, backend))
-        return usage("--backend: expected cpu, gles or auto, got '" + v + "'");
-    } else if (a == "--isa") {
-      lewam::kernels::Isa isa;
-      if (!lewam::kernels::isa_from_name(v.c_str(), isa))
-        return usage("--isa: expected portable, avx2, avx512f, avx512bf16, neon or neonbf16, got '" + v + "'");
-      bool supported = false;
-      for (lewam::kernels::Isa s : lewam::kernels::supported_isas()) supported = supported || s == isa;
-      if (!supported) return fail("--isa " + v + ": this CPU does not support it");
-      lewam::kernels::set_isa(isa);
-    } else if (a == "--task") {
-      long long t = 0;
-      std::string err;  // lewam/cli.h: a whole integer; the file's task count is checked after loading
-      if (!lewam::cli::parse_int(a, v, 0, 65535, t, err)) return usage(err);
-      task = static_cast<long>(t);
-      have_task = true;
-    } else if (a == "--threads") {
-      long long t = 0;
-      std::string err;  // 99999999999 once reached the policy as 1215752191
-      if (!lewam::cli::parse_int(a, v, 1, 16, t, err)) return usage(err);
-      threads = static_cast<long>(t);
-    } else if (a == "--guide-target") {
-      guide_path = v;
-    } else if (a == "--guide-delay" || a == "--guide-horizon") {
-      long& n = a == "--guide-delay" ? guide_delay : guide_horizon;
-      if (!parse_int(v, n) || n < 0 || n > (1 << 20)) return usage(a + " expects an integer in [0, 1048576], got '" + v + "'");
-    } else if (a == "--guide-max-weight") {
-      if (!parse_real(v, 0.0, 1e6, guide_beta)) return usage("--guide-max-weight expects a number in [0, 1e6], got '" + v + "'");
-    } else {
-      return usage("unknown option " + a);
-    }
+};
+
+long integer(lewam::cli::ArgParser& p, long long lo, long long hi) {
+  long long t = 0;
+  std::string err;  // lewam/cli.h: a whole integer (99999999999 once reached the policy as 1215752191)
+  if (!lewam::cli::parse_int(p.name(), p.value(), lo, hi, t, err)) usage_error(err);
+  return static_cast<long>(t);
+}
+
+void select_isa(const std::string& v) {
+  lewam::kernels::Isa isa;
+  if (!lewam::kernels::isa_from_name(v.c_str(), isa))
+    usage_error("--isa: expected portable, avx2, avx512f, avx512bf16, neon or neonbf16, got '" + v + "'");
+  bool supported = false;
+  for (lewam::kernels::Isa s : lewam::kernels::supported_isas()) supported = supported || s == isa;
+  if (!supported) {
+    std::cerr << "lewam-infer: --isa " << v << ": this CPU does not support it\n";
+    std::exit(1);
   }
-  if (weights.empty()) return usage("--weights is required");
-  if (head.empty() || left.empty() || right.empty()) return usage("--head, --left and --right are required");
-  if (!have_task) return usage("--task is required");
-  if (!guide_path.empty() && (guide_delay < 0 || guide_horizon < 0))
-    return usage("--guide-target needs --guide-delay and --guide-horizon");
-  if (guide_path.empty() && (guide_delay >= 0 || guide_horizon >= 0))
-    return usage("--guide-delay / --guide-horizon need --guide-target");
-  if (!guide_path.empty() && guide_horizon < guide_delay)
-    return usage("--guide-horizon must be >= --guide-delay");
+  lewam::kernels::set_isa(isa);
+}
+
+Args parse(int argc, char** argv) {
+  Args a;
+  lewam::cli::ArgParser p(argc, argv, usage_error);
+  while (p.next()) {
+    if (p.is("-h") || p.is("--help")) {
+      std::cout << kUsage;
+      std::exit(0);
+    }
+    if (p.is("--weights")) a.weights = p.value();
+    else if (p.is("--head")) a.head = p.value();
+    else if (p.is("--left")) a.left = p.value();
+    else if (p.is("--right")) a.right = p.value();
+    else if (p.is("--noise")) a.noise_path = p.value();
+    else if (p.is("--output")) a.output = p.value();
+    else if (p.is("--dump-stages")) a.dump_dir = p.value();
+    else if (p.is("--backend")) {
+      const std::string v = p.value();
+      if (!lewam::model::backend_kind_from_name(v, a.backend)) usage_error("--backend: expected cpu, gles or auto, got '" + v + "'");
+    } else if (p.is("--isa")) select_isa(p.value());
+    else if (p.is("--task")) a.task = integer(p, 0, 65535), a.have_task = true;  // the file's count: after loading
+    else if (p.is("--threads")) a.threads = integer(p, 1, 16);
+    else if (p.is("--guide-target")) a.guide_path = p.value();
+    else if (p.is("--guide-delay")) a.guide_delay = integer(p, 0, 1 << 20);
+    else if (p.is("--guide-horizon")) a.guide_horizon = integer(p, 0, 1 << 20);
+    else if (p.is("--guide-max-weight")) {
+      std::string err;
+      if (!lewam::cli::parse_double("--guide-max-weight", p.value(), 0.0, 1e6, a.guide_beta, err)) usage_error(err);
+    } else p.unknown();
+  }
+  if (a.weights.empty()) usage_error("--weights is required");
+  if (a.head.empty() || a.left.empty() || a.right.empty()) usage_error("--head, --left and --right are required");
+  if (!a.have_task) usage_error("--task is required");
+  if (!a.guide_path.empty() && (a.guide_delay < 0 || a.guide_horizon < 0))
+    usage_error("--guide-target needs --guide-delay and --guide-horizon");
+  if (a.guide_path.empty() && (a.guide_delay >= 0 || a.guide_horizon >= 0))
+    usage_error("--guide-delay / --guide-horizon need --guide-target");
+  if (!a.guide_path.empty() && a.guide_horizon < a.guide_delay) usage_error("--guide-horizon must be >= --guide-delay");
+  return a;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  const Args args = parse(argc, argv);
+  const std::string &weights = args.weights, &head = args.head, &left = args.left, &right = args.right;
+  const std::string &noise_path = args.noise_path, &output = args.output, &dump_dir = args.dump_dir;
+  const std::string& guide_path = args.guide_path;
+  const long task = args.task, threads = args.threads, guide_delay = args.guide_delay, guide_horizon = args.guide_horizon;
+  const double guide_beta = args.guide_beta;
+  const lewam::model::BackendKind backend = args.backend;
 
   lewam::PolicyOptions opt;
   opt.threads = static_cast<int>(threads);

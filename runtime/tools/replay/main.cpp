@@ -20,10 +20,14 @@ const char* kUsage = R"(usage: lewam-replay DIR [options]
 
 Re-runs every recorded inference of DIR (written by lewam-run --record DIR) with the recorded camera frames, task,
 noise and RTC guidance, and compares each chunk with the one recorded. Prints "N of N chunks bit-identical", or the
-worst absolute and relative error of every chunk that differs.
+worst absolute and relative error of every chunk that differs. Before anything runs, the recording must be whole:
+every record from this recording (its id), none missing, duplicated, renumbered or out of order, and the manifest's
+final record count present. Options take "--opt VALUE" or "--opt=VALUE", each at most once.
 
   --weights FILE   weight file (default: the one named in DIR/manifest.json); its checksum must match the recording's
-  --backend cpu    inference backend (only cpu in this build)
+  --backend B      cpu, gles or auto (default: the recording's backend; bit-identity needs the same one)
+  --partial        replay an incomplete recording (a killed run, records lost to a full disk): the records present,
+                   saying what is missing
   --threads N      policy worker threads (default: the recording's; the result does not depend on it)
   --isa NAME       kernel path: portable, avx2, avx512f, avx512bf16, neon, neonbf16 (default: the recording's when this CPU
                    has it)
@@ -50,103 +54,79 @@ std::string hex32(uint32_t v) {
   return b;
 }
 
-}  // namespace
-
-int main(int argc, char** argv) {
-  std::string dir, weights, backend = "cpu", isa;
+struct Options {
+  std::string dir, weights, backend, isa;
   int threads = 0;
   double tolerance = -1;
-  for (int i = 1; i < argc; ++i) {
-    const std::string o = argv[i];
-    auto val = [&]() -> std::string {
-      if (i + 1 >= argc) usage_error(o + " needs a value");
-      return argv[++i];
-    };
+  bool partial = false;
+};
+
+Options parse(int argc, char** argv) {
+  Options o;
+  cli::ArgParser p(argc, argv, usage_error);
+  while (p.next()) {
     std::string err;
-    if (o == "--help" || o == "-h") {
+    if (p.is("--help") || p.is("-h")) {
       std::fputs(kUsage, stdout);
-      return 0;
-    } else if (o == "--weights") {
-      weights = val();
-    } else if (o == "--backend") {
-      backend = val();
-    } else if (o == "--isa") {
-      isa = val();
-    } else if (o == "--threads") {
+      std::exit(0);
+    } else if (p.is("--weights")) {
+      o.weights = p.value();
+    } else if (p.is("--backend")) {
+      o.backend = p.value();
+      model::BackendKind k{};
+      if (!model::backend_kind_from_name(o.backend, k)) usage_error("--backend: expected cpu, gles or auto, got '" + o.backend + "'");
+    } else if (p.is("--isa")) {
+      o.isa = p.value();
+    } else if (p.is("--threads")) {
       long long n = 0;
-      if (!cli::parse_int(o, val(), 1, 256, n, err)) usage_error(err);
-      threads = static_cast<int>(n);
-    } else if (o == "--tolerance") {
-      if (!cli::parse_double(o, val(), 0.0, 1e9, tolerance, err)) usage_error(err);
-    } else if (!o.empty() && o[0] == '-') {
-      usage_error("unknown option " + o);
-    } else if (dir.empty()) {
-      dir = o;
+      if (!cli::parse_int("--threads", p.value(), 1, 256, n, err)) usage_error(err);
+      o.threads = static_cast<int>(n);
+    } else if (p.is("--tolerance")) {
+      if (!cli::parse_double("--tolerance", p.value(), 0.0, 1e9, o.tolerance, err)) usage_error(err);
+    } else if (p.is("--partial")) {
+      p.flag();
+      o.partial = true;
+    } else if (!p.positional()) {
+      p.unknown();
+    } else if (o.dir.empty()) {
+      o.dir = p.name();
     } else {
-      usage_error("one recording directory only (got '" + dir + "' and '" + o + "')");
+      usage_error("one recording directory only (got '" + o.dir + "' and '" + p.name() + "')");
     }
   }
-  if (dir.empty()) usage_error("no recording directory");
-  if (backend != "cpu") usage_error("--backend: this build has only cpu, got '" + backend + "'");
+  if (o.dir.empty()) usage_error("no recording directory");
+  return o;
+}
 
-  auto manifest = read_manifest(dir);
-  if (!manifest) return refuse(manifest.message());
-  const Manifest& m = *manifest;
-  if (weights.empty()) weights = m.weights_path;
-  Manifest given;
-  if (Status s = read_weights_identity(weights, given); !s) return refuse(s.message());
-  if (given.weights_body_crc32c != m.weights_body_crc32c || given.weights_header_crc32c != m.weights_header_crc32c ||
-      given.weights_bytes != m.weights_bytes) {
-    return refuse(weights + " is not the weight file of this recording: checksum " + hex32(given.weights_body_crc32c) +
-                  " (" + std::to_string(given.weights_bytes) + " bytes), the recording used " +
-                  hex32(m.weights_body_crc32c) + " (" + std::to_string(m.weights_bytes) + " bytes, " + m.weights_path +
-                  ")");
+// The kernel path: asked for, else the recording's when this CPU has it (bit-identity needs the same path).
+// Returns an exit status, or -1 to go on.
+int select_isa(const Options& o, const Manifest& m) {
+  const std::string want_isa = !o.isa.empty() ? o.isa : m.isa;
+  if (want_isa.empty()) return -1;
+  kernels::Isa target{};
+  if (!kernels::isa_from_name(want_isa.c_str(), target)) {
+    if (!o.isa.empty()) usage_error("--isa: unknown path '" + o.isa + "'");
+    std::fprintf(stderr, "lewam-replay: warning: the recording's ISA '%s' is unknown to this build\n", m.isa.c_str());
+    return -1;
   }
-  // The kernel path: asked for, else the recording's when this CPU has it (bit-identity needs the same path).
-  const std::string want_isa = !isa.empty() ? isa : m.isa;
-  if (!want_isa.empty()) {
-    kernels::Isa target{};
-    if (!kernels::isa_from_name(want_isa.c_str(), target)) {
-      if (!isa.empty()) usage_error("--isa: unknown path '" + isa + "'");
-      std::fprintf(stderr, "lewam-replay: warning: the recording's ISA '%s' is unknown to this build\n", m.isa.c_str());
-    } else {
-      kernels::set_isa(target);
-      if (kernels::active_isa() != target) {
-        if (!isa.empty()) return refuse("--isa " + isa + ": this CPU cannot run it");
-        std::fprintf(stderr, "lewam-replay: warning: this CPU lacks the recording's ISA %s; replaying on %s\n",
-                     m.isa.c_str(), kernels::isa_name(kernels::active_isa()));
-      }
-    }
+  kernels::set_isa(target);
+  if (kernels::active_isa() != target) {
+    if (!o.isa.empty()) return refuse("--isa " + o.isa + ": this CPU cannot run it");
+    std::fprintf(stderr, "lewam-replay: warning: this CPU lacks the recording's ISA %s; replaying on %s\n",
+                 m.isa.c_str(), kernels::isa_name(kernels::active_isa()));
   }
-  if (m.build != recorder_build_version())
-    std::fprintf(stderr, "lewam-replay: note: recorded by build %s, replaying with %s (bit-identity is expected on the same build)\n",
-                 m.build.c_str(), recorder_build_version());
+  return -1;
+}
 
-  auto files = list_records(dir);
-  if (!files) return refuse(files.message());
-  // Every record is verified (CRC, sizes) before anything runs: a damaged recording is refused as a whole.
-  std::vector<RecordData> records;
-  for (const std::string& f : *files) {
-    auto r = read_record(f);
-    if (!r) return refuse(r.message());
-    records.push_back(std::move(*r));
-  }
-  if (records.empty()) return refuse(dir + ": no records (req-*.lwr)");
-
-  PolicyOptions po;
-  po.threads = threads > 0 ? threads : (m.threads > 0 ? m.threads : 2);
-  auto p = Policy::create(weights, po);
-  if (!p) return refuse("cannot load the policy: " + p.message());
-  Policy& policy = **p;
-  std::printf("lewam-replay: %s: %zu records, weights %s, isa %s, %d threads\n", dir.c_str(), records.size(),
-              weights.c_str(), kernels::isa_name(kernels::active_isa()), po.threads);
-
+// Compares every record's chunk with a fresh inference; prints the per-chunk errors and the verdict.
+int compare(Policy& policy, const std::vector<RecordData>& records, const std::vector<std::string>& files,
+            double tolerance) {
   std::vector<float> out(static_cast<size_t>(policy.horizon() * policy.action_dim()));
   size_t identical = 0, within = 0;
   double worst_abs = 0, worst_rel = 0;
   for (size_t k = 0; k < records.size(); ++k) {
     const RecordData& r = records[k];
-    const std::string name = (*files)[k].substr((*files)[k].find_last_of('/') + 1);
+    const std::string name = files[k].substr(files[k].find_last_of('/') + 1);
     if (r.horizon != policy.horizon() || r.action_dim != policy.action_dim()) {
       return refuse(name + ": horizon/action_dim " + std::to_string(r.horizon) + "/" + std::to_string(r.action_dim) +
                     " differ from the weights' " + std::to_string(policy.horizon()) + "/" +
@@ -186,4 +166,55 @@ int main(int argc, char** argv) {
   }
   const bool pass = identical == records.size() || (tolerance >= 0 && within == records.size());
   return pass ? 0 : 1;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  const Options o = parse(argc, argv);
+  auto manifest = read_manifest(o.dir);
+  if (!manifest) return refuse(manifest.message());
+  const Manifest& m = *manifest;
+  const std::string weights = o.weights.empty() ? m.weights_path : o.weights;
+  Manifest given;
+  if (Status s = read_weights_identity(weights, given); !s) return refuse(s.message());
+  if (given.weights_body_crc32c != m.weights_body_crc32c || given.weights_header_crc32c != m.weights_header_crc32c ||
+      given.weights_bytes != m.weights_bytes) {
+    return refuse(weights + " is not the weight file of this recording: checksum " + hex32(given.weights_body_crc32c) +
+                  " (" + std::to_string(given.weights_bytes) + " bytes), the recording used " +
+                  hex32(m.weights_body_crc32c) + " (" + std::to_string(m.weights_bytes) + " bytes, " + m.weights_path +
+                  ")");
+  }
+  if (int rc = select_isa(o, m); rc >= 0) return rc;
+  if (m.build != recorder_build_version())
+    std::fprintf(stderr, "lewam-replay: note: recorded by build %s, replaying with %s (bit-identity is expected on the same build)\n",
+                 m.build.c_str(), recorder_build_version());
+
+  auto files = list_records(o.dir);
+  if (!files) return refuse(files.message());
+  // Every record is verified (CRC, sizes, recording id, sequence) before anything runs: a damaged or incomplete
+  // recording is refused as a whole.
+  std::vector<RecordData> records;
+  for (const std::string& f : *files) {
+    auto r = read_record(f);
+    if (!r) return refuse(r.message());
+    records.push_back(std::move(*r));
+  }
+  std::string notes;
+  if (Status s = check_recording(m, records, o.partial, notes); !s) return refuse(o.dir + ": " + s.message());
+  if (!notes.empty()) std::fprintf(stderr, "lewam-replay: %s\n", notes.c_str());
+  if (records.empty()) return refuse(o.dir + ": no records (req-*.lwr)");
+
+  PolicyOptions po;
+  po.threads = o.threads > 0 ? o.threads : (m.threads > 0 ? m.threads : 2);
+  const std::string backend = o.backend.empty() ? m.backend : o.backend;
+  if (!model::backend_kind_from_name(backend, po.backend))
+    return refuse(o.dir + "/manifest.json: backend '" + backend + "' is unknown to this build");
+  auto p = Policy::create(weights, po);
+  if (!p) return refuse("cannot load the policy: " + p.message());
+  Policy& policy = **p;
+  std::printf("lewam-replay: %s: %zu records, weights %s, isa %s, %d threads, backend %s\n", o.dir.c_str(),
+              records.size(), weights.c_str(), kernels::isa_name(kernels::active_isa()), po.threads,
+              policy.backend_name().c_str());
+  return compare(policy, records, *files, o.tolerance);
 }

@@ -4,6 +4,7 @@
 #include <pthread.h>
 #include <sched.h>
 #include <signal.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -30,6 +31,8 @@
 #include "lewam/policy.h"
 #include "lewam/kernels/kernels.h"
 #include "lewam/hal/sim_dual_arm.h"
+#include "lewam/regular_file.h"
+#include "synthetic_weights.h"
 
 using namespace lewam;
 using namespace lewam::control;
@@ -58,10 +61,15 @@ Runs the LeWAM policy on two AgileX Piper arms at 30 Hz: cameras -> policy (acti
 control loop -> safety layer (limits, per-tick step limit, NaN/Inf rejection, geometry) -> arms. Without arguments it runs a
 10 s rollout of the demo weights on two simulated arms (separate lewam-fake-piper processes) with synthetic
 cameras and prints the summary. SIGINT, SIGTERM, SIGHUP and SIGQUIT stop the rollout cleanly (the arms hold, then
---stop-mode runs). Every number must be whole (no trailing text), finite and in range, else exit 2 naming the range.
+--stop-mode runs). Every number must be whole (no trailing text), decimal, finite and in range, else exit 2 naming
+the range. Options take "--opt VALUE" or "--opt=VALUE", each at most once; an empty value is refused.
 
 Model
-  --weights FILE         .lwm weight file (default: $LEWAM_WEIGHTS, else <exe_dir>/../share/lewam/demo.lwm)
+  --weights FILE         .lwm weight file (default: $LEWAM_WEIGHTS, else <exe_dir>/../share/lewam/demo.lwm, the
+                         demo's random weights). With --robot can the file must be named (--weights or
+                         $LEWAM_WEIGHTS) and must not be one made by lewam-export --synthetic
+  --allow-synthetic-weights
+                         with --robot can: accept the demo fallback or a synthetic (random) weight file
   --policy model|bringup model (default) or the model-free bring-up policy (delta 0: hold the observed pose;
                          --bringup-amplitude RAD makes the joints sway around it)
   --bringup-amplitude R  sway amplitude of the bring-up policy, rad (default 0)
@@ -127,7 +135,9 @@ Output
   --telemetry DIR        write ticks.csv, chunks.csv, events.csv, summary.txt, timing.png to DIR
   --record DIR           flight recorder: every inference (frames, state, task, noise, guidance, chunk) as
                          DIR/req-NNNNNN.lwr + DIR/manifest.json, and the telemetry files in DIR unless
-                         --telemetry names another folder; replay with lewam-replay DIR (--policy model only)
+                         --telemetry names another folder; replay with lewam-replay DIR (--policy model only).
+                         DIR must be new or empty
+  --record-overwrite     --record into a folder that holds an earlier recording: remove its records and manifest
   --print-sim-state      (simulated arms) print both simulators' state right after the stop and 100 ms later
   --quiet                only the summary
   --help                 this text
@@ -136,10 +146,12 @@ Exit status: 0 = the rollout ended by duration, cap or operator stop; 3 = a watc
 1 = a start-up error (the message names the part); 2 = bad arguments.
 )";
 
+
 struct Args {
   std::string weights, policy = "model", robot = "sim", can_left = "can_left", can_right = "can_right";
   std::string record;  // --record DIR
   std::string telemetry, stop_mode = "hold", sim_initial_q = "0,0.5,-0.5,0,0,0";
+  std::array<double, 6> initial_q{0, 0.5, -0.5, 0, 0, 0};  // sim_initial_q, parsed
   std::array<std::string, 3> cams{"synthetic", "synthetic", "synthetic"};
   int width = 320, height = 240, task = 0, threads = 0, inference_cpu = -1, execute_steps = 0, rt_priority = 80, cpu = -1, hal_priority = -1;
   double fps = 30, duration = 10, cap = 180, lead_ms = 50, inference_timeout = 1.0, first_chunk_timeout = 30;
@@ -148,12 +160,12 @@ struct Args {
   std::string schedule = "auto", rtc = "on";
   model::BackendKind backend = model::BackendKind::automatic;
   double settle_speed = 0.05, settle_max = 0.3, rtc_max_guidance = ChunkGuidance::kDefaultMaxGuidanceWeight;
-  bool mlock = true, quiet = false, print_sim = false;
+  bool mlock = true, quiet = false, print_sim = false, record_overwrite = false, allow_synthetic = false;
   std::string safety_file;                       // --safety (empty: platform defaults)
   std::optional<geometry::Box> workspace;        // --workspace
 };
 
-[[maybe_unused]] std::string exe_dir() {
+std::string exe_dir() {
   char buf[4096];
   const ssize_t n = readlink("/proc/self/exe", buf, sizeof(buf) - 1);
   if (n <= 0) return ".";
@@ -168,111 +180,125 @@ struct Args {
   std::exit(2);
 }
 
-// The 3-minute rollout cap (issue 14): with real arms (--robot can) --rollout-cap and --duration accept [1, 180] s
-// and nothing else, so no command line can switch the cap off or raise it. Simulated arms (sim, sim_thread, fake)
-// drive no hardware and accept up to an hour, for soak runs (docs/deployment.md §Watchdogs).
+// The 3-minute rollout cap: with real arms (--robot can) --rollout-cap and --duration accept [1, 180] s and nothing
+// else, so no command line can switch the cap off or raise it. Simulated arms (sim, sim_thread, fake) drive no
+// hardware and accept up to an hour, for soak runs (docs/deployment.md §Watchdogs).
 constexpr double kMaxRolloutCapS = 180.0;
 constexpr double kMaxSimRolloutCapS = 3600.0;
 
-// Strict integer in [lo, hi] (lewam/cli.h): no "2.7", no wrap-around of 4294967297; a usage error otherwise.
-long long strict_int(const std::string& opt, const char* v, long long lo, long long hi) {
-  long long out = 0;
-  std::string err;
-  if (!cli::parse_int(opt, v, lo, hi, out, err)) bad(err);
-  return out;
+// The typed readers of one option's value (lewam/cli.h: whole, decimal, finite, in range; a usage error otherwise).
+struct Values {
+  cli::ArgParser& p;
+  double real(double lo, double hi) {
+    double out = 0;
+    std::string err;
+    if (!cli::parse_double(p.name(), p.value(), lo, hi, out, err)) bad(err);
+    return out;
+  }
+  long long integer(long long lo, long long hi) {
+    long long out = 0;
+    std::string err;
+    if (!cli::parse_int(p.name(), p.value(), lo, hi, out, err)) bad(err);
+    return out;
+  }
+};
+
+// Model, robot and camera options; false when the option is none of them.
+bool parse_model_robot(cli::ArgParser& p, Values& v, Args& a) {
+  if (p.is("--weights")) a.weights = p.value();
+  else if (p.is("--allow-synthetic-weights")) p.flag(), a.allow_synthetic = true;
+  else if (p.is("--policy")) a.policy = p.value();
+  else if (p.is("--bringup-amplitude")) a.amplitude = v.real(0.0, 1.0);
+  else if (p.is("--task")) a.task = static_cast<int>(v.integer(0, 65535));  // the file's range is checked at start
+  else if (p.is("--backend")) {
+    const std::string b = p.value();
+    if (!model::backend_kind_from_name(b, a.backend)) bad("--backend: expected cpu, gles or auto, got '" + b + "'");
+  }
+  else if (p.is("--threads")) a.threads = static_cast<int>(v.integer(1, 16));  // model::kMaxThreads
+  else if (p.is("--inference-cpu")) a.inference_cpu = static_cast<int>(v.integer(0, CPU_SETSIZE - 1));
+  else if (p.is("--seed")) a.seed = static_cast<uint64_t>(v.integer(0, INT64_MAX));
+  else if (p.is("--robot")) a.robot = p.value();
+  else if (p.is("--can-left")) a.can_left = p.value();
+  else if (p.is("--can-right")) a.can_right = p.value();
+  else if (p.is("--sim-initial-q")) {
+    a.sim_initial_q = p.value();
+    std::string err;  // finite, inside one turn; the simulator clamps to its joint limits
+    if (!cli::parse_doubles("--sim-initial-q", a.sim_initial_q, a.initial_q.data(), 6, -6.3, 6.3, err)) bad(err);
+  }
+  else if (p.is("--stop-mode")) a.stop_mode = p.value();
+  else if (p.is("--gripper-scale")) a.gripper_scale = v.real(1e-3, 1000.0);
+  else if (p.is("--max-step-scale")) a.max_step_scale = v.real(0.01, 1.0);
+  else if (p.is("--cameras")) {
+    const std::string first = p.value();
+    if (first == "synthetic") {
+      a.cams = {"synthetic", "synthetic", "synthetic"};
+    } else {
+      const char* need = "--cameras needs 'synthetic' or three sources (head left right)";
+      a.cams[0] = first;
+      a.cams[1] = p.extra(need);
+      a.cams[2] = p.extra(need);
+    }
+  }
+  else if (p.is("--head")) a.cams[0] = p.value();
+  else if (p.is("--left")) a.cams[1] = p.value();
+  else if (p.is("--right")) a.cams[2] = p.value();
+  else if (p.is("--camera-size")) {
+    std::string err;
+    if (!cli::parse_size("--camera-size", p.value(), 16, 4096, 12, 4096, a.width, a.height, err)) bad(err);
+  }
+  else if (p.is("--camera-fps")) a.fps = v.real(1.0, 240.0);
+  else if (p.is("--safety")) a.safety_file = p.value();
+  else if (p.is("--workspace")) {
+    auto b = geometry::parse_workspace("--workspace", p.value());
+    if (!b) bad(b.message());
+    a.workspace = *b;
+  }
+  else return false;
+  return true;
 }
 
-// Strict real in [lo, hi] (lewam/cli.h): the whole string, finite, in range; a usage error otherwise.
-double strict_real(const std::string& opt, const char* v, double lo, double hi) {
-  double out = 0;
-  std::string err;
-  if (!cli::parse_double(opt, v, lo, hi, out, err)) bad(err);
-  return out;
+// Timing, watchdog and output options; false when the option is none of them.
+bool parse_timing_output(cli::ArgParser& p, Values& v, Args& a) {
+  if (p.is("--duration")) a.duration = v.real(0.0, kMaxSimRolloutCapS);  // 0 = until the cap; see kMaxRolloutCapS
+  else if (p.is("--rollout-cap")) a.cap = v.real(1.0, kMaxSimRolloutCapS);
+  else if (p.is("--execute-steps")) a.execute_steps = static_cast<int>(v.integer(1, 4096));
+  else if (p.is("--lead-margin")) a.lead_ms = v.real(0.0, 10000.0);
+  else if (p.is("--inference-timeout")) a.inference_timeout = v.real(0.01, 60.0);
+  else if (p.is("--first-chunk-timeout")) a.first_chunk_timeout = v.real(0.1, 600.0);
+  else if (p.is("--feedback-stale")) a.feedback_ms = v.real(1.0, 1000.0);
+  else if (p.is("--camera-stale")) a.camera_ms = v.real(1.0, 60000.0);
+  else if (p.is("--rt-priority")) a.rt_priority = static_cast<int>(v.integer(0, 99));
+  else if (p.is("--hal-priority")) a.hal_priority = static_cast<int>(v.integer(0, 99));
+  else if (p.is("--cpu")) a.cpu = static_cast<int>(v.integer(0, CPU_SETSIZE - 1));
+  else if (p.is("--schedule")) a.schedule = p.value();
+  else if (p.is("--settle-speed")) a.settle_speed = v.real(1e-6, 10.0);
+  else if (p.is("--settle-max")) a.settle_max = v.real(0.0, 60.0);
+  else if (p.is("--rtc")) a.rtc = p.value();
+  else if (p.is("--rtc-max-guidance")) a.rtc_max_guidance = v.real(0.0, 1000.0);
+  else if (p.is("--no-mlock")) p.flag(), a.mlock = false;
+  else if (p.is("--telemetry")) a.telemetry = p.value();
+  else if (p.is("--record")) a.record = p.value();
+  else if (p.is("--record-overwrite")) p.flag(), a.record_overwrite = true;
+  else if (p.is("--quiet")) p.flag(), a.quiet = true;
+  else if (p.is("--print-sim-state")) p.flag(), a.print_sim = true;
+  else return false;
+  return true;
 }
 
 Args parse(int argc, char** argv) {
   Args a;
-  for (int i = 1; i < argc; ++i) {
-    const std::string o = argv[i];
-    auto val = [&]() -> const char* {
-      if (i + 1 >= argc) bad(o + " needs a value");
-      return argv[++i];
-    };
-    auto real = [&](double lo, double hi) { return strict_real(o, val(), lo, hi); };
-    auto integer = [&](long long lo, long long hi) { return strict_int(o, val(), lo, hi); };
-    if (o == "--help" || o == "-h") {
+  cli::ArgParser p(argc, argv, bad);
+  Values v{p};
+  while (p.next()) {
+    if (p.is("--help") || p.is("-h")) {
       std::fputs(kUsage, stdout);
       std::exit(0);
-    } else if (o == "--weights") a.weights = val();
-    else if (o == "--policy") a.policy = val();
-    else if (o == "--bringup-amplitude") a.amplitude = real(0.0, 1.0);
-    else if (o == "--task") a.task = static_cast<int>(integer(0, 65535));  // the file's range is checked at start
-    else if (o == "--backend") {
-      const std::string v = val();
-      if (!model::backend_kind_from_name(v, a.backend)) bad("--backend: expected cpu, gles or auto, got '" + v + "'");
     }
-    else if (o == "--threads") a.threads = static_cast<int>(integer(1, 16));  // model::kMaxThreads
-    else if (o == "--inference-cpu") a.inference_cpu = static_cast<int>(integer(0, CPU_SETSIZE - 1));
-    else if (o == "--seed") a.seed = static_cast<uint64_t>(integer(0, INT64_MAX));
-    else if (o == "--robot") a.robot = val();
-    else if (o == "--can-left") a.can_left = val();
-    else if (o == "--can-right") a.can_right = val();
-    else if (o == "--sim-initial-q") {
-      a.sim_initial_q = val();
-      double q[6];
-      std::string err;  // finite, inside one turn; the simulator clamps to its joint limits
-      if (!cli::parse_doubles(o, a.sim_initial_q, q, 6, -6.3, 6.3, err)) bad(err);
-    }
-    else if (o == "--stop-mode") a.stop_mode = val();
-    else if (o == "--gripper-scale") a.gripper_scale = real(1e-3, 1000.0);
-    else if (o == "--max-step-scale") a.max_step_scale = real(0.01, 1.0);
-    else if (o == "--cameras") {
-      const std::string first = val();
-      if (first == "synthetic") {
-        a.cams = {"synthetic", "synthetic", "synthetic"};
-      } else {
-        if (i + 2 >= argc) bad("--cameras needs 'synthetic' or three sources (head left right)");
-        a.cams = {first, argv[i + 1], argv[i + 2]};
-        i += 2;
-      }
-    } else if (o == "--head") a.cams[0] = val();
-    else if (o == "--left") a.cams[1] = val();
-    else if (o == "--right") a.cams[2] = val();
-    else if (o == "--camera-size") {
-      std::string err;
-      if (!cli::parse_size(o, val(), 16, 4096, 12, 4096, a.width, a.height, err)) bad(err);  // camera limit 4096
-    } else if (o == "--camera-fps") a.fps = real(1.0, 240.0);
-    else if (o == "--duration") a.duration = real(0.0, kMaxSimRolloutCapS);  // 0 = until the cap; see kMaxRolloutCapS
-    else if (o == "--rollout-cap") a.cap = real(1.0, kMaxSimRolloutCapS);
-    else if (o == "--execute-steps") a.execute_steps = static_cast<int>(integer(1, 4096));
-    else if (o == "--lead-margin") a.lead_ms = real(0.0, 10000.0);
-    else if (o == "--inference-timeout") a.inference_timeout = real(0.01, 60.0);
-    else if (o == "--first-chunk-timeout") a.first_chunk_timeout = real(0.1, 600.0);
-    else if (o == "--feedback-stale") a.feedback_ms = real(1.0, 1000.0);
-    else if (o == "--camera-stale") a.camera_ms = real(1.0, 60000.0);
-    else if (o == "--rt-priority") a.rt_priority = static_cast<int>(integer(0, 99));
-    else if (o == "--hal-priority") a.hal_priority = static_cast<int>(integer(0, 99));
-    else if (o == "--cpu") a.cpu = static_cast<int>(integer(0, CPU_SETSIZE - 1));
-    else if (o == "--schedule") a.schedule = val();
-    else if (o == "--settle-speed") a.settle_speed = strict_real(o, val(), 1e-6, 10.0);
-    else if (o == "--settle-max") a.settle_max = strict_real(o, val(), 0.0, 60.0);
-    else if (o == "--rtc") a.rtc = val();
-    else if (o == "--rtc-max-guidance") a.rtc_max_guidance = strict_real(o, val(), 0.0, 1000.0);
-    else if (o == "--no-mlock") a.mlock = false;
-    else if (o == "--safety") a.safety_file = val();
-    else if (o == "--workspace") {
-      auto b = geometry::parse_workspace("--workspace", val());
-      if (!b) bad(b.message());
-      a.workspace = *b;
-    }
-    else if (o == "--telemetry") a.telemetry = val();
-    else if (o == "--record") a.record = val();
-    else if (o == "--quiet") a.quiet = true;
-    else if (o == "--print-sim-state") a.print_sim = true;
-    else bad("unknown option '" + o + "'");
+    if (!parse_model_robot(p, v, a) && !parse_timing_output(p, v, a)) p.unknown();
   }
   if (a.policy != "model" && a.policy != "bringup") bad("--policy: expected model or bringup");
   if (!a.record.empty() && a.policy != "model") bad("--record: needs --policy model (a replay re-runs the weights)");
+  if (a.record_overwrite && a.record.empty()) bad("--record-overwrite: needs --record DIR");
   if (ScheduleMode m{}; !parse_schedule(a.schedule, m)) bad("--schedule: expected async, sync or auto, got '" + a.schedule + "'");
   if (a.rtc != "on" && a.rtc != "off") bad("--rtc: expected on or off, got '" + a.rtc + "'");
   if (a.stop_mode != "hold" && a.stop_mode != "rest" && a.stop_mode != "rest_disable") bad("--stop-mode: expected hold, rest or rest_disable");
@@ -293,81 +319,176 @@ bool stop_requested(const char* during) {
   return true;
 }
 
-}  // namespace
-
-int main(int argc, char** argv) {
-  const Args a = parse(argc, argv);
-  // Safety geometry: platform defaults, then --safety FILE, then --workspace (a bad file is a start-up error).
-  geometry::GeometryConfig geometry_cfg;
-  if (!a.safety_file.empty()) {
-    auto g = geometry::load_geometry_config(a.safety_file);
-    if (!g) {
-      std::fprintf(stderr, "lewam-run: %s\n", g.message().c_str());
-      return 1;
-    }
-    geometry_cfg = *g;
-  }
-  if (a.workspace) geometry_cfg.workspace[0] = geometry_cfg.workspace[1] = *a.workspace;
+void install_signal_handlers() {
   struct sigaction sa {};
   sa.sa_handler = on_signal;
   sigemptyset(&sa.sa_mask);
   sa.sa_flags = SA_RESTART;
   // SIGHUP (the SSH session to the robot closed) and SIGQUIT (Ctrl-backslash) stop like SIGINT/SIGTERM: the arms
-  // hold, the stop sequence runs and the summary is printed; their default actions killed the program mid-motion.
+  // hold, the stop sequence runs and the summary is printed; their default actions would kill it mid-motion.
   for (int sig : {SIGINT, SIGTERM, SIGHUP, SIGQUIT}) sigaction(sig, &sa, nullptr);
-  auto say = [&](const std::string& s) {
-    if (!a.quiet) std::fprintf(stderr, "lewam: %s\n", s.c_str());
-  };
+}
 
-  // 1. Policy.
+// What a start-up step reports: nothing on success, else the message for stderr (exit 1).
+using Step = std::optional<std::string>;
+
+struct Run {
+  explicit Run(const Args& args) : a(args) {}
+  const Args& a;
+  geometry::GeometryConfig geometry;
   std::unique_ptr<Policy> policy;
-  std::string weights_used;  // for the recorder's manifest
+  std::string weights;  // the file the policy came from (model policy)
   int policy_threads = 0;
+  std::unique_ptr<CameraRig> cameras;
+  std::string telemetry_dir;
+  std::unique_ptr<Recorder> recorder;
+  Manifest manifest;
+  std::unique_ptr<hal::ArmSystem> arms;
+  hal::DualArm* dual = nullptr;
+
+  void say(const std::string& s) const {
+    if (!a.quiet) std::fprintf(stderr, "lewam: %s\n", s.c_str());
+  }
+  Step load_geometry();
+  Step make_policy();
+  Step check_weights_for_real_arms(const std::string& w) const;
+  Step make_cameras();
+  Step check_outputs();
+  Step make_recorder();
+  Step make_arms();
+  RolloutConfig rollout_config() const;
+  int drive();
+  int report(const RolloutReport& rep, const std::string& sim_report);
+};
+
+// Safety geometry: platform defaults, then --safety FILE, then --workspace (a bad file is a start-up error).
+Step Run::load_geometry() {
+  if (!a.safety_file.empty()) {
+    auto g = geometry::load_geometry_config(a.safety_file);
+    if (!g) return g.message();
+    geometry = *g;
+  }
+  if (a.workspace) geometry.workspace[0] = geometry.workspace[1] = *a.workspace;
+  return std::nullopt;
+}
+
+// Real arms are not driven by random weights unless the operator says so: not by the demo fallback (no file named)
+// and not by a file lewam-export --synthetic made (synthetic_weights.h tells it from its action statistics).
+Step Run::check_weights_for_real_arms(const std::string& w) const {
+  if (a.robot != "can" || a.allow_synthetic) return std::nullopt;
+  const char* env = std::getenv("LEWAM_WEIGHTS");
+  if (a.weights.empty() && !(env && *env))
+    return "--robot can: no weight file named (--weights or $LEWAM_WEIGHTS); the default is the demo's random "
+           "weights, which real arms do not run without --allow-synthetic-weights";
+  auto synthetic = run::weights_look_synthetic(w);
+  if (!synthetic) return "cannot load the policy: " + synthetic.message();
+  if (*synthetic)
+    return "--robot can: " + w + " holds synthetic (random) weights (lewam-export --synthetic; its action statistics "
+           "are the synthetic exporter's); real arms do not run them without --allow-synthetic-weights";
+  return std::nullopt;
+}
+
+Step Run::make_policy() {
   if (a.policy == "bringup") {
     BringUpPolicyConfig bc;
     bc.amplitude_rad = a.amplitude;
     policy = std::make_unique<BringUpPolicy>(bc);
     say("policy: bring-up (delta, amplitude " + std::to_string(a.amplitude) + " rad)");
-  } else {
-    std::string w = a.weights;
-    if (w.empty()) {
-      const char* env = std::getenv("LEWAM_WEIGHTS");
-      w = env && *env ? env : exe_dir() + "/../share/lewam/demo.lwm";
-    }
-    PolicyOptions po;
-    po.threads = a.threads > 0 ? a.threads : std::clamp(static_cast<int>(std::thread::hardware_concurrency()), 1, 16);
-    po.first_cpu = a.inference_cpu;
-    po.lock_memory = a.mlock;
-    po.noise_seed = a.seed;
-    po.backend = a.backend;
-    auto p = Policy::create(w, po);
-    if (!p) {
-      std::fprintf(stderr, "lewam-run: cannot load the policy: %s\n", p.message().c_str());
-      if (a.weights.empty()) std::fprintf(stderr, "lewam-run: (build the demo weights with `cmake --build <build> --target demo-weights`, or pass --weights)\n");
-      return 1;
-    }
-    policy = std::move(p.value());
-    weights_used = w;
-    policy_threads = po.threads;
-    say("policy: " + w + " (horizon " + std::to_string(policy->horizon()) + ", execute_steps " +
-        std::to_string(policy->config().execute_steps) + ", " +
-        (policy->config().action_mode == ActionMode::delta_joints ? "delta" : "absolute") + " joints, " +
-        std::to_string(po.threads) + " threads, backend " + policy->backend_name() + ")");
+    return std::nullopt;
   }
-  if (stop_requested("start-up")) return 0;
+  std::string w = a.weights;
+  if (w.empty()) {
+    const char* env = std::getenv("LEWAM_WEIGHTS");
+    w = env && *env ? env : exe_dir() + "/../share/lewam/demo.lwm";
+  }
+  if (Step s = check_weights_for_real_arms(w)) return s;
+  PolicyOptions po;
+  po.threads = a.threads > 0 ? a.threads : std::clamp(static_cast<int>(std::thread::hardware_concurrency()), 1, 16);
+  po.first_cpu = a.inference_cpu;
+  po.lock_memory = a.mlock;
+  po.noise_seed = a.seed;
+  po.backend = a.backend;
+  auto p = Policy::create(w, po);
+  if (!p) {
+    std::string m = "cannot load the policy: " + p.message();
+    if (a.weights.empty()) m += "\nlewam-run: (build the demo weights with `cmake --build <build> --target demo-weights`, or pass --weights)";
+    return m;
+  }
+  policy = std::move(p.value());
+  weights = w;
+  policy_threads = po.threads;
+  say("policy: " + w + " (horizon " + std::to_string(policy->horizon()) + ", execute_steps " +
+      std::to_string(policy->config().execute_steps) + ", " +
+      (policy->config().action_mode == ActionMode::delta_joints ? "delta" : "absolute") + " joints, " +
+      std::to_string(po.threads) + " threads, backend " + policy->backend_name() + ")");
+  return std::nullopt;
+}
 
-  // 2. Cameras (geometry checked at open).
+Step Run::make_cameras() {  // geometry checked at open
   std::array<CameraSpec, 3> specs;
   for (size_t i = 0; i < 3; ++i) specs[i] = CameraSpec{a.cams[i], a.width, a.height, a.fps};
   auto rig = CameraRig::open(specs);
-  if (!rig) {
-    std::fprintf(stderr, "lewam-run: %s\n", rig.message().c_str());
-    return 1;
-  }
-  std::unique_ptr<CameraRig> cameras = std::move(rig.value());
+  if (!rig) return rig.message();
+  cameras = std::move(rig.value());
+  return std::nullopt;
+}
 
-  // 3. Arms. Threads and processes the HAL creates inherit this thread's scheduling: SCHED_FIFO hal_priority
-  // (when permitted) while the arms are created and started, then this thread goes back to SCHED_OTHER.
+// Telemetry opens its files by name once the rollout runs, with the arms already started: a FIFO (or a device, or a
+// link to one) at one of those names would block that open and the whole stop path behind it. Refused here, before
+// the arms start.
+Step Run::check_outputs() {
+  telemetry_dir = !a.telemetry.empty() ? a.telemetry : a.record;
+  if (telemetry_dir.empty()) return std::nullopt;
+  struct stat st {};
+  if (::stat(telemetry_dir.c_str(), &st) != 0) return std::nullopt;  // created later
+  if (!S_ISDIR(st.st_mode)) return "telemetry: " + telemetry_dir + " is " + file_kind(st.st_mode) + ", expected a directory";
+  for (const char* name : {"ticks.csv", "chunks.csv", "events.csv", "summary.txt", "timing.png"}) {
+    const std::string path = telemetry_dir + "/" + name;
+    if (::lstat(path.c_str(), &st) != 0) continue;
+    if (!S_ISREG(st.st_mode))
+      return "telemetry: " + path + " is " + (S_ISLNK(st.st_mode) ? "a symbolic link" : file_kind(st.st_mode)) +
+             "; telemetry writes a regular file there (remove it or name another folder)";
+  }
+  return std::nullopt;
+}
+
+// Flight recorder (recorder.h): slots sized for the camera frames; the tick log is telemetry's ticks.csv. Made before
+// the arms start, so every refusal (a non-empty folder, a name JSON cannot hold) happens with the arms untouched.
+Step Run::make_recorder() {
+  if (a.record.empty()) return std::nullopt;
+  RecorderOptions ro;
+  ro.dir = a.record;
+  ro.overwrite = a.record_overwrite;
+  ro.max_width = a.width;
+  ro.max_height = a.height;
+  ro.horizon = policy->horizon();
+  ro.action_dim = policy->action_dim();
+  auto r = Recorder::create(ro);
+  if (!r) return "--record: " + r.message();
+  Manifest& m = manifest;
+  if (Status s = read_weights_identity(weights, m); !s) return "--record: " + s.message();
+  char resolved[PATH_MAX];
+  m.weights_path = realpath(weights.c_str(), resolved) ? resolved : weights;
+  m.build = recorder_build_version();
+  m.isa = kernels::isa_name(kernels::active_isa());
+  const std::string backend = policy->backend_name();  // "cpu (avx2, 2 threads)", "gles (renderer, version)"
+  m.backend = backend.substr(0, backend.find_first_of(" ;"));
+  m.threads = policy_threads;
+  m.schedule = a.schedule;
+  m.rtc = a.rtc == "on";
+  m.task_id = a.task;
+  m.noise_seed = a.seed;
+  m.ticks_file = telemetry_dir == a.record ? "ticks.csv" : telemetry_dir + "/ticks.csv";
+  m.recording_id = (*r)->recording_id();
+  if (Status s = write_manifest(a.record, m); !s) return "--record: " + s.message();
+  recorder = std::move(r.value());
+  say("recorder: " + a.record + " (" + std::to_string(ro.slots) + " slots, recording " + m.recording_id + ")");
+  return std::nullopt;
+}
+
+// Threads and processes the HAL creates inherit this thread's scheduling: SCHED_FIFO hal_priority (when permitted)
+// while the arms are created and started, then this thread goes back to its own.
+Step Run::make_arms() {
   sched_param keep{};
   int keep_policy = SCHED_OTHER;
   pthread_getschedparam(pthread_self(), &keep_policy, &keep);
@@ -375,14 +496,10 @@ int main(int argc, char** argv) {
     RtReport r = apply_realtime(RtRequest{.fifo_priority = a.hal_priority, .cpu = -1, .lock_memory = false, .nice = 0});
     if (!r.fifo && !a.quiet) std::fputs(("lewam: HAL threads: " + r.warnings).c_str(), stderr);
   }
-  std::unique_ptr<hal::ArmSystem> arms;
-  hal::DualArm* dual = nullptr;
   if (a.robot == "fake") {
     FakeArmConfig fc;
-    double q[6] = {0, 0.5, -0.5, 0, 0, 0};
-    std::sscanf(a.sim_initial_q.c_str(), "%lf,%lf,%lf,%lf,%lf,%lf", &q[0], &q[1], &q[2], &q[3], &q[4], &q[5]);
     for (int s = 0; s < 2; ++s)
-      for (int j = 0; j < 6; ++j) fc.initial[static_cast<size_t>(s * 7 + j)] = q[j];
+      for (size_t j = 0; j < 6; ++j) fc.initial[static_cast<size_t>(s * 7) + j] = a.initial_q[j];
     arms = std::make_unique<FakeArmSystem>(fc);
   } else {
     hal::SimDualArmConfig dc;
@@ -390,19 +507,12 @@ int main(int argc, char** argv) {
                  : a.robot == "sim_thread" ? hal::DualBackend::sim_thread : hal::DualBackend::sim_process;
     dc.left_interface = a.can_left;
     dc.right_interface = a.can_right;
-    if (a.robot == "sim") {
-      dc.sim_left_args = {"--initial-q", a.sim_initial_q};
-      dc.sim_right_args = {"--initial-q", a.sim_initial_q};
-    } else if (a.robot == "sim_thread") {
-      double q[6] = {0, 0.5, -0.5, 0, 0, 0};
-      std::sscanf(a.sim_initial_q.c_str(), "%lf,%lf,%lf,%lf,%lf,%lf", &q[0], &q[1], &q[2], &q[3], &q[4], &q[5]);
-      for (int j = 0; j < 6; ++j) dc.sim_left.initial_q[static_cast<size_t>(j)] = dc.sim_right.initial_q[static_cast<size_t>(j)] = q[j];
-    }
+    dc.sim_left_args = dc.sim_right_args = {"--initial-q", a.sim_initial_q};
+    dc.sim_left.initial_q = dc.sim_right.initial_q = a.initial_q;
     auto d = hal::create_dual_arm(dc);
     if (!d) {
       pthread_setschedparam(pthread_self(), keep_policy, &keep);
-      std::fprintf(stderr, "lewam-run: arms: %s\n", d.message().c_str());
-      return 1;
+      return "arms: " + d.message();
     }
     dual = d.value().get();
     arms = std::move(d.value());
@@ -410,22 +520,11 @@ int main(int argc, char** argv) {
   say("arms: starting (" + a.robot + ")");
   Status started = arms->start();
   pthread_setschedparam(pthread_self(), keep_policy, &keep);
-  if (Status s = std::move(started); !s) {
-    std::fprintf(stderr, "lewam-run: arm start-up failed: %s\n", s.message().c_str());
-    return 1;
-  }
-  if (stop_requested("arm start-up")) {
-    (void)arms->shutdown(hal::StopMode::hold);
-    return 0;
-  }
-  if (Status s = cameras->start(); !s) {
-    std::fprintf(stderr, "lewam-run: %s\n", s.message().c_str());
-    (void)arms->shutdown(hal::StopMode::hold);
-    return 1;
-  }
-  say("cameras: " + cameras->describe());
+  if (!started) return "arm start-up failed: " + started.message();
+  return std::nullopt;
+}
 
-  // 4. Rollout.
+RolloutConfig Run::rollout_config() const {
   RolloutConfig rc;
   rc.task_id = a.task;
   rc.execute_steps = a.execute_steps;
@@ -441,51 +540,33 @@ int main(int argc, char** argv) {
   rc.watchdog.feedback_stale_ns = ns(a.feedback_ms * 1e-3);
   rc.watchdog.camera_stale_ns = ns(a.camera_ms * 1e-3);
   rc.safety.max_step_scale = a.max_step_scale;
-  rc.safety.geometry = geometry_cfg;
+  rc.safety.geometry = geometry;
   parse_schedule(a.schedule, rc.loop.schedule);
   rc.loop.settle_speed_rad_s = a.settle_speed;
   rc.loop.settle_max_ns = ns(a.settle_max);
   rc.inference.rtc = a.rtc == "on";
   rc.inference.rtc_max_guidance = static_cast<float>(a.rtc_max_guidance);
+  rc.inference.recorder = recorder.get();
   rc.stop_mode = a.stop_mode == "rest" ? hal::StopMode::rest
                  : a.stop_mode == "rest_disable" ? hal::StopMode::rest_disable : hal::StopMode::hold;
-  rc.telemetry_dir = a.telemetry;
-  // Flight recorder (recorder.h): slots sized for the camera frames; the tick log is telemetry's ticks.csv.
-  std::unique_ptr<Recorder> recorder;
-  if (!a.record.empty()) {
-    RecorderOptions ro;
-    ro.dir = a.record;
-    ro.max_width = a.width;
-    ro.max_height = a.height;
-    ro.horizon = policy->horizon();
-    ro.action_dim = policy->action_dim();
-    auto r = Recorder::create(ro);
-    Manifest m;
-    Status ms = r ? read_weights_identity(weights_used, m) : Status::ok();
-    if (r && ms) {
-      char resolved[PATH_MAX];
-      m.weights_path = realpath(weights_used.c_str(), resolved) ? resolved : weights_used;
-      m.build = recorder_build_version();
-      m.isa = kernels::isa_name(kernels::active_isa());
-      m.threads = policy_threads;
-      m.schedule = a.schedule;
-      m.rtc = a.rtc == "on";
-      m.task_id = a.task;
-      m.noise_seed = a.seed;
-      if (rc.telemetry_dir.empty()) rc.telemetry_dir = a.record;
-      m.ticks_file = rc.telemetry_dir == a.record ? "ticks.csv" : rc.telemetry_dir + "/ticks.csv";
-      ms = write_manifest(a.record, m);
-    }
-    if (!r || !ms) {
-      std::fprintf(stderr, "lewam-run: --record: %s\n", (!r ? r.message() : ms.message()).c_str());
-      (void)arms->shutdown(hal::StopMode::hold);
-      return 1;
-    }
-    recorder = std::move(r.value());
-    rc.inference.recorder = recorder.get();
-    say("recorder: " + a.record + " (" + std::to_string(ro.slots) + " slots)");
-  }
+  rc.telemetry_dir = telemetry_dir;
   rc.quiet = a.quiet;
+  return rc;
+}
+
+// The arms are started: cameras, the rollout (its stop sequence), the summary. Returns the exit status.
+int Run::drive() {
+  if (stop_requested("arm start-up")) {
+    (void)arms->shutdown(hal::StopMode::hold);
+    return 0;
+  }
+  if (Status s = cameras->start(); !s) {
+    std::fprintf(stderr, "lewam-run: %s\n", s.message().c_str());
+    (void)arms->shutdown(hal::StopMode::hold);
+    return 1;
+  }
+  say("cameras: " + cameras->describe());
+  RolloutConfig rc = rollout_config();
   char line[256];
   std::snprintf(line, sizeof(line), "rollout: %s, cap %.1f s, stop mode %s, task %d, schedule %s, rtc %s",
                 a.duration > 0 ? (std::to_string(a.duration).substr(0, std::to_string(a.duration).find('.') + 2) + " s").c_str()
@@ -496,7 +577,7 @@ int main(int argc, char** argv) {
   if (dual && dual->simulated() && a.print_sim) {
     // The simulators' view right after the loop stopped: the arms must hold (no new target sets between the two
     // snapshots). They are released by the shutdown sequence, so this is the last chance to look.
-    rc.on_stopped = [&](const LoopResult&) {
+    rc.on_stopped = [this, &sim_report](const LoopResult&) {
       for (int pass = 0; pass < 2; ++pass) {
         if (pass == 1) sleep_until_ns(mono_ns() + 100'000'000);
         for (hal::Side s : {hal::Side::left, hal::Side::right}) {
@@ -517,15 +598,53 @@ int main(int argc, char** argv) {
     (void)arms->shutdown(hal::StopMode::hold);
     return 1;
   }
-  std::fputs(rep->summary.to_text().c_str(), stdout);
+  return report(*rep, sim_report);
+}
+
+int Run::report(const RolloutReport& rep, const std::string& sim_report) {
+  std::fputs(rep.summary.to_text().c_str(), stdout);
   if (recorder) {
     recorder->close();
     std::printf("  %s\n", recorder->summary_line().c_str());
+    set_record_counts(*recorder, manifest);  // the count lewam-replay checks the records against
+    if (Status s = write_manifest(a.record, manifest); !s)
+      std::fprintf(stderr, "lewam-run: --record: the final manifest: %s\n", s.message().c_str());
   }
   std::fputs(sim_report.c_str(), stdout);
   if (!a.telemetry.empty()) std::printf("  telemetry           %s/{ticks,chunks,events}.csv, summary.txt, timing.png\n", a.telemetry.c_str());
   std::fflush(stdout);
-  if (!rep->shutdown_status) return 3;
-  const StopReason r = rep->loop.reason;
+  if (!rep.shutdown_status) return 3;
+  const StopReason r = rep.loop.reason;
   return (r == StopReason::duration_elapsed || r == StopReason::rollout_cap || r == StopReason::operator_stop) ? 0 : 3;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  const Args a = parse(argc, argv);
+  Run run(a);
+  install_signal_handlers();
+  for (Step (Run::*step)() : {&Run::load_geometry, &Run::make_policy, &Run::make_cameras, &Run::check_outputs,
+                              &Run::make_recorder}) {
+    if (Step err = (run.*step)()) {
+      std::fprintf(stderr, "lewam-run: %s\n", err->c_str());
+      return 1;
+    }
+    if (stop_requested("start-up")) return 0;
+  }
+  if (Step err = run.make_arms()) {
+    std::fprintf(stderr, "lewam-run: %s\n", err->c_str());
+    return 1;
+  }
+  // From here the arms are live: whatever fails, they hold and the stop sequence runs before the program ends.
+  try {
+    return run.drive();
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "lewam-run: internal error after the arms started: %s; holding and stopping\n", e.what());
+  } catch (...) {
+    std::fprintf(stderr, "lewam-run: internal error after the arms started; holding and stopping\n");
+  }
+  if (run.cameras) run.cameras->stop();
+  (void)run.arms->shutdown(hal::StopMode::hold);
+  return 1;
 }

@@ -10,18 +10,25 @@
 // record complete, and a partial one only under a temporary name that is never taken for a record. A write error
 // (disk full, I/O error) drops that record and counts it; the control loop never sees the disk.
 //
-// Record file, version 1 (all integers and floats little-endian, IEEE-754):
-//   [0, 64)    header: "LEWAMREC" u8[8], u32 version (1), u32 header_bytes (64), u64 payload_bytes,
-//              u32 payload_crc32c (CRC32C of the payload), u32 reserved (0), u8[28] reserved (0),
-//              u32 header_crc32c (CRC32C of bytes [0, 60))
+// A recording is one folder of one run: create() refuses a folder with anything in it (an earlier run's records would
+// replay as part of this one) unless told to overwrite, which removes the earlier records and manifest first. Every
+// record carries the recording's random 16-byte id (also in manifest.json) and its sequence number (0, 1, 2, ... in
+// the order the records were accepted); the manifest, rewritten when the run ends, gives the count. A deleted,
+// duplicated, renumbered, swapped or foreign record, or an unfinished recording, is thus visible to check_recording().
+//
+// Record file, version 2 (all integers and floats little-endian, IEEE-754):
+//   [0, 64)    header: "LEWAMREC" u8[8], u32 version (2), u32 header_bytes (64), u64 payload_bytes,
+//              u32 payload_crc32c (CRC32C of the payload), u32 reserved (0), u8[16] recording_id,
+//              u64 sequence, u32 reserved (0), u32 header_crc32c (CRC32C of bytes [0, 60))
 //   payload:   u32 request, i32 task, i32 infer_status, i32 horizon, i32 action_dim, i32 width[3], i32 height[3],
 //              i32 have_state, i32 guidance_present, i32 guide_rows, i32 guide_delay, i32 guide_execution_horizon,
 //              f32 guide_max_weight, i64 t_request_ns, i64 t_obs_ns, i64 t_start_ns, i64 t_ready_ns,
 //              i64 camera_stamp_ns[3], i64 infer_total_ns, f64 state[14],
 //              f32 noise[horizon × action_dim], f32 guide_target[guide_rows × action_dim],
 //              f32 actions[horizon × action_dim], then the frames head, left, right: u8 RGB, rows packed (w × 3)
-// A file whose size is not 64 + payload_bytes, whose CRCs or magic/version do not match, or whose sizes disagree is
-// refused by read_record() with a message naming the file and the field.
+// A file whose size is not 64 + payload_bytes, whose CRCs or magic/version do not match, whose reserved fields are not
+// zero, whose request number is not the one in its name, or whose sizes disagree is refused by read_record() with a
+// message naming the file and the field. The header is checked before the payload is read.
 #pragma once
 
 #include <array>
@@ -38,12 +45,14 @@
 
 namespace lewam::control {
 
-constexpr uint32_t kRecordVersion = 1;
+constexpr uint32_t kRecordVersion = 2;
+constexpr size_t kRecordingIdBytes = 16;
 constexpr size_t kRecordHeaderBytes = 64;
 constexpr int kRecordStateDim = 14;
 
 struct RecorderOptions {
-  std::string dir;            // created if missing (one level); must be writable
+  std::string dir;            // created if missing (one level); must be writable and empty unless overwrite
+  bool overwrite = false;     // an existing recording in dir: remove its records and manifest (other files stay)
   int slots = 8;              // records that may wait for the disk (1..64)
   int max_width = 640;        // largest frame accepted (a larger one is dropped and counted)
   int max_height = 480;
@@ -90,10 +99,14 @@ class Recorder {
            write_failed_.load(std::memory_order_relaxed);
   }
   uint64_t write_failed() const noexcept { return write_failed_.load(std::memory_order_relaxed); }
+  uint64_t dropped_ring_full() const noexcept { return dropped_full_.load(std::memory_order_relaxed); }
+  uint64_t dropped_too_large() const noexcept { return dropped_size_.load(std::memory_order_relaxed); }
   const std::string& last_error() const noexcept { return last_error_; }  // after close(): the first write error
   // "recorder: N written, M dropped (...)"
   std::string summary_line() const;
   const std::string& dir() const noexcept { return opt_.dir; }
+  // The 16 random bytes every record carries, as 32 lowercase hex digits (the manifest's recording_id).
+  const std::string& recording_id() const noexcept { return id_hex_; }
 
  private:
   Recorder() = default;
@@ -115,10 +128,14 @@ class Recorder {
   std::thread writer_;
   int dir_fd_ = -1;
   std::string last_error_;
+  uint8_t id_[kRecordingIdBytes] = {};
+  std::string id_hex_;
 };
 
 // One record read back (owning copies).
 struct RecordData {
+  std::string recording_id;  // 32 hex digits
+  uint64_t sequence = 0;
   uint32_t request = 0;
   int task_id = 0;
   InferStatus status = InferStatus::ok;
@@ -149,7 +166,8 @@ struct RecordData {
   }
 };
 
-// Reads and verifies one record file (magic, version, sizes, both CRCs); the error names the file and the field.
+// Reads and verifies one record file (a regular file; magic, version, reserved fields, sizes, both CRCs, and the
+// request number against a req-N.lwr name); the error names the file and the field.
 Result<RecordData> read_record(const std::string& path);
 // Record files of a directory (req-<digits>.lwr, temporary names excluded), sorted by request number.
 Result<std::vector<std::string>> list_records(const std::string& dir);
@@ -169,6 +187,12 @@ struct Manifest {
   int task_id = 0;
   uint64_t noise_seed = 0;
   std::string ticks_file;              // the tick log (telemetry's ticks.csv), relative to the recording or absolute
+  std::string recording_id;            // Recorder::recording_id()
+  // Written when the run ends (absent while it runs, or when it was killed): sequence numbers handed out (records =
+  // Recorder::accepted()), and the inferences not recorded (a full ring or an oversized frame: no sequence number;
+  // a failed write: its sequence number is missing).
+  int64_t records = -1;
+  uint64_t dropped_ring_full = 0, dropped_too_large = 0, write_failed = 0;
 };
 // The build version compiled into this binary.
 const char* recorder_build_version() noexcept;
@@ -176,5 +200,13 @@ const char* recorder_build_version() noexcept;
 Status read_weights_identity(const std::string& path, Manifest& m);
 Status write_manifest(const std::string& dir, const Manifest& m);
 Result<Manifest> read_manifest(const std::string& dir);
+// The manifest's counts from a closed recorder (records, drops).
+void set_record_counts(const Recorder& r, Manifest& m);
+
+// Whether records (as list_records() ordered them, each read_record()-verified) are the whole recording m describes:
+// every one carries m's recording id, sequence numbers rise with the request numbers, and (unless partial) the
+// manifest has its final count and every sequence number 0..count-1 is there. partial accepts an unfinished
+// recording or missing records and says in notes what is missing. The error names the record and what is wrong.
+Status check_recording(const Manifest& m, const std::vector<RecordData>& records, bool partial, std::string& notes);
 
 }  // namespace lewam::control
