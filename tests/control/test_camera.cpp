@@ -45,7 +45,7 @@ TEST(CameraFolder, AFifoAmongTheImagesIsSkippedAtOpen) {
   int64_t stamp = 0;
   for (int i = 0; i < 3; ++i) EXPECT_TRUE(src->grab(rgb, stamp));
   fs::remove(d + "/a.png");
-  auto only_fifo = make_frame_source(CameraId::head, spec(d));  // before: blocked in imread at start-up
+  auto only_fifo = make_frame_source(CameraId::head, spec(d));  // an imread by name would block start-up
   const Status s = only_fifo->open();
   ASSERT_FALSE(s.is_ok());
   EXPECT_NE(s.message().find("no png/jpg/bmp images"), std::string::npos) << s.message();
@@ -63,7 +63,7 @@ TEST(CameraFolder, AnImageReplacedByAFifoWhileRunningFailsTheFrameInsteadOfBlock
   cv::Mat rgb(240, 320, CV_8UC3);
   int64_t stamp = 0;
   EXPECT_TRUE(src->grab(rgb, stamp));   // a.png
-  EXPECT_FALSE(src->grab(rgb, stamp));  // b.png, now a FIFO: before, the camera thread blocked here for good
+  EXPECT_FALSE(src->grab(rgb, stamp));  // b.png, now a FIFO: must fail, not block the thread
   EXPECT_TRUE(src->grab(rgb, stamp));   // a.png again
   fs::remove_all(d);
 }
@@ -72,13 +72,13 @@ TEST(CameraSource, ASingleImageIsNotACamera) {
   const std::string d = fresh_dir("single");
   write_png(d + "/one.png");
   const Status s = make_frame_source(CameraId::right, spec(d + "/one.png"))->open();
-  ASSERT_FALSE(s.is_ok());  // before: opened as a one-frame video, then camera_stale 1.8 s into the rollout
+  ASSERT_FALSE(s.is_ok());  // OpenCV would play it as a one-frame video
   EXPECT_NE(s.message().find("is a single image"), std::string::npos) << s.message();
   fs::remove_all(d);
 }
 
 TEST(CameraSource, AnIndexBeyondAnyDeviceIsAnError) {
-  const Status s = make_frame_source(CameraId::head, spec("2147483648"))->open();  // before: std::stoi aborted
+  const Status s = make_frame_source(CameraId::head, spec("2147483648"))->open();  // beyond int: no std::stoi
   ASSERT_FALSE(s.is_ok());
   EXPECT_NE(s.message().find("expected an integer in [0, 1023], got '2147483648'"), std::string::npos) << s.message();
 }

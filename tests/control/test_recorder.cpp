@@ -452,7 +452,7 @@ TEST(Recorder, ManifestIsReadStrictly) {
   with("\"rtc\": false", "\"rtc\": 0", "rtc: wrong type");
   fs::remove(dir + "/manifest.json");
   ASSERT_EQ(::mkfifo((dir + "/manifest.json").c_str(), 0644), 0);
-  auto fifo = read_manifest(dir);  // before: blocked in open for a writer
+  auto fifo = read_manifest(dir);  // a blocking open would wait for a writer
   ASSERT_FALSE(fifo.is_ok());
   EXPECT_NE(fifo.message().find("is a FIFO"), std::string::npos) << fifo.message();
   fs::remove(dir + "/manifest.json");
@@ -465,15 +465,15 @@ TEST(Recorder, ManifestIsReadStrictly) {
 
 TEST(Recorder, RecordThatIsNoFileOrJunkIsRefusedCheaply) {
   const std::string dir = fresh_dir("junk");
-  fs::create_directories(dir + "/req-000001.lwr");  // before: an uncaught ios_base::failure
+  fs::create_directories(dir + "/req-000001.lwr");  // a directory reads as a failing stream
   auto d = read_record(dir + "/req-000001.lwr");
   ASSERT_FALSE(d.is_ok());
   EXPECT_NE(d.message().find("is a directory"), std::string::npos) << d.message();
   ASSERT_EQ(::mkfifo((dir + "/req-000002.lwr").c_str(), 0644), 0);
-  auto f = read_record(dir + "/req-000002.lwr");  // before: blocked in open
+  auto f = read_record(dir + "/req-000002.lwr");  // a blocking open would wait for a writer
   ASSERT_FALSE(f.is_ok());
   EXPECT_NE(f.message().find("is a FIFO"), std::string::npos) << f.message();
-  {  // 3 GiB of sparse zeros: the header is refused before anything else is read (before: read whole, bad_alloc)
+  {  // 3 GiB of sparse zeros: the header is refused before anything else is read (never allocated)
     std::ofstream(dir + "/req-000003.lwr");
     fs::resize_file(dir + "/req-000003.lwr", uint64_t(3) << 30);
   }
@@ -487,7 +487,7 @@ TEST(Recorder, ManifestWithAPathJsonCannotHoldIsAnError) {
   const std::string dir = fresh_dir("utf8");
   fs::create_directories(dir);
   Manifest m;
-  m.weights_path = "w\xff.lwm";  // before: an uncaught type_error.316 out of lewam-run after the arms started
+  m.weights_path = "w\xff.lwm";  // JSON strings are UTF-8: dump() would throw
   const Status s = write_manifest(dir, m);
   ASSERT_FALSE(s.is_ok());
   EXPECT_NE(s.message().find("not valid UTF-8"), std::string::npos) << s.message();

@@ -200,11 +200,11 @@ TEST(GeometryConfig, ParsesAndNamesBadFields) {
 }
 
 TEST(GeometryConfig, HostileJsonGetsAShortError) {
-  const std::string deep = std::string(100000, '[') + std::string(100000, ']');  // before: dump() recursed to SIGSEGV
+  const std::string deep = std::string(100000, '[') + std::string(100000, ']');  // dump() would recurse that deep
   auto d = g::parse_geometry_config(deep);
   ASSERT_FALSE(d);
   EXPECT_NE(d.message().find("nested deeper than 64 levels"), std::string::npos) << d.message().substr(0, 200);
-  const std::string big = R"({"clearance": ")" + std::string(1 << 20, 'x') + R"("})";  // before: echoed whole
+  const std::string big = R"({"clearance": ")" + std::string(1 << 20, 'x') + R"("})";  // must not come back whole
   auto b = g::parse_geometry_config(big);
   ASSERT_FALSE(b);
   EXPECT_LT(b.message().size(), 300u);

@@ -18,6 +18,8 @@
 #include <cstring>
 #include <fstream>
 #include <iostream>
+#include <memory>
+#include <optional>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
@@ -106,7 +108,7 @@ struct Args {
 
 long integer(lewam::cli::ArgParser& p, long long lo, long long hi) {
   long long t = 0;
-  std::string err;  // lewam/cli.h: a whole integer (99999999999 once reached the policy as 1215752191)
+  std::string err;  // lewam/cli.h: a whole integer (99999999999 must not wrap to 1215752191)
   if (!lewam::cli::parse_int(p.name(), p.value(), lo, hi, t, err)) usage_error(err);
   return static_cast<long>(t);
 }
@@ -164,79 +166,17 @@ Args parse(int argc, char** argv) {
   return a;
 }
 
-}  // namespace
-
-int main(int argc, char** argv) {
-  const Args args = parse(argc, argv);
-  const std::string &weights = args.weights, &head = args.head, &left = args.left, &right = args.right;
-  const std::string &noise_path = args.noise_path, &output = args.output, &dump_dir = args.dump_dir;
-  const std::string& guide_path = args.guide_path;
-  const long task = args.task, threads = args.threads, guide_delay = args.guide_delay, guide_horizon = args.guide_horizon;
-  const double guide_beta = args.guide_beta;
-  const lewam::model::BackendKind backend = args.backend;
-
-  lewam::PolicyOptions opt;
-  opt.threads = static_cast<int>(threads);
-  opt.backend = backend;
-  auto policy = lewam::Policy::create(weights, opt);
-  if (!policy) return fail(policy.message());
-  lewam::Policy& p = **policy;
-  const auto& cfg = p.config();
-  if (task < 0 || task >= static_cast<long>(cfg.predictor.num_tasks))
-    return fail("--task " + std::to_string(task) + " is out of range: the model has " +
-                std::to_string(cfg.predictor.num_tasks) + " tasks (0.." + std::to_string(cfg.predictor.num_tasks - 1) +
-                ")");
-
-  cv::Mat img[3];
-  const char* roles[3] = {"head", "left", "right"};
-  const std::string paths[3] = {head, left, right};
-  for (int c = 0; c < 3; ++c) {
-    if (lewam::Status s = lewam::image::load_rgb(paths[c], roles[c], img[c]); !s) return fail(s.message());
-  }
-  lewam::ImageView views[3];
-  for (int c = 0; c < 3; ++c) views[c] = lewam::image::view_of(img[c]);
-
-  const size_t H = static_cast<size_t>(p.horizon()), A = static_cast<size_t>(p.action_dim());
-  std::vector<float> noise;
-  if (!noise_path.empty()) {
-    const size_t expected = H * A * sizeof(float);
-    size_t size = 0;
-    std::string err;
-    if (!read_floats(noise_path, "noise file", expected, noise, size, err)) return fail(err);
-    if (size != expected)
-      return fail("noise file " + noise_path + " has " + std::to_string(size) + " bytes, expected " +
-                  std::to_string(expected) + " (float32 [" + std::to_string(H) + "][" + std::to_string(A) + "])");
-  }
-
-  std::vector<float> guide_target;
-  lewam::ChunkGuidance guide;
-  if (!guide_path.empty()) {
-    const size_t row = A * sizeof(float);
-    size_t size = 0;
-    std::string err;
-    if (!read_floats(guide_path, "guidance target", H * row, guide_target, size, err)) return fail(err);
-    if (size == 0 || size % row != 0 || size / row > H)
-      return fail("guidance target " + guide_path + " has " + std::to_string(size) +
-                  " bytes, expected float32 [rows][" + std::to_string(A) + "] with 1 <= rows <= " + std::to_string(H));
-    guide_target.resize(H * A, 0.0f);
-    guide.target = guide_target.data();
-    guide.target_rows = static_cast<int>(size / row);
-    guide.delay = static_cast<int>(guide_delay);
-    guide.execution_horizon = static_cast<int>(guide_horizon);
-    guide.max_guidance_weight = static_cast<float>(guide_beta);
-  }
-
-  const size_t S = cfg.encoder.image_size, grid = S / cfg.encoder.patch_size, Pe = grid * grid;
-  const size_t E = cfg.encoder.hidden, L = cfg.encoder.layers, P = cfg.predictor.context_length;
-  const size_t D = cfg.predictor.token_dim;
+// The intermediate tensors --dump-stages writes, sized from the file's config.
+struct Stages {
   std::vector<float> enc_in, layers, fused, vtok, vel, xnorm;
   lewam::StageCapture cap;
-  const bool dump = !dump_dir.empty();
-  if (dump) {
+  void allocate(const auto& cfg, size_t H, size_t A) {  // the file's ModelConfig
+    const size_t S = cfg.encoder.image_size, grid = S / cfg.encoder.patch_size, Pe = grid * grid;
+    const size_t E = cfg.encoder.hidden, L = cfg.encoder.layers, P = cfg.predictor.context_length;
     enc_in.resize(3 * S * S);
     layers.resize(L * Pe * E);
     fused.resize(Pe * E);
-    vtok.resize(P * D);
+    vtok.resize(P * cfg.predictor.token_dim);
     vel.resize(H * A);
     xnorm.resize(H * A);
     cap.encoder_input = enc_in.data();
@@ -246,54 +186,140 @@ int main(int argc, char** argv) {
     cap.first_velocity = vel.data();
     cap.normalized_actions = xnorm.data();
   }
-  std::vector<float> actions(H * A);
-  // Printed once every input has been checked, so an input error is the first line on stderr.
-  std::cerr << "lewam-infer: backend " << p.backend_name() << " (--backend " << lewam::model::to_string(backend)
-            << ")\n";
-  const lewam::InferStatus st = p.infer(views[0], views[1], views[2], static_cast<int>(task),
-                                        noise.empty() ? nullptr : noise.data(), actions.data(), dump ? &cap : nullptr,
-                                        guide_path.empty() ? nullptr : &guide);
-  if (st == lewam::InferStatus::backend_failed)
-    return fail(std::string("inference failed: ") + lewam::to_string(st) + ": " + p.backend_failure());
-  if (st != lewam::InferStatus::ok) return fail(std::string("inference failed: ") + lewam::to_string(st));
-
-  if (dump) {
-    std::string err;
+  bool write(const std::string& dir, const std::vector<float>& actions, std::string& err) const {
     const std::pair<const char*, const std::vector<float>*> files[] = {
         {"encoder_input.f32", &enc_in}, {"encoder_layers.f32", &layers}, {"fused.f32", &fused},
         {"vision_tokens.f32", &vtok},   {"first_velocity.f32", &vel},    {"normalized_actions.f32", &xnorm},
         {"actions.f32", &actions}};
     for (const auto& [name, v] : files)
-      if (!write_f32(dump_dir + "/" + name, *v, err)) return fail(err + " (does --dump-stages " + dump_dir + " exist?)");
+      if (!write_f32(dir + "/" + name, *v, err)) return err += " (does --dump-stages " + dir + " exist?)", false;
+    return true;
   }
+};
 
-  const auto& t = p.last_timings();
-  nlohmann::json j;
-  j["actions"] = nlohmann::json::array();
-  for (size_t i = 0; i < H; ++i) {
-    nlohmann::json row = nlohmann::json::array();
-    for (size_t k = 0; k < A; ++k) row.push_back(actions[i * A + k]);
-    j["actions"].push_back(row);
+// One inference: the named steps main() runs; each returns an error message or nothing.
+struct Infer {
+  explicit Infer(const Args& args) : a(args) {}
+  const Args& a;
+  std::unique_ptr<lewam::Policy> policy;
+  size_t H = 0, A = 0;
+  cv::Mat img[3];
+  lewam::ImageView views[3];
+  std::vector<float> noise, guide_target, actions;
+  lewam::ChunkGuidance guide;
+  Stages stages;
+
+  using Step = std::optional<std::string>;
+  Step load_policy() {
+    lewam::PolicyOptions opt;
+    opt.threads = static_cast<int>(a.threads);
+    opt.backend = a.backend;
+    auto p = lewam::Policy::create(a.weights, opt);
+    if (!p) return p.message();
+    policy = std::move(p.value());
+    const uint32_t tasks = policy->config().predictor.num_tasks;
+    if (a.task < 0 || a.task >= static_cast<long>(tasks))
+      return "--task " + std::to_string(a.task) + " is out of range: the model has " + std::to_string(tasks) +
+             " tasks (0.." + std::to_string(tasks - 1) + ")";
+    H = static_cast<size_t>(policy->horizon());
+    A = static_cast<size_t>(policy->action_dim());
+    return std::nullopt;
   }
-  j["horizon"] = H;
-  j["action_dim"] = A;
-  j["task"] = task;
-  j["weights"] = weights;
-  if (!guide_path.empty())
-    j["guidance"] = {{"target", guide_path},     {"target_rows", guide.target_rows},
-                     {"delay", guide.delay},     {"execution_horizon", guide.execution_horizon},
-                     {"max_guidance_weight", guide.max_guidance_weight}};
-  j["timings_ms"] = {{"preprocess", t.preprocess_ns / 1e6}, {"encoder", t.encoder_ns / 1e6},
-                     {"adafuse", t.adafuse_ns / 1e6},       {"vision_proj", t.vision_proj_ns / 1e6},
-                     {"prefill", t.prefill_ns / 1e6},       {"steps", t.steps_ns / 1e6},
-                     {"total", t.total_ns / 1e6}};
-  const std::string text = j.dump(1);
-  if (output.empty()) {
-    std::cout << text << "\n";
-  } else {
-    std::ofstream f(output);
+  Step load_images() {
+    const char* roles[3] = {"head", "left", "right"};
+    const std::string* paths[3] = {&a.head, &a.left, &a.right};
+    for (int c = 0; c < 3; ++c) {
+      if (lewam::Status s = lewam::image::load_rgb(*paths[c], roles[c], img[c]); !s) return s.message();
+      views[c] = lewam::image::view_of(img[c]);
+    }
+    return std::nullopt;
+  }
+  Step read_noise() {
+    if (a.noise_path.empty()) return std::nullopt;
+    const size_t expected = H * A * sizeof(float);
+    size_t size = 0;
+    std::string err;
+    if (!read_floats(a.noise_path, "noise file", expected, noise, size, err)) return err;
+    if (size != expected)
+      return "noise file " + a.noise_path + " has " + std::to_string(size) + " bytes, expected " +
+             std::to_string(expected) + " (float32 [" + std::to_string(H) + "][" + std::to_string(A) + "])";
+    return std::nullopt;
+  }
+  Step read_guidance() {
+    if (a.guide_path.empty()) return std::nullopt;
+    const size_t row = A * sizeof(float);
+    size_t size = 0;
+    std::string err;
+    if (!read_floats(a.guide_path, "guidance target", H * row, guide_target, size, err)) return err;
+    if (size == 0 || size % row != 0 || size / row > H)
+      return "guidance target " + a.guide_path + " has " + std::to_string(size) + " bytes, expected float32 [rows][" +
+             std::to_string(A) + "] with 1 <= rows <= " + std::to_string(H);
+    guide_target.resize(H * A, 0.0f);
+    guide.target = guide_target.data();
+    guide.target_rows = static_cast<int>(size / row);
+    guide.delay = static_cast<int>(a.guide_delay);
+    guide.execution_horizon = static_cast<int>(a.guide_horizon);
+    guide.max_guidance_weight = static_cast<float>(a.guide_beta);
+    return std::nullopt;
+  }
+  Step run() {
+    if (!a.dump_dir.empty()) stages.allocate(policy->config(), H, A);
+    actions.assign(H * A, 0.0f);
+    // Printed once every input has been checked, so an input error is the first line on stderr.
+    std::cerr << "lewam-infer: backend " << policy->backend_name() << " (--backend "
+              << lewam::model::to_string(a.backend) << ")\n";
+    const lewam::InferStatus st =
+        policy->infer(views[0], views[1], views[2], static_cast<int>(a.task), noise.empty() ? nullptr : noise.data(),
+                      actions.data(), a.dump_dir.empty() ? nullptr : &stages.cap, a.guide_path.empty() ? nullptr : &guide);
+    if (st == lewam::InferStatus::backend_failed)
+      return std::string("inference failed: ") + lewam::to_string(st) + ": " + policy->backend_failure();
+    if (st != lewam::InferStatus::ok) return std::string("inference failed: ") + lewam::to_string(st);
+    if (std::string err; !a.dump_dir.empty() && !stages.write(a.dump_dir, actions, err)) return err;
+    return std::nullopt;
+  }
+  Step write_output() const {
+    const auto& t = policy->last_timings();
+    nlohmann::json j;
+    j["actions"] = nlohmann::json::array();
+    for (size_t i = 0; i < H; ++i) {
+      nlohmann::json row = nlohmann::json::array();
+      for (size_t k = 0; k < A; ++k) row.push_back(actions[i * A + k]);
+      j["actions"].push_back(row);
+    }
+    j["horizon"] = H;
+    j["action_dim"] = A;
+    j["task"] = a.task;
+    j["weights"] = a.weights;
+    if (!a.guide_path.empty())
+      j["guidance"] = {{"target", a.guide_path},  {"target_rows", guide.target_rows},
+                       {"delay", guide.delay},    {"execution_horizon", guide.execution_horizon},
+                       {"max_guidance_weight", guide.max_guidance_weight}};
+    j["timings_ms"] = {{"preprocess", t.preprocess_ns / 1e6}, {"encoder", t.encoder_ns / 1e6},
+                       {"adafuse", t.adafuse_ns / 1e6},       {"vision_proj", t.vision_proj_ns / 1e6},
+                       {"prefill", t.prefill_ns / 1e6},       {"steps", t.steps_ns / 1e6},
+                       {"total", t.total_ns / 1e6}};
+    // A path that is not UTF-8 shows as U+FFFD: JSON strings are UTF-8, and a throwing dump would lose the actions.
+    const std::string text = j.dump(1, ' ', false, nlohmann::json::error_handler_t::replace);
+    if (a.output.empty()) {
+      std::cout << text << "\n";
+      return std::nullopt;
+    }
+    std::ofstream f(a.output);
     f << text << "\n";
-    if (!f) return fail("cannot write " + output);
+    if (!f) return "cannot write " + a.output;
+    return std::nullopt;
   }
+};
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  const Args args = parse(argc, argv);
+  Infer run(args);
+  for (Infer::Step (Infer::*step)() : {&Infer::load_policy, &Infer::load_images, &Infer::read_noise,
+                                       &Infer::read_guidance, &Infer::run}) {
+    if (Infer::Step err = (run.*step)()) return fail(*err);
+  }
+  if (Infer::Step err = run.write_output()) return fail(*err);
   return 0;
 }
