@@ -54,4 +54,4 @@ add_test(NAME control.run_cli
          COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/test_run_cli.sh $<TARGET_FILE:lewam-run> $<TARGET_FILE:lewam-replay>
                  $<TARGET_FILE:lewam-infer> ${CMAKE_BINARY_DIR}/share/lewam/demo.lwm
                  ${CMAKE_CURRENT_BINARY_DIR}/run_cli_work)
-set_tests_properties(control.run_cli PROPERTIES LABELS "control" TIMEOUT 300)
+set_tests_properties(control.run_cli PROPERTIES LABELS "control" RUN_SERIAL TRUE TIMEOUT 300)

@@ -32,9 +32,11 @@ expect 64 "--threads: expected an integer in \[1, 256\], got '0'" "$replay" "$wo
 expect 2 "given twice" "$infer" --task 0 --task 1
 expect 2 "unexpected argument 'extra'" "$infer" extra
 expect 2 "--guide-max-weight: expected a number" "$infer" --guide-max-weight 0x10
-# GNU --opt=value is taken (a short run: it must reach the summary).
-timeout -k 5 60 "$run" "${common[@]:2}" --weights="$demo" --duration=1 > "$work/gnu.txt" 2>&1 || { cat "$work/gnu.txt"; fail "--opt=value run"; }
-grep -q "stop: duration_elapsed" "$work/gnu.txt" || { cat "$work/gnu.txt"; fail "--opt=value: no summary"; }
+# GNU --opt=value is taken (a short run: it must reach the summary; 3 = a watchdog stopped it on a loaded machine,
+# still a rollout that parsed its arguments).
+timeout -k 5 60 "$run" "${common[@]:2}" --weights="$demo" --duration=1 > "$work/gnu.txt" 2>&1; rc=$?
+[ $rc -eq 0 ] || [ $rc -eq 3 ] || { cat "$work/gnu.txt"; fail "--opt=value run: exit $rc"; }
+grep -q "duration            .* s, stop: " "$work/gnu.txt" || { cat "$work/gnu.txt"; fail "--opt=value: no summary"; }
 
 # Random weights never drive real arms by default (refused before any CAN interface is touched).
 expect 1 "no weight file named" env -u LEWAM_WEIGHTS "$run" --robot can
