@@ -6,11 +6,13 @@
 #include <unistd.h>
 
 #include <filesystem>
+#include <fstream>
 #include <string>
 
 #include <opencv2/imgcodecs.hpp>
 
 #include "lewam/control/camera.h"
+#include "lewam/control/realtime.h"
 
 using namespace lewam;
 using namespace lewam::control;
@@ -65,6 +67,25 @@ TEST(CameraFolder, AnImageReplacedByAFifoWhileRunningFailsTheFrameInsteadOfBlock
   EXPECT_TRUE(src->grab(rgb, stamp));   // a.png
   EXPECT_FALSE(src->grab(rgb, stamp));  // b.png, now a FIFO: must fail, not block the thread
   EXPECT_TRUE(src->grab(rgb, stamp));   // a.png again
+  fs::remove_all(d);
+}
+
+TEST(CameraRig, CorruptFramesOfAFolderAreCounted) {
+  const std::string d = fresh_dir("corrupt");
+  write_png(d + "/a.png");
+  write_png(d + "/b.png");
+  std::array<CameraSpec, 3> specs{spec(d), spec(d), spec(d)};
+  auto rig = CameraRig::open(specs);
+  ASSERT_TRUE(rig.is_ok()) << rig.message();
+  { std::ofstream(d + "/b.png", std::ios::trunc) << "not a png"; }
+  ASSERT_TRUE((*rig)->start().is_ok());
+  const int64_t until = mono_ns() + 2'000'000'000;
+  while ((*rig)->failed_frames(2) < 3 && mono_ns() < until) sleep_until_ns(mono_ns() + 5'000'000);
+  (*rig)->stop();
+  for (int i = 0; i < 3; ++i) {
+    EXPECT_GE((*rig)->failed_frames(i), 1u) << i;  // every other frame is b.png
+    EXPECT_GE((*rig)->frames(i), 1u) << i;
+  }
   fs::remove_all(d);
 }
 

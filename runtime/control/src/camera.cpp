@@ -326,6 +326,7 @@ void CameraRig::capture_loop(Cam& cam) noexcept {
     }
     if (!ok) {
       cam.failed.store(true);
+      cam.failures.fetch_add(1, std::memory_order_relaxed);
       sleep_until_ns(mono_ns() + 10'000'000);
       continue;
     }

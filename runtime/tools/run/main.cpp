@@ -603,6 +603,10 @@ int Run::drive() {
 
 int Run::report(const RolloutReport& rep, const std::string& sim_report) {
   std::fputs(rep.summary.to_text().c_str(), stdout);
+  std::printf("  camera frames failed head %llu, left %llu, right %llu (unreadable or undecodable: skipped)\n",
+              static_cast<unsigned long long>(cameras->failed_frames(0)),
+              static_cast<unsigned long long>(cameras->failed_frames(1)),
+              static_cast<unsigned long long>(cameras->failed_frames(2)));
   if (recorder) {
     recorder->close();
     std::printf("  %s\n", recorder->summary_line().c_str());

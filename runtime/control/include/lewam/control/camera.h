@@ -76,6 +76,9 @@ class CameraRig {
   int64_t newest_stamp_ns(int i) const noexcept { return cams_[static_cast<size_t>(i)]->newest.load(std::memory_order_acquire); }
   int64_t oldest_newest_stamp_ns() const noexcept;
   uint64_t frames(int i) const noexcept { return cams_[static_cast<size_t>(i)]->count.load(std::memory_order_relaxed); }
+  // Frames camera i could not deliver (unreadable or undecodable file, a device read that failed, a frame whose size
+  // changed): skipped, and counted so a summary can say so.
+  uint64_t failed_frames(int i) const noexcept { return cams_[static_cast<size_t>(i)]->failures.load(std::memory_order_relaxed); }
 
   // Test hook: camera i stops publishing (its thread keeps running, frames are discarded), like a dead USB camera.
   void inject_stall(int i, bool stalled) noexcept { cams_[static_cast<size_t>(i)]->stalled.store(stalled); }
@@ -92,6 +95,7 @@ class CameraRig {
     std::atomic<uint64_t> count{0};
     std::atomic<bool> stalled{false};
     std::atomic<bool> failed{false};
+    std::atomic<uint64_t> failures{0};
     std::thread thread;
   };
   CameraRig() = default;
