@@ -133,7 +133,7 @@ void guided_prefix_matches(WeightDtype dtype) {
   hold.sync = true;
   hal::DualArmState st{};
   ASSERT_TRUE(rig.arm.read_state(st));
-  hold.held = measured_vector(st);
+  hold.held = st.measured();
   for (int i = 0; i < 14; ++i) hold.held[static_cast<size_t>(i)] += (i % 7 == 6) ? 0.01 : 0.3;
   ASSERT_TRUE(request_chunk(ch, hold, b));
   ASSERT_EQ(b.guidance, Chunk::Guidance::sync_hold);

@@ -134,7 +134,7 @@ void InferenceWorker::handle(uint32_t request) noexcept {
 
   Chunk& c = channel_.mailbox.write_buffer();
   c.t_obs_ns = std::min({stamps[0], stamps[1], stamps[2]});
-  c.obs_state = have_state ? measured_vector(st) : hal::DualVector{};
+  c.obs_state = have_state ? st.measured() : hal::DualVector{};
   c.t_request_ns = rec.t_request_ns;
   c.request = request;
   c.horizon = policy_.horizon();
@@ -200,7 +200,7 @@ void InferenceWorker::handle(uint32_t request) noexcept {
   note_latency(c.t_ready_ns - c.t_infer_start_ns);
   auto record = [&](const float* actions) noexcept {  // a copy into a preallocated slot, or dropped and counted
     if (!cfg_.recorder) return;
-    const hal::DualVector obs = have_state ? measured_vector(st) : hal::DualVector{};
+    const hal::DualVector obs = have_state ? st.measured() : hal::DualVector{};
     RecordInput r;
     r.request = request;
     r.task_id = cfg_.task_id;

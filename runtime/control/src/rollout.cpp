@@ -30,7 +30,7 @@ Result<RolloutReport> Rollout::run() {
                          " arm within 1 s (is ArmSystem::start() done?)");
   }
   SafetyLayer safety(arm_, cfg_.safety);
-  if (Status s = safety.init(measured_vector(st)); !s) return s;
+  if (Status s = safety.init(st.measured()); !s) return s;
 
   InferenceConfig icfg = cfg_.inference;
   icfg.task_id = cfg_.task_id;

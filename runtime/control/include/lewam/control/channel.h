@@ -44,16 +44,4 @@ struct ChunkChannel {
   }
 };
 
-// 14-D measured vector of a DualArmState in policy order (the HAL defines DualArmState::measured() too; this
-// header-only copy keeps lewam_control independent of the HAL library).
-inline hal::DualVector measured_vector(const hal::DualArmState& s) noexcept {
-  hal::DualVector v{};
-  for (int a = 0; a < 2; ++a) {
-    const auto& arm = s.arm[static_cast<size_t>(a)];
-    for (int j = 0; j < hal::kJointsPerArm; ++j) v[static_cast<size_t>(a * hal::kDofPerArm + j)] = arm.q[static_cast<size_t>(j)];
-    v[static_cast<size_t>(a * hal::kDofPerArm + hal::kJointsPerArm)] = arm.gripper_m;
-  }
-  return v;
-}
-
 }  // namespace lewam::control

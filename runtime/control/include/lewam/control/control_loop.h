@@ -78,6 +78,23 @@ class ControlLoop {
   RtReport apply_rt() const;
 
  private:
+  // run()'s state and its per-tick steps (control_loop.cpp), in the order one tick runs them.
+  struct RunState;
+  void wait_for_tick(RunState& s) noexcept;
+  void read_arms(RunState& s) noexcept;
+  void take_new_chunk(RunState& s) noexcept;
+  void switch_to(RunState& s, const Chunk& c, int64_t t0, int64_t k0) noexcept;
+  void update_auto_schedule(RunState& s) noexcept;
+  void find_action(RunState& s) noexcept;
+  void sync_settle(RunState& s) noexcept;
+  void evaluate_watchdogs(RunState& s) noexcept;
+  static void force_stop(WatchdogResult& wd, StopReason reason, uint8_t arm, int64_t now) noexcept;
+  void act(RunState& s) noexcept;
+  void record_stop(RunState& s) noexcept;
+  void execute_action(RunState& s) noexcept;
+  void request_next_chunk(RunState& s) noexcept;
+  void push_telemetry(RunState& s) noexcept;
+
   SafetyLayer& safety_;
   const hal::ArmSystem& arm_;
   ChunkChannel& channel_;

@@ -87,7 +87,8 @@ struct WatchdogConfig {
 // value converted to 0, a negative value) is replaced by its default above (rollout cap 180 s, first chunk 10 s,
 // inference 1 s, feedback 150 ms, cameras 300 ms); a negative duration means no planned end (the cap still
 // applies); a sync-wait factor that is not a finite value > 0 becomes 2. Watchdog applies this to its config;
-// lewam-run refuses such values before they get here (issue 14).
+// lewam-run refuses such values with an error before they get here, so that a typo reaches the operator instead
+// of silently becoming a default.
 WatchdogConfig sanitized(const WatchdogConfig& c) noexcept;
 
 struct WatchdogInputs {
