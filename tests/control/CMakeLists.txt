@@ -1,10 +1,11 @@
 # Unit tests of the control runtime (lewam_control): primitives, delay compensation, safety, watchdogs (fake
 # clock), scheduling rules and RTC targets, rollouts with a FakePolicy and an in-process FakeArmSystem (async, sync,
-# auto, RTC), RTC with the real tiny model, and the loop's zero-allocation check.
+# auto, RTC), RTC with the real tiny model, telemetry write failures, and the loop's zero-allocation check. The
+# stand-ins come from lewam_control_testing.
 
 function(lewam_control_test name labels)
   add_executable(${name} ${ARGN})
-  target_link_libraries(${name} PRIVATE lewam_control GTest::gtest_main)
+  target_link_libraries(${name} PRIVATE lewam_control lewam_control_testing GTest::gtest_main)
   target_include_directories(${name} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
   lewam_target_defaults(${name})
   if(LEWAM_CONTROL_TEST_PROPS)
@@ -26,6 +27,9 @@ set(LEWAM_CONTROL_TEST_PROPS RUN_SERIAL TRUE)
 lewam_control_test(test_control_rollout "control;sanitize;tsan" test_rollout.cpp)
 lewam_control_test(test_control_safety_geometry "control;sanitize" test_safety_geometry.cpp)
 lewam_control_test(test_control_sync "control;sanitize;tsan" test_sync_rollout.cpp)
+# Telemetry files with failing writes (links to /dev/full): CSVs, the plot, summary.txt, the rollout's report.
+lewam_control_test(test_control_telemetry "control;sanitize" test_telemetry.cpp)
+target_link_libraries(test_control_telemetry PRIVATE lewam_control_plot)
 # RTC guidance with the real tiny model (exported in-process): guided prefix vs committed actions, boundary jumps.
 lewam_control_test(test_control_rtc_model "control" test_rtc_model.cpp)
 target_link_libraries(test_control_rtc_model PRIVATE lewam_model lewam_exporter)

@@ -3,7 +3,6 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
-#include <fstream>
 #include <thread>
 
 namespace lewam::control {
@@ -15,6 +14,25 @@ Rollout::~Rollout() {
   // A policy stuck inside infer() is joined here (after the caller released it); everything else ended in run().
   worker_.reset();
   telemetry_.reset();
+}
+
+// The worker's settings from the rollout's (task, E, camera bound, period, gripper scale), with the rollout-level
+// range checks.
+Result<InferenceConfig> Rollout::inference_config() const {
+  InferenceConfig icfg = cfg_.inference;
+  icfg.task_id = cfg_.task_id;
+  icfg.execute_steps = cfg_.execute_steps;
+  icfg.camera_stale_ns = sanitized(cfg_.watchdog).camera_stale_ns;  // the bound the watchdog uses (never off)
+  icfg.period_ns = cfg_.loop.period_ns;
+  icfg.gripper_scale = cfg_.loop.gripper_scale;
+  if (!(icfg.rtc_max_guidance >= 0) || !std::isfinite(icfg.rtc_max_guidance)) {
+    return Status::error("rollout: the RTC maximum guidance weight must be finite and >= 0");
+  }
+  if (!(cfg_.loop.settle_speed_rad_s > 0) || cfg_.loop.settle_max_ns < 0 || !(cfg_.loop.auto_hysteresis > 0) ||
+      cfg_.loop.auto_hysteresis > 1) {
+    return Status::error("rollout: schedule settings out of range (settle speed > 0, settle max >= 0, hysteresis in (0, 1])");
+  }
+  return icfg;
 }
 
 Result<RolloutReport> Rollout::run() {
@@ -32,19 +50,9 @@ Result<RolloutReport> Rollout::run() {
   SafetyLayer safety(arm_, cfg_.safety);
   if (Status s = safety.init(st.measured()); !s) return s;
 
-  InferenceConfig icfg = cfg_.inference;
-  icfg.task_id = cfg_.task_id;
-  icfg.execute_steps = cfg_.execute_steps;
-  icfg.camera_stale_ns = sanitized(cfg_.watchdog).camera_stale_ns;  // the bound the watchdog uses (never off)
-  icfg.period_ns = period;
-  icfg.gripper_scale = cfg_.loop.gripper_scale;
-  if (!(icfg.rtc_max_guidance >= 0) || !std::isfinite(icfg.rtc_max_guidance)) {
-    return Status::error("rollout: the RTC maximum guidance weight must be finite and >= 0");
-  }
-  if (!(cfg_.loop.settle_speed_rad_s > 0) || cfg_.loop.settle_max_ns < 0 || !(cfg_.loop.auto_hysteresis > 0) ||
-      cfg_.loop.auto_hysteresis > 1) {
-    return Status::error("rollout: schedule settings out of range (settle speed > 0, settle max >= 0, hysteresis in (0, 1])");
-  }
+  auto checked = inference_config();
+  if (!checked) return checked.status();
+  const InferenceConfig& icfg = *checked;
   if (worker_) return Status::error("rollout: run() may be called once per Rollout");
   TelemetryOptions topt;
   topt.dir = cfg_.telemetry_dir;
@@ -97,7 +105,18 @@ Result<RolloutReport> Rollout::run() {
   rep.inference_thread_stuck = !worker_->stop(cfg_.worker_join_timeout_ns);
   telemetry.stop();
 
+  summarize(rep, telemetry, safety.counters(), mem);
+
+  if (!cfg_.telemetry_dir.empty()) rep.telemetry_status = write_telemetry_files(telemetry, rep.summary);
+  return rep;
+}
+
+// The summary of a finished rollout: the loop's counts, the telemetry's series, the safety counters, and how the
+// threads ran (scheduling, memory lock, stop sequence).
+void Rollout::summarize(RolloutReport& rep, const Telemetry& telemetry, const SafetyCounters& sc,
+                        const RtReport& mem) const {
   Summary& s = rep.summary;
+  const int64_t period = cfg_.loop.period_ns;
   s.start_ns = rep.loop.start_ns;
   s.duration_s = static_cast<double>(rep.loop.stop_ns - rep.loop.start_ns) * 1e-9;
   s.ticks = rep.loop.ticks;
@@ -114,7 +133,6 @@ Result<RolloutReport> Rollout::run() {
   s.actions_executed = rep.loop.actions_executed;
   s.actions_skipped = rep.loop.actions_skipped;
   s.hold_ticks = rep.loop.hold_ticks;
-  const SafetyCounters sc = safety.counters();
   s.safety_clamped = sc.clamped;
   s.safety_rate_limited = sc.rate_limited;
   s.safety_non_finite = sc.non_finite;
@@ -139,24 +157,35 @@ Result<RolloutReport> Rollout::run() {
   s.stop_after_start_s = static_cast<double>(rep.loop.stop_event.t_ns - rep.loop.start_ns) * 1e-9;
   s.events = telemetry.events();
   std::string rt;
-  rt += std::string("  control thread      ") + (loop_rt.fifo ? "SCHED_FIFO " + std::to_string(loop_rt.priority) : std::string("SCHED_OTHER")) +
-        (loop_rt.pinned ? ", pinned" : "") + (mem.memory_locked ? ", memory locked" : ", memory not locked") + "\n";
+  rt += std::string("  control thread      ") + (rep.loop.rt.fifo ? "SCHED_FIFO " + std::to_string(rep.loop.rt.priority) : std::string("SCHED_OTHER")) +
+        (rep.loop.rt.pinned ? ", pinned" : "") + (mem.memory_locked ? ", memory locked" : ", memory not locked") + "\n";
   rt += "  stop sequence       " + std::string(rep.shutdown_mode == hal::StopMode::hold ? "hold" :
                                                rep.shutdown_mode == hal::StopMode::rest ? "rest" :
                                                rep.shutdown_mode == hal::StopMode::rest_disable ? "rest_disable" : "estop") +
         (rep.shutdown_status ? " ok" : " FAILED: " + rep.shutdown_status.message()) + " (" +
         std::to_string(rep.shutdown_s) + " s)\n";
   if (rep.inference_thread_stuck) rt += "  inference thread    still inside Policy::infer() at the end\n";
-  rt += mem.warnings + loop_rt.warnings + (rep.inference_thread_stuck ? std::string() : worker_->rt_report().warnings);
+  rt += mem.warnings + rep.loop.rt.warnings + (rep.inference_thread_stuck ? std::string() : worker_->rt_report().warnings);
   s.rt_report = rt;
+}
 
-  if (!cfg_.telemetry_dir.empty()) {
-    if (Status ps = telemetry.write_plot(cfg_.telemetry_dir + "/timing.png"); !ps && !cfg_.quiet) {
-      std::fprintf(stderr, "%s\n", ps.message().c_str());
-    }
-    std::ofstream(cfg_.telemetry_dir + "/summary.txt") << s.to_text();
-  }
-  return rep;
+// The CSVs' status, then timing.png and summary.txt; every failure goes into the summary's telemetry line.
+Status Rollout::write_telemetry_files(const Telemetry& telemetry, Summary& s) const {
+  std::string failed;
+  auto note = [&](const Status& st) {  // "telemetry: " once, in front of all of them
+    if (st) return;
+    const std::string& m = st.message();
+    failed += (failed.empty() ? "" : "; ") + (m.rfind("telemetry: ", 0) == 0 ? m.substr(11) : m);
+  };
+  note(telemetry.files_status());
+  if (cfg_.write_plot) note(cfg_.write_plot(telemetry, cfg_.telemetry_dir + "/timing.png"));
+  s.telemetry_error = failed;
+  const std::string text = s.to_text();
+  note(write_file(cfg_.telemetry_dir + "/summary.txt", text.data(), text.size()));
+  s.telemetry_error = failed;
+  if (failed.empty()) return Status::ok();
+  if (!cfg_.quiet) std::fprintf(stderr, "lewam: telemetry: %s\n", failed.c_str());
+  return Status::error("telemetry: " + failed);
 }
 
 }  // namespace lewam::control

@@ -23,6 +23,7 @@
 #include "lewam/control/bringup_policy.h"
 #include "lewam/control/camera.h"
 #include "lewam/control/fake_arm_system.h"
+#include "lewam/control/timing_plot.h"
 #include "lewam/control/recorder.h"
 #include "lewam/control/rollout.h"
 #include "lewam/control/schedule.h"
@@ -133,6 +134,7 @@ Output
   --help                 this text
 
 Exit status: 0 = the rollout ended by duration, cap or operator stop; 3 = a watchdog stopped it;
+4 = ended as for 0, but a telemetry file could not be written (named with errno);
 1 = a start-up error (the message names the part); 2 = bad arguments.
 )";
 
@@ -450,6 +452,7 @@ int main(int argc, char** argv) {
   rc.stop_mode = a.stop_mode == "rest" ? hal::StopMode::rest
                  : a.stop_mode == "rest_disable" ? hal::StopMode::rest_disable : hal::StopMode::hold;
   rc.telemetry_dir = a.telemetry;
+  rc.write_plot = write_timing_plot;
   // Flight recorder (recorder.h): slots sized for the camera frames; the tick log is telemetry's ticks.csv.
   std::unique_ptr<Recorder> recorder;
   if (!a.record.empty()) {
@@ -523,9 +526,10 @@ int main(int argc, char** argv) {
     std::printf("  %s\n", recorder->summary_line().c_str());
   }
   std::fputs(sim_report.c_str(), stdout);
-  if (!a.telemetry.empty()) std::printf("  telemetry           %s/{ticks,chunks,events}.csv, summary.txt, timing.png\n", a.telemetry.c_str());
+  if (!a.telemetry.empty() && rep->telemetry_status) std::printf("  telemetry           %s/{ticks,chunks,events}.csv, summary.txt, timing.png\n", a.telemetry.c_str());
   std::fflush(stdout);
   if (!rep->shutdown_status) return 3;
   const StopReason r = rep->loop.reason;
-  return (r == StopReason::duration_elapsed || r == StopReason::rollout_cap || r == StopReason::operator_stop) ? 0 : 3;
+  if (r != StopReason::duration_elapsed && r != StopReason::rollout_cap && r != StopReason::operator_stop) return 3;
+  return rep->telemetry_status ? 0 : 4;
 }

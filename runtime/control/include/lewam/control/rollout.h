@@ -27,6 +27,8 @@ struct RolloutConfig {
   InferenceConfig inference;     // task_id / execute_steps / camera_stale are filled from the fields above
   hal::StopMode stop_mode = hal::StopMode::hold;  // for non-arm stops; arm faults always stop with `hold`
   std::string telemetry_dir;     // empty: no files
+  // Draws timing.png into telemetry_dir (timing_plot.h's write_timing_plot, which the tools link); null: no plot.
+  std::function<Status(const Telemetry&, const std::string& path)> write_plot;
   bool warm_up = true;           // one inference before the clock starts (seeds the lead time)
   bool quiet = false;
   // Called on run()'s thread after the loop stopped (arms holding) and before the shutdown sequence.
@@ -41,6 +43,9 @@ struct RolloutReport {
   hal::StopMode shutdown_mode = hal::StopMode::hold;
   double shutdown_s = 0;
   bool inference_thread_stuck = false;  // still inside Policy::infer() at the end (joined by ~Rollout)
+  // The telemetry files (CSVs, timing.png, summary.txt): ok, or every write that failed (path, call, errno). Also in
+  // summary.telemetry_error, so the printed summary never claims files that were not written.
+  Status telemetry_status;
 };
 
 class Rollout {
@@ -60,6 +65,11 @@ class Rollout {
   std::unique_ptr<ChunkChannel> channel_;
   std::unique_ptr<Telemetry> telemetry_;
   std::unique_ptr<InferenceWorker> worker_;
+
+  Result<InferenceConfig> inference_config() const;
+  void summarize(RolloutReport& rep, const Telemetry& telemetry, const SafetyCounters& safety,
+                 const RtReport& memory) const;
+  Status write_telemetry_files(const Telemetry& telemetry, Summary& summary) const;
 };
 
 }  // namespace lewam::control

@@ -1,5 +1,7 @@
 // Telemetry: the loop and the inference thread push fixed-size records into lock-free SPSC rings; a writer thread
-// drains them into CSV files (optional) and keeps the numbers for the end-of-rollout summary and the PNG timing plot.
+// drains them into CSV files (optional) and keeps the numbers for the end-of-rollout summary and the PNG timing plot
+// (timing_plot.h, in lewam_control_plot). Every write is checked: the first failure of each file (its path and
+// errno) is kept, the file is written no further, and files_status() reports it after stop().
 //
 // ticks.csv columns: t_s (since start), lateness_us, missed, queue_depth, chunk_id, action_index,
 //   state (run/hold/stop/settle/sync_wait), safety_flags, fault_left, fault_right, feedback_age_us, work_us,
@@ -16,6 +18,7 @@
 #include <cstdio>
 #include <string>
 #include <thread>
+#include <utility>
 #include <vector>
 
 #include "lewam/control/spsc_ring.h"
@@ -95,8 +98,13 @@ struct Summary {
   std::vector<WatchdogEvent> events;
   int64_t start_ns = 0;
   std::string rt_report;
+  std::string telemetry_error;        // non-empty: telemetry files that could not be written (path, call, errno)
   std::string to_text() const;
 };
+
+// Writes data[0, size) to path (created or truncated), checking fopen, fwrite, fflush and fclose. The error names
+// the path, the call that failed and errno's text.
+Status write_file(const std::string& path, const void* data, size_t size);
 
 struct TelemetryOptions {
   std::string dir;          // empty: no files
@@ -135,28 +143,10 @@ class Telemetry {
   uint64_t camera_skips() const { return n_camera_skips_; }
   uint64_t policy_errors() const { return n_policy_errors_; }
   uint64_t dropped() const { return ticks_.dropped() + chunks_.dropped() + events_.dropped(); }
+  // After stop(): ok when every CSV was written completely, else the first failure (path, call, errno) of each.
+  Status files_status() const;
 
-  // Draws the rollout against time (s since the first tick) into a PNG: one panel per arm (commanded vs measured
-  // joints, chunk boundaries as vertical lines, hold / settle / sync-wait shaded, the schedule mode as a strip),
-  // tick lateness, and inference latency per chunk at its ready time (with the async budget).
-  Status write_plot(const std::string& path) const;
-
- private:
-  void drain() noexcept;
-  void writer_loop() noexcept;
-
-  TelemetryOptions opt_;
-  SpscRing<TickRecord> ticks_;
-  SpscRing<ChunkRecord> chunks_;
-  SpscRing<WatchdogEvent> events_;
-  std::FILE* tick_csv_ = nullptr;
-  std::FILE* chunk_csv_ = nullptr;
-  std::FILE* event_csv_ = nullptr;
-  int64_t start_ns_ = 0;
-  std::atomic<bool> running_{false};
-  std::thread writer_;
-  std::vector<double> lateness_ms_, work_ms_, inference_ms_;
-  std::vector<double> jumps_, deviations_;
+  // After stop(): the series of the timing plot (s since the first tick).
   struct PlotTick {
     float t_s;
     uint8_t state, mode;
@@ -164,6 +154,40 @@ class Telemetry {
     float lateness_ms;
     float cmd[12], meas[12];  // joints only
   };
+  const std::vector<PlotTick>& plot_ticks() const { return plot_ticks_; }
+  const std::vector<std::pair<float, float>>& plot_latency() const { return plot_latency_; }  // (t_ready s, ms)
+  const TelemetryOptions& options() const { return opt_; }
+
+ private:
+  // One CSV file: written until its first failure, which is kept (errno and the call) for files_status().
+  struct CsvFile {
+    std::string path;
+    std::FILE* f = nullptr;
+    int error = 0;                  // errno of the first failure (0: none)
+    const char* failed_call = "";   // "fopen", "write", "fflush", "fclose"
+    bool writable() const noexcept { return f && error == 0; }
+    void check(int rc, const char* call) noexcept;  // rc < 0: failure (errno)
+    void print(const char* fmt, ...) noexcept __attribute__((format(printf, 2, 3)));  // checked vfprintf
+    void close() noexcept;
+  };
+  Status open_csv(CsvFile& file, const char* name, const std::string& header);
+  void drain() noexcept;
+  void drain_ticks() noexcept;
+  void drain_chunks() noexcept;
+  void drain_events() noexcept;
+  void writer_loop() noexcept;
+  double sec(int64_t t) const noexcept { return t ? (static_cast<double>(t) - static_cast<double>(start_ns_)) * 1e-9 : 0.0; }
+
+  TelemetryOptions opt_;
+  SpscRing<TickRecord> ticks_;
+  SpscRing<ChunkRecord> chunks_;
+  SpscRing<WatchdogEvent> events_;
+  CsvFile tick_csv_, chunk_csv_, event_csv_;
+  int64_t start_ns_ = 0;
+  std::atomic<bool> running_{false};
+  std::thread writer_;
+  std::vector<double> lateness_ms_, work_ms_, inference_ms_;
+  std::vector<double> jumps_, deviations_;
   std::vector<PlotTick> plot_ticks_;
   std::vector<std::pair<float, float>> plot_latency_;  // (t_ready s, latency ms)
   uint64_t n_guided_ = 0;
