@@ -1,7 +1,7 @@
 # Unit tests of the control runtime (lewam_control): primitives, delay compensation, safety, watchdogs (fake
 # clock), scheduling rules and RTC targets, rollouts with a FakePolicy and an in-process FakeArmSystem (async, sync,
-# auto, RTC), RTC with the real tiny model, telemetry write failures, and the loop's zero-allocation check. The
-# stand-ins come from lewam_control_testing.
+# auto, RTC), RTC with the real tiny model (also under injected latency outliers), telemetry write failures, and the
+# loop's zero-allocation check. The stand-ins come from lewam_control_testing.
 
 function(lewam_control_test name labels)
   add_executable(${name} ${ARGN})

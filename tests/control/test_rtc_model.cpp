@@ -1,14 +1,18 @@
 // RTC guidance with the real (tiny synthetic) model: the inference worker, driven by hand like the loop drives it,
 // builds the guidance from the chunk it published before, and the guided chunk's committed prefix matches the old
 // chunk's actions in the new time frame; in sync, action 0 matches the held pose. Also a short async rollout on
-// simulated arms: the boundary jump with RTC on is at most half of that with RTC off.
+// simulated arms: the boundary jump with RTC on is at most half of that with RTC off; and rollouts with injected
+// latency outliers (2x, 10x, 50x the typical latency) whose boundary deviation stays within 0.05 rad.
 #include <gtest/gtest.h>
 
 #include <unistd.h>
 
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
+#include <filesystem>
 #include <string>
+#include <vector>
 
 #include "lewam/control/fake_arm_system.h"
 #include "lewam/control/inference_worker.h"
@@ -171,4 +175,107 @@ TEST(RtcModel, AsyncBoundaryDeviationWithRtcIsAtMostHalfOfWithout) {
   std::printf("max jump: rtc off %.4f rad, rtc on %.4f rad; max deviation from the old plan: off %.4f, on %.4f rad\n",
               jump[0], jump[1], dev[0], dev[1]);
   EXPECT_LE(dev[1], 0.5 * dev[0]);
+}
+
+// ---- RTC under latency outliers ----
+//
+// The inference thread's latency hook stretches chosen inferences to `factor` times the typical latency (the mean
+// of the unstretched ones so far). Without a reaction, the stretched chunk arrives past the delay it was guided
+// for and its first executed row lies where the guidance has decayed. The delay estimate (the window's largest
+// latency) and the loop's reaction (drop a late guided chunk, re-request) keep the switch on the guided prefix.
+namespace {
+struct Outliers {
+  const Policy* policy = nullptr;
+  double factor = 1;
+  uint32_t first = 3, every = 4;  // stretched requests: first, first + every, ...
+  double typical_sum_ns = 0;
+  int typical_n = 0;
+  static int64_t hook(void* ctx, uint32_t request) {
+    auto& o = *static_cast<Outliers*>(ctx);
+    const double ns = static_cast<double>(o.policy->last_timings().total_ns);
+    if (request < o.first || (request - o.first) % o.every != 0 || o.typical_n == 0) {
+      o.typical_sum_ns += ns;
+      ++o.typical_n;
+      return 0;
+    }
+    const double typical = o.typical_sum_ns / o.typical_n;
+    return static_cast<int64_t>(std::max(0.0, o.factor * typical - ns));
+  }
+};
+
+struct OutlierRun {
+  double max_deviation = 0;
+  uint64_t boundaries = 0, late = 0;
+  double typical_ms = 0;
+};
+
+OutlierRun run_with_outliers(double factor, int max_late_drops, double duration_s, const std::string& telemetry = {}) {
+  OutlierRun out;
+  Rig rig(WeightDtype::f32);
+  EXPECT_TRUE(rig.policy && rig.cams);
+  if (!rig.policy || !rig.cams) return out;
+  Outliers o;
+  o.policy = rig.policy.get();
+  o.factor = factor;
+  RolloutConfig cfg = short_config(duration_s);
+  cfg.loop.schedule = ScheduleMode::async;
+  cfg.loop.max_late_drops = max_late_drops;
+  cfg.watchdog.inference_stop_after_ns = 5'000 * MS;  // a 50x outlier holds the arms for a while: not a stall
+  cfg.inference.rtc = true;
+  cfg.inference.latency_hook = &Outliers::hook;
+  cfg.inference.latency_hook_ctx = &o;
+  cfg.telemetry_dir = telemetry;
+  Rollout r(*rig.policy, rig.arm, *rig.cams, cfg);
+  auto rep = run_with(r);
+  EXPECT_TRUE(rep.is_ok()) << rep.message();
+  if (!rep) return out;
+  EXPECT_EQ(rep->summary.stop_reason, StopReason::duration_elapsed);
+  out.max_deviation = rep->summary.max_deviation_rad;
+  out.boundaries = rep->summary.boundaries;
+  out.late = rep->summary.late_chunks;
+  out.typical_ms = o.typical_n ? o.typical_sum_ns / o.typical_n * 1e-6 : 0;
+  return out;
+}
+}  // namespace
+
+TEST(RtcModel, OutliersOf2x10x50xKeepTheBoundaryDeviationSmall) {
+  for (double factor : {2.0, 10.0, 50.0}) {
+    const OutlierRun r = run_with_outliers(factor, LoopConfig{}.max_late_drops, 4.0);
+    std::printf("outliers %.0fx (typical %.1f ms): %llu boundaries, %llu late chunks dropped, max deviation %.4f rad\n",
+                factor, r.typical_ms, static_cast<unsigned long long>(r.boundaries),
+                static_cast<unsigned long long>(r.late), r.max_deviation);
+    EXPECT_GE(r.boundaries, 3u);
+    EXPECT_LE(r.max_deviation, 0.05) << factor << "x";
+  }
+}
+
+// The measurement behind docs/deployment.md (§RTC under latency outliers): LEWAM_RTC_OUTLIER_RUNS=N runs each factor
+// N times with the reaction (drop and re-request) and without it (execute the late chunk), and prints the worst and
+// median deviations. Skipped by default (N runs take N × 24 s).
+TEST(RtcModel, OutlierReactionsMeasured) {
+  const char* env = std::getenv("LEWAM_RTC_OUTLIER_RUNS");
+  const int runs = env ? std::atoi(env) : 0;
+  if (runs <= 0) GTEST_SKIP() << "set LEWAM_RTC_OUTLIER_RUNS=N to measure";
+  for (double factor : {2.0, 10.0, 50.0}) {
+    for (int drops : {0, LoopConfig{}.max_late_drops}) {
+      std::vector<double> dev;
+      uint64_t late = 0;
+      for (int i = 0; i < runs; ++i) {
+        const std::string dir = ::testing::TempDir() + "lewam_rtc_outlier_run";
+        const OutlierRun r = run_with_outliers(factor, drops, 4.0, dir);
+        if (r.max_deviation > 0.05 && drops > 0) {  // kept for a look: chunks.csv, ticks.csv
+          const std::string keep = dir + "_" + std::to_string(static_cast<int>(factor)) + "x_" + std::to_string(i);
+          std::filesystem::remove_all(keep);
+          std::filesystem::rename(dir, keep);
+          std::printf("deviation %.4f rad: telemetry in %s\n", r.max_deviation, keep.c_str());
+        }
+        dev.push_back(r.max_deviation);
+        late += r.late;
+      }
+      std::sort(dev.begin(), dev.end());
+      std::printf("MEASURED factor %.0fx, %s: %d runs, max deviation median %.4f, worst %.4f rad, %llu late dropped\n",
+                  factor, drops ? "drop + re-request" : "execute late chunk", runs, dev[dev.size() / 2], dev.back(),
+                  static_cast<unsigned long long>(late));
+    }
+  }
 }

@@ -16,6 +16,7 @@ struct ControlLoop::RunState {
   uint32_t tick = 0;
   int64_t t_sched = 0;  // the next tick on the absolute grid
   int consecutive_refusals = 0;
+  int late_drops = 0;  // guided chunks dropped in a row for arriving late
   uint32_t requested = 0, answered = 0;
 
   // Schedule.
@@ -150,15 +151,28 @@ void ControlLoop::take_new_chunk(RunState& s) noexcept {
     if (c.request == s.sync_request) s.sync_outstanding = false;
     const int64_t t0 = sync_chunk ? s.t_tick : c.t_obs_ns;
     const int64_t k0 = action_index_for(t0, s.t_tick, s.period);
-    if (k0 < c.execute_steps) {
-      switch_to(s, c, t0, k0);
-    } else {
+    if (k0 >= c.execute_steps) {
       ++s.res.chunks_skipped;  // every action of it is already in the past
+    } else if (!drop_late(s, c, k0)) {
+      switch_to(s, c, t0, k0);
     }
   }
   const uint32_t declined = channel_.declined.load(std::memory_order_acquire);
   if (declined == s.sync_request) s.sync_outstanding = false;
   s.answered = std::max(s.answered, declined);
+}
+
+// A guided chunk whose first executable row k0 is not inside its guided delay is dropped (LoopConfig::max_late_drops);
+// the request it answered counts as answered, so step 8 asks again at once.
+bool ControlLoop::drop_late(RunState& s, const Chunk& c, int64_t k0) noexcept {
+  const bool late = c.guidance == Chunk::Guidance::async_prefix && k0 >= c.guide_delay;
+  if (!late || s.late_drops >= cfg_.max_late_drops) {
+    s.late_drops = 0;
+    return false;
+  }
+  ++s.late_drops;
+  ++s.res.chunks_late;
+  return true;
 }
 
 // The new chunk c (action 0 at t0, this tick's action k0) replaces the active one: count what either skips, and

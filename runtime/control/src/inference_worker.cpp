@@ -95,6 +95,7 @@ void InferenceWorker::note_latency(int64_t ns) noexcept {
   std::sort(sorted.begin(), sorted.begin() + n);
   const int idx = std::min(n - 1, (n * 9 + 9) / 10 - 1);  // nearest-rank p90
   channel_.latency_p90_ns.store(sorted[static_cast<size_t>(std::max(idx, 0))], std::memory_order_relaxed);
+  channel_.latency_max_ns.store(sorted[static_cast<size_t>(n - 1)], std::memory_order_relaxed);
   channel_.latency_samples.fetch_add(1, std::memory_order_release);
 }
 
@@ -109,6 +110,37 @@ void InferenceWorker::thread_main() noexcept {
     handle(v);
   }
   exited_.store(true, std::memory_order_release);
+}
+
+// Fills `out` (and c's guidance fields) for the request described by info, for a chunk whose inference starts at
+// start_ns; null when there is nothing to guide toward (no executing chunk the worker still has, or no rows).
+const ChunkGuidance* InferenceWorker::guide(Chunk& c, const RequestInfo& info, int64_t start_ns,
+                                            ChunkGuidance& out) noexcept {
+  GuidanceRows rows;
+  if (info.sync) {
+    rows = build_hold_guidance(info.held, c.obs_state, c.mode, cfg_.gripper_scale, guide_target_.data());
+    if (rows.rows > 0) c.guidance = Chunk::Guidance::sync_hold;
+  } else if (info.active_id != 0) {
+    const Chunk* old = nullptr;
+    for (const Chunk& p : published_) {
+      if (p.id == info.active_id) old = &p;
+    }
+    if (!old) return nullptr;
+    const int d = predicted_delay_rows(c.t_obs_ns, start_ns, channel_.latency_max_ns.load(std::memory_order_relaxed),
+                                       cfg_.period_ns, std::max(cfg_.rtc_delay_margin_rows, 0));
+    rows = build_async_guidance(*old, info.active_t0_ns, c.t_obs_ns, c.obs_state, c.mode, cfg_.gripper_scale,
+                                cfg_.period_ns, d, c.horizon, guide_target_.data());
+    if (rows.rows > 0) c.guidance = Chunk::Guidance::async_prefix;
+  }
+  if (rows.rows <= 0) return nullptr;
+  out.target = guide_target_.data();
+  out.target_rows = rows.rows;
+  out.delay = rows.delay;
+  out.execution_horizon = rows.rows;
+  out.max_guidance_weight = cfg_.rtc_max_guidance;
+  c.guide_rows = static_cast<int16_t>(rows.rows);
+  c.guide_delay = static_cast<int16_t>(rows.delay);
+  return &out;
 }
 
 void InferenceWorker::handle(uint32_t request) noexcept {
@@ -145,37 +177,8 @@ void InferenceWorker::handle(uint32_t request) noexcept {
 
   // RTC guidance toward what the loop has committed to execute (schedule.h).
   ChunkGuidance guidance;
-  const ChunkGuidance* gp = nullptr;
   const int64_t start = mono_ns();
-  if (rtc_active() && have_state) {
-    GuidanceRows rows;
-    if (info.sync) {
-      rows = build_hold_guidance(info.held, c.obs_state, c.mode, cfg_.gripper_scale, guide_target_.data());
-      if (rows.rows > 0) c.guidance = Chunk::Guidance::sync_hold;
-    } else if (info.active_id != 0) {
-      const Chunk* old = nullptr;
-      for (const Chunk& p : published_) {
-        if (p.id == info.active_id) old = &p;
-      }
-      if (old) {
-        const int d = predicted_delay_rows(c.t_obs_ns, start, channel_.latency_p90_ns.load(std::memory_order_relaxed),
-                                           cfg_.period_ns, std::max(cfg_.rtc_delay_margin_rows, 0));
-        rows = build_async_guidance(*old, info.active_t0_ns, c.t_obs_ns, c.obs_state, c.mode, cfg_.gripper_scale,
-                                    cfg_.period_ns, d, c.horizon, guide_target_.data());
-        if (rows.rows > 0) c.guidance = Chunk::Guidance::async_prefix;
-      }
-    }
-    if (rows.rows > 0) {
-      guidance.target = guide_target_.data();
-      guidance.target_rows = rows.rows;
-      guidance.delay = rows.delay;
-      guidance.execution_horizon = rows.rows;
-      guidance.max_guidance_weight = cfg_.rtc_max_guidance;
-      gp = &guidance;
-      c.guide_rows = static_cast<int16_t>(rows.rows);
-      c.guide_delay = static_cast<int16_t>(rows.delay);
-    }
-  }
+  const ChunkGuidance* gp = rtc_active() && have_state ? guide(c, info, start, guidance) : nullptr;
 
   // Recording: the noise is drawn here (the same samples infer() would draw) so the record can replay it.
   const float* noise = nullptr;
@@ -186,6 +189,10 @@ void InferenceWorker::handle(uint32_t request) noexcept {
   in_infer_.store(true, std::memory_order_release);
   c.t_infer_start_ns = start;
   const InferStatus s = policy_.infer(views[0], views[1], views[2], cfg_.task_id, noise, c.actions.data(), nullptr, gp);
+  if (cfg_.latency_hook) {
+    const int64_t extra = cfg_.latency_hook(cfg_.latency_hook_ctx, request);
+    if (extra > 0) sleep_until_ns(mono_ns() + extra);
+  }
   c.t_ready_ns = mono_ns();
   in_infer_.store(false, std::memory_order_release);
   if (s == InferStatus::bad_guidance) rtc_disabled_.store(true, std::memory_order_relaxed);  // never again this rollout

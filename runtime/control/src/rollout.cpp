@@ -142,6 +142,7 @@ void Rollout::summarize(RolloutReport& rep, const Telemetry& telemetry, const Sa
   s.final_mode = to_string(rep.loop.final_mode);
   s.rtc = cfg_.inference.rtc;
   s.guided_chunks = telemetry.guided_chunks();
+  s.late_chunks = rep.loop.chunks_late;
   s.async_s = static_cast<double>(rep.loop.async_ticks) * static_cast<double>(period) * 1e-9;
   s.sync_s = static_cast<double>(rep.loop.sync_ticks) * static_cast<double>(period) * 1e-9;
   s.mode_switches = rep.loop.mode_switches;

@@ -74,7 +74,8 @@ std::string Summary::to_text() const {
       << p95_jump_rad << " rad (joints only, grippers excluded; before the safety rate limit)\n";
     m << "  boundary deviation  max " << max_deviation_rad << " rad, p95 " << p95_deviation_rad
       << " rad (first new action vs the old chunk's action for the same tick)\n";
-    m << "  rtc guidance        " << (rtc ? "on" : "off") << ", " << guided_chunks << " guided chunks\n";
+    m << "  rtc guidance        " << (rtc ? "on" : "off") << ", " << guided_chunks << " guided chunks, " << late_chunks
+      << " dropped as late (arrived past the guided prefix; re-requested)\n";
     o << m.str();
   }
   o << "  safety              clamped " << safety_clamped << ", rate-limited " << safety_rate_limited

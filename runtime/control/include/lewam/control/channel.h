@@ -2,7 +2,8 @@
 //   loop → worker: request_time + Doorbell::ring() (request number n);
 //   worker → loop: the chunk through a triple buffer (latest wins; Chunk::request = the request it answers),
 //                  `declined` = the last request answered without a chunk (stale cameras, policy error),
-//                  latency_p90 (for the loop's lead time, the auto schedule and the sync wait bound);
+//                  latency_p90 (for the loop's lead time, the auto schedule and the sync wait bound),
+//                  latency_max (the RTC delay estimate);
 //   loop → worker: RequestInfo (active chunk, held target, sync or async) for RTC guidance.
 // The loop has at most one request outstanding: it asks again only when the previous one was answered.
 #pragma once
@@ -33,6 +34,7 @@ struct ChunkChannel {
   std::atomic<uint32_t> declined{0};
   std::atomic<int64_t> request_time_ns{0};
   std::atomic<int64_t> latency_p90_ns{0};  // 0 until measured
+  std::atomic<int64_t> latency_max_ns{0};  // largest of the same window: the RTC delay estimate (0 until measured)
   std::atomic<uint32_t> latency_samples{0};  // inferences measured so far (the p90 changes only when this does)
   RequestInfo info;                          // see RequestInfo
 

@@ -1,6 +1,7 @@
 // The 30 Hz control loop. run() executes on the calling thread (made SCHED_FIFO / pinned when permitted) and ticks
 // on absolute time. Each tick: read the newest arm state, switch to a newer chunk if one was published (delay
-// compensation: actions whose time has passed are skipped; a chunk with no future action left is dropped), take
+// compensation: actions whose time has passed are skipped; a chunk with no future action left is dropped, and so is
+// a guided chunk that arrived past its guided prefix, see LoopConfig::max_late_drops), take
 // this tick's action, evaluate the watchdogs, and pass the target through the SafetyLayer, the loop's only way to
 // command the arms. When it asks for the next inference depends on the schedule (schedule.h):
 //   async: when the active chunk runs out within the lead time (inference p90 latency + margin);
@@ -37,6 +38,11 @@ struct LoopConfig {
   double auto_hysteresis = 0.8;        // auto: back to async when p90 < hysteresis × async budget
   double settle_speed_rad_s = 0.05;    // sync: settled when the fastest joint moves slower (grippers excluded)
   int64_t settle_max_ns = 300'000'000; // sync: request anyway after this long holding
+  // RTC: a guided chunk whose first executable row lies past its guided delay (an inference slower than the delay
+  // estimate) would start where the guidance has decayed. It is dropped and the next chunk requested at once (its
+  // delay estimate now includes the slow inference), up to this many times in a row; then one is executed anyway.
+  // 0: always execute it. docs/deployment.md §RTC under latency outliers has the measurements.
+  int max_late_drops = 2;
   RtRequest rt{.fifo_priority = 80, .cpu = -1, .lock_memory = true, .nice = 0};
   int64_t start_ns = 0;                // first tick (CLOCK_MONOTONIC); 0: one period after run() is called
   const std::atomic<bool>* operator_stop = nullptr;   // raised by a signal handler
@@ -52,6 +58,7 @@ struct LoopResult {
   int64_t start_ns = 0, stop_ns = 0;
   uint64_t ticks = 0, missed_ticks = 0;
   uint64_t chunks_used = 0, chunks_skipped = 0, actions_executed = 0, actions_skipped = 0, hold_ticks = 0;
+  uint64_t chunks_late = 0;  // guided chunks dropped for arriving past their guided prefix (max_late_drops)
   uint64_t requests = 0;
   // Schedule and motion (hold_ticks includes the sync ticks below).
   uint64_t settle_ticks = 0, sync_wait_ticks = 0;  // sync: holding until settled / waiting for the requested chunk
@@ -84,6 +91,7 @@ class ControlLoop {
   void read_arms(RunState& s) noexcept;
   void take_new_chunk(RunState& s) noexcept;
   void switch_to(RunState& s, const Chunk& c, int64_t t0, int64_t k0) noexcept;
+  bool drop_late(RunState& s, const Chunk& c, int64_t k0) noexcept;
   void update_auto_schedule(RunState& s) noexcept;
   void find_action(RunState& s) noexcept;
   void sync_settle(RunState& s) noexcept;

@@ -2,10 +2,12 @@
 // records the measured arm state, runs Policy::infer (which uses the policy's own worker pool) and publishes the
 // chunk stamped with the observation time. It runs below the loop's priority (SCHED_OTHER, optionally niced).
 //
-// RTC guidance (schedule.h): the worker keeps copies of the last two chunks it published (it knows exactly what it
+// RTC guidance (schedule.h): the worker keeps copies of the last four chunks it published (it knows exactly what it
 // published, so it never reads the loop's active chunk; the loop names the one it executes in RequestInfo). For an
 // async request made while that chunk still executes it guides the new chunk toward the rest of it, shifted into the
-// new chunk's time frame (delay d from the p90 latency); for a sync request toward the held target (action 0 only).
+// new chunk's time frame; for a sync request toward the held target (action 0 only). The delay d comes from the
+// largest latency of the window, not its p90: a d too short leaves the chunk's first executed row where the guidance
+// has decayed (a jump at the switch), a d too long only pins rows the loop executes from the old chunk anyway.
 // Buffers are preallocated; nothing allocates per request.
 #pragma once
 
@@ -29,10 +31,14 @@ struct InferenceConfig {
   int task_id = 0;
   int execute_steps = 0;              // 0: the file's execute_steps
   int64_t camera_stale_ns = 300'000'000;
-  int latency_window = 10;            // inferences in the p90 (1..16): nearest rank, i.e. the 2nd largest of 10
+  int latency_window = 10;            // inferences in the p90 and max (1..16): p90 = the 2nd largest of 10
   bool rtc = true;                    // RTC guidance of the new chunk toward the committed actions
   float rtc_max_guidance = ChunkGuidance::kDefaultMaxGuidanceWeight;
   int rtc_delay_margin_rows = 1;      // added to the predicted delay d (schedule.h predicted_delay_rows)
+  // Tests: called on the inference thread after Policy::infer for each request; the thread then sleeps the returned
+  // time (ns, inside the measured latency), as a slow inference would. Null: none.
+  int64_t (*latency_hook)(void* ctx, uint32_t request) = nullptr;
+  void* latency_hook_ctx = nullptr;
   int64_t period_ns = 33'333'333;     // the loop's (Rollout fills it)
   double gripper_scale = 1.0;         // the loop's (for re-basing gripper deltas)
   RtRequest rt{.fifo_priority = 0, .cpu = -1, .lock_memory = false, .nice = 5};
@@ -65,6 +71,7 @@ class InferenceWorker {
   void thread_main() noexcept;
   void handle(uint32_t request) noexcept;
   void note_latency(int64_t ns) noexcept;
+  const ChunkGuidance* guide(Chunk& c, const RequestInfo& info, int64_t start_ns, ChunkGuidance& out) noexcept;
 
   Policy& policy_;
   const hal::ArmSystem& arm_;
@@ -77,8 +84,8 @@ class InferenceWorker {
   uint32_t seen_at_start_ = 0;
   std::array<int64_t, 16> latency_window_{};
   int latency_count_ = 0;
-  std::array<Chunk, 2> published_{};                    // copies of the last two published chunks (RTC source;
-                                                        // two: the newest may have been skipped as stale)
+  std::array<Chunk, 4> published_{};                    // copies of the last published chunks (RTC source: the
+                                                        // newest ones may have been skipped as stale or late)
   size_t published_next_ = 0;
   std::array<float, kMaxHorizon * kActionDim> guide_target_{};
   std::array<float, kMaxHorizon * kActionDim> noise_{};  // drawn per request when recording

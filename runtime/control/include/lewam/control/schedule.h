@@ -83,14 +83,14 @@ GuidanceRows build_hold_guidance(const hal::DualVector& held, const hal::DualVec
                                  double gripper_scale, float* target) noexcept;
 
 // Predicted delay d in rows: the index of the first action the loop executes from the new chunk (the tick after it
-// is ready), from the time inference starts and the p90 latency (the same figure as the request lead), plus
-// margin_rows. Overestimating d pins a few more rows to the old plan, which the loop would have executed anyway (the
-// new chunk takes over a tick later, still continuous); underestimating leaves the first executed row in the
-// decaying region, where the guidance weight is already below 1. Hence the conservative p90 rather than the p50, and
-// one row of margin by default for an inference slower than its p90.
-inline int predicted_delay_rows(int64_t new_t_obs_ns, int64_t infer_start_ns, int64_t latency_p90_ns,
+// is ready), from the time inference starts and a latency estimate, plus margin_rows. Overestimating d pins a few
+// more rows to the old plan, which the loop would have executed anyway (the new chunk takes over a tick later, still
+// continuous); underestimating leaves the first executed row in the decaying region, where the guidance weight is
+// already below 1. Hence the worker passes the largest latency of its window (one outlier in it is enough), and one
+// row of margin by default for an inference slower than any seen.
+inline int predicted_delay_rows(int64_t new_t_obs_ns, int64_t infer_start_ns, int64_t latency_ns,
                                 int64_t period_ns, int margin_rows = 0) noexcept {
-  const int64_t k = action_index_for(new_t_obs_ns, infer_start_ns + latency_p90_ns, period_ns) + 1 + margin_rows;
+  const int64_t k = action_index_for(new_t_obs_ns, infer_start_ns + latency_ns, period_ns) + 1 + margin_rows;
   return k < 0 ? 0 : static_cast<int>(k > kMaxHorizon ? kMaxHorizon : k);
 }
 

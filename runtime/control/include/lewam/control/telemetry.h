@@ -86,6 +86,7 @@ struct Summary {
   std::string final_mode = "async";   // in force at the end
   bool rtc = true;
   uint64_t guided_chunks = 0;
+  uint64_t late_chunks = 0;           // guided chunks dropped for arriving past their guided prefix (re-requested)
   double async_s = 0, sync_s = 0;     // time per mode
   uint64_t mode_switches = 0;
   uint64_t settle_ticks = 0, sync_wait_ticks = 0;
