@@ -28,15 +28,16 @@ import sys
 
 STAGES = ["encoder_input", "encoder_layers", "fused", "vision_tokens", "first_velocity", "normalized_actions",
           "actions"]
-BOUND = {"f32": 1e-4, "bf16": 5e-2, "int8": 2e-3}
+BOUND = {"f32": 1e-4, "bf16": 5e-2, "int8": 2e-3, "int8_bf16attn": 5e-2}
 # int8 files are compared with <expected>_int8/, the oracle computing the same fake-quantized arithmetic (same scales,
 # same rounding, same per-row activation scales); the error against the fp32 <expected>/ is printed for information.
 # The one difference allowed is a one-LSB flip: an activation that lands within float rounding of a rounding boundary
 # (x * 127 / amax near k + 1/2) may round the other way on one side. Such a flip moves the rows of the GEMMs after it
 # by up to ~1/127 of one term (on the tiny configs up to ~1e-2 of a stage's scale), so a stage over the 2e-3 bound
 # still passes when the bulk agrees to float rounding: at least 90 % of its elements within the f32 bound (1e-4) and
-# none beyond the bf16 bound (5e-2). Arithmetic that is not the oracle's (no quantization, a wrong scale, a wrong
-# rounding) moves nearly every element by 1e-3..1e-2 and fails both.
+# none beyond the bf16 bound (5e-2). Arithmetic that is not the oracle's (no quantization, a wrong scale, a wrong rounding)
+# moves nearly every element by 1e-3..1e-2 and fails both (tests/parity/README.md). int8_bf16attn: an int8 run with
+# the bf16 attention against <expected>_int8_bf16attn/ within the bf16 bound (run_case.py says why).
 FLIP_BULK, FLIP_FRACTION, FLIP_MAX = 1e-4, 0.9, 5e-2
 
 
@@ -107,12 +108,13 @@ def main():
         print(f"compare: cannot read the case: {e}", file=sys.stderr)
         return 2
     bound = BOUND[args.mode]
+    int8_suffix = {"int8": "_int8", "int8_bf16attn": "_int8_bf16attn"}.get(args.mode, "")
     print(f"parity {case['name']} ({args.mode} weights, {args.expected}/): bound max|err| <= {bound:g} * max(1, max|expected|)")
     print(f"       {'stage':18s} {'shape':>14s} {'max|err|':>10s} {'scale':>8s} {'err/scale':>10s}   worst at")
     first_bad, failed = None, []
     for s in STAGES:
         shape = list(case["shapes"][s])
-        exp_dir = args.expected + ("_int8" if args.mode == "int8" else "")
+        exp_dir = args.expected + int8_suffix
         exp = read_f32(os.path.join(args.case_dir, exp_dir, s + ".f32"))
         path = os.path.join(args.dump_dir, s + ".f32")
         if not os.path.exists(path):
@@ -139,7 +141,7 @@ def main():
             if os.path.exists(p):
                 e2, sc2, _, _ = stats(got, read_f32(p))
                 extra = f"  [vs bf16-weight oracle {e2 / sc2:.2e}]"
-        if args.mode == "int8":
+        if args.mode.startswith("int8"):
             p = os.path.join(args.case_dir, args.expected, s + ".f32")
             e2, sc2, _, _ = stats(got, read_f32(p))
             extra = f"  [vs fp32 oracle {e2 / sc2:.2e}]"
@@ -157,8 +159,7 @@ def main():
             if len(acts) != H or any(len(r) != A for r in acts):
                 raise ValueError(f"expected {H} rows of {A} values")
             flat = array.array("f", [float(v) for r in acts for v in r])
-            exp = read_f32(os.path.join(args.case_dir, args.expected + ("_int8" if args.mode == "int8" else ""),
-                                        "actions.f32"))
+            exp = read_f32(os.path.join(args.case_dir, args.expected + int8_suffix, "actions.f32"))
             err, scale, wi, bad = stats(flat, exp)
             ok, flip = verdict(flat, exp, args.mode, bound, err, scale, bad)
             print(f"  {'ok  ' if ok else 'FAIL'} {'ACTIONS.json':18s} {str([H, A]):>14s} {err:10.3e} {scale:8.3f} "

@@ -114,6 +114,8 @@ def main():
             cmd += ["--threads", str(args.threads)]
         if isa:
             cmd += ["--isa", isa]
+        if args.dtype == "int8":
+            cmd += ["--f32-attention"]
         if isa and args.isa == "all":
             # a path this CPU lacks is skipped (lewam-infer says so and exits 1 before loading anything)
             probe = subprocess.run(emu + [args.infer, "--isa", isa, "--help"], stdout=subprocess.PIPE,
@@ -130,6 +132,24 @@ def main():
             print(f"compare FAILED for {sub}")
             return r.returncode
         compared += 1
+        # int8 files run their attention in bf16 where the kernels multiply bf16 natively (cpu_plan.cpp). The run above
+        # (--f32-attention) checked the int8 arithmetic against the same-arithmetic oracle; this one checks the bf16
+        # attention against the oracle with that attention (expected_*_int8_bf16attn/), within the bf16 bound: its
+        # bf16 roundings land the other way at more places than the int8 flips the tight bound allows.
+        if args.dtype == "int8" and isa in ("avx512bf16", "neonbf16"):
+            bcmd = [c for c in cmd if c != "--f32-attention"]
+            bdump = dump + "_bf16attn"
+            bcmd[bcmd.index("--dump-stages") + 1] = bdump
+            bcmd[bcmd.index("--output") + 1] = actions + ".bf16attn.json"
+            os.makedirs(bdump, exist_ok=True)
+            print(f"=== {sub} (bf16 attention)", flush=True)
+            if not run(bcmd, "lewam-infer"):
+                return 1
+            r = subprocess.run([sys.executable, os.path.join(HERE, "compare.py"), case, bdump, "--actions",
+                                actions + ".bf16attn.json", "--mode", "int8_bf16attn", "--expected", expected])
+            if r.returncode != 0:
+                print(f"compare FAILED for {sub} (bf16 attention)")
+                return r.returncode
     if compared == 0:
         print("run_case: no kernel path was compared")
         return 1

@@ -159,6 +159,7 @@ def mlp(x: torch.Tensor, p: Dict[str, torch.Tensor], prefix: str, lin=None) -> t
 # mlp. INT8 = True switches qlinear() from linear() to this.
 # ----------------------------------------------------------------------------------------------------------------
 INT8 = False
+BF16_ATTENTION = False  # with INT8: the attention of the avx512bf16 / neonbf16 paths (_attention_bf16)
 I8_MIN_AMAX = 1e-30
 _i8_weights: Dict[int, Tuple[torch.Tensor, torch.Tensor]] = {}
 
@@ -220,12 +221,28 @@ def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor,
               mask: Optional[torch.Tensor] = None) -> torch.Tensor:
     """SDPA semantics: softmax(q k^T / sqrt(dh) + mask) v; boolean mask True = may attend (masked = -inf)."""
     scale = 1.0 / math.sqrt(q.shape[-1])
+    if INT8 and BF16_ATTENTION:
+        return _attention_bf16(q, k, v, mask, scale)
     s = (q @ k.transpose(-1, -2)) * scale
     if mask is not None:
         s = s.masked_fill(~mask, float("-inf"))
     s = s - s.amax(dim=-1, keepdim=True)
     e = torch.exp(s)
     return (e / e.sum(dim=-1, keepdim=True)) @ v
+
+
+def _attention_bf16(q, k, v, mask, scale):
+    """The runtime's bf16 attention (int8 files on the paths that multiply bf16 natively): q, k, v rounded to bf16,
+    exact products summed in fp32, the fp32 softmax's probabilities rounded to bf16, then P.V the same way."""
+    def rb(t):
+        return torch.from_numpy(round_bf16(t.detach().to(torch.float32).contiguous().numpy())).to(torch.float64)
+    s = (rb(q) @ rb(k).transpose(-1, -2)).to(torch.float32) * scale
+    if mask is not None:
+        s = s.masked_fill(~mask, float("-inf"))
+    s = s - s.amax(dim=-1, keepdim=True)
+    e = torch.exp(s)
+    p = e / e.sum(dim=-1, keepdim=True)
+    return (rb(p) @ rb(v)).to(torch.float32)
 
 
 def modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:

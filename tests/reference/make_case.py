@@ -227,7 +227,8 @@ def main() -> int:
     out = args.outdir
     ck = os.path.join(out, "ckpt")
     for sub in ("predictor", "vision_encoder", "scheduler", "stats", "../expected", "../expected_bf16w",
-                "../expected_int8", "../expected_smooth", "../expected_smooth_int8", "../run"):
+                "../expected_int8", "../expected_int8_bf16attn", "../expected_smooth", "../expected_smooth_int8",
+                "../expected_smooth_int8_bf16attn", "../run"):
         os.makedirs(os.path.normpath(os.path.join(ck, sub)), exist_ok=True)
 
     enc_t = encoder_tensors(r, enc)
@@ -310,24 +311,21 @@ def main() -> int:
     st_bf = ref.run_pipeline(bf, *imgs, task, noise, path="cached")
     write_expected(os.path.join(out, "expected_bf16w"), st_bf)
 
-    # int8 files: the oracle with the same fake quantization (lewam_ref.qlinear), expected_int8/
-    ref.INT8 = True
-    try:
-        st_q = ref.run_pipeline(ckpt, *imgs, task, noise, path="cached")
-    finally:
-        ref.INT8 = False
-    write_expected(os.path.join(out, "expected_int8"), st_q)
-    # ... and exported with --smooth: the oracle smooths the checkpoint as the exporter does (expected_smooth_int8/;
-    # expected_smooth/ is the fp32 oracle, which smoothing does not change beyond rounding)
+    # int8 files: the oracle with the same fake quantization (lewam_ref.qlinear), expected_int8/; with the bf16
+    # attention of the paths that multiply bf16 natively, expected_int8_bf16attn/; exported with --smooth, the oracle
+    # smoothing the checkpoint as the exporter does, expected_smooth_int8{,_bf16attn}/ (expected_smooth/ is the fp32
+    # oracle, which smoothing does not change beyond rounding)
     sm = ref.load_checkpoint(ck)
     ref.smooth_checkpoint(sm)
-    ref.INT8 = True
-    try:
-        st_qs = ref.run_pipeline(sm, *imgs, task, noise, path="cached")
-    finally:
-        ref.INT8 = False
     write_expected(os.path.join(out, "expected_smooth"), st)
-    write_expected(os.path.join(out, "expected_smooth_int8"), st_qs)
+    for name, model in (("expected_int8", ckpt), ("expected_smooth_int8", sm)):
+        for suffix, bf16_attention in (("", False), ("_bf16attn", True)):
+            ref.INT8, ref.BF16_ATTENTION = True, bf16_attention
+            try:
+                st_q = ref.run_pipeline(model, *imgs, task, noise, path="cached")
+            finally:
+                ref.INT8, ref.BF16_ATTENTION = False, False
+            write_expected(os.path.join(out, name + suffix), st_q)
 
     # Extra expected sets for exporter overrides (lewam-export --steps N --shift S): expected_<name>/
     extras = {"smooth": {"export_args": ["--smooth"]}}  # int8 only (parity.C.int8_smooth)

@@ -49,7 +49,8 @@ class CpuBackend final : public Backend {
     name_ = std::string("cpu (") + kernels::isa_name(kernels::active_isa()) + ", " + std::to_string(opt.threads) +
             (opt.threads == 1 ? " thread" : " threads") +
             (bf16_ ? plan_.kv_type == kernels::WType::bf16 ? ", bf16 attention)" : ", f32 attention)"
-             : i8_ ? std::string(", int8 ") + kernels::i8_path_name() + ")"
+             : i8_ ? std::string(", int8 ") + kernels::i8_path_name() +
+                         (plan_.kv_type == kernels::WType::bf16 ? ", bf16 attention)" : ", f32 attention)")
                    : std::string(")"));
   }
   ~CpuBackend() override {

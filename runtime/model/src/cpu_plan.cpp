@@ -29,12 +29,12 @@ CpuPlan cpu_plan(const ModelConfig& cfg, int threads, bool f32_attention) {
 
   CpuPlan L;
   Planner pl;
-  // A bf16 model keeps its K/V (cache and encoder packs) in bf16 where the kernels multiply bf16 natively, unless
-  // f32 attention is asked for. The widening paths run bf16 attention 1.5–2.3× slower than f32 (performance.md):
+  // A bf16 or int8 model keeps its K/V (cache and encoder packs) in bf16 where the kernels multiply bf16 natively,
+  // unless f32 attention is asked for. The widening paths run bf16 attention 1.5–2.3× slower than f32 (performance.md):
   // they keep f32.
-  L.kv_type = cfg.weight_dtype == WeightDtype::bf16 && !f32_attention && kernels::multiplies_bf16(kernels::active_isa())
-                  ? kernels::WType::bf16
-                  : kernels::WType::f32;
+  const bool low_precision = cfg.weight_dtype == WeightDtype::bf16 || cfg.weight_dtype == WeightDtype::int8;
+  L.kv_type = low_precision && !f32_attention && kernels::multiplies_bf16(kernels::active_isa()) ? kernels::WType::bf16
+                                                                                                 : kernels::WType::f32;
   // Lifetimes (buffer_phase): the encoder's, the prefill's and the Euler loop's working buffers share one region
   // (overlaid at the same offset); what lives across phases (fused, the modulation cache, the guidance, the K/V
   // cache, staging and scratch) gets its own slot.

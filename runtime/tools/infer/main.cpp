@@ -36,8 +36,11 @@ const char* kUsage =
     "                   [--noise NOISE.f32] [--output ACTIONS.json] [--threads N] [--dump-stages DIR]\n"
     "                   [--guide-target T.f32 --guide-delay D --guide-horizon S [--guide-max-weight B]]\n"
     "                   [--backend cpu|gles|auto] [--isa portable|avx2|avx512f|avx512bf16|neon|neonbf16]\n"
+    "                   [--f32-attention]\n"
     "  --backend: what runs the graph (default auto: GLES on a hardware GPU, else CPU; printed on stderr)\n"
     "  --isa: force a CPU kernel path (one this CPU supports)\n"
+    "  --f32-attention: CPU, bf16 and int8 files: attention in f32 where it would run in bf16 (avx512bf16,\n"
+    "                   neonbf16); the int8 parity tests check the int8 arithmetic with it\n"
     "  --guide-target: float32 [rows][action_dim] actions (policy units) the chunk's rows 0..rows-1 are guided to\n"
     "  --guide-delay D: rows [0, D) get full weight; --guide-horizon S >= D: rows [D, S) a decaying weight\n"
     "  --guide-max-weight B: cap of the guidance weight (default 10)\n";
@@ -100,7 +103,7 @@ bool write_f32(const std::string& path, const std::vector<float>& v, std::string
 struct Args {
   std::string weights, head, left, right, noise_path, output, dump_dir, guide_path;
   long task = -1, threads = 2;
-  bool have_task = false;
+  bool have_task = false, f32_attention = false;
   long guide_delay = -1, guide_horizon = -1;
   double guide_beta = lewam::ChunkGuidance::kDefaultMaxGuidanceWeight;
   lewam::model::BackendKind backend = lewam::model::BackendKind::automatic;
@@ -147,6 +150,7 @@ Args parse(int argc, char** argv) {
     } else if (p.is("--isa")) select_isa(p.value());
     else if (p.is("--task")) a.task = integer(p, 0, 65535), a.have_task = true;  // the file's count: after loading
     else if (p.is("--threads")) a.threads = integer(p, 1, 16);
+    else if (p.is("--f32-attention")) p.flag(), a.f32_attention = true;
     else if (p.is("--guide-target")) a.guide_path = p.value();
     else if (p.is("--guide-delay")) a.guide_delay = integer(p, 0, 1 << 20);
     else if (p.is("--guide-horizon")) a.guide_horizon = integer(p, 0, 1 << 20);
@@ -214,6 +218,7 @@ struct Infer {
     lewam::PolicyOptions opt;
     opt.threads = static_cast<int>(a.threads);
     opt.backend = a.backend;
+    opt.f32_attention = a.f32_attention;
     auto p = lewam::Policy::create(a.weights, opt);
     if (!p) return p.message();
     policy = std::move(p.value());
