@@ -1,4 +1,4 @@
-// SafetyLayer geometry check (issue 13): random and adversarial joint commands never reach the arm when they
+// SafetyLayer geometry check: random and adversarial joint commands never reach the arm when they
 // violate the geometry (checked independently on every command the arm receives); a chunk that sweeps an arm into
 // the table is held before contact and the rollout stops with StopReason::geometry; arm-to-arm approach is
 // rejected; consecutive rejections stop; bad geometry configs are start-up errors naming the field.

@@ -202,7 +202,7 @@ TEST(Watchdog, FirstChunkTimeoutAndDuration) {
   EXPECT_EQ(w2.evaluate(in).reason, StopReason::first_chunk_timeout);
 }
 
-// Issue 14: a bad number never switches a watchdog off. Zero, negative (and, through lewam-run's seconds → ns
+// A bad number never switches a watchdog off. Zero, negative (and, through lewam-run's seconds → ns
 // conversion, NaN or 1e-12 s) thresholds once disabled the watchdog (`cfg_.X > 0 &&`); now each takes its default.
 TEST(Watchdog, NonPositiveThresholdsFallBackToTheDefaultsInsteadOfDisabling) {
   for (int64_t bad : {int64_t{0}, int64_t{-5}, INT64_MIN}) {

@@ -511,7 +511,7 @@ TEST_F(ExportTest, ParseErrorsOfTheConfigNameTheFile) {
   EXPECT_NE(m.find("grid_h * grid_w = 2 * 3 = 6, expected context_length = 4"), std::string::npos) << m;
 }
 
-// ---- hostile checkpoints (issue 14) -----------------------------------------------------------------------------
+// ---- hostile checkpoints -----------------------------------------------------------------------------------------
 // The exporter checks what it WRITES: a finite f32 weight above the largest bf16 rounds to +Inf in a bf16 file.
 TEST_F(ExportTest, WeightThatOverflowsBf16IsRefusedAndF32KeepsIt) {
   TinySpec s;

@@ -71,7 +71,7 @@ TEST(Safetensors, MalformedFilesAreNamedErrors) {
        "non-negative integers"},
       {with_header("{\"a\": {\"dtype\": \"F32\", \"shape\": [2]}}", "12345678"), "data_offsets"},
       {with_header("[1, 2]", ""), "not a JSON object"},
-      // Issue 14: aliasing, overlapping and duplicate entries (one tensor's bytes exported under another name).
+      // Aliasing, overlapping and duplicate entries (one tensor's bytes exported under another name).
       {with_header("{\"a\": {\"dtype\": \"F32\", \"shape\": [2], \"data_offsets\": [0, 8]}, "
                    "\"b\": {\"dtype\": \"F32\", \"shape\": [2], \"data_offsets\": [0, 8]}}",
                    "12345678"),

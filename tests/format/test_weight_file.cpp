@@ -434,7 +434,7 @@ TEST(WeightFileWriter, RefusesInvalidConfig) {
   EXPECT_NE(w.message().find("dim_head = 7"), std::string::npos) << w.message();
 }
 
-// ---- writer and the file system (issue 14) --------------------------------------------------------------------
+// ---- writer and the file system --------------------------------------------------------------------------------
 namespace fs = std::filesystem;
 
 // Files in dir whose name starts with prefix.

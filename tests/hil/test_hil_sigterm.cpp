@@ -99,13 +99,13 @@ void run_and_terminate(const std::string& stop_mode, int sig = SIGTERM) {
 
 TEST(HilSigterm, LeavesBothArmsHolding) { run_and_terminate("hold"); }
 TEST(HilSigterm, RunsTheRestSequence) { run_and_terminate("rest"); }
-// Issue 14: SIGHUP (the SSH session to the robot closing) and SIGQUIT once ended lewam-run with no hold and no summary.
+// SIGHUP (the SSH session to the robot closing) and SIGQUIT stop lewam-run with the hold and the summary, as SIGTERM does.
 TEST(HilSigterm, SighupAndSigquitStopLikeSigterm) {
   run_and_terminate("hold", SIGHUP);
   run_and_terminate("hold", SIGQUIT);
 }
 
-// Issue 14: every numeric flag of lewam-run is parsed strictly (whole text, finite, in range) or refused with exit 2
+// Every numeric flag of lewam-run is parsed strictly (whole text, finite, in range) or refused with exit 2
 // and the range, before anything starts; no bad number can switch a watchdog off or raise the rollout cap.
 TEST(RunCli, BadNumbersAreUsageErrorsNamingTheRange) {
   struct Case {

@@ -24,7 +24,7 @@ if(LEWAM_BUILD_BENCH)
   set_tests_properties(model.kernel_bench_smoke PROPERTIES TIMEOUT 120
     PASS_REGULAR_EXPRESSION "BM_GemmCold/M:32/N:1280/K:5120/threads:2/real_time .*% peak")
 endif()
-# Strict numbers (issue 14): std::stoi took "2.7" as 2; the --isa list in the usage names what works.
+# Strict numbers: std::stoi took "2.7" as 2; the --isa list in the usage names what works.
 add_test(NAME model.lewam_bench_strict_iterations COMMAND lewam-bench --iterations 2.7)
 set_tests_properties(model.lewam_bench_strict_iterations PROPERTIES LABELS "sanitize"
   PASS_REGULAR_EXPRESSION "--iterations: expected an integer in \\[1, 1000000\\], got '2.7'")

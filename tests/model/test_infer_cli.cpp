@@ -108,7 +108,7 @@ TEST_F(InferCli, BadNoiseTaskAndUsage) {
   EXPECT_NE(r.err.find("nope.lwm"), std::string::npos) << r.err;
 }
 
-// Issue 14: numbers are strict (the range is named), a directory or FIFO as --noise is named at once (a directory
+// Numbers are strict (the range is named), a directory or FIFO as --noise is named at once (a directory
 // read as 9223372036854775807 bytes, a FIFO blocked), and image messages come from us, naming the limits.
 TEST_F(InferCli, StrictNumbersAndFileTypes) {
   for (auto [args, want] : std::vector<std::pair<std::string, std::string>>{

@@ -12,7 +12,7 @@ encoder_layers holds the captured block outputs with the last replaced by the fi
 With fusion off a dump may hold only that last entry ([1][P][E]); it is then compared with the last expected layer.
 
 Bounds, per stage, with scale = max(1, max|expected|):
-  --mode f32 : max|got - expected| <= 1e-4 * scale                       (issue 2: 1e-4 relative to output scale)
+  --mode f32 : max|got - expected| <= 1e-4 * scale                       (1e-4 relative to the output scale)
   --mode bf16: max|got - expected| <= 5e-2 * scale against the fp32-weight expected/ (measured bf16-weight effect
                in the oracle is 1e-3..5e-3, tests/parity/README.md); the error against <expected>_bf16w/ (the oracle
                run with the same bf16-rounded matrices) is printed as well, for information.

@@ -136,10 +136,8 @@ LEWAM_AVX2 void tile_f32(const float* a, size_t lda, const float* b, size_t k, c
 }
 
 // bf16 with few rows (under kPackedMinRows): MR rows × one panel, weight pairs and activation pairs both widened
-// in registers. The Euler steps' 32 rows once ran here too: this measured 5-8 % faster than the packed kernel
-// below while that kernel's column blocks were streamed from DRAM by one row tile before the others reused them;
-// with the next block prefetched (see gemm_bf16) the packed kernel is faster at 32 rows: 6-13 % on 1 thread, 2-9 %
-// on 2 (performance.md).
+// in registers. From kPackedMinRows on, the packed kernel below is faster (with its next column block prefetched,
+// gemm_bf16: 6-13 % at 32 rows on 1 thread, 2-9 % on 2; performance.md).
 template <int MR>
 LEWAM_AVX2 void tile_bf16(const uint16_t* a, size_t lda, const uint16_t* b, size_t k, const Epilogue& ep,
                           float* y, size_t ldy, size_t col, size_t n1) {

@@ -26,8 +26,8 @@ namespace {
 
 // exp(x) for x in float range: 2^n · p(r), r = x − n·ln2, degree-7 Taylor polynomial on |r| ≤ ln2/2 (< 1 ulp of
 // truncation), scaling with vscalefps (handles under/overflow).
-// NaN must come out as NaN: vminps/vmaxps return their SECOND operand when either is NaN, so x goes second (the
-// clamp once read min(x, 88.7) and turned a NaN attention score into exp(88.7), a finite, wrong probability).
+// NaN must come out as NaN: vminps/vmaxps return their SECOND operand when either is NaN, so x goes second
+// (min(x, 88.7) would turn a NaN attention score into exp(88.7), a finite, wrong probability).
 // The upper clamp lies just above ln(FLT_MAX) = 88.7228, so +Inf (and anything that overflows) stays +Inf.
 LEWAM_AVX512 inline __m512 exp512(__m512 x) {
   x = _mm512_max_ps(_mm512_set1_ps(-103.0f), _mm512_min_ps(_mm512_set1_ps(88.75f), x));

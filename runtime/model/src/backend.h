@@ -113,9 +113,9 @@ struct BackendOptions {
   int first_cpu = -1;           // CPU: pin worker i to CPU first_cpu + i
   bool lock_memory = false;     // CPU: mlock the arena
   size_t min_parallel_work = size_t{1} << 18;  // CPU: regions with less work (≈ multiply-adds) run on the caller
-  // CPU, bf16 models: keep K/V and the attention products in f32 (the runtime before bf16 attention, bit for bit).
-  // By default a bf16 model's attention runs at the precision of its linears (bf16 operands, f32 accumulation) on
-  // the paths that multiply bf16 natively (avx512bf16, neonbf16); the widening paths keep f32, which is faster there.
+  // CPU, bf16 and int8 models: keep K/V and the attention products in f32 (PolicyOptions::f32_attention). By
+  // default their attention runs with bf16 operands and f32 accumulation on the paths that multiply bf16 natively
+  // (avx512bf16, neonbf16); the widening paths keep f32, which is faster there.
   bool f32_attention = false;
 };
 

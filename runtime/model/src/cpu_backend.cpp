@@ -517,11 +517,11 @@ class CpuBackend final : public Backend {
   // even split left the thread that finished first waiting 3-5 % of every Euler-step GEMM in calm phases here and
   // 8-10 % while the host slowed one vCPU, nearly always the same thread. So each GEMM shape keeps its threads'
   // shares, smoothed toward their measured rates (units done per ns since the dispatch, so a late start counts
-  // too). The split only moves whole units (the GEMM's grain: 32 columns, 16 below 64) between threads, so every
-  // output is computed exactly as before. What is left, the threads' finish times 2-5 % apart, is noise that
+  // too). The split only moves whole units (the GEMM's grain: 32 columns, 16 below 64) between threads, so no
+  // output depends on it. What is left, the threads' finish times 2-5 % apart, is noise that
   // changes from call to call; work stealing (a unit per call, the kernel prefetching past each call's columns)
   // shortened the waits but made the qkv, fc1 and fc2 GEMMs slower in every run, by up to 9 %: the calls alone
-  // cost 0.5-4 % (performance.md, tenth session).
+  // cost 0.5-4 % (performance.md, tried and not kept).
   struct Balance {
     size_t n = 0, k = 0;  // the shape (0: free slot)
     float share[kMaxThreads] = {};

@@ -28,10 +28,9 @@ struct PolicyOptions {
   // CPU: a parallel region with less work (≈ multiply-adds) runs on the calling thread. Tests set 0 to push every
   // region through the pool's partitioning on tiny models.
   size_t min_parallel_work = size_t{1} << 18;
-  // CPU, bf16 models: attention in f32 (K/V cache, queries and probabilities) instead of at the linears' bf16
-  // precision, which it has by default where the kernels multiply bf16 natively (avx512bf16, neonbf16; the other
-  // paths always run f32 attention). Slower; reproduces the runtime before bf16 attention bit for bit (the golden
-  // test uses it).
+  // CPU, bf16 and int8 models: attention in f32 (K/V cache, queries and probabilities) instead of bf16, which it has
+  // by default where the kernels multiply bf16 natively (avx512bf16, neonbf16; the other paths always run f32
+  // attention). Slower; the arithmetic the golden test's saved outputs and the int8 exactness oracle compute.
   bool f32_attention = false;
 };
 
