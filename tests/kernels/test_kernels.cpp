@@ -14,6 +14,8 @@
 
 #if defined(__aarch64__)
 #include <sys/auxv.h>
+#elif defined(__x86_64__)
+#include <cpuid.h>
 #endif
 
 #include "lewam/kernels/kernels.h"
@@ -1086,7 +1088,8 @@ TEST(Int8, EveryIntegerDotProductThisCpuHasIsReachable) {
       lk::detected_isa() != lk::Isa::avx2) {
     EXPECT_TRUE(has("avx512vnni"));
   }
-  if (__builtin_cpu_supports("avxvnni")) {
+  unsigned ea = 0, eb = 0, ec = 0, ed = 0;  // AVX-VNNI: CPUID.(7, 1):EAX bit 4
+  if (__builtin_cpu_supports("avx2") && __get_cpuid_count(7, 1, &ea, &eb, &ec, &ed) && ((ea >> 4) & 1u)) {
     EXPECT_TRUE(has("avxvnni"));
   }
 #elif defined(__aarch64__)

@@ -7,6 +7,7 @@
 // f32; with many rows its activations are widened once per k block into a small f32 pack (tile_bf16_block), with
 // few rows both operands are widened in registers (tile_bf16).
 #if defined(__x86_64__)
+#include <cpuid.h>
 #include <immintrin.h>
 
 #include <algorithm>
@@ -387,8 +388,11 @@ LEWAM_AVX2 void softmax_rows(float* s, size_t lds, size_t rows, size_t n, float 
 #define LEWAM_AVXVNNI __attribute__((target("avx2,fma,avxvnni")))
 
 bool cpu_has_avx_vnni() {
+  // CPUID.(EAX=7, ECX=1):EAX bit 4 (clang 14's __builtin_cpu_supports does not know "avxvnni"); the AVX state the
+  // OS must save is that of AVX2, which __builtin_cpu_supports checks.
   __builtin_cpu_init();
-  return __builtin_cpu_supports("avxvnni");
+  unsigned a = 0, b = 0, c = 0, d = 0;
+  return __builtin_cpu_supports("avx2") && __get_cpuid_count(7, 1, &a, &b, &c, &d) && ((a >> 4) & 1u);
 }
 
 namespace {
