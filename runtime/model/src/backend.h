@@ -81,7 +81,6 @@ struct View {
   size_t ld = 0;
   bool present() const { return buf != Buf::count; }
   View at(size_t floats) const { return View{buf, offset + floats, ld}; }
-  View row(size_t r) const { return View{buf, offset + r * ld, ld}; }
 };
 
 // A weight tensor of the file, from float `offset` on (null = absent).
@@ -124,7 +123,6 @@ class Backend {
   virtual ~Backend() = default;
   virtual const char* name() const noexcept = 0;  // e.g. "cpu (avx512bf16, 2 threads)" or the GL renderer
   virtual size_t memory_bytes() const noexcept = 0;  // activations + scratch + K/V cache of this backend's plan
-  virtual bool memory_locked() const noexcept { return false; }
   // True when every op has finished when it returns (the CPU). The graph then times AdaFuse layer by layer; an
   // asynchronous backend (a GPU queue) is synchronised only at stage ends, so it is not drained 32 times per encoder.
   virtual bool synchronous() const noexcept { return true; }

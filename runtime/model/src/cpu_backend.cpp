@@ -76,7 +76,6 @@ class CpuBackend final : public Backend {
 
   const char* name() const noexcept override { return name_.c_str(); }
   size_t memory_bytes() const noexcept override { return plan_.total_bytes + pre_.memory_bytes(); }
-  bool memory_locked() const noexcept override { return locked_; }
 
   void upload(View dst, const float* src, size_t rows, size_t cols) noexcept override {
     for (size_t r = 0; r < rows; ++r) std::memcpy(p(dst) + r * dst.ld, src + r * cols, cols * sizeof(float));
