@@ -36,6 +36,9 @@ const char* to_string(InferStatus s) {
              "delay < 0, execution_horizon < delay, or a non-finite target / negative or non-finite "
              "max_guidance_weight)";
     case InferStatus::backend_failed: return "backend_failed (the backend failed at run time; see backend_failure())";
+    case InferStatus::no_world_model:
+      return "no_world_model (the weight file has no future-feature head, or no infer() has succeeded yet)";
+    case InferStatus::bad_offset: return "bad_offset (future offset outside [1, horizon], or a null output)";
   }
   return "unknown";
 }

@@ -42,6 +42,8 @@ enum class InferStatus : uint8_t {
   bad_guidance,     // ChunkGuidance inconsistent: null target with rows > 0, rows > horizon, d < 0, s < d,
                     // non-finite target or weight cap (negative cap included)
   backend_failed,   // the backend failed at run time (e.g. a lost GPU context); Policy::backend_failure() says why
+  no_world_model,   // predict_future / observed_features on a file without the world-model head, or before an infer()
+  bad_offset,       // predict_future: k outside [1, horizon], or a null output pointer
 };
 const char* to_string(InferStatus s);
 
@@ -120,6 +122,25 @@ class Policy {
   // Why the last infer() returned backend_failed (empty otherwise).
   virtual std::string backend_failure() const { return {}; }
   virtual size_t weight_bytes() const noexcept = 0;
+
+  // World-model monitor (docs/deployment.md, "World-model monitor"). A file that carries the predictor's future head
+  // (next_feature_head, mask_token, query_pos_embed) has a world model; older files load unchanged without one.
+  virtual bool has_world_model() const noexcept { return false; }
+  // After an infer() that returned ok: the final-layer, LayerNorm'd I-JEPA features [patches][encoder dim] (float32,
+  // row-major, patch-major) the model predicts for the frame k action rows (1..horizon) after that infer()'s
+  // observation, from its vision K/V and its denoised chunk (upstream predict_future_states_from_actions, one grid at
+  // offset k). No heap allocation; call it from the thread that calls infer(), after the chunk is published.
+  virtual InferStatus predict_future(int k, float* out_features) noexcept {
+    (void)k;
+    (void)out_features;
+    return InferStatus::no_world_model;
+  }
+  // The last ok infer()'s own final-layer, LayerNorm'd encoder output [patches][encoder dim] (computed by the encoder
+  // anyway): the target an earlier predict_future() for this frame is scored against.
+  virtual InferStatus observed_features(float* out_features) noexcept {
+    (void)out_features;
+    return InferStatus::no_world_model;
+  }
 };
 
 }  // namespace lewam
