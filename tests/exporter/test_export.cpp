@@ -306,8 +306,14 @@ TEST_F(ExportTest, Int8ExportQuantizesTheBigLinearsPerChannelAndKeepsTheRestExac
     const auto* t = e.file->find(name);
     ASSERT_NE(t, nullptr);
     if (t->dtype != format::DType::i8) {
-      EXPECT_EQ(t->dtype, format::DType::f32) << name;
-      EXPECT_EQ(logical(*t), want) << name;
+      // the action ends' matrices in bf16 (rounded to nearest even), everything else f32 and exact
+      const bool action_end = (name.rfind("aproj.", 0) == 0 || name.rfind("ahead.", 0) == 0) &&
+                              t->layout == format::Layout::panel16;
+      EXPECT_EQ(t->dtype, action_end ? format::DType::bf16 : format::DType::f32) << name;
+      std::vector<float> expect = want;
+      if (action_end)
+        for (float& v : expect) v = format::bf16_to_f32(format::f32_to_bf16(v));
+      EXPECT_EQ(logical(*t), expect) << name;
       continue;
     }
     ++quantized;
@@ -326,7 +332,8 @@ TEST_F(ExportTest, Int8ExportQuantizesTheBigLinearsPerChannelAndKeepsTheRestExac
   }
   EXPECT_GE(quantized, 10u);
   EXPECT_EQ(e.file->find("enc.patch.w")->dtype, format::DType::f32);
-  EXPECT_EQ(e.file->find("ahead.fc2.w")->dtype, format::DType::f32);
+  EXPECT_EQ(e.file->find("ahead.fc2.w")->dtype, format::DType::bf16);
+  EXPECT_EQ(e.file->find("ahead.fc2.b")->dtype, format::DType::f32);
   EXPECT_EQ(e.file->find("pred.0.qkv.w")->dtype, format::DType::i8);
 
   {

@@ -572,6 +572,25 @@ TEST(ValidateConfig, ImpossibleConfigsNameTheField) {
   EXPECT_TRUE(validate_config(off).is_ok()) << validate_config(off).message();
 }
 
+// int8 files: the action ends' matrices are written in bf16; the f32 of the first int8 files is still accepted.
+TEST(ExpectedTensors, Int8ActionEndsAreBf16AndAcceptF32) {
+  ModelConfig c;
+  c.weight_dtype = WeightDtype::int8;
+  size_t ends = 0;
+  for (const auto& s : expected_tensors(c)) {
+    const bool end = (s.name.rfind("aproj.", 0) == 0 || s.name.rfind("ahead.", 0) == 0) && s.layout == Layout::panel16;
+    if (!end) {
+      EXPECT_FALSE(s.also.has_value()) << s.name;
+      continue;
+    }
+    ++ends;
+    EXPECT_EQ(s.dtype, DType::bf16) << s.name;
+    EXPECT_TRUE(s.accepts(DType::f32)) << s.name;
+    EXPECT_FALSE(s.accepts(DType::i8)) << s.name;
+  }
+  EXPECT_EQ(ends, 4u);
+}
+
 TEST(ExpectedTensors, ReleasedArchitectureTable) {
   const ModelConfig c;  // defaults = the released model
   const auto t = expected_tensors(c);

@@ -83,7 +83,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     for (const TensorSpec& spec : expected_tensors(w.config())) {
       const TensorView* t = w.find(spec.name);
       FUZZ_CHECK(t != nullptr, "expected tensor %s missing from an accepted file", spec.name.c_str());
-      FUZZ_CHECK(t->dtype == spec.dtype && t->layout == spec.layout && t->ndim == spec.shape.size(),
+      FUZZ_CHECK(spec.accepts(t->dtype) && t->layout == spec.layout && t->ndim == spec.shape.size(),
                  "tensor %s dtype/layout/rank differ from the config's table", spec.name.c_str());
       for (size_t d = 0; d < spec.shape.size(); ++d)
         FUZZ_CHECK(t->shape[d] == spec.shape[d], "tensor %s dim %zu", spec.name.c_str(), d);

@@ -217,6 +217,20 @@ def qlinear(x: torch.Tensor, w: torch.Tensor, b: Optional[torch.Tensor] = None) 
     return y.reshape(*shape[:-1], w.shape[0])
 
 
+def alinear(x: torch.Tensor, w: torch.Tensor, b: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """The action ends (action_proj, action_head) of an int8 file: bf16 weights. With BF16_ATTENTION (the paths that
+    multiply bf16 natively) the activations are rounded to bf16 too and the exact products summed in fp32; otherwise
+    the runtime multiplies fp32 activations by the bf16-rounded weights in fp32."""
+    if not INT8:
+        return linear(x, w, b)
+    def rb(t):
+        return torch.from_numpy(round_bf16(t.detach().to(torch.float32).contiguous().numpy()))
+    if not BF16_ATTENTION:
+        return linear(x, rb(w), b)
+    y = (rb(x).to(torch.float64) @ rb(w).to(torch.float64).t()).to(torch.float32)
+    return y + b if b is not None else y
+
+
 def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor,
               mask: Optional[torch.Tensor] = None) -> torch.Tensor:
     """SDPA semantics: softmax(q k^T / sqrt(dh) + mask) v; boolean mask True = may attend (masked = -inf)."""
@@ -603,13 +617,13 @@ class Predictor:
     def head(self, h: torch.Tensor) -> torch.Tensor:
         p = self.p
         h = layer_norm(h, 1e-5, p["transformer.norm.weight"], p["transformer.norm.bias"])
-        return mlp(h, p, "action_head")
+        return mlp(h, p, "action_head", alinear)
 
     # --- full sequence: Z0 | noisy actions, one pass with the section 4.4 mask ---
     def velocity_full(self, z0: torch.Tensor, x: torch.Tensor, t: float, task: int) -> torch.Tensor:
         ck = self.ck
         P, H = ck.P, ck.H
-        a = mlp(x, self.p, "action_proj")
+        a = mlp(x, self.p, "action_proj", alinear)
         h = torch.cat([z0, a], dim=0)
         c = torch.cat([self.cond(0.0, task).expand(P, -1), self.cond(t, task).expand(H, -1)], dim=0)
         for i in range(ck.depth):
@@ -637,7 +651,7 @@ class Predictor:
     def velocity_cached(self, cache, x: torch.Tensor, t: float, task: int) -> torch.Tensor:
         ck = self.ck
         P, H = ck.P, ck.H
-        h = mlp(x, self.p, "action_proj")
+        h = mlp(x, self.p, "action_proj", alinear)
         c = self.cond(t, task).expand(H, -1)
         amask = self.mask[P:]
         for i in range(ck.depth):

@@ -187,10 +187,17 @@ std::vector<TensorSpec> expected_tensors(const ModelConfig& cfg) {
   }
   qlinear("vproj.fc1", 4 * D, E);
   qlinear("vproj.fc2", D, 4 * D);
-  linear("aproj.fc1", 4 * D, A);
-  linear("aproj.fc2", D, 4 * D);
-  linear("ahead.fc1", 4 * D, D);
-  linear("ahead.fc2", A, 4 * D);
+  // The action ends: bf16 in an int8 file (f32 accepted too). Their activations are the sampler's own state and its
+  // velocity, too few channels for a per-row int8 scale to be harmless (docs/performance.md, fidelity).
+  auto alinear = [&](const std::string& base, uint64_t n, uint64_t k) {
+    if (!int8) return linear(base, n, k);
+    t.push_back({base + ".w", DType::bf16, Layout::panel16, {n, k}, DType::f32});
+    vec(base + ".b", {n});
+  };
+  alinear("aproj.fc1", 4 * D, A);
+  alinear("aproj.fc2", D, 4 * D);
+  alinear("ahead.fc1", 4 * D, D);
+  alinear("ahead.fc2", A, 4 * D);
   vec("task_embed", {NT, D});
   vec("time.emb", {S + 1, D});
   for (uint32_t i = 0; i < p.depth; ++i) {

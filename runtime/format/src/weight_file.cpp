@@ -324,7 +324,7 @@ Result<std::unique_ptr<WeightFile>> WeightFile::parse(std::unique_ptr<WeightFile
       if (!same_shape)
         errs.push_back("tensor '" + s.name + "' has shape " + shape_str(t.shape, t.ndim) + ", the config implies " +
                        shape_str(s.shape));
-      if (t.dtype != s.dtype)
+      if (!s.accepts(t.dtype))
         errs.push_back("tensor '" + s.name + "' has dtype " + dtype_name(t.dtype) + ", expected " + dtype_name(s.dtype));
       if (t.layout != s.layout)
         errs.push_back("tensor '" + s.name + "' has layout " + layout_name(t.layout) + ", expected " +

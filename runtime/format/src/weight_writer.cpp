@@ -159,7 +159,7 @@ Status WeightFileWriter::add(const std::string& name, DType dtype, Layout layout
   if (it == m.expected.end()) return Status::error(where + "not part of this config's tensor table");
   if (m.written.count(name)) return Status::error(where + "written twice");
   const TensorSpec& spec = it->second;
-  if (dtype != spec.dtype || layout != spec.layout || shape != spec.shape) {
+  if (!spec.accepts(dtype) || layout != spec.layout || shape != spec.shape) {
     auto shp = [](const std::vector<uint64_t>& s) {
       std::string r = "[";
       for (size_t i = 0; i < s.size(); ++i) { if (i) r += ","; r += std::to_string(s[i]); }

@@ -114,7 +114,8 @@ struct BackendOptions {
   size_t min_parallel_work = size_t{1} << 18;  // CPU: regions with less work (≈ multiply-adds) run on the caller
   // CPU, bf16 and int8 models: keep K/V and the attention products in f32 (PolicyOptions::f32_attention). By
   // default their attention runs with bf16 operands and f32 accumulation on the paths that multiply bf16 natively
-  // (avx512bf16, neonbf16); the widening paths keep f32, which is faster there.
+  // (avx512bf16, neonbf16); the widening paths keep f32, which is faster there. Where the attention is f32, an int8
+  // file's bf16 action ends run in f32 as well.
   bool f32_attention = false;
 };
 

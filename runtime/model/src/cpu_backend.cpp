@@ -18,6 +18,7 @@
 
 #include "cpu_plan.h"
 #include "lewam/kernels/kernels.h"
+#include "lewam/kernels/pack.h"
 #include "lewam/kernels/thread_pool.h"
 #include "backend.h"
 #include "lewam/image_view.h"
@@ -119,7 +120,7 @@ class CpuBackend final : public Backend {
   // only where the kernels convert after an f32 store (the widening paths), and never read back.
   void mlp(View xv, size_t m, TensorRef w1, TensorRef b1, View hv, TensorRef w2, TensorRef b2, Epi op, View gate,
            View yv) noexcept override {
-    if (!bf16_) {
+    if (!runs_bf16(w1)) {
       Backend::mlp(xv, m, w1, b1, hv, w2, b2, op, gate, yv);
       return;
     }
@@ -148,7 +149,7 @@ class CpuBackend final : public Backend {
       run_linear(hv, nullptr, 0, m, w2, b2, op, gate, out, nullptr);
       return;
     }
-    if (!bf16_) {
+    if (!runs_bf16(w1)) {
       Backend::norm_mlp(xv, yv, m, n, norm, w1, b1, hv, w2, b2, op, gate, out);
       return;
     }
@@ -404,9 +405,13 @@ class CpuBackend final : public Backend {
       return;
     }
     const size_t n = w.t->shape[0], k = w.t->shape[1];
+    const std::vector<float>& copy = i8_ ? f32_copy_[static_cast<size_t>(w.t - tensors0_)] : no_copy_;
     const kernels::Panels panels =
-        kernels::weight_panels(w.t->data, w.t->dtype == format::DType::bf16 ? kernels::WType::bf16 : kernels::WType::f32,
-                               n, k);
+        !copy.empty() ? kernels::weight_panels(copy.data(), kernels::WType::f32, n, k)
+                      : kernels::weight_panels(w.t->data,
+                                               w.t->dtype == format::DType::bf16 ? kernels::WType::bf16
+                                                                                 : kernels::WType::f32,
+                                               n, k);
     const float* x = p(xv);
     const uint16_t* x16 = x16_in;
     const size_t k16 = x16_in ? ldx16_in : a16_stride(k);
@@ -500,10 +505,36 @@ class CpuBackend final : public Backend {
       i8_aux_[i] = I8Aux{s->f32(), colsums_.data() + at};
       at += t.shape[0];
     }
-    return Status::ok();
+    return bind_f32_copies(file);
   }
 
  private:
+  // int8 files whose attention runs in f32 (PolicyOptions::f32_attention, or a path without native bf16
+  // multiplies): their bf16 linears (the action ends) run in f32 too, on f32 copies of the bf16 weights made here,
+  // so every part that is not int8 has one precision, the one the int8 exactness oracle computes.
+  Status bind_f32_copies(const format::WeightFile& file) {
+    const auto& ts = file.tensors();
+    f32_copy_.assign(ts.size(), {});
+    if (!i8_ || plan_.kv_type == kernels::WType::bf16) return Status::ok();
+    std::vector<float> logical;
+    for (size_t i = 0; i < ts.size(); ++i) {
+      const format::TensorView& t = ts[i];
+      if (t.dtype != format::DType::bf16 || t.layout != kernels::Layout::panel16 || t.ndim != 2) continue;
+      const size_t n = t.shape[0], k = t.shape[1];
+      logical.resize(n * k);
+      const auto* src = static_cast<const uint16_t*>(t.data);
+      for (size_t r = 0; r < n; ++r)
+        for (size_t c = 0; c < k; ++c) logical[r * k + c] = kernels::packed_at_bf16(src, n, k, r, c);
+      f32_copy_[i].resize(kernels::packed_bytes(n, k, 4) / sizeof(float));
+      kernels::pack_panel16_f32(logical.data(), n, k, f32_copy_[i].data());
+    }
+    return Status::ok();
+  }
+  // The bf16 GEMM runs this weight (bf16 files; an int8 file's bf16 linears unless they have an f32 copy).
+  bool runs_bf16(TensorRef w) const {
+    if (bf16_) return true;
+    return i8_ && w.t && w.t->dtype == format::DType::bf16 && f32_copy_[static_cast<size_t>(w.t - tensors0_)].empty();
+  }
   struct I8Aux {
     const float* scale = nullptr;
     const int32_t* colsum = nullptr;
@@ -661,6 +692,8 @@ class CpuBackend final : public Backend {
   const format::TensorView* tensors0_ = nullptr;
   std::vector<I8Aux> i8_aux_;
   std::vector<int32_t> colsums_;
+  std::vector<std::vector<float>> f32_copy_;  // per file tensor; empty = none (bind_f32_copies)
+  const std::vector<float> no_copy_;
   size_t dh_ = 0, heads_ = 0, I_ = 0, cap_ = 0;
   Balance balance_[16];
   const float *rope_cos_ = nullptr, *rope_sin_ = nullptr;

@@ -58,10 +58,12 @@ CpuPlan cpu_plan(const ModelConfig& cfg, int threads, bool f32_attention) {
   {
     const size_t m_max = std::max({Pe, P, H, steps + 1});
     const size_t a16_row = a16_stride(std::max({Kpatch, E, Fe, D, I, F, Hd, A}));
-    L.gemm_a16 = pl.take(cfg.weight_dtype == WeightDtype::bf16 ? m_max * a16_row * sizeof(uint16_t) : 0);
-    L.h16 = (std::max({Fe, F, Hd}) + 1) / 2 * 2;
-    L.gemm_h16 = pl.take(cfg.weight_dtype == WeightDtype::bf16 ? m_max * L.h16 * sizeof(uint16_t) : 0);
     const bool i8 = cfg.weight_dtype == WeightDtype::int8;
+    // bf16 staging: every GEMM of a bf16 file; an int8 file's bf16 action ends (H rows) when they run in bf16
+    const size_t a16_rows = cfg.weight_dtype == WeightDtype::bf16 ? m_max : i8 && L.kv_type == kernels::WType::bf16 ? H : 0;
+    L.gemm_a16 = pl.take(a16_rows * a16_row * sizeof(uint16_t));
+    L.h16 = (std::max({Fe, F, Hd}) + 1) / 2 * 2;
+    L.gemm_h16 = pl.take(a16_rows * L.h16 * sizeof(uint16_t));
     L.gemm_a8 = pl.take(i8 ? m_max * kernels::i8_stride(std::max({E, Fe, D, I, F, Hd})) : 0);
     L.gemm_a8_scale = pl.take(i8 ? m_max * sizeof(float) : 0);
   }

@@ -297,16 +297,20 @@ Status PolicyImpl::bind(const format::WeightFile& f) {
     return TensorRef{v, 0};
   };
   const format::DType wdt = cfg_.weight_dtype == WeightDtype::bf16 ? format::DType::bf16 : format::DType::f32;
-  // int8 files: a linear is i8 with its per-channel scales, or f32 (format::expected_tensors says which)
+  // int8 files: a linear is i8 with its per-channel scales, or dense (format::expected_tensors says which)
   auto int8_weight = [&](const format::TensorView* v) {
     if (cfg_.weight_dtype != WeightDtype::int8 || v->dtype != format::DType::i8) return false;
     const format::TensorView* s = f.find(v->name + "_scale");
     return s && s->dtype == format::DType::f32 && s->elements() == v->shape[0];
   };
+  // int8 files: the linears not in int8 are f32 or bf16 (the loader has checked which each may be)
+  auto dense_ok = [&](const format::TensorView* v) {
+    return v->dtype == wdt || (cfg_.weight_dtype == WeightDtype::int8 && v->dtype == format::DType::bf16);
+  };
   auto lin = [&](const std::string& base, size_t n, size_t k, bool bias) {
     Linear l;
     const format::TensorView* v = f.find(base + ".w");
-    if (!v || v->layout != kernels::Layout::panel16 || (v->dtype != wdt && !int8_weight(v)) || v->ndim != 2 ||
+    if (!v || v->layout != kernels::Layout::panel16 || (!dense_ok(v) && !int8_weight(v)) || v->ndim != 2 ||
         v->shape[0] != n || v->shape[1] != k) {
       missing += " " + base + ".w";
       return l;

@@ -30,7 +30,8 @@ struct PolicyOptions {
   size_t min_parallel_work = size_t{1} << 18;
   // CPU, bf16 and int8 models: attention in f32 (K/V cache, queries and probabilities) instead of bf16, which it has
   // by default where the kernels multiply bf16 natively (avx512bf16, neonbf16; the other paths always run f32
-  // attention). Slower; the arithmetic the golden test's saved outputs and the int8 exactness oracle compute.
+  // attention); an int8 file's bf16 action ends then run in f32 too (on f32 copies of their weights). Slower; the
+  // arithmetic the golden test's saved outputs and the int8 exactness oracle compute.
   bool f32_attention = false;
 };
 

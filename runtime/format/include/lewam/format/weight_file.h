@@ -8,6 +8,7 @@
 #include <cstdint>
 #include <functional>
 #include <memory>
+#include <optional>
 #include <string>
 #include <string_view>
 #include <vector>
@@ -45,9 +46,12 @@ struct TensorView {
 // model_config.h). Used by the exporter to build the file and by the reader to validate it.
 struct TensorSpec {
   std::string name;
-  DType dtype;
+  DType dtype;  // what the exporter writes
   Layout layout;
   std::vector<uint64_t> shape;
+  // A second dtype a reader also accepts (int8 files: action ends in f32, as the first int8 exporter wrote them).
+  std::optional<DType> also = std::nullopt;
+  bool accepts(DType d) const { return d == dtype || (also && d == *also); }
 };
 std::vector<TensorSpec> expected_tensors(const ModelConfig& cfg);
 
