@@ -81,6 +81,65 @@ TEST(ImageIo, RefusesWhatIsNotAnRgbPng) {
   EXPECT_NE(refusal(truncated).find("cannot decode"), std::string::npos);
 }
 
+// A gray + alpha PNG (colour type 4), built by hand (OpenCV writes no 2-channel PNG): the decoder widens it to 4
+// channels, and the refusal names what the file is, not RGBA.
+uint32_t crc32_png(const uint8_t* p, size_t n) {
+  uint32_t c = 0xffffffffu;
+  for (size_t i = 0; i < n; ++i) {
+    c ^= p[i];
+    for (int k = 0; k < 8; ++k) c = (c >> 1) ^ (0xedb88320u & (0u - (c & 1u)));
+  }
+  return ~c;
+}
+void put32(std::vector<uint8_t>& v, uint32_t x) {
+  for (int i = 3; i >= 0; --i) v.push_back(static_cast<uint8_t>(x >> (8 * i)));
+}
+void chunk(std::vector<uint8_t>& png, const char* type, const std::vector<uint8_t>& data) {
+  put32(png, static_cast<uint32_t>(data.size()));
+  std::vector<uint8_t> body(type, type + 4);
+  body.insert(body.end(), data.begin(), data.end());
+  png.insert(png.end(), body.begin(), body.end());
+  put32(png, crc32_png(body.data(), body.size()));
+}
+std::vector<uint8_t> gray_alpha_png(uint32_t w, uint32_t h) {
+  std::vector<uint8_t> raw;  // filter byte 0, then gray, alpha per pixel
+  for (uint32_t y = 0; y < h; ++y) {
+    raw.push_back(0);
+    for (uint32_t x = 0; x < w; ++x) {
+      raw.push_back(static_cast<uint8_t>(x * 20 + y));
+      raw.push_back(255);
+    }
+  }
+  std::vector<uint8_t> z = {0x78, 0x01, 0x01};  // zlib header, one stored deflate block (final)
+  const uint16_t len = static_cast<uint16_t>(raw.size());
+  z.push_back(static_cast<uint8_t>(len));
+  z.push_back(static_cast<uint8_t>(len >> 8));
+  z.push_back(static_cast<uint8_t>(~len));
+  z.push_back(static_cast<uint8_t>(~len >> 8));
+  z.insert(z.end(), raw.begin(), raw.end());
+  uint32_t a = 1, b = 0;  // Adler-32
+  for (uint8_t c : raw) {
+    a = (a + c) % 65521;
+    b = (b + a) % 65521;
+  }
+  put32(z, (b << 16) | a);
+  std::vector<uint8_t> png = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1A, '\n'};
+  std::vector<uint8_t> ihdr;
+  put32(ihdr, w);
+  put32(ihdr, h);
+  ihdr.insert(ihdr.end(), {8, 4, 0, 0, 0});  // 8-bit, gray + alpha, deflate, filter 0, no interlace
+  chunk(png, "IHDR", ihdr);
+  chunk(png, "IDAT", z);
+  chunk(png, "IEND", {});
+  return png;
+}
+
+TEST(ImageIo, NamesAGrayAlphaPngAsSuch) {
+  const std::string m = refusal(gray_alpha_png(8, 6));
+  EXPECT_NE(m.find("grayscale with alpha"), std::string::npos) << m;
+  EXPECT_EQ(m.find("RGBA"), std::string::npos) << m;
+}
+
 // The IHDR size is checked before decoding: a 40000x30000 header (3.6 GB of RGB) is refused by its size, naming the
 // limit, without the decoder allocating for it.
 TEST(ImageIo, RefusesAnOversizedHeaderBeforeDecoding) {

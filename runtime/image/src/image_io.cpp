@@ -45,10 +45,13 @@ Status decode_rgb(const uint8_t* bytes, size_t n, const std::string& what, cv::M
   if (m.depth() != CV_8U)
     return Status::error(what + ": " + (m.depth() == CV_16U ? "16-bit" : "non-8-bit") +
                          " samples, expected 8-bit RGB");
-  if (m.channels() != 3)
-    return Status::error(what + ": " + std::to_string(m.channels()) + " channel(s)" +
-                         (m.channels() == 1 ? " (grayscale)" : m.channels() == 4 ? " (RGBA)" : "") +
+  if (m.channels() != 3) {
+    // Named from the file's own colour type (IHDR byte 25): the decoder widens gray + alpha to 4 channels.
+    const uint8_t colour = bytes[25];
+    const char* kind = colour == 0 ? " (grayscale)" : colour == 4 ? " (grayscale with alpha)" : colour == 6 ? " (RGBA)" : "";
+    return Status::error(what + ": " + std::to_string(m.channels()) + " channel(s) decoded" + kind +
                          ", expected 3 (RGB)");
+  }
   if (static_cast<int64_t>(m.cols) * 3 != static_cast<int64_t>(m.rows) * 4)
     return Status::error(what + ": " + std::to_string(m.cols) + "x" + std::to_string(m.rows) +
                          " is not 4:3 (width·3 must equal height·4, e.g. 320x240)");
