@@ -237,27 +237,26 @@ Result<std::unique_ptr<GlesContext>> GlesContext::create() {
                     ")");
 }
 
-Status GlesContext::init_context(EGLDisplay dpy, const std::string& display_name, bool software_device) {
-  const char* dexts = eglQueryString(dpy, EGL_EXTENSIONS);
-  const char* ver = eglQueryString(dpy, EGL_VERSION);
-  int emaj = 0, emin = 0;
-  if (ver) std::sscanf(ver, "%d.%d", &emaj, &emin);
-  const bool egl15 = emaj > 1 || (emaj == 1 && emin >= 5);
+namespace {
+
+// A context of OpenGL ES 3.1 (robust where EGL_EXT_create_context_robustness is offered, else plain), current
+// without a surface.
+Result<EGLContext> create_current_context(EGLDisplay dpy, const char* dexts, bool egl15) {
+  using R = Result<EGLContext>;
   if (!has_word(dexts, "EGL_KHR_surfaceless_context"))
-    return Status::error("no EGL_KHR_surfaceless_context (a context without a surface)");
-  if (!eglBindAPI(EGL_OPENGL_ES_API)) return Status::error("eglBindAPI(EGL_OPENGL_ES_API) failed (" + egl_error() + ")");
+    return R::failure("no EGL_KHR_surfaceless_context (a context without a surface)");
+  if (!eglBindAPI(EGL_OPENGL_ES_API)) return R::failure("eglBindAPI(EGL_OPENGL_ES_API) failed (" + egl_error() + ")");
   const bool create_ctx = egl15 || has_word(dexts, "EGL_KHR_create_context");
   EGLConfig config = nullptr;  // EGL_NO_CONFIG_KHR
   if (!has_word(dexts, "EGL_KHR_no_config_context") && !has_word(dexts, "EGL_MESA_configless_context")) {
     const EGLint want[] = {EGL_RENDERABLE_TYPE, EGL_OPENGL_ES3_BIT, EGL_SURFACE_TYPE, EGL_PBUFFER_BIT, EGL_NONE};
     EGLint count = 0;
     if (!eglChooseConfig(dpy, want, &config, 1, &count) || count < 1)
-      return Status::error("no EGL config with EGL_OPENGL_ES3_BIT and no EGL_KHR_no_config_context");
+      return R::failure("no EGL config with EGL_OPENGL_ES3_BIT and no EGL_KHR_no_config_context");
   }
   const bool robust = has_word(dexts, "EGL_EXT_create_context_robustness");
-  std::vector<EGLint> attrs;
-  auto build = [&](bool with_robust) {
-    attrs.clear();
+  auto create = [&](bool with_robust) {
+    std::vector<EGLint> attrs;
     if (create_ctx) {
       attrs.insert(attrs.end(), {EGL_CONTEXT_MAJOR_VERSION, 3, EGL_CONTEXT_MINOR_VERSION, 1});
     } else {
@@ -266,34 +265,21 @@ Status GlesContext::init_context(EGLDisplay dpy, const std::string& display_name
     if (with_robust)
       attrs.insert(attrs.end(), {EGL_CONTEXT_OPENGL_RESET_NOTIFICATION_STRATEGY_EXT, EGL_LOSE_CONTEXT_ON_RESET_EXT});
     attrs.push_back(EGL_NONE);
+    return eglCreateContext(dpy, config, EGL_NO_CONTEXT, attrs.data());
   };
-  build(robust);
-  EGLContext ctx = eglCreateContext(dpy, config, EGL_NO_CONTEXT, attrs.data());
-  if (ctx == EGL_NO_CONTEXT && robust) {
-    build(false);
-    ctx = eglCreateContext(dpy, config, EGL_NO_CONTEXT, attrs.data());
-  }
-  if (ctx == EGL_NO_CONTEXT) return Status::error("eglCreateContext(OpenGL ES 3.1) failed (" + egl_error() + ")");
+  EGLContext ctx = create(robust);
+  if (ctx == EGL_NO_CONTEXT && robust) ctx = create(false);
+  if (ctx == EGL_NO_CONTEXT) return R::failure("eglCreateContext(OpenGL ES 3.1) failed (" + egl_error() + ")");
   if (!eglMakeCurrent(dpy, EGL_NO_SURFACE, EGL_NO_SURFACE, ctx)) {
     const std::string e = egl_error();
     eglDestroyContext(dpy, ctx);
-    return Status::error("eglMakeCurrent without a surface failed (" + e + ")");
+    return R::failure("eglMakeCurrent without a surface failed (" + e + ")");
   }
-  Capabilities caps;
-  caps.display = display_name;
-  caps.egl_vendor = eglQueryString(dpy, EGL_VENDOR) ? eglQueryString(dpy, EGL_VENDOR) : "";
-  caps.egl_version = ver ? ver : "";
-  caps.gl_version = gl_string(GL_VERSION);
-  caps.gl_renderer = gl_string(GL_RENDERER);
-  caps.gl_vendor = gl_string(GL_VENDOR);
-  caps.glsl_version = gl_string(GL_SHADING_LANGUAGE_VERSION);
-  if (!parse_gles_version(caps.gl_version, caps.gles_major, caps.gles_minor) || caps.gles_major < 3 ||
-      (caps.gles_major == 3 && caps.gles_minor < 1)) {
-    eglMakeCurrent(dpy, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT);
-    eglDestroyContext(dpy, ctx);
-    return Status::error("the context is '" + caps.gl_version + "' (" + caps.gl_renderer +
-                         "), not OpenGL ES 3.1 or newer");
-  }
+  return ctx;
+}
+
+// The current context's extension list and compute limits.
+void query_limits(Capabilities& caps) {
   GLint n = 0;
   glGetIntegerv(GL_NUM_EXTENSIONS, &n);
   for (GLint i = 0; i < n; ++i) {
@@ -315,6 +301,11 @@ Status GlesContext::init_context(EGLDisplay dpy, const std::string& display_name
   }
   glGetIntegerv(GL_MAX_COMPUTE_SHADER_STORAGE_BLOCKS, &caps.max_compute_ssbo_blocks);
   glGetIntegerv(GL_MAX_SHADER_STORAGE_BUFFER_BINDINGS, &caps.max_ssbo_bindings);
+}
+
+// The optional entry points: the disjoint timer queries (GPU stage timings) and the reset status (a lost context
+// is reported instead of hanging).
+GlExt load_extensions(Capabilities& caps) {
   const char* exts = caps.extensions.c_str();
   GlExt ext;
   if (has_word(exts, "GL_EXT_disjoint_timer_query")) {
@@ -346,6 +337,36 @@ Status GlesContext::init_context(EGLDisplay dpy, const std::string& display_name
     glGetIntegerv(GL_RESET_NOTIFICATION_STRATEGY_KHR, &strategy);
     caps.reset_notification = strategy == GL_LOSE_CONTEXT_ON_RESET_KHR;
   }
+  return ext;
+}
+
+}  // namespace
+
+Status GlesContext::init_context(EGLDisplay dpy, const std::string& display_name, bool software_device) {
+  const char* dexts = eglQueryString(dpy, EGL_EXTENSIONS);
+  const char* ver = eglQueryString(dpy, EGL_VERSION);
+  int emaj = 0, emin = 0;
+  if (ver) std::sscanf(ver, "%d.%d", &emaj, &emin);
+  auto made = create_current_context(dpy, dexts, emaj > 1 || (emaj == 1 && emin >= 5));
+  if (!made) return made.status();
+  const EGLContext ctx = *made;
+  Capabilities caps;
+  caps.display = display_name;
+  caps.egl_vendor = eglQueryString(dpy, EGL_VENDOR) ? eglQueryString(dpy, EGL_VENDOR) : "";
+  caps.egl_version = ver ? ver : "";
+  caps.gl_version = gl_string(GL_VERSION);
+  caps.gl_renderer = gl_string(GL_RENDERER);
+  caps.gl_vendor = gl_string(GL_VENDOR);
+  caps.glsl_version = gl_string(GL_SHADING_LANGUAGE_VERSION);
+  if (!parse_gles_version(caps.gl_version, caps.gles_major, caps.gles_minor) || caps.gles_major < 3 ||
+      (caps.gles_major == 3 && caps.gles_minor < 1)) {
+    eglMakeCurrent(dpy, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT);
+    eglDestroyContext(dpy, ctx);
+    return Status::error("the context is '" + caps.gl_version + "' (" + caps.gl_renderer +
+                         "), not OpenGL ES 3.1 or newer");
+  }
+  query_limits(caps);
+  const GlExt ext = load_extensions(caps);
   while (glGetError() != GL_NO_ERROR) {
   }
   caps.software = software_device || is_software_renderer(caps.gl_renderer);
