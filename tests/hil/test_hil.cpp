@@ -1,6 +1,10 @@
 // HIL timing tests: the control runtime against two simulated Piper arms in separate processes (real CAN protocol
 // over socketpairs), synthetic cameras and a FakePolicy. Each test prints its measured numbers.
 #include <gtest/gtest.h>
+#include <signal.h>
+#include <sys/prctl.h>
+#include <sys/wait.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <atomic>
@@ -124,6 +128,38 @@ TEST(HilTiming, ZeroMissedTicksWhileInferenceKeepsBothCoresBusy) {
   EXPECT_GE(rep->summary.inference_ms.n, 15u);  // back to back: 6 s / 350 ms ≈ 17
   EXPECT_GE(rep->summary.chunks_used, 14u);
   expect_timing(rep->summary, canary);
+}
+
+// The full model's condition on this class of machine, reproduced in seconds: an inference of ~0.8 s of spinning on
+// both cores (sync schedule, as auto runs the full model here), and a competing process at nice 10 spinning the
+// whole time, as a controller's camera drivers or loggers would. No canary runs during it: a 1 kHz SCHED_FIFO
+// sampler changes how the CPUs sleep and wake, which is the kind of effect this test must not hide. 0 missed ticks.
+TEST(HilTiming, ZeroMissedTicksWithALongInferenceAndACompetingProcess) {
+  const pid_t hog = ::fork();  // before any thread of the test starts
+  ASSERT_GE(hog, 0);
+  if (hog == 0) {
+    ::prctl(PR_SET_PDEATHSIG, SIGKILL);
+    (void)::nice(10);
+    for (;;) asm volatile("" ::: "memory");
+  }
+  auto arm = start_sim_arms();
+  ASSERT_TRUE(arm);
+  FakePolicy policy(FakePolicyConfig{.latency_ns = 800 * MS, .burn_threads = 2});
+  auto cams = synthetic_cameras();
+  ASSERT_TRUE(cams);
+  RolloutConfig cfg = hil_config(6.0);
+  cfg.loop.schedule = ScheduleMode::sync;
+  Rollout r(policy, *arm, *cams, cfg);
+  auto rep = run_with(r);
+  ::kill(hog, SIGKILL);
+  ::waitpid(hog, nullptr, 0);
+  ASSERT_TRUE(rep.is_ok()) << rep.message();
+  print_timing("0.8 s inference on both cores + a nice 10 competitor", rep->summary);
+  EXPECT_EQ(rep->loop.reason, StopReason::duration_elapsed);
+  EXPECT_GE(rep->summary.inference_ms.n, 3u);
+  EXPECT_GE(rep->summary.inference_ms.p50, 790.0);  // the load really ran
+  EXPECT_EQ(rep->summary.missed_ticks, 0u);
+  EXPECT_LT(rep->summary.lateness_ms.max, 20.0);
 }
 
 TEST(HilWatchdog, RolloutCapEndsWithinOneTickWithBothArmsHolding) {
