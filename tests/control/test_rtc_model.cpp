@@ -20,6 +20,7 @@
 #include "lewam/exporter/export.h"
 #include "lewam/policy.h"
 #include "rollout_fixture.h"
+#include "../common/temp_files.h"
 
 using namespace lewam;
 using namespace lewam::control;
@@ -40,6 +41,7 @@ const std::string& tiny_model(WeightDtype dtype) {
     opt.dtype = dtype;
     auto r = exporter::export_model(ck, p, opt);
     EXPECT_TRUE(r.is_ok()) << r.message();
+    test::remove_at_exit(p);
   }
   return p;
 }

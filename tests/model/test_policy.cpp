@@ -18,6 +18,7 @@
 #include <vector>
 
 #include "alloc_counter.h"
+#include "temp_files.h"
 #include "lewam/exporter/export.h"
 #include "lewam/format/weight_file.h"
 #include "backend.h"
@@ -45,6 +46,7 @@ const std::string& tiny_model(lewam::WeightDtype dtype) {
     opt.dtype = dtype;
     auto r = lewam::exporter::export_model(ck, p, opt);
     EXPECT_TRUE(r.is_ok()) << r.message();
+    lewam::test::remove_at_exit(p);
   }
   return p;
 }
