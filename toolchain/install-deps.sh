@@ -15,6 +15,7 @@ pkgs=(
   libgtest-dev libgmock-dev libbenchmark-dev
   clang libclang-rt-14-dev  # preset fuzz: clang++ and its libFuzzer/ASan/UBSan runtimes (only recommended by clang)
   python3 python3-torch python3-numpy python3-pil
+  python3-dev pybind11-dev python3-pytest  # the lewam Python module (runtime/python) and its pytest suite
   iproute2
 )
 
