@@ -5,6 +5,7 @@ add_library(lewam_format STATIC
   src/crc32c.cpp
   src/model_config.cpp
   src/panel16.cpp
+  src/task_names.cpp
   src/weight_file.cpp
   src/weight_writer.cpp)
 target_include_directories(lewam_format PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)

@@ -204,10 +204,15 @@ Result<std::unique_ptr<WeightFile>> WeightFile::parse(std::unique_ptr<WeightFile
   const uint64_t config_offset = load_u64(h + hdr::config_offset);
   if (config_offset != kHeaderBytes)
     return fail("config_offset = " + std::to_string(config_offset) + ", expected " + std::to_string(kHeaderBytes));
-  if (wf->minor_ <= kVersionMinor ? config_bytes != kConfigBytesV1 : config_bytes < kConfigBytesV1)
-    return fail("config_bytes = " + std::to_string(config_bytes) + ", expected " +
-                (wf->minor_ <= kVersionMinor ? "" : "at least ") + std::to_string(kConfigBytesV1) + " for version " +
-                std::to_string(wf->major_) + "." + std::to_string(wf->minor_));
+  // 1.0 and 1.1 define exactly kConfigBytesV1, 1.2 that plus its task-name section; a newer minor may append more.
+  const uint32_t names_bytes = wf->minor_ >= kTaskNamesMinor ? load_u32(h + hdr::task_names_bytes) : 0;
+  const uint64_t defined = uint64_t(kConfigBytesV1) + names_bytes;
+  const bool exact = wf->minor_ <= kVersionMinor;
+  if (exact ? config_bytes != defined : config_bytes < defined)
+    return fail("config_bytes = " + std::to_string(config_bytes) + ", expected " + (exact ? "" : "at least ") +
+                std::to_string(defined) + " for version " + std::to_string(wf->major_) + "." +
+                std::to_string(wf->minor_) + (names_bytes ? " with a task-name section of " +
+                std::to_string(names_bytes) + " bytes" : ""));
   if (config_offset + config_bytes > size)
     return fail("config block [" + std::to_string(config_offset) + "," + std::to_string(config_offset + config_bytes) +
                 ") runs past the end of the file (" + std::to_string(size) + " bytes)");
@@ -217,6 +222,10 @@ Result<std::unique_ptr<WeightFile>> WeightFile::parse(std::unique_ptr<WeightFile
     return fail("config block checksum mismatch: config_crc32c = " + hex32(stored_ccrc) + ", computed " + hex32(ccrc));
   wf->config_ = decode_config(base + config_offset, config_bytes);
   if (Status s = validate_config(wf->config_); !s) return fail(s.message());
+  if (names_bytes)
+    if (Status s = decode_task_names(base + config_offset + kConfigBytesV1, names_bytes,
+                                     wf->config_.predictor.num_tasks, wf->task_names_); !s)
+      return fail(s.message());
   if (wf->minor_ < version_minor_for(wf->config_.weight_dtype))
     return fail("weight_dtype int8 needs format version " + std::to_string(kVersionMajor) + "." +
                 std::to_string(version_minor_for(wf->config_.weight_dtype)) + ", the header says " +

@@ -72,6 +72,8 @@ struct WeightFileWriter::Impl {
   uint64_t pos = 0;        // bytes written so far
   uint32_t body_crc = 0;   // CRC32C of bytes [128, pos)
   uint32_t config_crc = 0;
+  uint32_t config_bytes = 0;  // kConfigBytesV1, plus the task-name section in a 1.2 file
+  uint32_t task_names_bytes = 0;
   uint64_t data_offset = 0;
   std::vector<uint8_t> directory;
   std::unordered_map<std::string, TensorSpec> expected;
@@ -117,9 +119,12 @@ WeightFileWriter::~WeightFileWriter() {
   unregister_temp(impl_->temp_slot);
 }
 
-Result<std::unique_ptr<WeightFileWriter>> WeightFileWriter::create(const std::string& path, const ModelConfig& cfg) {
+Result<std::unique_ptr<WeightFileWriter>> WeightFileWriter::create(const std::string& path, const ModelConfig& cfg,
+                                                                   const std::vector<std::string>& task_names) {
   using R = Result<std::unique_ptr<WeightFileWriter>>;
   if (Status s = validate_config(cfg); !s) return R::failure(path + ": " + s.message());
+  if (!task_names.empty())
+    if (Status s = check_task_names(task_names, cfg.predictor.num_tasks); !s) return R::failure(path + ": " + s.message());
   std::unique_ptr<WeightFileWriter> w(new WeightFileWriter());
   w->impl_ = std::make_unique<Impl>();
   Impl& m = *w->impl_;
@@ -142,7 +147,13 @@ Result<std::unique_ptr<WeightFileWriter>> WeightFileWriter::create(const std::st
   (void)::fchmod(m.fd, 0644 & ~um);
   uint8_t header[kHeaderBytes] = {};
   if (Status s = m.write_raw(header, sizeof header); !s) return R(s);
-  const std::vector<uint8_t> block = encode_config(cfg);
+  std::vector<uint8_t> block = encode_config(cfg);
+  if (!task_names.empty()) {
+    const std::vector<uint8_t> names = encode_task_names(task_names);
+    block.insert(block.end(), names.begin(), names.end());
+  }
+  m.config_bytes = static_cast<uint32_t>(block.size());
+  m.task_names_bytes = m.config_bytes - kConfigBytesV1;
   m.config_crc = crc32c(block.data(), block.size());
   if (Status s = m.write_body(block.data(), block.size()); !s) return R(s);
   if (Status s = m.pad_to(kAlignment); !s) return R(s);
@@ -222,10 +233,11 @@ Status WeightFileWriter::finish() {
   uint8_t h[kHeaderBytes] = {};
   std::memcpy(h + hdr::magic, kMagic.data(), kMagic.size());
   store_u16(h + hdr::version_major, kVersionMajor);
-  store_u16(h + hdr::version_minor, version_minor_for(m.cfg.weight_dtype));
+  store_u16(h + hdr::version_minor, version_minor_for(m.cfg.weight_dtype, m.task_names_bytes != 0));
   store_u32(h + hdr::endian, kEndianMarker);
   store_u32(h + hdr::header_bytes, kHeaderBytes);
-  store_u32(h + hdr::config_bytes, kConfigBytesV1);
+  store_u32(h + hdr::config_bytes, m.config_bytes);
+  store_u32(h + hdr::task_names_bytes, m.task_names_bytes);
   store_u64(h + hdr::config_offset, kHeaderBytes);
   store_u64(h + hdr::directory_offset, dir_offset);
   store_u64(h + hdr::directory_bytes, m.directory.size());

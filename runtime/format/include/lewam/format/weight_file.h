@@ -76,6 +76,8 @@ class WeightFile {
   const ModelConfig& config() const { return config_; }
   uint16_t version_major() const { return major_; }
   uint16_t version_minor() const { return minor_; }
+  // Task id → name, from a 1.2 file's task-name section; empty for files without one (numeric tasks only).
+  const std::vector<std::string>& task_names() const { return task_names_; }
   const std::vector<TensorView>& tensors() const { return tensors_; }
   // nullptr when absent. The reader already checked every expected tensor is present with the right shape/dtype.
   const TensorView* find(std::string_view name) const;
@@ -88,6 +90,7 @@ class WeightFile {
   std::string path_;
   ModelConfig config_{};
   uint16_t major_ = 0, minor_ = 0;
+  std::vector<std::string> task_names_;
   std::vector<TensorView> tensors_;
   static Result<std::unique_ptr<WeightFile>> parse(std::unique_ptr<WeightFile> wf, const OpenOptions& options);
   void* map_ = nullptr;
@@ -102,7 +105,9 @@ class WeightFile {
 // a destination that exists and is not a regular file is refused; a writer destroyed unfinished deletes it.
 class WeightFileWriter {
  public:
-  static Result<std::unique_ptr<WeightFileWriter>> create(const std::string& path, const ModelConfig& cfg);
+  // task_names (checked by check_task_names): stored in the config block, which makes the file 1.2; empty: none.
+  static Result<std::unique_ptr<WeightFileWriter>> create(const std::string& path, const ModelConfig& cfg,
+                                                          const std::vector<std::string>& task_names = {});
   ~WeightFileWriter();
   // data holds nbytes in the stored layout (already packed / converted by the caller).
   Status add(const std::string& name, DType dtype, Layout layout, const std::vector<uint64_t>& shape,
@@ -115,6 +120,10 @@ class WeightFileWriter {
   struct Impl;
   std::unique_ptr<Impl> impl_;
 };
+
+// A --task argument: a task id ("3", checked against num_tasks) or, for a file with task names, a name ("beat_block_
+// hammer"). An unknown name's error lists the known ones; a name for a file without names says to pass an id.
+Result<int> resolve_task(const std::string& arg, const std::vector<std::string>& names, uint32_t num_tasks);
 
 // Deletes the temporaries of every unfinished WeightFileWriter. Async-signal-safe: meant for SIGINT/SIGTERM handlers
 // of tools that write weight files (lewam-export), which then re-raise the signal.
