@@ -1,6 +1,8 @@
 // Checkpoint directory loading, config parsing/cross-checking and the tensor inventory check.
 #include <cmath>
 #include <filesystem>
+#include <map>
+#include <set>
 #include <unordered_map>
 #include <unordered_set>
 
@@ -41,50 +43,130 @@ Result<json> read_json(const std::string& path) {
 
 class SafetensorsSource final : public TensorSource {
  public:
-  std::unique_ptr<SafetensorsFile> files[2];
+  struct Where {
+    const SafetensorsFile* file;
+    const StTensor* tensor;
+  };
+  std::vector<std::unique_ptr<SafetensorsFile>> files[2];
+  std::string described[2];  // the single file, or the shard index
   std::vector<SourceTensorInfo> infos[2];
-  std::unordered_map<std::string, const StTensor*> by_name[2];
+  std::unordered_map<std::string, Where> by_name[2];
 
   // Names are taken with strip_prefix removed; "layernorm.weight" next to "ijepa.layernorm.weight" would be two
-  // tensors under one name (the later silently winning), so that is an error naming both.
+  // tensors under one name (the later silently winning), so that is an error naming both. Across shards the same
+  // name twice is an error too.
   Status add(Component c, std::unique_ptr<SafetensorsFile> f, const std::string& strip_prefix) {
     const int i = static_cast<int>(c);
-    std::unordered_map<std::string, std::string> original;
     for (const auto& t : f->tensors()) {
       std::string n = t.name;
       if (!strip_prefix.empty() && n.rfind(strip_prefix, 0) == 0) n = n.substr(strip_prefix.size());
-      if (auto [it, fresh] = original.emplace(n, t.name); !fresh)
-        return Status::error(f->path() + ": tensors '" + it->second + "' and '" + t.name + "' both name '" + n +
+      if (auto [it, fresh] = by_name[i].emplace(n, Where{f.get(), &t}); !fresh) {
+        const std::string& other = it->second.tensor->name;
+        if (it->second.file != f.get())
+          return Status::error("tensor '" + t.name + "' is in two shards, " + it->second.file->path() + " and " +
+                               f->path() + ": each tensor must be stored once");
+        return Status::error(f->path() + ": tensors '" + other + "' and '" + t.name + "' both name '" + n +
                              "' once the '" + strip_prefix + "' prefix is dropped: keep one of them");
+      }
       infos[i].push_back({n, t.dtype, t.convertible, t.shape});
-      by_name[i][n] = &t;
     }
-    files[i] = std::move(f);
+    if (described[i].empty()) described[i] = f->path();
+    files[i].push_back(std::move(f));
     return Status::ok();
   }
   const std::vector<SourceTensorInfo>& list(Component c) const override { return infos[static_cast<int>(c)]; }
   Status read_f32(Component c, const std::string& name, float* dst, uint64_t count) override {
     const int i = static_cast<int>(c);
     auto it = by_name[i].find(name);
-    if (it == by_name[i].end()) return Status::error(files[i]->path() + ": tensor '" + name + "' not found");
-    const StTensor& t = *it->second;
+    if (it == by_name[i].end()) return Status::error(described[i] + ": tensor '" + name + "' not found");
+    const StTensor& t = *it->second.tensor;
     if (!t.convertible || t.elements != count)
-      return Status::error(files[i]->path() + ": tensor '" + name + "' cannot be read as " + std::to_string(count) +
-                           " floats");
+      return Status::error(it->second.file->path() + ": tensor '" + name + "' cannot be read as " +
+                           std::to_string(count) + " floats");
     SafetensorsFile::to_f32(t, dst);
     return Status::ok();
   }
   void release(Component c, const std::string& name) override {
     const int i = static_cast<int>(c);
     auto it = by_name[i].find(name);
-    if (it != by_name[i].end()) files[i]->release(*it->second);
+    if (it != by_name[i].end()) it->second.file->release(*it->second.tensor);
   }
-  std::string describe(Component c) const override { return files[static_cast<int>(c)]->path(); }
+  std::string describe(Component c) const override { return described[static_cast<int>(c)]; }
 };
+
+// A component's weights: BASE.safetensors, or else the shards BASE.safetensors.index.json lists in its weight_map
+// (tensor → shard file in the same folder). Every listed tensor must be in the shard the map names, and every
+// tensor of a shard must be listed.
+Status open_component(SafetensorsSource& src, Component c, const std::string& folder, const std::string& base,
+                      const std::string& strip_prefix) {
+  const std::string single = folder + "/" + base + ".safetensors", index = single + ".index.json";
+  std::error_code ec;
+  if (std::filesystem::exists(single, ec) || !std::filesystem::exists(index, ec)) {
+    auto f = SafetensorsFile::open(single);
+    if (!f) return Status::error(f.message() + (std::filesystem::exists(folder, ec) ? "" : " (folder missing)"));
+    return src.add(c, std::move(*f), strip_prefix);
+  }
+  auto j = read_json(index);
+  if (!j) return j.status();
+  if (!j->is_object() || !j->contains("weight_map") || !(*j)["weight_map"].is_object())
+    return Status::error(index + ": expected an object with a \"weight_map\" object (tensor name → shard file)");
+  std::map<std::string, std::set<std::string>> shards;  // shard file → tensors listed for it
+  for (const auto& [tensor, shard] : (*j)["weight_map"].items()) {
+    if (!shard.is_string() || shard.get<std::string>().empty() ||
+        shard.get<std::string>().find('/') != std::string::npos)
+      return Status::error(index + ": weight_map[\"" + tensor + "\"] = " + shard.dump() +
+                           ": expected the file name of a shard in the same folder");
+    shards[shard.get<std::string>()].insert(tensor);
+  }
+  if (shards.empty()) return Status::error(index + ": weight_map lists no tensors");
+  for (const auto& [shard, listed] : shards) {
+    const std::string path = folder + "/" + shard;
+    if (!std::filesystem::exists(path, ec))
+      return Status::error(index + ": missing shard " + path + " (listed for " + std::to_string(listed.size()) +
+                           " tensors, e.g. '" + *listed.begin() + "')");
+    auto f = SafetensorsFile::open(path);
+    if (!f) return f.status();
+    for (const std::string& t : listed)
+      if (!(*f)->find(t)) return Status::error(path + ": tensor '" + t + "' is not in the shard " + index + " names");
+    for (const auto& t : (*f)->tensors()) {
+      if (listed.count(t.name)) continue;
+      const auto& map = (*j)["weight_map"];
+      if (map.contains(t.name))
+        return Status::error(path + ": tensor '" + t.name + "' is stored in two shards: " + index + " lists it in " +
+                             map[t.name].get<std::string>() + " (each tensor must be stored once)");
+      return Status::error(path + ": tensor '" + t.name + "' is not listed in " + index);
+    }
+    if (Status s = src.add(c, std::move(*f), strip_prefix); !s) return s;
+  }
+  src.described[static_cast<int>(c)] = index;
+  return Status::ok();
+}
 
 }  // namespace
 
-Result<Checkpoint> load_checkpoint_dir(const std::string& dir_in) {
+Status read_task_names(const std::string& path, std::vector<std::string>& names) {
+  names.clear();
+  auto j = read_json(path);
+  if (!j) return j.status();
+  if (!j->is_object() || j->empty())
+    return Status::error(path + ": expected a JSON object {\"task_name\": id, ...} (task_name_to_id.json)");
+  std::map<int64_t, std::string> by_id;
+  for (const auto& [name, id] : j->items()) {
+    if (!id.is_number_integer() || id.get<int64_t>() < 0 || id.get<int64_t>() > 65535)
+      return Status::error(path + ": \"" + name + "\": " + id.dump() + ", expected a task id 0..65535");
+    if (auto [it, fresh] = by_id.emplace(id.get<int64_t>(), name); !fresh)
+      return Status::error(path + ": \"" + it->second + "\" and \"" + name + "\" both have task id " + id.dump());
+  }
+  for (const auto& [id, name] : by_id) {
+    if (id != static_cast<int64_t>(names.size()))
+      return Status::error(path + ": no task has id " + std::to_string(names.size()) +
+                           " (ids must be 0..count-1, each once)");
+    names.push_back(name);
+  }
+  return Status::ok();
+}
+
+Result<Checkpoint> load_checkpoint_dir(const std::string& dir_in, const CheckpointOptions& opt) {
   using R = Result<Checkpoint>;
   std::string dir = dir_in;
   while (dir.size() > 1 && dir.back() == '/') dir.pop_back();
@@ -94,28 +176,34 @@ Result<Checkpoint> load_checkpoint_dir(const std::string& dir_in) {
   if (!std::filesystem::is_directory(dir, ec))
     return R::failure("checkpoint " + dir + ": not a directory (expected the upstream layout: model_index.json, "
                       "predictor/, vision_encoder/, scheduler/, stats/)");
+  std::string encoder_dir = opt.encoder.empty() ? dir + "/vision_encoder" : opt.encoder;
+  while (encoder_dir.size() > 1 && encoder_dir.back() == '/') encoder_dir.pop_back();
   ck.model_index_path = dir + "/model_index.json";
   ck.predictor_path = dir + "/predictor/config.json";
-  ck.encoder_path = dir + "/vision_encoder/config.json";
+  ck.encoder_path = encoder_dir + "/config.json";
   ck.scheduler_path = dir + "/scheduler/scheduler_config.json";
-  ck.stats_path = dir + "/stats/dataset_stats.json";
+  ck.stats_path = opt.stats.empty() ? dir + "/stats/dataset_stats.json" : opt.stats;
   std::vector<std::string> errs;
-  auto load = [&](const std::string& p, json& dst) {
+  auto load = [&](const std::string& p, json& dst, const char* hint) {
     auto r = read_json(p);
-    if (!r) errs.push_back(r.message());
+    if (!r) errs.push_back(r.message() + (std::filesystem::exists(p, ec) ? "" : hint));
     else if (!r->is_object()) errs.push_back(p + ": expected a JSON object at top level");
     else dst = std::move(*r);
   };
-  load(ck.model_index_path, ck.model_index);
-  load(ck.predictor_path, ck.predictor);
-  load(ck.encoder_path, ck.encoder);
-  load(ck.scheduler_path, ck.scheduler);
-  load(ck.stats_path, ck.stats);
+  const char* none = "";
+  load(ck.model_index_path, ck.model_index, none);
+  load(ck.predictor_path, ck.predictor, none);
+  load(ck.encoder_path, ck.encoder, opt.encoder.empty() ? " (a checkpoint without vision_encoder/ needs --encoder "
+                                                          "DIR, a transformers I-JEPA folder)" : none);
+  load(ck.scheduler_path, ck.scheduler, none);
+  load(ck.stats_path, ck.stats, opt.stats.empty() ? " (a checkpoint without stats/ needs --stats FILE)" : none);
+  if (!opt.tasks.empty())
+    if (Status s = read_task_names(opt.tasks, ck.task_names); !s) errs.push_back(s.message());
   auto src = std::make_unique<SafetensorsSource>();
-  auto pf = SafetensorsFile::open(dir + "/predictor/diffusion_pytorch_model.safetensors");
-  if (!pf) errs.push_back(pf.message());
-  auto ef = SafetensorsFile::open(dir + "/vision_encoder/model.safetensors");
-  if (!ef) errs.push_back(ef.message());
+  if (Status s = open_component(*src, Component::predictor, dir + "/predictor", "diffusion_pytorch_model", ""); !s)
+    errs.push_back(s.message());
+  if (Status s = open_component(*src, Component::encoder, encoder_dir, "model", "ijepa."); !s)
+    errs.push_back(s.message());
   if (!errs.empty()) {
     std::string m = "checkpoint " + dir + ": ";
     for (size_t i = 0; i < errs.size(); ++i) {
@@ -124,9 +212,6 @@ Result<Checkpoint> load_checkpoint_dir(const std::string& dir_in) {
     }
     return R::failure(m);
   }
-  if (Status s = src->add(Component::predictor, std::move(*pf), ""); !s) return R::failure("checkpoint " + dir + ": " + s.message());
-  if (Status s = src->add(Component::encoder, std::move(*ef), "ijepa."); !s)
-    return R::failure("checkpoint " + dir + ": " + s.message());
   ck.tensors = std::move(src);
   return R(std::move(ck));
 }
@@ -197,15 +282,11 @@ bool encoder_qkv_bias(const Checkpoint& ck) {
   return it == ck.encoder.end() || !it->is_boolean() || it->get<bool>();
 }
 
-Result<ModelConfig> build_config(const Checkpoint& ck, const ExportOptions& opt) {
-  std::vector<std::string> errs;
-  ModelConfig c;
-  c.weight_dtype = opt.dtype;
-  c.action_mode = opt.action_mode.value_or(ActionMode::absolute_joints);
+namespace {
 
-  // --- vision_encoder/config.json (transformers IJepaConfig; defaults are IJepaConfig's) ---
+// vision_encoder/config.json (transformers IJepaConfig; defaults are IJepaConfig's).
+void encoder_config(const Checkpoint& ck, EncoderConfig& e, std::vector<std::string>& errs) {
   const Fields ef{ck.encoder, ck.encoder_path, errs};
-  auto& e = c.encoder;
   e.hidden = ef.u32("hidden_size", 768);
   e.layers = ef.u32("num_hidden_layers", 12);
   e.heads = ef.u32("num_attention_heads", 12);
@@ -226,9 +307,13 @@ Result<ModelConfig> build_config(const Checkpoint& ck, const ExportOptions& opt)
     errs.push_back(ck.encoder_path + ": hidden_size = " + std::to_string(e.hidden) +
                    " is not num_attention_heads * head_dim (not divisible by " + std::to_string(e.heads) + ")");
 
-  // --- predictor/config.json (LeWAMModel; defaults are the constructor's) ---
+}
+
+// predictor/config.json (LeWAMModel; defaults are the constructor's).
+void predictor_config(const Checkpoint& ck, ModelConfig& c, std::vector<std::string>& errs) {
   const Fields pf{ck.predictor, ck.predictor_path, errs};
-  auto& p = c.predictor;
+  const EncoderConfig& e = c.encoder;
+  PredictorConfig& p = c.predictor;
   if (auto cls = pf.str("_class_name"); cls && *cls != "LeWAMModel")
     errs.push_back(ck.predictor_path + ": _class_name = \"" + *cls + "\", expected \"LeWAMModel\"");
   const uint32_t input_dim = pf.u32("input_dim", 256);
@@ -270,9 +355,11 @@ Result<ModelConfig> build_config(const Checkpoint& ck, const ExportOptions& opt)
                    ", but " + ck.encoder_path + " num_hidden_layers = " + std::to_string(e.layers) +
                    " (AdaFuse fuses every encoder layer)");
 
-  // --- model_index.json ---
+}
+
+// model_index.json: its action_dim / action_horizon must agree with the predictor's. Returns infer_steps.
+uint32_t check_model_index(const Checkpoint& ck, const PredictorConfig& p, std::vector<std::string>& errs) {
   const Fields mf{ck.model_index, ck.model_index_path, errs};
-  const uint32_t infer_steps = mf.u32("infer_steps", 10);
   if (ck.model_index.contains("action_dim") && !ck.model_index["action_dim"].is_null()) {
     const uint32_t a = mf.u32("action_dim", 0);
     if (a != p.action_dim)
@@ -288,7 +375,13 @@ Result<ModelConfig> build_config(const Checkpoint& ck, const ExportOptions& opt)
   if (auto et = mf.str("encoder_type"); et && *et != "ijepa")
     errs.push_back(ck.model_index_path + ": encoder_type = \"" + *et + "\", expected \"ijepa\"");
 
-  // --- scheduler/scheduler_config.json (FlowMatchEulerDiscreteScheduler) ---
+  return mf.u32("infer_steps", 10);
+}
+
+// scheduler/scheduler_config.json (FlowMatchEulerDiscreteScheduler) and the schedule the options choose.
+void schedule_config(const Checkpoint& ck, const ExportOptions& opt, uint32_t infer_steps, ModelConfig& c,
+                     std::vector<std::string>& errs) {
+  const auto& p = c.predictor;
   const Fields sf{ck.scheduler, ck.scheduler_path, errs};
   if (auto cls = sf.str("_class_name"); cls && *cls != "FlowMatchEulerDiscreteScheduler")
     errs.push_back(ck.scheduler_path + ": _class_name = \"" + *cls + "\", expected \"FlowMatchEulerDiscreteScheduler\"");
@@ -310,41 +403,59 @@ Result<ModelConfig> build_config(const Checkpoint& ck, const ExportOptions& opt)
   c.schedule.shift = static_cast<float>(shift);
   c.schedule.num_train_timesteps = sp.num_train_timesteps;
   c.execute_steps = opt.execute_steps.value_or(std::min<uint32_t>(24, p.horizon ? p.horizon : 1));
+}
 
-  // --- stats/dataset_stats.json ---
-  {
-    const json* node = &ck.stats;
-    for (const char* k : {"action", "default"}) {
-      if (node && node->is_object() && node->contains(k)) node = &(*node)[k];
-      else node = nullptr;
+// stats/dataset_stats.json (or --stats): ["action"]["default"] global_mean / global_std, action_dim finite
+// numbers each, no negative std.
+void check_stats(const Checkpoint& ck, uint32_t action_dim, std::vector<std::string>& errs) {
+  const json* node = &ck.stats;
+  for (const char* k : {"action", "default"}) {
+    if (node && node->is_object() && node->contains(k)) node = &(*node)[k];
+    else node = nullptr;
+  }
+  for (const char* k : {"global_mean", "global_std"}) {
+    if (!node || !node->contains(k) || !(*node)[k].is_array()) {
+      errs.push_back(ck.stats_path + ": missing [\"action\"][\"default\"][\"" + k + "\"] (array of action_dim numbers)");
+      continue;
     }
-    for (const char* k : {"global_mean", "global_std"}) {
-      if (!node || !node->contains(k) || !(*node)[k].is_array()) {
-        errs.push_back(ck.stats_path + ": missing [\"action\"][\"default\"][\"" + k + "\"] (array of action_dim numbers)");
-        continue;
+    const json& a = (*node)[k];
+    if (a.size() != action_dim)
+      errs.push_back(ck.stats_path + ": [\"action\"][\"default\"][\"" + k + "\"] has " + std::to_string(a.size()) +
+                     " values, expected action_dim = " + std::to_string(action_dim));
+    const bool is_std = k[7] == 's';
+    for (size_t idx = 0; idx < a.size(); ++idx) {
+      const json& x = a[idx];
+      const std::string at = ck.stats_path + ": [\"action\"][\"default\"][\"" + k + "\"][" + std::to_string(idx) + "]";
+      if (!x.is_number() || !std::isfinite(x.get<double>())) {
+        errs.push_back(at + " = " + x.dump() + ": expected a finite number");
+        break;
       }
-      const json& a = (*node)[k];
-      if (a.size() != p.action_dim)
-        errs.push_back(ck.stats_path + ": [\"action\"][\"default\"][\"" + k + "\"] has " + std::to_string(a.size()) +
-                       " values, expected action_dim = " + std::to_string(p.action_dim));
-      const bool is_std = k[7] == 's';
-      for (size_t idx = 0; idx < a.size(); ++idx) {
-        const json& x = a[idx];
-        const std::string at = ck.stats_path + ": [\"action\"][\"default\"][\"" + k + "\"][" + std::to_string(idx) + "]";
-        if (!x.is_number() || !std::isfinite(x.get<double>())) {
-          errs.push_back(at + " = " + x.dump() + ": expected a finite number");
-          break;
-        }
-        // 0 is a constant action dimension (clipped to 1e-6 below, as upstream); a negative std is a broken file
-        // (upstream's clip would silently turn it into 1e-6).
-        if (is_std && x.get<double>() < 0.0) {
-          errs.push_back(at + " = " + x.dump() + ": a standard deviation cannot be negative");
-          break;
-        }
+      // 0 is a constant action dimension (clipped to 1e-6 below, as upstream); a negative std is a broken file
+      // (upstream's clip would silently turn it into 1e-6).
+      if (is_std && x.get<double>() < 0.0) {
+        errs.push_back(at + " = " + x.dump() + ": a standard deviation cannot be negative");
+        break;
       }
     }
   }
+}
 
+}  // namespace
+
+Result<ModelConfig> build_config(const Checkpoint& ck, const ExportOptions& opt) {
+  std::vector<std::string> errs;
+  ModelConfig c;
+  c.weight_dtype = opt.dtype;
+  c.action_mode = opt.action_mode.value_or(ActionMode::absolute_joints);
+  encoder_config(ck, c.encoder, errs);
+  predictor_config(ck, c, errs);
+  const uint32_t infer_steps = check_model_index(ck, c.predictor, errs);
+  schedule_config(ck, opt, infer_steps, c, errs);
+  check_stats(ck, c.predictor.action_dim, errs);
+  if (!ck.task_names.empty())
+    if (Status s = format::check_task_names(ck.task_names, c.predictor.num_tasks); !s)
+      errs.push_back("task names: " + s.message());
+  const double shift = opt.shift.value_or(1.0);
   if (opt.steps && *opt.steps == 0) errs.push_back("--steps must be >= 1");
   if (!(shift > 0.0) || !std::isfinite(shift)) errs.push_back("--shift must be a finite value > 0");
   if (errs.empty()) {

@@ -41,10 +41,23 @@ struct Checkpoint {
   nlohmann::json model_index, predictor, encoder, scheduler, stats;
   std::string model_index_path, predictor_path, encoder_path, scheduler_path, stats_path;
   std::unique_ptr<TensorSource> tensors;
+  // Task id → name (CheckpointOptions::tasks); empty: the file stores none and takes numeric tasks only.
+  std::vector<std::string> task_names;
 };
 
-// Reads the JSON files and opens (mmaps) the two safetensors files. Errors name the file.
-Result<Checkpoint> load_checkpoint_dir(const std::string& dir);
+// What a checkpoint folder may lack and where it is then found (upstream's evaluation takes them the same way).
+struct CheckpointOptions {
+  std::string stats;    // dataset_stats.json used instead of CHECKPOINT/stats/dataset_stats.json
+  std::string encoder;  // a transformers I-JEPA folder (config.json, model.safetensors or its sharded index) used
+                        // instead of CHECKPOINT/vision_encoder/
+  std::string tasks;    // task_name_to_id.json ({"name": id, ...}, ids 0..num_tasks-1 each once): stored in the file
+};
+
+// Reads the JSON files and opens (mmaps) the safetensors files: one per component, or the shards that its
+// NAME.safetensors.index.json lists (what save_pretrained writes above its shard size). Errors name the file.
+Result<Checkpoint> load_checkpoint_dir(const std::string& dir, const CheckpointOptions& options = {});
+// Reads a task_name_to_id.json into names[id]; the error names the file and the entry.
+Status read_task_names(const std::string& path, std::vector<std::string>& names);
 
 enum class SyntheticKind { full, tiny };
 // The released architecture (full, 1.03 B parameters) or a tiny one, with seeded weights scaled like a trained net.
