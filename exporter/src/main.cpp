@@ -19,11 +19,15 @@ void usage(FILE* f) {
   std::fputs(
       "usage: lewam-export CHECKPOINT_DIR -o MODEL.lwm [--dtype f32|bf16|int8] [--steps N] [--shift S]\n"
       "                    [--action-mode absolute|delta] [--execute-steps N] [--smooth]\n"
+      "                    [--stats DATASET_STATS.json] [--encoder IJEPA_DIR] [--tasks TASK_NAME_TO_ID.json]\n"
       "       lewam-export --synthetic full|tiny [--seed N] [--synthetic-outliers GAIN] [--dtype f32|bf16|int8]\n"
       "                    [--steps N] [--shift S] -o MODEL.lwm\n"
       "CHECKPOINT_DIR is the upstream diffusers layout: model_index.json, predictor/{config.json,\n"
       "diffusion_pytorch_model.safetensors}, vision_encoder/{config.json,model.safetensors},\n"
-      "scheduler/scheduler_config.json, stats/dataset_stats.json.\n",
+      "scheduler/scheduler_config.json, stats/dataset_stats.json. A component's safetensors may be sharded\n"
+      "(NAME.safetensors.index.json and its shards). --stats replaces stats/dataset_stats.json, --encoder\n"
+      "vision_encoder/ (a transformers I-JEPA folder); --tasks stores the task names of a task_name_to_id.json\n"
+      "in the file, so the tools and Python accept --task NAME as well as --task ID.\n",
       f);
 }
 
@@ -44,6 +48,7 @@ int main(int argc, char** argv) {
   uint64_t seed = 1;
   double outliers = 1.0;  // --synthetic-outliers: the synthetic encoder's LayerNorm-gain outlier channels
   ExportOptions opt;
+  CheckpointOptions copt;
   opt.progress = true;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
@@ -99,6 +104,12 @@ int main(int argc, char** argv) {
     } else if (a == "--synthetic") {
       synthetic = value("full|tiny");
       if (synthetic != "full" && synthetic != "tiny") bad(synthetic.c_str(), "full or tiny");
+    } else if (a == "--stats") {
+      copt.stats = value("dataset_stats.json");
+    } else if (a == "--encoder") {
+      copt.encoder = value("I-JEPA folder");
+    } else if (a == "--tasks") {
+      copt.tasks = value("task_name_to_id.json");
     } else if (a == "--smooth") {
       opt.smooth = true;
     } else if (a == "--synthetic-outliers") {
@@ -133,6 +144,10 @@ int main(int argc, char** argv) {
     sigemptyset(&sa.sa_mask);
     ::sigaction(sig, &sa, nullptr);
   }
+  if (!synthetic.empty() && (!copt.stats.empty() || !copt.encoder.empty())) {
+    std::fprintf(stderr, "lewam-export: --stats and --encoder apply to CHECKPOINT_DIR only\n");
+    return 2;
+  }
   if (opt.smooth && opt.dtype != WeightDtype::int8) {
     std::fprintf(stderr, "lewam-export: --smooth applies to --dtype int8 only\n");
     return 2;
@@ -142,8 +157,13 @@ int main(int argc, char** argv) {
   if (!synthetic.empty()) {
     ck = make_synthetic_checkpoint(synthetic == "full" ? SyntheticKind::full : SyntheticKind::tiny, seed,
                                    static_cast<float>(outliers));
+    if (!copt.tasks.empty())
+      if (Status s = read_task_names(copt.tasks, ck.task_names); !s) {
+        std::fprintf(stderr, "lewam-export: %s\n", s.message().c_str());
+        return 1;
+      }
   } else {
-    auto r = load_checkpoint_dir(input);
+    auto r = load_checkpoint_dir(input, copt);
     if (!r) {
       std::fprintf(stderr, "lewam-export: %s\n", r.message().c_str());
       return 1;

@@ -1,5 +1,5 @@
 # Exporter tests: hand-written upstream-layout checkpoints (tiny_checkpoint.*), safetensors reader, CLI smoke tests.
-add_executable(lewam_exporter_tests test_export.cpp test_safetensors.cpp tiny_checkpoint.cpp)
+add_executable(lewam_exporter_tests test_export.cpp test_export_layouts.cpp test_safetensors.cpp tiny_checkpoint.cpp)
 target_link_libraries(lewam_exporter_tests PRIVATE lewam_exporter GTest::gtest_main)
 lewam_target_defaults(lewam_exporter_tests)
 lewam_gtest(lewam_exporter_tests "exporter." "exporter;sanitize;arm64")

@@ -12,6 +12,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include <cctype>
 #include <cerrno>
 #include <cmath>
 #include <cstdio>
@@ -25,6 +26,7 @@
 #include <vector>
 
 #include "lewam/cli.h"
+#include "lewam/format/weight_file.h"
 #include "lewam/image_io.h"
 #include "lewam/kernels/kernels.h"
 #include "lewam/policy.h"
@@ -32,11 +34,12 @@
 namespace {
 
 const char* kUsage =
-    "usage: lewam-infer --weights MODEL.lwm --head H.png --left L.png --right R.png --task N\n"
+    "usage: lewam-infer --weights MODEL.lwm --head H.png --left L.png --right R.png --task ID|NAME\n"
     "                   [--noise NOISE.f32] [--output ACTIONS.json] [--threads N] [--dump-stages DIR]\n"
     "                   [--guide-target T.f32 --guide-delay D --guide-horizon S [--guide-max-weight B]]\n"
     "                   [--backend cpu|gles|auto] [--isa portable|avx2|avx512f|avx512bf16|neon|neonbf16]\n"
     "                   [--f32-attention]\n"
+    "  --task: a task id, or its name for a file exported with --tasks\n"
     "  --backend: what runs the graph (default auto: GLES on a hardware GPU, else CPU; printed on stderr)\n"
     "  --isa: force a CPU kernel path (one this CPU supports)\n"
     "  --f32-attention: CPU, bf16 and int8 files: attention in f32 where it would run in bf16 (avx512bf16,\n"
@@ -101,8 +104,8 @@ bool write_f32(const std::string& path, const std::vector<float>& v, std::string
 }
 
 struct Args {
-  std::string weights, head, left, right, noise_path, output, dump_dir, guide_path;
-  long task = -1, threads = 2;
+  std::string weights, head, left, right, noise_path, output, dump_dir, guide_path, task;
+  long threads = 2;
   bool have_task = false, f32_attention = false;
   long guide_delay = -1, guide_horizon = -1;
   double guide_beta = lewam::ChunkGuidance::kDefaultMaxGuidanceWeight;
@@ -148,7 +151,13 @@ Args parse(int argc, char** argv) {
       const std::string v = p.value();
       if (!lewam::model::backend_kind_from_name(v, a.backend)) usage_error("--backend: expected cpu, gles or auto, got '" + v + "'");
     } else if (p.is("--isa")) select_isa(p.value());
-    else if (p.is("--task")) a.task = integer(p, 0, 65535), a.have_task = true;  // the file's count: after loading
+    else if (p.is("--task")) {  // an id, or a name (starts with a letter or '_'): resolved after loading
+      a.task = p.value(), a.have_task = true;
+      long long id = 0;
+      std::string err;
+      const bool name = std::isalpha(static_cast<unsigned char>(a.task[0])) || a.task[0] == '_';
+      if (!name && !lewam::cli::parse_int(p.name(), a.task, 0, 65535, id, err)) usage_error(err);
+    }
     else if (p.is("--threads")) a.threads = integer(p, 1, 16);
     else if (p.is("--f32-attention")) p.flag(), a.f32_attention = true;
     else if (p.is("--guide-target")) a.guide_path = p.value();
@@ -206,6 +215,7 @@ struct Infer {
   explicit Infer(const Args& args) : a(args) {}
   const Args& a;
   std::unique_ptr<lewam::Policy> policy;
+  int task = -1;
   size_t H = 0, A = 0;
   cv::Mat img[3];
   lewam::ImageView views[3];
@@ -222,10 +232,12 @@ struct Infer {
     auto p = lewam::Policy::create(a.weights, opt);
     if (!p) return p.message();
     policy = std::move(p.value());
-    const uint32_t tasks = policy->config().predictor.num_tasks;
-    if (a.task < 0 || a.task >= static_cast<long>(tasks))
-      return "--task " + std::to_string(a.task) + " is out of range: the model has " + std::to_string(tasks) +
-             " tasks (0.." + std::to_string(tasks - 1) + ")";
+    // The names live in the file (lewam-export --tasks); the Policy has checked it already.
+    auto wf = lewam::format::WeightFile::open(a.weights, {.verify_checksums = false, .lock_memory = false});
+    if (!wf) return wf.message();
+    auto id = lewam::format::resolve_task(a.task, (*wf)->task_names(), policy->config().predictor.num_tasks);
+    if (!id) return "--task " + id.message();
+    task = *id;
     H = static_cast<size_t>(policy->horizon());
     A = static_cast<size_t>(policy->action_dim());
     return std::nullopt;
@@ -274,7 +286,7 @@ struct Infer {
     std::cerr << "lewam-infer: backend " << policy->backend_name() << " (--backend "
               << lewam::model::to_string(a.backend) << ")\n";
     const lewam::InferStatus st =
-        policy->infer(views[0], views[1], views[2], static_cast<int>(a.task), noise.empty() ? nullptr : noise.data(),
+        policy->infer(views[0], views[1], views[2], task, noise.empty() ? nullptr : noise.data(),
                       actions.data(), a.dump_dir.empty() ? nullptr : &stages.cap, a.guide_path.empty() ? nullptr : &guide);
     if (st == lewam::InferStatus::backend_failed)
       return std::string("inference failed: ") + lewam::to_string(st) + ": " + policy->backend_failure();
@@ -293,7 +305,7 @@ struct Infer {
     }
     j["horizon"] = H;
     j["action_dim"] = A;
-    j["task"] = a.task;
+    j["task"] = task;
     j["weights"] = a.weights;
     if (!a.guide_path.empty())
       j["guidance"] = {{"target", a.guide_path},  {"target_rows", guide.target_rows},

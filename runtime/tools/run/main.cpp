@@ -9,6 +9,7 @@
 
 #include <algorithm>
 #include <atomic>
+#include <cctype>
 #include <climits>
 #include <cmath>
 #include <cstdio>
@@ -29,6 +30,7 @@
 #include "lewam/control/rollout.h"
 #include "lewam/control/schedule.h"
 #include "lewam/geometry/geometry_config.h"
+#include "lewam/format/weight_file.h"
 #include "lewam/policy.h"
 #include "lewam/kernels/kernels.h"
 #include "lewam/hal/sim_dual_arm.h"
@@ -74,7 +76,8 @@ Model
   --policy model|bringup model (default) or the model-free bring-up policy (delta 0: hold the observed pose;
                          --bringup-amplitude RAD makes the joints sway around it)
   --bringup-amplitude R  sway amplitude of the bring-up policy, rad (default 0)
-  --task N               task id (0..num_tasks-1 of the file; default 0)
+  --task ID|NAME         task id (0..num_tasks-1 of the file; default 0), or its name for a file exported
+                         with lewam-export --tasks
   --backend B            what runs the model: cpu, gles or auto (default: GLES on a hardware GPU, else CPU; printed)
   --threads N            policy worker threads incl. the inference thread (default: all CPUs)
   --inference-cpu N      pin policy worker i to CPU N+i (default: not pinned)
@@ -152,6 +155,7 @@ Exit status: 0 = the rollout ended by duration, cap or operator stop; 3 = a watc
 struct Args {
   std::string weights, policy = "model", robot = "sim", can_left = "can_left", can_right = "can_right";
   std::string record;  // --record DIR
+  std::string task_arg;  // --task NAME (empty: the numeric --task)
   std::string telemetry, stop_mode = "hold", sim_initial_q = "0,0.5,-0.5,0,0,0";
   std::array<double, 6> initial_q{0, 0.5, -0.5, 0, 0, 0};  // sim_initial_q, parsed
   std::array<std::string, 3> cams{"synthetic", "synthetic", "synthetic"};
@@ -211,7 +215,14 @@ bool parse_model_robot(cli::ArgParser& p, Values& v, Args& a) {
   else if (p.is("--allow-synthetic-weights")) p.flag(), a.allow_synthetic = true;
   else if (p.is("--policy")) a.policy = p.value();
   else if (p.is("--bringup-amplitude")) a.amplitude = v.real(0.0, 1.0);
-  else if (p.is("--task")) a.task = static_cast<int>(v.integer(0, 65535));  // the file's range is checked at start
+  else if (p.is("--task")) {  // a name (starts with a letter or '_'): resolved against the file once it is loaded
+    const std::string t = p.value();
+    long long id = 0;
+    std::string err;
+    if (std::isalpha(static_cast<unsigned char>(t[0])) || t[0] == '_') a.task_arg = t;
+    else if (!cli::parse_int(p.name(), t, 0, 65535, id, err)) bad(err);
+    else a.task = static_cast<int>(id);  // the file's range is checked at start
+  }
   else if (p.is("--backend")) {
     const std::string b = p.value();
     if (!model::backend_kind_from_name(b, a.backend)) bad("--backend: expected cpu, gles or auto, got '" + b + "'");
@@ -335,8 +346,9 @@ void install_signal_handlers() {
 using Step = std::optional<std::string>;
 
 struct Run {
-  explicit Run(const Args& args) : a(args) {}
+  explicit Run(const Args& args) : a(args), task(args.task) {}
   const Args& a;
+  int task;  // --task, resolved against the model file's task names
   geometry::GeometryConfig geometry;
   std::unique_ptr<Policy> policy;
   std::string weights;  // the file the policy came from (model policy)
@@ -419,6 +431,13 @@ Step Run::make_policy() {
   policy = std::move(p.value());
   weights = w;
   policy_threads = po.threads;
+  if (!a.task_arg.empty()) {  // a task name
+    auto wf = format::WeightFile::open(w, {.verify_checksums = false, .lock_memory = false});
+    if (!wf) return wf.message();
+    auto id = format::resolve_task(a.task_arg, (*wf)->task_names(), policy->config().predictor.num_tasks);
+    if (!id) return "--task " + id.message();
+    task = *id;
+  }
   say("policy: " + w + " (horizon " + std::to_string(policy->horizon()) + ", execute_steps " +
       std::to_string(policy->config().execute_steps) + ", " +
       (policy->config().action_mode == ActionMode::delta_joints ? "delta" : "absolute") + " joints, " +
@@ -478,7 +497,7 @@ Step Run::make_recorder() {
   m.threads = policy_threads;
   m.schedule = a.schedule;
   m.rtc = a.rtc == "on";
-  m.task_id = a.task;
+  m.task_id = task;
   m.noise_seed = a.seed;
   m.ticks_file = telemetry_dir == a.record ? "ticks.csv" : telemetry_dir + "/ticks.csv";
   m.recording_id = (*r)->recording_id();
@@ -528,7 +547,7 @@ Step Run::make_arms() {
 
 RolloutConfig Run::rollout_config() const {
   RolloutConfig rc;
-  rc.task_id = a.task;
+  rc.task_id = task;
   rc.execute_steps = a.execute_steps;
   rc.loop.gripper_scale = a.gripper_scale;
   rc.loop.lead_margin_ns = ns(a.lead_ms * 1e-3);
