@@ -50,6 +50,7 @@ add_subdirectory(exporter)
 add_subdirectory(hal)
 add_subdirectory(runtime/control)
 add_subdirectory(runtime/tools)
+add_subdirectory(runtime/python)  # the lewam Python package (docs/python.md)
 add_subdirectory(weights)
 
 include(LewamInstall)      # the lewam CMake package: lewam:: targets, headers, lewamConfig.cmake

@@ -49,3 +49,4 @@ add_subdirectory(arm64)
 add_subdirectory(gles)     # the GLES backend on EGL (llvmpipe without a GPU), label gles
 add_subdirectory(layers)   # the layer check (toolchain/cmake/LewamLayers.cmake) on a fixture project
 add_subdirectory(install)  # the lewam CMake package: install, then build and run a consumer project against it
+add_subdirectory(python)   # the lewam Python package (pytest)

@@ -259,6 +259,10 @@ def main() -> int:
     own = set()
     for p in py_files(root):
         own.add(os.path.splitext(os.path.basename(p))[0])
+    # The project's own Python package (runtime/python/lewam), which the tests import from the build tree.
+    for d, _, files in os.walk(os.path.join(root, "runtime", "python")):
+        if "__init__.py" in files:
+            own.add(os.path.basename(d))
     stdlib = set(getattr(sys, "stdlib_module_names", ())) | set(sys.builtin_module_names)
     if not stdlib:
         fail_setup("this Python has no sys.stdlib_module_names (need Python >= 3.10: run it with /usr/bin/python3)")

@@ -1,0 +1,24 @@
+"""The package as the .deb lays it out (/usr/lib/python3/dist-packages/lewam) imports and runs with Debian's
+python3: the install rules of runtime/python are run into a staging root and the module is loaded from there."""
+import os
+import subprocess
+import sys
+
+from conftest import run
+
+
+def test_module_imports_from_the_installed_layout(tmp_path, build_dir, demo):
+    stage = tmp_path / "root"
+    script = build_dir / "runtime" / "python" / "cmake_install.cmake"
+    r = run(["cmake", "-DCMAKE_INSTALL_PREFIX=/usr", "-P", script], env={**os.environ, "DESTDIR": str(stage)})
+    assert r.returncode == 0, r.stdout + r.stderr
+    site = stage / "usr" / "lib" / "python3" / "dist-packages"
+    assert sorted(p.name for p in (site / "lewam").iterdir() if p.suffix in (".py", ".so")) == sorted(
+        ["__init__.py", "robotwin.py", next(p.name for p in (site / "lewam").iterdir() if p.suffix == ".so")])
+    code = ("import lewam, numpy as np; p = lewam.Policy(%r); img = np.zeros((96, 128, 3), np.uint8); "
+            "print(lewam.__file__); print(p.infer(img, img, img, 0).shape)" % demo)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env["PYTHONPATH"] = str(site)
+    r = subprocess.run(["/usr/bin/python3", "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines() == [str(site / "lewam" / "__init__.py"), "(32, 14)"]
