@@ -5,16 +5,16 @@
 #
 # Cross builds need the target's Python headers (libpython3.11-dev:arm64), which the arm64 sysroot does not carry:
 # there the module is skipped with a message and the package has no Python part.
-# Debian's interpreter (the one the .deb serves and the tests run), not another python3 first on PATH.
-if(NOT DEFINED Python3_EXECUTABLE AND EXISTS /usr/bin/python3 AND NOT CMAKE_CROSSCOMPILING)
-  set(Python3_EXECUTABLE /usr/bin/python3)
-endif()
-find_package(Python3 COMPONENTS Interpreter Development.Module)
-find_package(pybind11 CONFIG QUIET)
 if(CMAKE_CROSSCOMPILING)
   message(STATUS "lewam Python module: not built in a cross build (the arm64 sysroot has no libpython3-dev:arm64)")
   return()
 endif()
+# Debian's interpreter (the one the .deb serves and the tests run), not another python3 first on PATH.
+if(NOT DEFINED Python3_EXECUTABLE AND EXISTS /usr/bin/python3)
+  set(Python3_EXECUTABLE /usr/bin/python3)
+endif()
+find_package(Python3 COMPONENTS Interpreter Development.Module)
+find_package(pybind11 CONFIG QUIET)
 if(NOT Python3_Development.Module_FOUND OR NOT pybind11_FOUND)
   message(FATAL_ERROR "lewam Python module: needs python3-dev and pybind11-dev (run toolchain/install-deps.sh as root)")
 endif()

@@ -44,9 +44,9 @@ ModelConfig tiny_config(WeightDtype dtype) {
 }
 
 std::map<std::string, std::vector<uint8_t>> write_tiny_file(const std::string& path, const ModelConfig& cfg,
-                                                            uint64_t seed) {
+                                                            uint64_t seed, const std::vector<std::string>& task_names) {
   std::map<std::string, std::vector<uint8_t>> out;
-  auto w = WeightFileWriter::create(path, cfg);
+  auto w = WeightFileWriter::create(path, cfg, task_names);
   if (!w) throw std::runtime_error(w.message());
   uint64_t s = seed * 0x9E3779B97F4A7C15ull + 1;
   for (const auto& spec : expected_tensors(cfg)) {

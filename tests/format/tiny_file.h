@@ -14,9 +14,11 @@ namespace lewam::format::test {
 
 ModelConfig tiny_config(WeightDtype dtype = WeightDtype::f32);
 
-// Writes every tensor of expected_tensors(cfg) with seeded bytes; returns the stored bytes per tensor name.
+// Writes every tensor of expected_tensors(cfg) with seeded bytes (and the task names, if any); returns the stored
+// bytes per tensor name.
 std::map<std::string, std::vector<uint8_t>> write_tiny_file(const std::string& path, const ModelConfig& cfg,
-                                                            uint64_t seed = 1);
+                                                            uint64_t seed = 1,
+                                                            const std::vector<std::string>& task_names = {});
 
 std::string temp_path(const std::string& stem);
 std::vector<uint8_t> read_bytes(const std::string& path);
