@@ -102,7 +102,10 @@ TEST_F(InferCli, BadNoiseTaskAndUsage) {
   r = run(base() + " --task " + std::to_string(tasks_));
   EXPECT_EQ(r.code, 1);
   EXPECT_NE(r.err.find("out of range"), std::string::npos) << r.err;
-  EXPECT_EQ(run(base() + " --task x").code, 2);  // usage: not an integer
+  r = run(base() + " --task x");  // a task name, and this file stores none
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.err.find("stores no task names"), std::string::npos) << r.err;
+  EXPECT_EQ(run(base() + " --task -1").code, 2);  // usage: not a name, not an id
   r = run("--weights " + (dir_ / "nope.lwm").string() + " --head a --left b --right c --task 0");
   EXPECT_EQ(r.code, 1);
   EXPECT_NE(r.err.find("nope.lwm"), std::string::npos) << r.err;
