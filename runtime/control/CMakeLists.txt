@@ -4,7 +4,8 @@
 # Two libraries beside it keep what a robot program does not need out of it, each with its own include folder:
 #   lewam_control_testing  the stand-ins FakeArmSystem and BringUpPolicy (tests, lewam-run --robot fake /
 #                          --policy bringup)
-#   lewam_control_plot     timing.png (write_timing_plot), linked by the tools that draw it
+#   lewam_control_plot     timing.png (write_timing_plot) and the monitor map (write_monitor_map), linked by the
+#                          tools that draw them
 add_library(lewam_control STATIC
   src/realtime.cpp
   src/doorbell.cpp
@@ -17,6 +18,7 @@ add_library(lewam_control STATIC
   src/control_loop.cpp
   src/rollout.cpp
   src/recorder.cpp
+  src/monitor.cpp
 )
 target_include_directories(lewam_control PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_include_directories(lewam_control SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
@@ -29,7 +31,7 @@ target_include_directories(lewam_control_testing PUBLIC ${CMAKE_CURRENT_SOURCE_D
 target_link_libraries(lewam_control_testing PUBLIC lewam_control)
 lewam_target_defaults(lewam_control_testing)
 
-add_library(lewam_control_plot STATIC plot/src/timing_plot.cpp)
+add_library(lewam_control_plot STATIC plot/src/timing_plot.cpp plot/src/monitor_map.cpp)
 target_include_directories(lewam_control_plot PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/plot/include)
 target_include_directories(lewam_control_plot SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(lewam_control_plot PUBLIC lewam_control PRIVATE ${OpenCV_LIBS})

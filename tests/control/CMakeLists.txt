@@ -51,6 +51,12 @@ add_test(NAME control.recorder_cli
                  ${CMAKE_BINARY_DIR}/share/lewam/demo.lwm $<TARGET_FILE:lewam-export>
                  ${CMAKE_CURRENT_BINARY_DIR}/recorder_cli_work)
 set_tests_properties(control.recorder_cli PROPERTIES LABELS "control" RUN_SERIAL TRUE TIMEOUT 180)
+# World-model monitor (offset, score vs references, conformal threshold and its file, calibration, recorder
+# version 3) and chunk screening, with rollouts of a FakePolicy with synthetic features.
+set(LEWAM_CONTROL_TEST_PROPS RUN_SERIAL TRUE)
+lewam_control_test(test_control_monitor "control;sanitize" test_monitor.cpp)
+set(LEWAM_CONTROL_TEST_PROPS)
+target_link_libraries(test_control_monitor PRIVATE lewam_control_plot)
 # Camera sources that must not hang (FIFOs in an image folder) or abort (an index beyond int).
 lewam_control_test(test_control_camera "control" test_camera.cpp)
 # lewam-run / lewam-replay / lewam-infer: command-line and start-up refusals (never a hang, a crash, a silent default).

@@ -5,6 +5,9 @@
 // fail calls (InferStatus::non_finite). `chunk_offset` shifts every other chunk's joints by ±offset, so consecutive
 // chunks disagree (a jump at each boundary unless guidance removes it). It honours RTC guidance simply: rows [0, d)
 // become the target, rows [d, s) blend linearly from the target to its own plan, rows >= s stay its own.
+// With world_model set it also has a world model on a small patch grid (monitor tests): predict_future() writes
+// predicted_value into every feature (and notes k), observed_features() observed_value, so every score is
+// |predicted_value − observed_value|.
 // Header-only; used by tests/control and tests/hil.
 #pragma once
 
@@ -32,6 +35,13 @@ struct FakePolicyConfig {
   double chunk_offset = 0.0;  // rad added to every joint of even calls, subtracted on odd calls
   bool honour_guidance = true;
   hal::DualVector base = {0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.03, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.03};
+  bool world_model = false;
+  int grid = 4, feature_dim = 8;  // the world model's patch grid (grid × grid) and feature width
+  float predicted_value = 0.0f, observed_value = 1.0f;
+  // >= 0: from this call on, row `bad_row` of every chunk gets bad_row_target (absolute joints) instead (screening)
+  int64_t bad_row_after = -1;
+  int bad_row = 19;
+  hal::DualVector bad_row_target{};
 };
 
 class FakePolicy final : public Policy {
@@ -42,6 +52,9 @@ class FakePolicy final : public Policy {
     cfg_.predictor.num_tasks = 50;
     cfg_.execute_steps = c.execute_steps;
     cfg_.action_mode = c.mode;
+    cfg_.predictor.grid_h = cfg_.predictor.grid_w = static_cast<uint32_t>(c.grid);
+    cfg_.predictor.context_length = static_cast<uint32_t>(c.grid * c.grid);
+    cfg_.encoder.hidden = static_cast<uint32_t>(c.feature_dim);
     for (int i = 1; i < c.burn_threads; ++i) helpers_.emplace_back([this] { helper(); });
   }
   ~FakePolicy() override {
@@ -102,6 +115,9 @@ class FakePolicy final : public Policy {
       last_delay_.store(d);
       last_rows_.store(rows);
     }
+    if (c_.bad_row_after >= 0 && static_cast<int64_t>(n) >= c_.bad_row_after && c_.bad_row < c_.horizon) {
+      for (int i = 0; i < 14; ++i) out[c_.bad_row * 14 + i] = static_cast<float>(c_.bad_row_target[static_cast<size_t>(i)]);
+    }
     if (nan_after_.load() >= 0 && static_cast<int64_t>(n) >= nan_after_.load()) {
       for (int k = 0; k < c_.horizon; ++k) out[k * 14 + 3] = NAN;  // a policy that violates its contract
     }
@@ -125,6 +141,22 @@ class FakePolicy final : public Policy {
     return InferStatus::ok;
   }
   void reseed_noise(uint64_t) noexcept override {}
+  bool has_world_model() const noexcept override { return c_.world_model; }
+  InferStatus predict_future(int k, float* out) noexcept override {
+    if (!c_.world_model || calls_.load() == 0) return InferStatus::no_world_model;
+    if (k < 1 || k > c_.horizon || !out) return InferStatus::bad_offset;
+    for (int i = 0, n = c_.grid * c_.grid * c_.feature_dim; i < n; ++i) out[i] = c_.predicted_value;
+    last_k_.store(k);
+    futures_.fetch_add(1);
+    return InferStatus::ok;
+  }
+  InferStatus observed_features(float* out) noexcept override {
+    if (!c_.world_model || calls_.load() == 0) return InferStatus::no_world_model;
+    for (int i = 0, n = c_.grid * c_.grid * c_.feature_dim; i < n; ++i) out[i] = c_.observed_value;
+    return InferStatus::ok;
+  }
+  int last_k() const { return last_k_.load(); }
+  uint64_t futures() const { return futures_.load(); }
   const StageTimings& last_timings() const noexcept override { return timings_; }
   size_t arena_bytes() const noexcept override { return 0; }
   size_t weight_bytes() const noexcept override { return 0; }
@@ -163,7 +195,8 @@ class FakePolicy final : public Policy {
   std::atomic<int64_t> stall_after_{-1}, nan_after_{-1}, fail_after_{-1}, fail_once_{-1};
   std::atomic<bool> inferring_{false};
   std::atomic<uint64_t> guided_{0}, bad_guidance_{0};
-  std::atomic<int> last_delay_{0}, last_rows_{0};
+  std::atomic<int> last_delay_{0}, last_rows_{0}, last_k_{0};
+  std::atomic<uint64_t> futures_{0};
   std::atomic<bool> released_{false}, stalled_{false}, burning_{false}, quit_{false};
   std::vector<std::thread> helpers_;
 };

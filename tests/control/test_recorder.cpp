@@ -445,9 +445,11 @@ TEST(Recorder, ManifestIsReadStrictly) {
     ASSERT_FALSE(r.is_ok()) << to;
     EXPECT_NE(r.message().find(expect), std::string::npos) << to << ": " << r.message();
   };
-  with("\"version\": 2", "\"version\": 4294967298", "version 4294967298");
-  with("\"version\": 2", "\"version\": 2.0", "version 2.0");
-  with("\"version\": 2", "\"version\": 2, \"version\": 2", "duplicate key \"version\"");
+  const std::string v = "\"version\": " + std::to_string(kRecordVersion);
+  with(v, "\"version\": 4294967298", "version 4294967298");
+  with(v, "\"version\": 3.0", "version 3.0");
+  with(v, "\"version\": 1", "version 1 (this build reads 2..3)");
+  with(v, v + ", \"version\": 2", "duplicate key \"version\"");
   with("\"task\": 0", "\"task\": 4294967296", "task: out of range");
   with("\"rtc\": false", "\"rtc\": 0", "rtc: wrong type");
   fs::remove(dir + "/manifest.json");

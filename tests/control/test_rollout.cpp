@@ -82,7 +82,9 @@ TEST(Rollout, NonFiniteChunksAreRejectedAndTheArmHolds) {
   ASSERT_TRUE(arm.start().is_ok());
   auto cams = synthetic_cameras();
   ASSERT_TRUE(cams);
-  Rollout r(policy, arm, *cams, short_config(1.0));
+  RolloutConfig cfg = short_config(1.0);
+  cfg.screen_chunks = false;  // the tick-level rejection behind the screening (test_monitor.cpp has the screening)
+  Rollout r(policy, arm, *cams, cfg);
   auto rep = run_with(r);
   ASSERT_TRUE(rep.is_ok()) << rep.message();
   EXPECT_GT(rep->summary.safety_non_finite, 10u);

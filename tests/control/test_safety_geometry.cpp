@@ -260,6 +260,7 @@ TEST(SafetyGeometry, ChunkSweepingIntoTheTableIsHeldBeforeContact) {
   ASSERT_TRUE(cams);
   RolloutConfig cfg = test::short_config(5.0);
   cfg.safety.geometry = gc;
+  cfg.screen_chunks = false;  // the per-tick check behind the chunk screening (which would refuse these whole)
   Rollout r(policy, arm, *cams, cfg);
   auto rep = test::run_with(r);
   ASSERT_TRUE(rep.is_ok()) << rep.message();

@@ -6,6 +6,8 @@
 #include <cmath>
 #include <cstring>
 
+#include "lewam/control/monitor.h"
+
 namespace lewam::control {
 
 // Everything run() carries from one tick to the next, and the values one tick's steps hand each other. One object
@@ -18,6 +20,7 @@ struct ControlLoop::RunState {
   int consecutive_refusals = 0;
   int late_drops = 0;  // guided chunks dropped in a row for arriving late
   uint32_t requested = 0, answered = 0;
+  uint32_t monitor_seen = 0, screened_seen = 0;  // worker's counters already turned into events
 
   // Schedule.
   AutoSchedule autos;
@@ -264,6 +267,7 @@ void ControlLoop::evaluate_watchdogs(RunState& s) noexcept {
   in.sync_wait = s.settling || s.sync_waiting;
   in.sync_wait_since_ns = s.sync_waiting ? s.sync_due_since : 0;
   in.latency_p90_ns = s.p90;
+  monitor_inputs(s);
   s.wd = watchdog_.evaluate(in);
 
   if (s.wd.verdict == Verdict::run && s.consecutive_refusals >= cfg_.hal_refusal_stop_ticks) {
@@ -275,6 +279,53 @@ void ControlLoop::evaluate_watchdogs(RunState& s) noexcept {
   }
   if (telemetry_) {
     for (int e = 0; e < s.wd.num_events; ++e) telemetry_->push_event(s.wd.events[static_cast<size_t>(e)]);
+  }
+}
+
+// The worker's monitor scores above the threshold and refused chunks become events (the loop is the events ring's
+// producer); a latched monitor reaction becomes a watchdog input (hold, or stop through the watchdog's stop path).
+void ControlLoop::monitor_inputs(RunState& s) noexcept {
+  const uint32_t over = channel_.monitor_over.load(std::memory_order_acquire);
+  if (over != s.monitor_seen) {
+    s.res.monitor_over += over - s.monitor_seen;
+    s.monitor_seen = over;
+    if (telemetry_) {
+      WatchdogEvent ev{};
+      ev.kind = WatchdogEventKind::monitor_over;
+      ev.t_ns = s.wake;
+      ev.reference_ns = channel_.monitor_over_ns.load(std::memory_order_relaxed);
+      ev.score = channel_.monitor_over_score.load(std::memory_order_relaxed);
+      ev.threshold = channel_.monitor_threshold.load(std::memory_order_relaxed);
+      telemetry_->push_event(ev);
+    }
+  }
+  const uint32_t screened = channel_.screened.load(std::memory_order_acquire);
+  if (screened != s.screened_seen) {
+    s.res.chunks_screened += screened - s.screened_seen;
+    s.screened_seen = screened;
+    if (telemetry_) {
+      WatchdogEvent ev{};
+      ev.kind = WatchdogEventKind::chunk_screened;
+      ev.t_ns = s.wake;
+      ev.reference_ns = channel_.screened_ns.load(std::memory_order_relaxed);
+      ev.arm = channel_.screened_arm.load(std::memory_order_relaxed);
+      ev.target_row = static_cast<int16_t>(channel_.screened_row.load(std::memory_order_relaxed));
+      telemetry_->push_event(ev);
+    }
+  }
+  const uint8_t reaction = channel_.monitor_reaction.load(std::memory_order_acquire);
+  s.in.monitor_ns = channel_.monitor_over_ns.load(std::memory_order_relaxed);
+  s.in.monitor_stop = reaction == static_cast<uint8_t>(MonitorMode::stop);
+  s.in.monitor_hold = reaction == static_cast<uint8_t>(MonitorMode::hold);
+  if (s.in.monitor_hold && !s.res.monitor_held) {
+    s.res.monitor_held = true;
+    if (telemetry_) {
+      WatchdogEvent ev{};
+      ev.kind = WatchdogEventKind::monitor_hold;
+      ev.t_ns = s.wake;
+      ev.reference_ns = s.in.monitor_ns;
+      telemetry_->push_event(ev);
+    }
   }
 }
 
@@ -351,7 +402,7 @@ void ControlLoop::execute_action(RunState& s) noexcept {
 //    by the worker. async: early enough, when the active chunk runs out within p90 latency + margin; sync: once the
 //    arms have settled after its last action. Before the first chunk: at once, in both.
 void ControlLoop::request_next_chunk(RunState& s) noexcept {
-  if (s.wd.verdict == Verdict::stop || s.wd.camera_stale || s.answered != s.requested) return;
+  if (s.wd.verdict == Verdict::stop || s.wd.camera_stale || s.answered != s.requested || s.res.monitor_held) return;
   bool want = false;
   if (active_.id == 0) {
     want = true;

@@ -1,10 +1,12 @@
 #include "lewam/control/inference_worker.h"
 
 #include <algorithm>
+#include <cmath>
 #include <cstring>
 #include <string>
 
 #include "lewam/control/recorder.h"
+#include "lewam/control/safety.h"
 #include "lewam/control/schedule.h"
 
 namespace lewam::control {
@@ -13,6 +15,16 @@ InferenceWorker::InferenceWorker(Policy& policy, const hal::ArmSystem& arm, Came
                                  ChunkChannel& channel, Telemetry* telemetry, const InferenceConfig& config)
     : policy_(policy), arm_(arm), cameras_(cameras), channel_(channel), telemetry_(telemetry), cfg_(config) {
   execute_steps_ = resolve_execute_steps(policy_, cfg_.execute_steps);
+  monitor_on_ = cfg_.monitor.mode != MonitorMode::off && policy_.has_world_model();
+  if (monitor_on_) {
+    patches_ = static_cast<int>(policy_.config().predictor.context_length);
+    feature_dim_ = static_cast<int>(policy_.config().encoder.hidden);
+    const size_t n = static_cast<size_t>(patches_) * static_cast<size_t>(feature_dim_);
+    predicted_.assign(n, 0.0f);
+    observed_.assign(n, 0.0f);
+    patch_map_.assign(static_cast<size_t>(patches_), 0.0f);
+  }
+  channel_.monitor_threshold.store(static_cast<float>(cfg_.monitor.threshold), std::memory_order_relaxed);
 }
 
 int InferenceWorker::resolve_execute_steps(const Policy& policy, int requested) noexcept {
@@ -45,6 +57,12 @@ Status InferenceWorker::check() const {
     return Status::error("task " + std::to_string(cfg_.task_id) + " outside 0.." +
                          std::to_string(policy_.config().predictor.num_tasks - 1) + " of the weight file");
   }
+  if (cfg_.monitor.mode != MonitorMode::off && !policy_.has_world_model()) {
+    return Status::error(std::string("monitor ") + to_string(cfg_.monitor.mode) +
+                         ": the weight file has no world-model head (next_feature_head); use --monitor off");
+  }
+  if (cfg_.monitor.every < 1) return Status::error("monitor: every must be >= 1");
+  if (std::isnan(cfg_.monitor.threshold)) return Status::error("monitor: the threshold is not a number");
   return Status::ok();
 }
 
@@ -144,7 +162,9 @@ const ChunkGuidance* InferenceWorker::guide(Chunk& c, const RequestInfo& info, i
 }
 
 void InferenceWorker::handle(uint32_t request) noexcept {
-  ChunkRecord rec;
+  Inference q;
+  q.request = request;
+  ChunkRecord& rec = q.rec;
   rec.t_request_ns = channel_.request_time_ns.load(std::memory_order_relaxed);
   // Read before answering: the loop rewrites it only for its next request (channel.h).
   const RequestInfo info = channel_.info;
@@ -158,15 +178,14 @@ void InferenceWorker::handle(uint32_t request) noexcept {
     channel_.declined.store(request, std::memory_order_release);
     return;
   }
-  std::array<ImageView, 3> views{};
-  std::array<int64_t, 3> stamps{};
-  cameras_.take_latest(views, stamps);
+  cameras_.take_latest(q.views, q.stamps);
   hal::DualArmState st{};
-  const bool have_state = arm_.read_state(st);
+  q.have_state = arm_.read_state(st);
+  q.obs = q.have_state ? st.measured() : hal::DualVector{};
 
   Chunk& c = channel_.mailbox.write_buffer();
-  c.t_obs_ns = std::min({stamps[0], stamps[1], stamps[2]});
-  c.obs_state = have_state ? st.measured() : hal::DualVector{};
+  c.t_obs_ns = std::min({q.stamps[0], q.stamps[1], q.stamps[2]});
+  c.obs_state = q.obs;
   c.t_request_ns = rec.t_request_ns;
   c.request = request;
   c.horizon = policy_.horizon();
@@ -178,61 +197,41 @@ void InferenceWorker::handle(uint32_t request) noexcept {
   // RTC guidance toward what the loop has committed to execute (schedule.h).
   ChunkGuidance guidance;
   const int64_t start = mono_ns();
-  const ChunkGuidance* gp = rtc_active() && have_state ? guide(c, info, start, guidance) : nullptr;
+  q.guidance = rtc_active() && q.have_state ? guide(c, info, start, guidance) : nullptr;
 
   // Recording: the noise is drawn here (the same samples infer() would draw) so the record can replay it.
-  const float* noise = nullptr;
   if (cfg_.recorder) {
     policy_.draw_noise(noise_.data());
-    noise = noise_.data();
+    q.noise = noise_.data();
   }
   in_infer_.store(true, std::memory_order_release);
   c.t_infer_start_ns = start;
-  const InferStatus s = policy_.infer(views[0], views[1], views[2], cfg_.task_id, noise, c.actions.data(), nullptr, gp);
+  q.status = policy_.infer(q.views[0], q.views[1], q.views[2], cfg_.task_id, q.noise, c.actions.data(), nullptr,
+                           q.guidance);
   if (cfg_.latency_hook) {
     const int64_t extra = cfg_.latency_hook(cfg_.latency_hook_ctx, request);
     if (extra > 0) sleep_until_ns(mono_ns() + extra);
   }
   c.t_ready_ns = mono_ns();
   in_infer_.store(false, std::memory_order_release);
-  if (s == InferStatus::bad_guidance) rtc_disabled_.store(true, std::memory_order_relaxed);  // never again this rollout
+  if (q.status == InferStatus::bad_guidance) rtc_disabled_.store(true, std::memory_order_relaxed);  // never again
   rec.guidance = static_cast<uint8_t>(c.guidance);
   rec.guide_rows = c.guide_rows;
   rec.guide_delay = c.guide_delay;
-
   rec.t_obs_ns = c.t_obs_ns;
   rec.t_start_ns = c.t_infer_start_ns;
   rec.t_ready_ns = c.t_ready_ns;
-  rec.infer_status = static_cast<uint8_t>(s);
+  rec.infer_status = static_cast<uint8_t>(q.status);
   note_latency(c.t_ready_ns - c.t_infer_start_ns);
-  auto record = [&](const float* actions) noexcept {  // a copy into a preallocated slot, or dropped and counted
-    if (!cfg_.recorder) return;
-    const hal::DualVector obs = have_state ? st.measured() : hal::DualVector{};
-    RecordInput r;
-    r.request = request;
-    r.task_id = cfg_.task_id;
-    r.status = s;
-    r.views = views.data();
-    r.camera_stamps_ns = stamps.data();
-    r.state = have_state ? obs.data() : nullptr;
-    r.noise = noise;
-    r.guidance = gp;
-    r.actions = actions;
-    r.t_request_ns = rec.t_request_ns;
-    r.t_obs_ns = rec.t_obs_ns;
-    r.t_start_ns = rec.t_start_ns;
-    r.t_ready_ns = rec.t_ready_ns;
-    r.infer_total_ns = policy_.last_timings().total_ns;
-    cfg_.recorder->try_record(r);
-  };
   // A delta chunk needs the state at the observation; without it the chunk is unusable.
-  if (s != InferStatus::ok || (c.mode == ActionMode::delta_joints && !have_state)) {
+  if (q.status != InferStatus::ok || (c.mode == ActionMode::delta_joints && !q.have_state)) {
     rec.status = ChunkStatus::policy_error;
     if (telemetry_) telemetry_->push_chunk(rec);
     channel_.declined.store(request, std::memory_order_release);
-    record(c.actions.data());
+    record(q, c.actions.data());
     return;
   }
+  if (refuse_screened(c, info, q)) return;
   c.id = next_id_++;
   rec.chunk_id = c.id;
   // Copied before publish (the loop may take it at once, and the worker no longer owns the slot after).
@@ -240,8 +239,146 @@ void InferenceWorker::handle(uint32_t request) noexcept {
   published_next_ = (published_next_ + 1) % published_.size();
   const Chunk& sent = published_[(published_next_ + published_.size() - 1) % published_.size()];
   channel_.mailbox.publish();
+  // After publishing: the score, the copy and the future pass add nothing to the chunk's latency.
+  score_previous(sent, info, rec);
   if (telemetry_) telemetry_->push_chunk(rec);
-  record(sent.actions.data());  // after publishing: the copy adds nothing to the chunk's latency
+  record(q, sent.actions.data());
+  predict_next(sent, info);
+}
+
+// A copy into a preallocated slot of the recorder, or dropped and counted.
+void InferenceWorker::record(const Inference& q, const float* actions) noexcept {
+  if (!cfg_.recorder) return;
+  const ChunkRecord& rec = q.rec;
+  RecordInput r;
+  r.request = q.request;
+  r.task_id = cfg_.task_id;
+  r.status = q.status;
+  r.views = q.views.data();
+  r.camera_stamps_ns = q.stamps.data();
+  r.state = q.have_state ? q.obs.data() : nullptr;
+  r.noise = q.noise;
+  r.guidance = q.guidance;
+  r.actions = actions;
+  r.t_request_ns = rec.t_request_ns;
+  r.t_obs_ns = rec.t_obs_ns;
+  r.t_start_ns = rec.t_start_ns;
+  r.t_ready_ns = rec.t_ready_ns;
+  r.infer_total_ns = policy_.last_timings().total_ns;
+  r.scored = rec.scored;
+  r.comparable = rec.comparable;
+  r.monitor_k = rec.monitor_k;
+  r.expected_offset_ns = rec.expected_offset_ns;
+  r.actual_offset_ns = rec.actual_offset_ns;
+  r.surprise = rec.surprise;
+  const auto& pc = policy_.config().predictor;
+  if (rec.scored && static_cast<int>(pc.grid_h * pc.grid_w) == patches_) {
+    r.patch_map = patch_map_.data();
+    r.map_h = static_cast<int>(pc.grid_h);
+    r.map_w = static_cast<int>(pc.grid_w);
+  }
+  cfg_.recorder->try_record(r);
+}
+
+// Screening (the class comment): a chunk with a refused target is answered as declined, never published; its
+// observation still scores the previous prediction. True when it was refused.
+bool InferenceWorker::refuse_screened(const Chunk& c, const RequestInfo& info, Inference& q) noexcept {
+  if (!cfg_.screen) return false;
+  uint8_t arm = 0xff;
+  const int row = screen(c, arm);
+  if (row < 0) return false;
+  q.rec.status = ChunkStatus::screened;
+  q.rec.screened_row = static_cast<int16_t>(row);
+  channel_.screened_row.store(row, std::memory_order_relaxed);
+  channel_.screened_arm.store(arm, std::memory_order_relaxed);
+  channel_.screened_ns.store(c.t_ready_ns, std::memory_order_relaxed);
+  channel_.screened.fetch_add(1, std::memory_order_release);
+  channel_.declined.store(q.request, std::memory_order_release);
+  score_previous(c, info, q.rec);
+  if (telemetry_) telemetry_->push_chunk(q.rec);
+  record(q, c.actions.data());
+  return true;
+}
+
+// The first row (0..E-1) whose SI target, clamped to the joint limits as the safety layer would, is non-finite or
+// fails the geometry check; -1 when every one passes. arm: the arm the geometry check names.
+int InferenceWorker::screen(const Chunk& c, uint8_t& arm) const noexcept {
+  const hal::Limits& lim = cfg_.screen->limits();
+  for (int k = 0; k < c.execute_steps; ++k) {
+    hal::DualVector t = action_to_target(c, k, cfg_.gripper_scale);
+    for (size_t i = 0; i < t.size(); ++i) {
+      if (!std::isfinite(t[i])) {
+        arm = static_cast<uint8_t>(i / hal::kDofPerArm);
+        return k;
+      }
+      t[i] = std::clamp(t[i], lim.lower[i], lim.upper[i]);
+    }
+    const geometry::GeometryVerdict v = cfg_.screen->check_geometry(t);
+    if (!v.ok()) {
+      arm = v.arm;
+      return k;
+    }
+  }
+  return -1;
+}
+
+// The prediction made after the previous chunk, scored against this inference's encoder output (monitor.h). Its
+// offset is measured from that chunk's action 0: its observation (async), or its arrival tick, which the loop reports
+// in RequestInfo (sync). A chunk the loop did not execute (replaced, skipped) predicted for actions never taken: not
+// comparable.
+void InferenceWorker::score_previous(const Chunk& c, const RequestInfo& info, ChunkRecord& rec) noexcept {
+  if (!monitor_on_ || !pending_.valid) return;
+  pending_.valid = false;
+  if (policy_.observed_features(observed_.data()) != InferStatus::ok) return;
+  const int64_t P = cfg_.period_ns;
+  const bool executed = info.active_id == pending_.chunk_id;
+  const int64_t t0 = pending_.sync && executed ? info.active_t0_ns : pending_.t_obs_ns;
+  rec.scored = true;
+  rec.monitor_k = static_cast<int16_t>(pending_.k);
+  rec.expected_offset_ns = static_cast<int64_t>(pending_.k) * P;
+  rec.actual_offset_ns = c.t_obs_ns - t0;
+  const double score = surprise_score(predicted_.data(), observed_.data(), patches_, feature_dim_, patch_map_.data());
+  rec.comparable = executed && std::isfinite(score) && offset_comparable(pending_.k, rec.actual_offset_ns, P);
+  rec.surprise = std::isfinite(score) ? static_cast<float>(score) : -1.0f;
+  if (pending_.sync && executed) {
+    settle_estimate_ns_ = std::max<int64_t>(rec.actual_offset_ns - static_cast<int64_t>(execute_steps_) * P, 0);
+  }
+  rec.over_threshold = rec.comparable && cfg_.monitor.threshold >= 0 && score > cfg_.monitor.threshold;
+  if (!rec.over_threshold) return;
+  channel_.monitor_over_score.store(rec.surprise, std::memory_order_relaxed);
+  channel_.monitor_over_ns.store(mono_ns(), std::memory_order_relaxed);
+  if ((cfg_.monitor.mode == MonitorMode::hold || cfg_.monitor.mode == MonitorMode::stop) &&
+      channel_.monitor_reaction.load(std::memory_order_relaxed) == 0) {
+    channel_.monitor_reaction.store(static_cast<uint8_t>(cfg_.monitor.mode), std::memory_order_relaxed);
+  }
+  channel_.monitor_over.fetch_add(1, std::memory_order_release);
+}
+
+// The future pass for the chunk just published, at the offset of the frame the next inference is expected to
+// encode (monitor.h choose_offset), every monitor.every-th chunk.
+void InferenceWorker::predict_next(const Chunk& c, const RequestInfo& info) noexcept {
+  if (!monitor_on_) return;
+  if (published_count_++ % static_cast<uint32_t>(cfg_.monitor.every) != 0) return;
+  OffsetInputs in;
+  in.sync = info.sync;
+  in.period_ns = cfg_.period_ns;
+  in.execute_steps = c.execute_steps;
+  in.horizon = c.horizon;
+  in.t_obs_ns = c.t_obs_ns;
+  in.t_ready_ns = c.t_ready_ns;
+  int64_t lat = channel_.latency_p90_ns.load(std::memory_order_relaxed);
+  if (lat <= 0) lat = cfg_.monitor.default_latency_ns;
+  in.lead_ns = lat + cfg_.monitor.lead_margin_ns;
+  in.t_grid_ns = c.t_request_ns;
+  in.obs_age_ns = std::max<int64_t>(c.t_request_ns - c.t_obs_ns, 0);
+  in.settle_ns = settle_estimate_ns_ > 0 ? settle_estimate_ns_ : cfg_.period_ns;
+  const OffsetChoice k = choose_offset(in);
+  if (policy_.predict_future(k.k, predicted_.data()) != InferStatus::ok) return;
+  pending_.valid = true;
+  pending_.sync = info.sync;
+  pending_.chunk_id = c.id;
+  pending_.k = k.k;
+  pending_.t_obs_ns = c.t_obs_ns;
 }
 
 }  // namespace lewam::control

@@ -38,7 +38,9 @@ namespace lewam::control {
 namespace {
 
 constexpr char kMagic[8] = {'L', 'E', 'W', 'A', 'M', 'R', 'E', 'C'};
-constexpr size_t kMetaBytes = 4 * 16 + 4 + 8 * 8 + 8 * kRecordStateDim;  // fixed payload fields (see the header)
+constexpr size_t kMetaBytes2 = 4 * 16 + 4 + 8 * 8 + 8 * kRecordStateDim;  // version 2's fixed payload fields
+constexpr size_t kMonitorBytes = 4 + 4 + 8 + 8 + 4 + 4 + 4;                  // version 3's monitor fields
+constexpr size_t kMetaBytes = kMetaBytes2 + kMonitorBytes;
 constexpr int kMaxDim = 1 << 14;
 
 // Sequential little-endian writer into a preallocated buffer (the caller checked the size).
@@ -212,7 +214,8 @@ Result<std::unique_ptr<Recorder>> Recorder::create(const RecorderOptions& o) {
   random_id(r->id_);
   r->id_hex_ = hex_bytes(r->id_, kRecordingIdBytes);
   const size_t ha = static_cast<size_t>(o.horizon) * static_cast<size_t>(o.action_dim) * sizeof(float);
-  r->slot_capacity_ = kRecordHeaderBytes + kMetaBytes + 3 * ha + 3 * frames_bytes(o.max_width, o.max_height);
+  r->slot_capacity_ = kRecordHeaderBytes + kMetaBytes + 3 * ha + 3 * frames_bytes(o.max_width, o.max_height) +
+                      static_cast<size_t>(std::max(o.max_map_cells, 0)) * sizeof(float);
   r->slots_.resize(static_cast<size_t>(o.slots));
   for (Slot& s : r->slots_) {
     s.bytes.reset(new uint8_t[r->slot_capacity_]);
@@ -253,7 +256,9 @@ bool Recorder::try_record(const RecordInput& in) noexcept {
     if (fits) frame_total += frames_bytes(v.width, v.height);
   }
   const size_t ha = static_cast<size_t>(H) * static_cast<size_t>(A);
-  const size_t payload = kMetaBytes + (2 * ha + static_cast<size_t>(rows) * static_cast<size_t>(A)) * sizeof(float) +
+  const bool map = in.scored && in.patch_map && in.map_h > 0 && in.map_w > 0;
+  const size_t cells = map ? static_cast<size_t>(in.map_h) * static_cast<size_t>(in.map_w) : 0;
+  const size_t payload = kMetaBytes + (2 * ha + static_cast<size_t>(rows) * static_cast<size_t>(A) + cells) * sizeof(float) +
                          frame_total;
   if (!fits || kRecordHeaderBytes + payload > slot_capacity_) {
     dropped_size_.fetch_add(1, std::memory_order_relaxed);
@@ -297,6 +302,13 @@ bool Recorder::try_record(const RecordInput& in) noexcept {
   for (int i = 0; i < 3; ++i) w.v<int64_t>(in.camera_stamps_ns ? in.camera_stamps_ns[i] : 0);
   w.v<int64_t>(in.infer_total_ns);
   for (int i = 0; i < kRecordStateDim; ++i) w.v<double>(in.state ? in.state[i] : 0.0);
+  w.v<uint32_t>((in.scored ? 1u : 0u) | (in.scored && in.comparable ? 2u : 0u));
+  w.v<int32_t>(in.scored ? in.monitor_k : 0);
+  w.v<int64_t>(in.scored ? in.expected_offset_ns : 0);
+  w.v<int64_t>(in.scored ? in.actual_offset_ns : 0);
+  w.v<float>(in.scored ? in.surprise : 0.0f);
+  w.v<int32_t>(map ? in.map_h : 0);
+  w.v<int32_t>(map ? in.map_w : 0);
   w.bytes(in.noise, ha * sizeof(float));
   if (rows > 0) w.bytes(in.guidance->target, static_cast<size_t>(rows) * static_cast<size_t>(A) * sizeof(float));
   w.bytes(in.actions, ha * sizeof(float));
@@ -305,6 +317,7 @@ bool Recorder::try_record(const RecordInput& in) noexcept {
     for (int y = 0; y < v.height; ++y) w.bytes(v.data + static_cast<size_t>(y) * static_cast<size_t>(v.stride_bytes),
                                                static_cast<size_t>(v.width) * 3);
   }
+  if (cells) w.bytes(in.patch_map, cells * sizeof(float));
   s.size = kRecordHeaderBytes + payload;
   s.request = in.request;
   head_.store(h + 1, std::memory_order_release);
@@ -375,10 +388,10 @@ std::string Recorder::summary_line() const {
 namespace {
 
 // The 64-byte header of a record: checked before anything else is read (a junk or huge file costs 64 bytes).
-Status check_header(const uint8_t* b, uint64_t file_bytes, uint64_t& payload, uint32_t& pcrc,
+Status check_header(const uint8_t* b, uint64_t file_bytes, uint64_t& payload, uint32_t& pcrc, uint32_t& version,
                     const std::function<Status(const std::string&)>& bad) {
   if (std::memcmp(b, kMagic, 8) != 0) return bad("not a LeWAM record (magic)");
-  uint32_t version, hbytes, hcrc, reserved0, reserved1;
+  uint32_t hbytes, hcrc, reserved0, reserved1;
   std::memcpy(&version, b + 8, 4);
   std::memcpy(&hbytes, b + 12, 4);
   std::memcpy(&payload, b + 16, 8);
@@ -387,13 +400,35 @@ Status check_header(const uint8_t* b, uint64_t file_bytes, uint64_t& payload, ui
   std::memcpy(&reserved1, b + 56, 4);
   std::memcpy(&hcrc, b + 60, 4);
   if (format::crc32c(b, 60) != hcrc) return bad("header CRC32C mismatch (corrupt header)");
-  if (version != kRecordVersion)
-    return bad("version " + std::to_string(version) + " (this build reads " + std::to_string(kRecordVersion) + ")");
+  if (version < kRecordVersionMin || version > kRecordVersion)
+    return bad("version " + std::to_string(version) + " (this build reads " + std::to_string(kRecordVersionMin) + ".." +
+               std::to_string(kRecordVersion) + ")");
   if (hbytes != kRecordHeaderBytes) return bad("header_bytes " + std::to_string(hbytes));
   if (reserved0 != 0 || reserved1 != 0) return bad("reserved header field not zero");
   if (payload != file_bytes - kRecordHeaderBytes)
     return bad("truncated: payload_bytes says " + std::to_string(payload) + ", the file holds " +
                std::to_string(file_bytes - kRecordHeaderBytes));
+  return Status::ok();
+}
+
+// Version 3's monitor fields (after the fixed ones); a version 2 record has none.
+Status parse_monitor_fields(Get& g, RecordData& r, const std::function<Status(const std::string&)>& bad) {
+  if (r.version < 3) return Status::ok();
+  const uint32_t flags = g.v<uint32_t>();
+  r.monitor_k = g.v<int32_t>();
+  r.expected_offset_ns = g.v<int64_t>();
+  r.actual_offset_ns = g.v<int64_t>();
+  r.surprise = g.v<float>();
+  r.map_h = g.v<int32_t>();
+  r.map_w = g.v<int32_t>();
+  if (!g.ok) return bad("payload shorter than its fixed fields");
+  if (flags & ~3u) return bad("monitor_flags " + std::to_string(flags) + " (unknown bits)");
+  r.scored = (flags & 1u) != 0;
+  r.comparable = (flags & 2u) != 0;
+  if ((flags & 2u) && !r.scored) return bad("monitor_flags: comparable without scored");
+  if (r.map_h < 0 || r.map_w < 0 || r.map_h > 256 || r.map_w > 256 || (r.map_h == 0) != (r.map_w == 0))
+    return bad("map size " + std::to_string(r.map_h) + " x " + std::to_string(r.map_w) + " outside 0..256");
+  if (!r.scored && (r.map_h != 0 || r.monitor_k != 0)) return bad("monitor fields set on an unscored record");
   return Status::ok();
 }
 
@@ -419,6 +454,7 @@ Status parse_payload(Get& g, RecordData& r, const std::function<Status(const std
   for (auto& s : r.camera_stamps_ns) s = g.v<int64_t>();
   r.infer_total_ns = g.v<int64_t>();
   for (double& x : r.state) x = g.v<double>();
+  if (Status s = parse_monitor_fields(g, r, bad); !s) return s;
   if (!g.ok) return bad("payload shorter than its fixed fields");
   if (st < 0 || st > static_cast<int32_t>(InferStatus::backend_failed)) return bad("infer_status " + std::to_string(st));
   r.status = static_cast<InferStatus>(st);
@@ -432,8 +468,10 @@ Status parse_payload(Get& g, RecordData& r, const std::function<Status(const std
   const size_t ha = static_cast<size_t>(r.horizon) * static_cast<size_t>(r.action_dim);
   size_t need = (2 * ha + static_cast<size_t>(r.guide_rows) * static_cast<size_t>(r.action_dim)) * sizeof(float);
   for (size_t i = 0; i < 3; ++i) need += frames_bytes(r.width[i], r.height[i]);
+  const size_t cells = static_cast<size_t>(r.map_h) * static_cast<size_t>(r.map_w);
+  need += cells * sizeof(float);
   if (static_cast<size_t>(g.end - g.p) != need)
-    return bad("payload size disagrees with its horizon, action_dim, guide_rows and frame sizes");
+    return bad("payload size disagrees with its horizon, action_dim, guide_rows, frame and map sizes");
   r.noise.resize(ha);
   r.guide_target.resize(static_cast<size_t>(r.guide_rows) * static_cast<size_t>(r.action_dim));
   r.actions.resize(ha);
@@ -444,6 +482,8 @@ Status parse_payload(Get& g, RecordData& r, const std::function<Status(const std
     r.frames[i].resize(frames_bytes(r.width[i], r.height[i]));
     g.bytes(r.frames[i].data(), r.frames[i].size());
   }
+  r.patch_map.resize(cells);
+  g.bytes(r.patch_map.data(), cells * sizeof(float));
   return Status::ok();
 }
 
@@ -471,7 +511,8 @@ Result<RecordData> read_record(const std::string& path) {
   if (!read_exact(fd, header, sizeof(header), why)) return bad(why);
   uint64_t payload = 0;
   uint32_t pcrc = 0;
-  if (Status s = check_header(header, size, payload, pcrc, bad); !s) return s;
+  uint32_t version = 0;
+  if (Status s = check_header(header, size, payload, pcrc, version, bad); !s) return s;
   if (payload > kMaxPayloadBytes) return bad("payload of " + std::to_string(payload) + " bytes is larger than any record");
   std::vector<uint8_t> body;
   try {
@@ -482,6 +523,7 @@ Result<RecordData> read_record(const std::string& path) {
   if (!read_exact(fd, body.data(), body.size(), why)) return bad(why);
   if (format::crc32c(body.data(), body.size()) != pcrc) return bad("payload CRC32C mismatch (corrupt record)");
   RecordData r;
+  r.version = version;
   r.recording_id = hex_bytes(header + 32, kRecordingIdBytes);
   std::memcpy(&r.sequence, header + 48, 8);
   Get g{body.data(), body.data() + body.size()};
@@ -613,9 +655,9 @@ Result<Manifest> read_manifest(const std::string& dir) {
     if (!j.is_object()) throw std::runtime_error("expected a JSON object");
     if (field<std::string>(j, "format", "") != "lewam-recording") return Status::error(path + ": format is not lewam-recording");
     const auto& v = j.at("version");
-    if (!v.is_number_unsigned() || v.get<uint64_t>() != kRecordVersion)
+    if (!v.is_number_unsigned() || v.get<uint64_t>() < kRecordVersionMin || v.get<uint64_t>() > kRecordVersion)
       return Status::error(path + ": version " + json_excerpt(v) + " (this build reads " +
-                           std::to_string(kRecordVersion) + ")");
+                           std::to_string(kRecordVersionMin) + ".." + std::to_string(kRecordVersion) + ")");
     m.recording_id = field<std::string>(j, "recording_id", "", true);
     if (m.recording_id.size() != 2 * kRecordingIdBytes ||
         m.recording_id.find_first_not_of("0123456789abcdef") != std::string::npos)

@@ -25,6 +25,8 @@ Result<InferenceConfig> Rollout::inference_config() const {
   icfg.camera_stale_ns = sanitized(cfg_.watchdog).camera_stale_ns;  // the bound the watchdog uses (never off)
   icfg.period_ns = cfg_.loop.period_ns;
   icfg.gripper_scale = cfg_.loop.gripper_scale;
+  icfg.monitor.lead_margin_ns = cfg_.loop.lead_margin_ns;
+  icfg.monitor.default_latency_ns = cfg_.loop.default_latency_ns;
   if (!(icfg.rtc_max_guidance >= 0) || !std::isfinite(icfg.rtc_max_guidance)) {
     return Status::error("rollout: the RTC maximum guidance weight must be finite and >= 0");
   }
@@ -52,7 +54,8 @@ Result<RolloutReport> Rollout::run() {
 
   auto checked = inference_config();
   if (!checked) return checked.status();
-  const InferenceConfig& icfg = *checked;
+  InferenceConfig& icfg = *checked;
+  icfg.screen = cfg_.screen_chunks ? &safety : nullptr;  // its limits and geometry are fixed from init() on
   if (worker_) return Status::error("rollout: run() may be called once per Rollout");
   TelemetryOptions topt;
   topt.dir = cfg_.telemetry_dir;
@@ -61,6 +64,7 @@ Result<RolloutReport> Rollout::run() {
       0, async_latency_budget_ns(InferenceWorker::resolve_execute_steps(policy_, icfg.execute_steps), period,
                                  cfg_.loop.lead_margin_ns));
   topt.echo_schedule = !cfg_.quiet;
+  topt.monitor_threshold = cfg_.inference.monitor.threshold;
   telemetry_ = std::make_unique<Telemetry>(topt);
   Telemetry& telemetry = *telemetry_;
   safety.set_telemetry(&telemetry);  // geometry events (pushed from the control thread)
@@ -137,6 +141,14 @@ void Rollout::summarize(RolloutReport& rep, const Telemetry& telemetry, const Sa
   s.safety_rate_limited = sc.rate_limited;
   s.safety_non_finite = sc.non_finite;
   s.safety_geometry = sc.geometry;
+  s.chunks_screened = telemetry.screened_chunks();
+  s.monitor = worker_->monitor_active() ? to_string(cfg_.inference.monitor.mode) : "off";
+  s.monitor_threshold = cfg_.inference.monitor.threshold;
+  s.monitor_scored = telemetry.monitor_scored();
+  s.monitor_not_comparable = telemetry.monitor_not_comparable();
+  s.monitor_over = telemetry.monitor_over();
+  s.surprise = percentiles(telemetry.surprise());
+  s.monitor_held = rep.loop.monitor_held;
   s.telemetry_dropped = telemetry.dropped();
   s.schedule = to_string(cfg_.loop.schedule);
   s.final_mode = to_string(rep.loop.final_mode);

@@ -79,7 +79,27 @@ std::string Summary::to_text() const {
     o << m.str();
   }
   o << "  safety              clamped " << safety_clamped << ", rate-limited " << safety_rate_limited
-    << ", non-finite rejected " << safety_non_finite << ", geometry rejected " << safety_geometry << "\n";
+    << ", non-finite rejected " << safety_non_finite << ", geometry rejected " << safety_geometry
+    << ", chunks screened out " << chunks_screened << "\n";
+  {
+    std::ostringstream m;
+    m.setf(std::ios::fixed);
+    m.precision(4);
+    m << "  world-model monitor " << monitor;
+    if (monitor != "off") {
+      m << ", threshold ";
+      if (monitor_threshold >= 0) {
+        m << monitor_threshold;
+      } else {
+        m << "none";
+      }
+      m << "; " << monitor_scored << " scored (" << monitor_not_comparable << " not comparable: offset off by more "
+        << "than half a period), " << monitor_over << " over the threshold";
+      if (surprise.n > 0) m << "; surprise p50 " << surprise.p50 << ", p90 " << surprise.p90 << ", max " << surprise.max;
+      if (monitor_held) m << "; arms held by the monitor";
+    }
+    o << m.str() << "\n";
+  }
   if (telemetry_dropped) o << "  telemetry dropped   " << telemetry_dropped << " records\n";
   if (!telemetry_error.empty()) o << "  telemetry           FAILED: " << telemetry_error << "\n";
   o << "  watchdog events     " << events.size() << "\n";
@@ -92,6 +112,10 @@ std::string Summary::to_text() const {
       continue;
     }
     if (e.kind == WatchdogEventKind::stop) o << " (" << to_string(e.reason) << ")";
+    if (e.kind == WatchdogEventKind::monitor_over) o << " surprise " << e.score << " > threshold " << e.threshold;
+    if (e.kind == WatchdogEventKind::chunk_screened) {
+      o << " first refused row " << e.target_row;
+    }
     if (e.kind == WatchdogEventKind::geometry) {
       o << " " << geometry::to_string(static_cast<geometry::GeometryCheck>(e.geometry_check)) << " "
         << (e.arm == 1 ? "right." : "left.") << geometry::link_name(e.link);
@@ -191,8 +215,8 @@ Status Telemetry::start(int64_t start_ns) {
     for (int i = 0; i < 14; ++i) th += ",meas_" + std::to_string(i);
     th += ",mode,boundary_jump_rad,boundary_deviation_rad\n";
     if (Status s = open_csv(tick_csv_, "ticks.csv", th); !s) return s;
-    if (Status s = open_csv(chunk_csv_, "chunks.csv", "chunk_id,t_obs_s,t_request_s,t_start_s,t_ready_s,latency_ms,status,guidance,guide_rows,guide_delay\n"); !s) return s;
-    if (Status s = open_csv(event_csv_, "events.csv", "t_s,kind,reason,reference_s,reaction_ms,arm,fault,value_ms,limit_ms\n"); !s) return s;
+    if (Status s = open_csv(chunk_csv_, "chunks.csv", "chunk_id,t_obs_s,t_request_s,t_start_s,t_ready_s,latency_ms,status,guidance,guide_rows,guide_delay,monitor_k,monitor_expected_ms,monitor_actual_ms,surprise,comparable,over_threshold,screened_row\n"); !s) return s;
+    if (Status s = open_csv(event_csv_, "events.csv", "t_s,kind,reason,reference_s,reaction_ms,arm,fault,value_ms,limit_ms,score,threshold,target_row\n"); !s) return s;
   }
   running_.store(true);
   writer_ = std::thread([this] { writer_loop(); });
@@ -276,9 +300,22 @@ void Telemetry::drain_ticks() noexcept {
 void Telemetry::drain_chunks() noexcept {
   ChunkRecord c;
   while (chunks_.pop(c)) {
-    static const char* st[] = {"ok", "policy_error", "camera_stale"};
+    static const char* st[] = {"ok", "policy_error", "camera_stale", "screened"};
     if (c.status == ChunkStatus::camera_stale) ++n_camera_skips_;
     if (c.status == ChunkStatus::policy_error) ++n_policy_errors_;
+    if (c.status == ChunkStatus::screened) ++n_screened_;
+    if (c.scored) {
+      ++n_scored_;
+      if (!c.comparable) ++n_not_comparable_;
+      if (c.over_threshold) ++n_over_;
+      if (c.comparable && opt_.keep_series) {
+        try {
+          surprise_.push_back(static_cast<double>(c.surprise));
+          plot_surprise_.emplace_back(static_cast<float>(sec(c.t_ready_ns)), c.surprise);
+        } catch (...) {
+        }
+      }
+    }
     const double lat = static_cast<double>(c.t_ready_ns - c.t_start_ns) * 1e-6;
     if (c.status == ChunkStatus::ok && c.guidance != 0) ++n_guided_;
     if (c.status != ChunkStatus::camera_stale && opt_.keep_series) {
@@ -290,9 +327,21 @@ void Telemetry::drain_chunks() noexcept {
     }
     if (chunk_csv_.writable()) {
       static const char* gk[] = {"none", "async_prefix", "sync_hold"};
-      chunk_csv_.print("%u,%.6f,%.6f,%.6f,%.6f,%.3f,%s,%s,%d,%d\n", c.chunk_id, sec(c.t_obs_ns), sec(c.t_request_ns),
+      chunk_csv_.print("%u,%.6f,%.6f,%.6f,%.6f,%.3f,%s,%s,%d,%d", c.chunk_id, sec(c.t_obs_ns), sec(c.t_request_ns),
                        sec(c.t_start_ns), sec(c.t_ready_ns), lat, st[static_cast<int>(c.status)],
                        gk[c.guidance < 3 ? c.guidance : 0], c.guide_rows, c.guide_delay);
+      if (c.scored) {
+        chunk_csv_.print(",%d,%.3f,%.3f,%.6g,%d,%d", c.monitor_k, static_cast<double>(c.expected_offset_ns) * 1e-6,
+                         static_cast<double>(c.actual_offset_ns) * 1e-6, static_cast<double>(c.surprise),
+                         c.comparable ? 1 : 0, c.over_threshold ? 1 : 0);
+      } else {
+        chunk_csv_.print(",,,,,,");
+      }
+      if (c.screened_row >= 0) {
+        chunk_csv_.print(",%d\n", c.screened_row);
+      } else {
+        chunk_csv_.print(",\n");
+      }
     }
   }
 }
@@ -305,10 +354,17 @@ void Telemetry::drain_events() noexcept {
     } catch (...) {
     }
     if (event_csv_.writable()) {
-      event_csv_.print("%.6f,%s,%s,%.6f,%.3f,%d,%d,%.3f,%.3f\n", sec(e.t_ns), to_string(e.kind), to_string(e.reason),
+      event_csv_.print("%.6f,%s,%s,%.6f,%.3f,%d,%d,%.3f,%.3f", sec(e.t_ns), to_string(e.kind), to_string(e.reason),
                        sec(e.reference_ns), static_cast<double>(e.t_ns - e.reference_ns) * 1e-6,
                        e.arm == 0xff ? -1 : e.arm, static_cast<int>(e.fault), static_cast<double>(e.value_ns) * 1e-6,
                        static_cast<double>(e.limit_ns) * 1e-6);
+      if (e.score >= 0) {
+        event_csv_.print(",%.6g,%.6g,", static_cast<double>(e.score), static_cast<double>(e.threshold));
+      } else {
+        event_csv_.print(",,,");
+      }
+      if (e.target_row >= 0) event_csv_.print("%d", e.target_row);
+      event_csv_.print("\n");
     }
     if (opt_.echo_schedule &&
         (e.kind == WatchdogEventKind::schedule_sync || e.kind == WatchdogEventKind::schedule_async)) {

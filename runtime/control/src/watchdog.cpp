@@ -17,6 +17,7 @@ const char* to_string(StopReason r) noexcept {
     case StopReason::arm_fault: return "arm_fault";
     case StopReason::arm_not_running: return "arm_not_running";
     case StopReason::geometry: return "geometry";
+    case StopReason::monitor: return "monitor";
   }
   return "unknown";
 }
@@ -36,6 +37,9 @@ const char* to_string(WatchdogEventKind k) noexcept {
     case WatchdogEventKind::geometry: return "geometry";
     case WatchdogEventKind::schedule_sync: return "schedule_sync";
     case WatchdogEventKind::schedule_async: return "schedule_async";
+    case WatchdogEventKind::monitor_over: return "monitor_over";
+    case WatchdogEventKind::monitor_hold: return "monitor_hold";
+    case WatchdogEventKind::chunk_screened: return "chunk_screened";
   }
   return "unknown";
 }
@@ -140,6 +144,14 @@ WatchdogResult Watchdog::evaluate(const WatchdogInputs& in) noexcept {
     return stop(StopReason::first_chunk_timeout, start_ns_ + cfg_.first_chunk_timeout_ns);
   }
 
+  if (in.monitor_stop) return stop(StopReason::monitor, in.monitor_ns > 0 ? in.monitor_ns : now);
+  if (in.monitor_hold) {
+    // Latched on purpose: the arms keep the last target until the operator, the duration or the cap ends the run.
+    holding_ = false;
+    empty_since_ns_ = 0;
+    r.verdict = Verdict::hold;
+    return r;
+  }
   if (!in.have_action && in.sync_wait && in.any_chunk) {
     // A legitimate sync hold: no inference_hold event, no queue-empty timer.
     if (holding_) push(r, WatchdogEventKind::inference_resumed, now, empty_since_ns_);

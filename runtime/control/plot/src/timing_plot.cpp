@@ -24,10 +24,12 @@ double nice_step(double span, int target) {
   return 10.0 * p;
 }
 
-// Layout: title + legend, left arm, right arm, tick lateness, inference latency; one shared time axis (s).
+// Layout: title + legend, left arm, right arm, tick lateness, inference latency, and the world-model surprise when
+// the rollout scored any; one shared time axis (s).
 constexpr int kW = 1500, kL = 80, kR = 30;
 constexpr int kArmH = 250, kSmallH = 150, kGap = 58, kTop0 = 92;
 constexpr int kH = kTop0 + 2 * (kArmH + kGap) + 2 * (kSmallH + kGap) + 10;
+constexpr int kHMonitor = kH + kSmallH + kGap;
 
 // BGR colours.
 const cv::Scalar kBlack(0, 0, 0), kGrid(225, 225, 225), kTextGray(90, 90, 90);
@@ -41,14 +43,18 @@ struct TimingPlot {
   using PlotTick = Telemetry::PlotTick;
   const std::vector<PlotTick>& ticks;
   const std::vector<std::pair<float, float>>& latency;  // (t_ready s, latency ms)
+  const std::vector<std::pair<float, float>>& surprise;  // (t_ready s, comparable score)
   int64_t period_ns = 0, async_budget_ns = 0;
-  cv::Mat img{kH, kW, CV_8UC3, cv::Scalar(255, 255, 255)};
+  double threshold = -1;
+  cv::Mat img;
   double t_end = 1.0, t_step = 1.0, half_tick = 0;
   char buf[256] = {};
 
   TimingPlot(const Telemetry& t)
-      : ticks(t.plot_ticks()), latency(t.plot_latency()), period_ns(t.options().period_ns),
-        async_budget_ns(t.options().async_budget_ns) {
+      : ticks(t.plot_ticks()), latency(t.plot_latency()), surprise(t.plot_surprise()),
+        period_ns(t.options().period_ns), async_budget_ns(t.options().async_budget_ns),
+        threshold(t.options().monitor_threshold),
+        img(surprise.empty() ? kH : kHMonitor, kW, CV_8UC3, cv::Scalar(255, 255, 255)) {
     double end = 0;
     for (const auto& p : ticks) end = std::max(end, static_cast<double>(p.t_s));
     for (const auto& p : latency) end = std::max(end, static_cast<double>(p.first));
@@ -77,6 +83,7 @@ struct TimingPlot {
   void arm_panel(int arm, int top);
   void lateness_panel(int top);
   void latency_panel(int top);
+  void surprise_panel(int top);
 };
 
 void TimingPlot::shade_holds(int top, int bottom) {
@@ -244,6 +251,31 @@ void TimingPlot::latency_panel(int top) {
   for (const auto& p : latency) cv::circle(img, cv::Point(xof(p.first), yof(p.second)), 3, cv::Scalar(0, 140, 0), cv::FILLED, cv::LINE_AA);
 }
 
+// World-model surprise per scored chunk (comparable scores only), with the monitor's threshold.
+void TimingPlot::surprise_panel(int top) {
+  const int bottom = top + kSmallH;
+  double mx = 0;
+  for (const auto& p : surprise) mx = std::max(mx, static_cast<double>(p.second));
+  const double ymax = std::max({1e-6, mx * 1.15, threshold * 1.2});
+  if (threshold >= 0) {
+    std::snprintf(buf, sizeof(buf), "world-model surprise per chunk at its ready time (max %.4g; red: threshold %.4g)", mx, threshold);
+  } else {
+    std::snprintf(buf, sizeof(buf), "world-model surprise per chunk at its ready time (max %.4g; no threshold)", mx);
+  }
+  frame(top, bottom, false, buf);
+  yaxis(top, bottom, 0, ymax, "L1");
+  auto yof = [&](double v) { return bottom - static_cast<int>(std::lround((bottom - top) * std::clamp(v / ymax, 0.0, 1.0))); };
+  if (threshold >= 0) {
+    const int yt = yof(threshold);
+    cv::line(img, cv::Point(kL, yt), cv::Point(kW - kR, yt), cv::Scalar(0, 0, 255), 1);
+  }
+  for (const auto& p : surprise) {
+    const bool over = threshold >= 0 && p.second > threshold;
+    cv::circle(img, cv::Point(xof(p.first), yof(p.second)), 3, over ? cv::Scalar(0, 0, 220) : cv::Scalar(160, 80, 0),
+               cv::FILLED, cv::LINE_AA);
+  }
+}
+
 }  // namespace
 
 Status write_timing_plot(const Telemetry& telemetry, const std::string& path) {
@@ -255,6 +287,7 @@ Status write_timing_plot(const Telemetry& telemetry, const std::string& path) {
     for (int arm = 0; arm < 2; ++arm, top += kArmH + kGap) plot.arm_panel(arm, top);
     plot.lateness_panel(top);
     plot.latency_panel(top + kSmallH + kGap);
+    if (!plot.surprise.empty()) plot.surprise_panel(top + 2 * (kSmallH + kGap));
     // Encoded in memory, written by write_file: a failed write then names the path and errno (libpng's own file
     // output reports only "Write Error").
     if (!cv::imencode(".png", plot.img, png)) return Status::error("telemetry: cannot encode the plot '" + path + "'");

@@ -4,7 +4,9 @@
 //                  `declined` = the last request answered without a chunk (stale cameras, policy error),
 //                  latency_p90 (for the loop's lead time, the auto schedule and the sync wait bound),
 //                  latency_max (the RTC delay estimate);
-//   loop → worker: RequestInfo (active chunk, held target, sync or async) for RTC guidance.
+//   loop → worker: RequestInfo (active chunk, held target, sync or async) for RTC guidance;
+//   worker → loop: the world-model monitor's over-threshold scores (count, the newest score and its time) and the
+//                  reaction it asks for (monitor.h: hold or stop, latched).
 // The loop has at most one request outstanding: it asks again only when the previous one was answered.
 #pragma once
 
@@ -37,6 +39,20 @@ struct ChunkChannel {
   std::atomic<int64_t> latency_max_ns{0};  // largest of the same window: the RTC delay estimate (0 until measured)
   std::atomic<uint32_t> latency_samples{0};  // inferences measured so far (the p90 changes only when this does)
   RequestInfo info;                          // see RequestInfo
+  // World-model monitor (worker → loop). monitor_over counts the comparable scores above the threshold; the score and
+  // time fields describe the newest one and are written before the count is released. monitor_reaction is 0, or
+  // MonitorMode::hold / stop once the first such score asked for it (never reset during a rollout).
+  std::atomic<uint32_t> monitor_over{0};
+  std::atomic<float> monitor_over_score{0.0f};
+  std::atomic<float> monitor_threshold{0.0f};
+  std::atomic<int64_t> monitor_over_ns{0};
+  std::atomic<uint8_t> monitor_reaction{0};
+  // Chunk screening (worker → loop): chunks refused whole before publishing; row / time of the newest refusal,
+  // written before the count is released. The loop turns each into a chunk_screened event.
+  std::atomic<uint32_t> screened{0};
+  std::atomic<int32_t> screened_row{-1};
+  std::atomic<uint8_t> screened_arm{0xff};
+  std::atomic<int64_t> screened_ns{0};
 
   // Loop side (no request outstanding).
   uint32_t request(int64_t now_ns) noexcept {

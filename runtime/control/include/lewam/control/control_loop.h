@@ -68,6 +68,9 @@ struct LoopResult {
   double max_jump_rad = 0;                          // largest joint jump at a boundary (before the safety layer)
   double max_deviation_rad = 0;                     // largest joint deviation of the first new action from what
                                                     // the old chunk would have commanded at that tick
+  uint64_t monitor_over = 0;      // world-model scores above the threshold the loop saw (events)
+  bool monitor_held = false;      // --monitor hold latched
+  uint64_t chunks_screened = 0;   // chunks refused whole by the worker's screening (events)
   ScheduleMode final_mode = ScheduleMode::async;
   RtReport rt;
 };
@@ -96,6 +99,7 @@ class ControlLoop {
   void find_action(RunState& s) noexcept;
   void sync_settle(RunState& s) noexcept;
   void evaluate_watchdogs(RunState& s) noexcept;
+  void monitor_inputs(RunState& s) noexcept;
   static void force_stop(WatchdogResult& wd, StopReason reason, uint8_t arm, int64_t now) noexcept;
   void act(RunState& s) noexcept;
   void record_stop(RunState& s) noexcept;

@@ -9,15 +9,29 @@
 // largest latency of the window, not its p90: a d too short leaves the chunk's first executed row where the guidance
 // has decayed (a jump at the switch), a d too long only pins rows the loop executes from the old chunk anyway.
 // Buffers are preallocated; nothing allocates per request.
+//
+// Chunk screening: before a chunk is published, every target the loop could execute from it (rows 0..E-1, mapped to
+// SI like the loop does, clamped to the safety layer's joint limits) passes the safety geometry; a chunk with a
+// non-finite or rejected target is refused whole (never published: the loop finishes what it has, then holds), counted
+// and reported to the loop for a chunk_screened event. Here and not on the control thread: 24-32 forward-kinematics
+// and capsule checks would cost the tick a multiple of its usual work, while on the worker it adds a fraction of a
+// millisecond to an inference of hundreds (docs/reliability.md has the measurement).
+//
+// World-model monitor (monitor.h): after publishing, the worker scores the previous chunk's prediction against this
+// inference's own encoder output (Policy::observed_features), hands the score to the telemetry, the recorder and the
+// loop (channel.h), then runs the future pass for the chunk just published (Policy::predict_future at the offset k
+// of the frame the next inference is expected to encode). Both after the publish: the chunk never waits for them.
 #pragma once
 
 #include <array>
 #include <atomic>
 #include <cstdint>
 #include <thread>
+#include <vector>
 
 #include "lewam/control/camera.h"
 #include "lewam/control/channel.h"
+#include "lewam/control/monitor.h"
 #include "lewam/control/realtime.h"
 #include "lewam/control/telemetry.h"
 #include "lewam/hal/arm_system.h"
@@ -26,6 +40,15 @@
 namespace lewam::control {
 
 class Recorder;
+class SafetyLayer;
+
+struct MonitorConfig {
+  MonitorMode mode = MonitorMode::off;
+  double threshold = -1;                  // < 0: none (scores are logged, nothing is over)
+  int every = 1;                          // a future pass after every N-th published chunk (>= 1)
+  int64_t lead_margin_ns = 50'000'000;    // the loop's (Rollout fills them): the async request lead
+  int64_t default_latency_ns = 500'000'000;
+};
 
 struct InferenceConfig {
   int task_id = 0;
@@ -44,6 +67,8 @@ struct InferenceConfig {
   RtRequest rt{.fifo_priority = 0, .cpu = -1, .lock_memory = false, .nice = 5};
   Recorder* recorder = nullptr;       // flight recorder (recorder.h): the noise is drawn here and every inference
                                       // handed to it (never waits); null: off
+  MonitorConfig monitor;              // world-model monitor (off unless the policy has a world model)
+  const SafetyLayer* screen = nullptr;  // chunk screening against its limits and geometry (null: off; Rollout sets it)
 };
 
 class InferenceWorker {
@@ -63,6 +88,8 @@ class InferenceWorker {
   // Asks the thread to end; joins if it becomes idle within timeout_ns (false: still inside infer()).
   bool stop(int64_t timeout_ns = 2'000'000'000);
   bool busy() const noexcept { return in_infer_.load(std::memory_order_acquire); }
+  // Whether the future pass runs (a mode other than off, and a policy with a world model).
+  bool monitor_active() const noexcept { return monitor_on_; }
   // Off for the rest of the rollout after the policy refused a guidance (InferStatus::bad_guidance).
   bool rtc_active() const noexcept { return cfg_.rtc && !rtc_disabled_.load(std::memory_order_relaxed); }
   const RtReport& rt_report() const noexcept { return rt_; }
@@ -72,6 +99,23 @@ class InferenceWorker {
   void handle(uint32_t request) noexcept;
   void note_latency(int64_t ns) noexcept;
   const ChunkGuidance* guide(Chunk& c, const RequestInfo& info, int64_t start_ns, ChunkGuidance& out) noexcept;
+  // One request's inputs and outcome, as the recorder needs them.
+  struct Inference {
+    uint32_t request = 0;
+    InferStatus status = InferStatus::ok;
+    std::array<ImageView, 3> views{};
+    std::array<int64_t, 3> stamps{};
+    bool have_state = false;
+    hal::DualVector obs{};
+    const float* noise = nullptr;
+    const ChunkGuidance* guidance = nullptr;
+    ChunkRecord rec;
+  };
+  void record(const Inference& q, const float* actions) noexcept;
+  bool refuse_screened(const Chunk& c, const RequestInfo& info, Inference& q) noexcept;
+  int screen(const Chunk& c, uint8_t& arm) const noexcept;
+  void score_previous(const Chunk& c, const RequestInfo& info, ChunkRecord& rec) noexcept;
+  void predict_next(const Chunk& c, const RequestInfo& info) noexcept;
 
   Policy& policy_;
   const hal::ArmSystem& arm_;
@@ -89,6 +133,19 @@ class InferenceWorker {
   size_t published_next_ = 0;
   std::array<float, kMaxHorizon * kActionDim> guide_target_{};
   std::array<float, kMaxHorizon * kActionDim> noise_{};  // drawn per request when recording
+  // World-model monitor: [patches][dim] buffers allocated at construction, and the prediction waiting for the next
+  // observation (the chunk it was made from, k, and what its action 0's time will be measured from).
+  bool monitor_on_ = false;
+  int patches_ = 0, feature_dim_ = 0;
+  std::vector<float> predicted_, observed_, patch_map_;
+  struct Pending {
+    bool valid = false, sync = false;
+    uint32_t chunk_id = 0;
+    int k = 0;
+    int64_t t_obs_ns = 0;
+  } pending_;
+  int64_t settle_estimate_ns_ = 0;  // sync: the last measured hold after a chunk's E actions (0: one period)
+  uint32_t published_count_ = 0;
   std::atomic<bool> rtc_disabled_{false};
   std::atomic<bool> running_{false}, in_infer_{false}, exited_{true};
   std::thread thread_;

@@ -16,7 +16,7 @@
 // the order the records were accepted); the manifest, rewritten when the run ends, gives the count. A deleted,
 // duplicated, renumbered, swapped or foreign record, or an unfinished recording, is thus visible to check_recording().
 //
-// Record file, version 2 (all integers and floats little-endian, IEEE-754):
+// Record file, version 3 (all integers and floats little-endian, IEEE-754); version 2 is read too:
 //   [0, 64)    header: "LEWAMREC" u8[8], u32 version (2), u32 header_bytes (64), u64 payload_bytes,
 //              u32 payload_crc32c (CRC32C of the payload), u32 reserved (0), u8[16] recording_id,
 //              u64 sequence, u32 reserved (0), u32 header_crc32c (CRC32C of bytes [0, 60))
@@ -24,8 +24,13 @@
 //              i32 have_state, i32 guidance_present, i32 guide_rows, i32 guide_delay, i32 guide_execution_horizon,
 //              f32 guide_max_weight, i64 t_request_ns, i64 t_obs_ns, i64 t_start_ns, i64 t_ready_ns,
 //              i64 camera_stamp_ns[3], i64 infer_total_ns, f64 state[14],
-//              f32 noise[horizon × action_dim], f32 guide_target[guide_rows × action_dim],
-//              f32 actions[horizon × action_dim], then the frames head, left, right: u8 RGB, rows packed (w × 3)
+//              version 3 only: the world-model monitor's score of the previous chunk's prediction against this
+//              record's observation: u32 monitor_flags (bit 0 scored, bit 1 comparable, the rest 0), i32 monitor_k,
+//              i64 expected_offset_ns, i64 actual_offset_ns, f32 surprise, i32 map_h, i32 map_w (0 × 0: no map),
+//              then (both versions) f32 noise[horizon × action_dim], f32 guide_target[guide_rows × action_dim],
+//              f32 actions[horizon × action_dim], the frames head, left, right: u8 RGB, rows packed (w × 3),
+//              version 3 only: f32 patch_map[map_h × map_w] (the per-patch surprise, row-major over the patch grid)
+// Version 2 records (no monitor fields) read with scored = false; the manifest says which version the records are.
 // A file whose size is not 64 + payload_bytes, whose CRCs or magic/version do not match, whose reserved fields are not
 // zero, whose request number is not the one in its name, or whose sizes disagree is refused by read_record() with a
 // message naming the file and the field. The header is checked before the payload is read.
@@ -45,7 +50,8 @@
 
 namespace lewam::control {
 
-constexpr uint32_t kRecordVersion = 2;
+constexpr uint32_t kRecordVersion = 3;     // written; versions 2 and 3 are read
+constexpr uint32_t kRecordVersionMin = 2;
 constexpr size_t kRecordingIdBytes = 16;
 constexpr size_t kRecordHeaderBytes = 64;
 constexpr int kRecordStateDim = 14;
@@ -59,6 +65,7 @@ struct RecorderOptions {
   int horizon = 0;            // the policy's
   int action_dim = 0;
   int nice = 10;              // the writer thread's nice value (SCHED_OTHER)
+  int max_map_cells = 1024;   // largest per-patch surprise map accepted (the full model's is 16 × 16)
   bool start_writer = true;   // false: no writer until start_writer() (tests: a disk that never drains)
 };
 
@@ -74,6 +81,13 @@ struct RecordInput {
   const ChunkGuidance* guidance = nullptr;  // null or target_rows == 0: unguided
   const float* actions = nullptr;        // [horizon × action_dim] the chunk infer() returned
   int64_t t_request_ns = 0, t_obs_ns = 0, t_start_ns = 0, t_ready_ns = 0, infer_total_ns = 0;
+  // World-model monitor: the previous chunk's prediction scored against this observation (scored = false: none).
+  bool scored = false, comparable = false;
+  int monitor_k = 0;
+  int64_t expected_offset_ns = 0, actual_offset_ns = 0;
+  float surprise = 0.0f;
+  const float* patch_map = nullptr;  // [map_h × map_w] or null
+  int map_h = 0, map_w = 0;
 };
 
 class Recorder {
@@ -150,6 +164,13 @@ struct RecordData {
   std::array<double, kRecordStateDim> state{};
   std::vector<float> noise, guide_target, actions;
   std::array<std::vector<uint8_t>, 3> frames;  // RGB, rows packed
+  uint32_t version = kRecordVersion;
+  bool scored = false, comparable = false;     // version 2: false
+  int monitor_k = 0;
+  int64_t expected_offset_ns = 0, actual_offset_ns = 0;
+  float surprise = 0.0f;
+  int map_h = 0, map_w = 0;
+  std::vector<float> patch_map;                // [map_h × map_w]
 
   ImageView view(int i) const {
     return ImageView{frames[static_cast<size_t>(i)].data(), width[static_cast<size_t>(i)],

@@ -25,6 +25,9 @@ struct RolloutConfig {
   WatchdogConfig watchdog;
   SafetyConfig safety;
   InferenceConfig inference;     // task_id / execute_steps / camera_stale are filled from the fields above
+  // Every chunk's executable targets pass the safety layer's limits and geometry before publishing; a chunk with one
+  // that fails is refused whole (inference_worker.h).
+  bool screen_chunks = true;
   hal::StopMode stop_mode = hal::StopMode::hold;  // for non-arm stops; arm faults always stop with `hold`
   std::string telemetry_dir;     // empty: no files
   // Draws timing.png into telemetry_dir (timing_plot.h's write_timing_plot, which the tools link); null: no plot.

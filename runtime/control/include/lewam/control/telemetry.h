@@ -7,9 +7,14 @@
 //   state (run/hold/stop/settle/sync_wait), safety_flags, fault_left, fault_right, feedback_age_us, work_us,
 //   cmd_0..cmd_13, meas_0..meas_13 (SI: rad, gripper m), mode (async/sync), boundary_jump_rad,
 //   boundary_deviation_rad (both empty: no boundary)
-// chunks.csv columns: chunk_id, t_obs_s, t_request_s, t_start_s, t_ready_s, latency_ms, status, guidance (none /
-//   async_prefix / sync_hold), guide_rows, guide_delay
-// events.csv columns: t_s, kind, reason, reference_s, reaction_ms, arm, fault, value_ms, limit_ms
+// chunks.csv columns: chunk_id, t_obs_s, t_request_s, t_start_s, t_ready_s, latency_ms, status (ok / policy_error /
+//   camera_stale / screened), guidance (none / async_prefix / sync_hold), guide_rows, guide_delay, then the
+//   world-model monitor's score of the previous chunk's prediction against this row's observation (monitor.h):
+//   monitor_k, monitor_expected_ms (k·P), monitor_actual_ms (the observation's offset from the predicting chunk's
+//   action 0), surprise, comparable (1: within half a period of k·P), over_threshold (all empty: not scored),
+//   screened_row (screened chunks: the first refused row)
+// events.csv columns: t_s, kind, reason, reference_s, reaction_ms, arm, fault, value_ms, limit_ms, score, threshold,
+//   target_row (the last three empty where they do not apply)
 #pragma once
 
 #include <array>
@@ -52,7 +57,8 @@ struct TickRecord {
   float measured[14] = {};
 };
 
-enum class ChunkStatus : uint8_t { ok = 0, policy_error, camera_stale };
+// screened: the chunk was refused whole (a future target failed the joint limits or the geometry; never published).
+enum class ChunkStatus : uint8_t { ok = 0, policy_error, camera_stale, screened };
 
 struct ChunkRecord {
   uint32_t chunk_id = 0;
@@ -61,6 +67,12 @@ struct ChunkRecord {
   uint8_t guidance = 0;          // Chunk::Guidance
   int16_t guide_rows = 0, guide_delay = 0;
   int64_t t_obs_ns = 0, t_request_ns = 0, t_start_ns = 0, t_ready_ns = 0;
+  // World-model monitor: the previous prediction scored against this observation (scored = false: none).
+  bool scored = false, comparable = false, over_threshold = false;
+  int16_t monitor_k = 0;
+  int16_t screened_row = -1;
+  float surprise = 0.0f;
+  int64_t expected_offset_ns = 0, actual_offset_ns = 0;
 };
 
 struct Percentiles {
@@ -80,6 +92,13 @@ struct Summary {
   uint64_t actions_executed = 0, actions_skipped = 0, hold_ticks = 0;
   uint64_t safety_clamped = 0, safety_rate_limited = 0, safety_non_finite = 0;
   uint64_t safety_geometry = 0;  // targets rejected by the geometry check (not sent; the arm held)
+  uint64_t chunks_screened = 0;  // chunks refused whole before their first action (screening)
+  // World-model monitor.
+  std::string monitor = "off";   // off / log / hold / stop
+  double monitor_threshold = -1; // < 0: none
+  uint64_t monitor_scored = 0, monitor_not_comparable = 0, monitor_over = 0;
+  Percentiles surprise;          // of the comparable scores
+  bool monitor_held = false;
   uint64_t telemetry_dropped = 0;
   // Schedule and motion.
   std::string schedule = "auto";      // configured: async / sync / auto
@@ -115,6 +134,7 @@ struct TelemetryOptions {
   bool keep_series = true;  // keep lateness per tick / latency per chunk / ticks for the summary and the plot
   int64_t async_budget_ns = 0;  // drawn on the latency panel (schedule.h); 0: not drawn
   bool echo_schedule = false;   // print schedule switches to stderr (from the writer thread)
+  double monitor_threshold = -1;  // drawn on the surprise panel (< 0: none)
 };
 
 class Telemetry {
@@ -143,6 +163,14 @@ class Telemetry {
   uint64_t holds() const { return n_hold_; }
   uint64_t camera_skips() const { return n_camera_skips_; }
   uint64_t policy_errors() const { return n_policy_errors_; }
+  uint64_t screened_chunks() const { return n_screened_; }
+  // World-model monitor: scores seen, of which not comparable / over the threshold; the comparable scores.
+  uint64_t monitor_scored() const { return n_scored_; }
+  uint64_t monitor_not_comparable() const { return n_not_comparable_; }
+  uint64_t monitor_over() const { return n_over_; }
+  const std::vector<double>& surprise() const { return surprise_; }
+  // (chunk ready time s, surprise) of the comparable scores, for the plot's monitor lane.
+  const std::vector<std::pair<float, float>>& plot_surprise() const { return plot_surprise_; }
   uint64_t dropped() const { return ticks_.dropped() + chunks_.dropped() + events_.dropped(); }
   // After stop(): ok when every CSV was written completely, else the first failure (path, call, errno) of each.
   Status files_status() const;
@@ -194,6 +222,9 @@ class Telemetry {
   uint64_t n_guided_ = 0;
   std::vector<WatchdogEvent> event_log_;
   uint64_t n_ticks_ = 0, n_missed_ = 0, n_late_ = 0, n_hold_ = 0, n_camera_skips_ = 0, n_policy_errors_ = 0;
+  uint64_t n_screened_ = 0, n_scored_ = 0, n_not_comparable_ = 0, n_over_ = 0;
+  std::vector<double> surprise_;
+  std::vector<std::pair<float, float>> plot_surprise_;
 };
 
 }  // namespace lewam::control

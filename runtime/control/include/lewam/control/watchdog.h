@@ -14,6 +14,10 @@
 //   arm feedback stale  newest joint feedback of either arm older than       hold both arms + stop (mode hold)
 //                       feedback_stale
 //   arm fault           HAL reports a fault on either arm                    hold both arms + stop (mode hold)
+//   monitor hold        world-model surprise above the threshold           hold, latched (no inference-overdue
+//                       (--monitor hold)                                     stop; the cap, duration, operator
+//                                                                            and arm watchdogs still apply)
+//   monitor stop        the same with --monitor stop                         stop (configured stop mode)
 //   camera stale        the oldest of the three newest frames is older than  no new inference (the worker checks
 //                       camera_stale                                         the same bound); hold when the queue
 //                                                                            drains, then the overdue stop
@@ -39,6 +43,7 @@ enum class StopReason : uint8_t {
   arm_fault,
   arm_not_running,    // the HAL refused commands (not streaming) without a fault
   geometry,           // SafetyLayer: max_consecutive_rejections targets in a row failed the geometry check
+  monitor,            // world-model monitor (--monitor stop): a comparable surprise score above the threshold
 };
 const char* to_string(StopReason r) noexcept;
 // Stops caused by the arms use StopMode::hold; the others the configured mode.
@@ -53,6 +58,9 @@ enum class WatchdogEventKind : uint8_t {
   geometry,            // a target failed the safety geometry check (arm, link, other_link, distance_m)
   schedule_sync,       // the auto schedule went sync (value = p90 latency, limit = async budget)
   schedule_async,      // the auto schedule went back to async (value = p90, limit = return threshold)
+  monitor_over,        // a comparable world-model surprise above the threshold (score, threshold)
+  monitor_hold,        // --monitor hold latched: the arms hold from here on
+  chunk_screened,      // a chunk refused whole before its first action (a future target failed the screening)
 };
 const char* to_string(WatchdogEventKind k) noexcept;
 
@@ -68,6 +76,8 @@ struct WatchdogEvent {
   float distance_m = 0.0f;
   int64_t value_ns = 0, limit_ns = 0;  // schedule switches: the p90 latency and the threshold it crossed;
                                        // sync-wait stops: how long the wait lasted and its bound
+  float score = -1.0f, threshold = -1.0f;  // monitor events: the surprise and the threshold it crossed (else < 0)
+  int16_t target_row = -1;                 // chunk_screened: the first refused row of the chunk
 };
 
 struct WatchdogConfig {
@@ -108,6 +118,10 @@ struct WatchdogInputs {
   bool sync_wait = false;
   int64_t sync_wait_since_ns = 0;
   int64_t latency_p90_ns = 0;          // for the sync wait bound (0 = not measured)
+  // World-model monitor reactions (latched by the worker, channel.h): hold the arms with no inference-overdue timer,
+  // or stop; monitor_ns is the time of the score that asked for it.
+  bool monitor_hold = false, monitor_stop = false;
+  int64_t monitor_ns = 0;
 };
 
 enum class Verdict : uint8_t { run, hold, stop };
