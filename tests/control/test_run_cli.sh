@@ -2,7 +2,9 @@
 # lewam-run / lewam-replay / lewam-infer refusals that must be clear errors, never a hang, a crash or a silent
 # default: GNU --opt=value, an option given twice, a stray positional, an empty value, a hex float; random weights
 # on real arms; a FIFO where telemetry, the safety config or a record would be read or written; a --record folder
-# that is not empty; a weight path JSON cannot hold; a safety config with a duplicate key or nested 100000 deep.
+# that is not empty; a weight path JSON cannot hold; a safety config with a duplicate key or nested 100000 deep;
+# world-model monitor flags that cannot work (an unknown mode, a threshold for a monitor that is off, log/hold/stop
+# with a policy without the head) and calibrations that cannot (no --alpha, no comparable score in a recording).
 # Every command runs under `timeout`: exit 124 means it hung.
 # usage: test_run_cli.sh LEWAM_RUN LEWAM_REPLAY LEWAM_INFER DEMO_LWM WORKDIR
 set -u
@@ -65,5 +67,23 @@ mkdir -p "$work/used" && echo old > "$work/used/req-000001.lwr"
 expect 1 "is not empty" "$run" "${common[@]}" --duration 2 --record "$work/used"
 cp "$demo" "$work/w$(printf '\xff').lwm"
 expect 1 "not valid UTF-8" "$run" --weights "$work/w$(printf '\xff').lwm" --robot fake --rt-priority 0 --no-mlock --threads 2 --quiet --duration 2 --record "$work/utf8"
+
+# World-model monitor.
+expect 2 "--monitor: expected off, log, hold or stop, got 'maybe'" "$run" --monitor maybe
+expect 2 "--monitor-threshold: the monitor is off" "$run" --monitor off --monitor-threshold 0.1
+expect 2 "--monitor-every: expected an integer" "$run" --monitor-every 0
+expect 1 "has no world-model head" "$run" "${common[@]}" --policy bringup --duration 1 --monitor log
+expect 1 "has no world-model head" "$run" "${common[@]}" --policy bringup --duration 1 --monitor stop --monitor-threshold 0.5
+expect 1 "the monitor is off" "$run" "${common[@]}" --policy bringup --duration 1 --monitor-threshold 0.5
+expect 64 "--calibrate: needs --alpha A" "$replay" --calibrate "$work"
+expect 64 "--calibrate: needs --out FILE" "$replay" --calibrate "$work" --alpha 0.5
+expect 64 "--alpha / --out: only with --calibrate" "$replay" "$work" --alpha 0.5
+expect 64 "--alpha: expected a number" "$replay" --calibrate "$work" --alpha 1.5 --out "$work/t.json"
+expect 2 "manifest.json: missing" "$replay" --calibrate "$work/nothing" --alpha 0.5 --out "$work/t.json"
+if ! timeout -k 5 60 "$run" "${common[@]}" --duration 1.5 --monitor off --record "$work/nomon" > "$work/nomon.txt" 2>&1; then
+  grep -q "duration            .* s, stop: " "$work/nomon.txt" || { cat "$work/nomon.txt"; fail "--record --monitor off: no summary"; }
+fi
+expect 2 "no comparable world-model score" "$replay" --calibrate "$work/nomon" --alpha 0.5 --out "$work/t.json"
+[ ! -e "$work/t.json" ] || fail "a refused calibration wrote a threshold file"
 echo PASS
 rm -rf "$work"

@@ -7,7 +7,9 @@
 #include <vector>
 
 #include "lewam/cli.h"
+#include "lewam/control/monitor.h"
 #include "lewam/control/recorder.h"
+#include "lewam/control/timing_plot.h"
 #include "lewam/kernels/kernels.h"
 #include "lewam/policy.h"
 
@@ -17,6 +19,7 @@ using namespace lewam::control;
 namespace {
 
 const char* kUsage = R"(usage: lewam-replay DIR [options]
+       lewam-replay --calibrate DIR... --alpha A --out FILE
 
 Re-runs every recorded inference of DIR (written by lewam-run --record DIR) with the recorded camera frames, task,
 noise and RTC guidance, and compares each chunk with the one recorded. Prints "N of N chunks bit-identical", or the
@@ -32,10 +35,22 @@ final record count present. Options take "--opt VALUE" or "--opt=VALUE", each at
   --isa NAME       kernel path: portable, avx2, avx512f, avx512bf16, neon, neonbf16 (default: the recording's when this CPU
                    has it)
   --tolerance X    accept chunks within X (max |a - b| / max(1, |b|)) instead of bit-identical
+  --monitor-map F  also draw the per-patch world-model surprise of the recording's worst comparable chunk over its
+                   camera canvas as the PNG F (needs records of version 3 with monitor scores)
   --help           this text
 
-Exit status: 0 every chunk bit-identical (or within --tolerance), 1 a chunk differs, 2 the recording or the weights
-were refused (missing manifest, checksum mismatch, truncated or corrupt record), 64 usage error.
+World-model monitor calibration (docs/deployment.md §World-model monitor):
+  --calibrate      every DIR is a recording of one good rollout (lewam-run --record, monitor on); each is verified
+                   whole, its score is its largest comparable surprise, and the threshold is the
+                   ceil((n+1)(1-A))-th smallest of the n rollout scores (split conformal: a good rollout exceeds it
+                   with probability <= A). All recordings must come from one weight file, whose checksum the file
+                   keeps: lewam-run refuses the threshold with any other weights
+  --alpha A        false-alarm rate per rollout, in (0, 1); needs n >= 1/A - 1 rollouts (A = 0.1: 9)
+  --out FILE       the threshold file (JSON) to write
+
+Exit status: 0 every chunk bit-identical (or within --tolerance) / the threshold written, 1 a chunk differs, 2 the
+recording or the weights were refused (missing manifest, checksum mismatch, truncated or corrupt record; for
+--calibrate also mixed weights, no comparable score, too few rollouts for A), 64 usage error.
 )";
 
 [[noreturn]] void usage_error(const std::string& msg) {
@@ -56,9 +71,11 @@ std::string hex32(uint32_t v) {
 
 struct Options {
   std::string dir, weights, backend, isa;
+  std::vector<std::string> dirs;  // every positional argument (--calibrate takes several)
   int threads = 0;
-  double tolerance = -1;
-  bool partial = false;
+  double tolerance = -1, alpha = -1;
+  bool partial = false, calibrate = false;
+  std::string out, monitor_map;
 };
 
 Options parse(int argc, char** argv) {
@@ -86,15 +103,33 @@ Options parse(int argc, char** argv) {
     } else if (p.is("--partial")) {
       p.flag();
       o.partial = true;
+    } else if (p.is("--calibrate")) {
+      p.flag();
+      o.calibrate = true;
+    } else if (p.is("--alpha")) {
+      if (!cli::parse_double("--alpha", p.value(), 1e-6, 0.999999, o.alpha, err)) usage_error(err);
+    } else if (p.is("--out")) {
+      o.out = p.value();
+    } else if (p.is("--monitor-map")) {
+      o.monitor_map = p.value();
     } else if (!p.positional()) {
       p.unknown();
-    } else if (o.dir.empty()) {
-      o.dir = p.name();
     } else {
-      usage_error("one recording directory only (got '" + o.dir + "' and '" + p.name() + "')");
+      o.dirs.push_back(p.name());
     }
   }
-  if (o.dir.empty()) usage_error("no recording directory");
+  if (o.dirs.empty()) usage_error("no recording directory");
+  if (o.calibrate) {
+    if (o.alpha < 0) usage_error("--calibrate: needs --alpha A");
+    if (o.out.empty()) usage_error("--calibrate: needs --out FILE");
+    if (!o.weights.empty() || !o.backend.empty() || !o.isa.empty() || o.threads || o.tolerance >= 0 || o.partial ||
+        !o.monitor_map.empty())
+      usage_error("--calibrate: takes only recording directories, --alpha and --out");
+    return o;
+  }
+  if (o.alpha >= 0 || !o.out.empty()) usage_error("--alpha / --out: only with --calibrate");
+  if (o.dirs.size() > 1) usage_error("one recording directory only (got '" + o.dirs[0] + "' and '" + o.dirs[1] + "')");
+  o.dir = o.dirs[0];
   return o;
 }
 
@@ -168,10 +203,41 @@ int compare(Policy& policy, const std::vector<RecordData>& records, const std::v
   return pass ? 0 : 1;
 }
 
+// --calibrate: the threshold file from recordings of good rollouts.
+int calibrate(const Options& o) {
+  auto c = calibrate_from_recordings(o.dirs, o.alpha);
+  if (!c) return refuse(c.message());
+  for (size_t i = 0; i < o.dirs.size(); ++i) {
+    std::printf("  %s: max comparable surprise %.6g over %zu scored chunks\n", o.dirs[i].c_str(), c->rollout_scores[i],
+                c->comparable[i]);
+  }
+  const MonitorThreshold& t = c->threshold;
+  if (Status s = write_monitor_threshold(o.out, t); !s) return refuse(s.message());
+  std::printf("lewam-replay: threshold %.6g (rank %llu of %llu rollouts, alpha %g), weights %s bytes %llu -> %s\n",
+              t.threshold, static_cast<unsigned long long>(t.rank),
+              static_cast<unsigned long long>(t.calibration_rollouts), t.alpha, hex32(t.weights_body_crc32c).c_str(),
+              static_cast<unsigned long long>(t.weights_bytes), o.out.c_str());
+  return 0;
+}
+
+// --monitor-map: the worst comparable chunk's per-patch map over its canvas.
+int draw_worst_map(const Options& o, const std::vector<RecordData>& records) {
+  const RecordData* worst = nullptr;
+  for (const RecordData& r : records) {
+    if (r.scored && r.comparable && r.map_h > 0 && (!worst || r.surprise > worst->surprise)) worst = &r;
+  }
+  if (!worst) return refuse(o.dir + ": --monitor-map: no record with a comparable score and a per-patch map");
+  if (Status s = write_monitor_map(*worst, CanvasConfig{}, o.monitor_map); !s) return refuse(s.message());
+  std::printf("lewam-replay: monitor map of request %u (surprise %.6g) -> %s\n", worst->request,
+              static_cast<double>(worst->surprise), o.monitor_map.c_str());
+  return -1;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
   const Options o = parse(argc, argv);
+  if (o.calibrate) return calibrate(o);
   auto manifest = read_manifest(o.dir);
   if (!manifest) return refuse(manifest.message());
   const Manifest& m = *manifest;
@@ -204,6 +270,9 @@ int main(int argc, char** argv) {
   if (Status s = check_recording(m, records, o.partial, notes); !s) return refuse(o.dir + ": " + s.message());
   if (!notes.empty()) std::fprintf(stderr, "lewam-replay: %s\n", notes.c_str());
   if (records.empty()) return refuse(o.dir + ": no records (req-*.lwr)");
+  if (!o.monitor_map.empty()) {
+    if (int rc = draw_worst_map(o, records); rc >= 0) return rc;
+  }
 
   PolicyOptions po;
   po.threads = o.threads > 0 ? o.threads : (m.threads > 0 ? m.threads : 2);

@@ -132,6 +132,18 @@ Timing and watchdogs
                          0 = SCHED_OTHER). Starved feedback threads look like stale feedback to the watchdog.
   --no-mlock             do not mlockall()
 
+World-model monitor (docs/deployment.md §World-model monitor)
+  --monitor M            off, log, hold or stop (default: log when the weight file has the world-model head, else
+                         off). After each chunk the future head predicts the frame the next inference will encode;
+                         that inference's encoder output scores it (surprise: mean over patches of the mean absolute
+                         feature difference). log: scores in chunks.csv, summary, timing.png and the recorder, and
+                         over-threshold chunks are events; hold: also the arms hold (latched) at the first score over
+                         the threshold; stop: also the rollout stops with the stop sequence (exit status 3).
+                         log/hold/stop with a file without the head is an error
+  --monitor-threshold T  FILE (lewam-replay --calibrate; refused with another weight file) or a number >= 0;
+                         hold and stop need one
+  --monitor-every N      the future pass after every N-th chunk (default 1)
+
 Output
   --telemetry DIR        write ticks.csv, chunks.csv, events.csv, summary.txt, timing.png to DIR
   --record DIR           flight recorder: every inference (frames, state, task, noise, guidance, chunk) as
@@ -165,6 +177,9 @@ struct Args {
   bool mlock = true, quiet = false, print_sim = false, record_overwrite = false, allow_synthetic = false;
   std::string safety_file;                       // --safety (empty: platform defaults)
   std::optional<geometry::Box> workspace;        // --workspace
+  std::string monitor;                           // --monitor (empty: log with a world model, else off)
+  std::string monitor_threshold;                 // --monitor-threshold FILE|X (empty: none)
+  int monitor_every = 1;
 };
 
 std::string exe_dir() {
@@ -283,6 +298,9 @@ bool parse_timing_output(cli::ArgParser& p, Values& v, Args& a) {
   else if (p.is("--record-overwrite")) p.flag(), a.record_overwrite = true;
   else if (p.is("--quiet")) p.flag(), a.quiet = true;
   else if (p.is("--print-sim-state")) p.flag(), a.print_sim = true;
+  else if (p.is("--monitor")) a.monitor = p.value();
+  else if (p.is("--monitor-threshold")) a.monitor_threshold = p.value();
+  else if (p.is("--monitor-every")) a.monitor_every = static_cast<int>(v.integer(1, 1000));
   else return false;
   return true;
 }
@@ -303,6 +321,9 @@ Args parse(int argc, char** argv) {
   if (a.record_overwrite && a.record.empty()) bad("--record-overwrite: needs --record DIR");
   if (ScheduleMode m{}; !parse_schedule(a.schedule, m)) bad("--schedule: expected async, sync or auto, got '" + a.schedule + "'");
   if (a.rtc != "on" && a.rtc != "off") bad("--rtc: expected on or off, got '" + a.rtc + "'");
+  if (MonitorMode m{}; !a.monitor.empty() && !parse_monitor_mode(a.monitor, m))
+    bad("--monitor: expected off, log, hold or stop, got '" + a.monitor + "'");
+  if (a.monitor == "off" && !a.monitor_threshold.empty()) bad("--monitor-threshold: the monitor is off (--monitor off)");
   if (a.stop_mode != "hold" && a.stop_mode != "rest" && a.stop_mode != "rest_disable") bad("--stop-mode: expected hold, rest or rest_disable");
   if (a.robot != "sim" && a.robot != "sim_thread" && a.robot != "can" && a.robot != "fake") bad("--robot: expected sim, sim_thread, can or fake");
   if (a.robot == "can" && (a.cap > kMaxRolloutCapS || a.duration > kMaxRolloutCapS))
@@ -354,6 +375,8 @@ struct Run {
   Step load_geometry();
   Step make_policy();
   Step check_weights_for_real_arms(const std::string& w) const;
+  Step make_monitor();
+  MonitorConfig monitor;
   Step make_cameras();
   Step check_outputs();
   Step make_recorder();
@@ -423,6 +446,47 @@ Step Run::make_policy() {
       std::to_string(policy->config().execute_steps) + ", " +
       (policy->config().action_mode == ActionMode::delta_joints ? "delta" : "absolute") + " joints, " +
       std::to_string(po.threads) + " threads, backend " + policy->backend_name() + ")");
+  return std::nullopt;
+}
+
+// The monitor's mode and threshold: log by default where the file has the world-model head; an explicit mode that
+// needs the head without one, hold/stop without a threshold, or a threshold file calibrated with other weights is a
+// start-up error.
+Step Run::make_monitor() {
+  const bool head = policy->has_world_model();
+  MonitorMode m = head ? MonitorMode::log : MonitorMode::off;
+  if (!a.monitor.empty()) parse_monitor_mode(a.monitor, m);
+  if (m != MonitorMode::off && !head) {
+    return "--monitor " + std::string(to_string(m)) + ": " + (weights.empty() ? std::string("this policy") : weights) +
+           " has no world-model head (next_feature_head, mask_token, query_pos_embed); use --monitor off";
+  }
+  if (m == MonitorMode::off && !a.monitor_threshold.empty()) {
+    return "--monitor-threshold: the monitor is off (this policy has no world-model head)";
+  }
+  monitor.mode = m;
+  monitor.every = a.monitor_every;
+  const std::string& t = a.monitor_threshold;
+  if (!t.empty()) {
+    char* end = nullptr;
+    const double x = std::strtod(t.c_str(), &end);
+    if (end == t.c_str() + t.size() && end != t.c_str()) {
+      if (!std::isfinite(x) || x < 0) return "--monitor-threshold: " + t + " is not a finite number >= 0";
+      monitor.threshold = x;
+    } else {
+      auto f = read_monitor_threshold(t);
+      if (!f) return "--monitor-threshold: " + f.message();
+      if (Status s = check_threshold_weights(*f, weights); !s) return "--monitor-threshold: " + t + ": " + s.message();
+      monitor.threshold = f->threshold;
+    }
+  }
+  if ((m == MonitorMode::hold || m == MonitorMode::stop) && monitor.threshold < 0) {
+    return "--monitor " + std::string(to_string(m)) + ": needs --monitor-threshold FILE|X";
+  }
+  if (m != MonitorMode::off) {
+    say("monitor: " + std::string(to_string(m)) + ", threshold " +
+        (monitor.threshold >= 0 ? std::to_string(monitor.threshold) : std::string("none")) + ", every " +
+        std::to_string(monitor.every) + " chunk(s)");
+  }
   return std::nullopt;
 }
 
@@ -549,6 +613,7 @@ RolloutConfig Run::rollout_config() const {
   rc.inference.rtc = a.rtc == "on";
   rc.inference.rtc_max_guidance = static_cast<float>(a.rtc_max_guidance);
   rc.inference.recorder = recorder.get();
+  rc.inference.monitor = monitor;
   rc.stop_mode = a.stop_mode == "rest" ? hal::StopMode::rest
                  : a.stop_mode == "rest_disable" ? hal::StopMode::rest_disable : hal::StopMode::hold;
   rc.telemetry_dir = telemetry_dir;
@@ -633,7 +698,7 @@ int main(int argc, char** argv) {
   const Args a = parse(argc, argv);
   Run run(a);
   install_signal_handlers();
-  for (Step (Run::*step)() : {&Run::load_geometry, &Run::make_policy, &Run::make_cameras, &Run::check_outputs,
+  for (Step (Run::*step)() : {&Run::load_geometry, &Run::make_policy, &Run::make_monitor, &Run::make_cameras, &Run::check_outputs,
                               &Run::make_recorder}) {
     if (Step err = (run.*step)()) {
       std::fprintf(stderr, "lewam-run: %s\n", err->c_str());
