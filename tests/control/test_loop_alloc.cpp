@@ -1,6 +1,6 @@
 // The control loop thread allocates nothing after start-up: the allocation counter (tests/common/alloc_counter.h)
 // counts what the loop thread allocates from its first tick on (the tick hook marks the thread) during a full
-// rollout.
+// rollout; and the inference thread allocates nothing per request with the monitor and the chunk screening on.
 #include <gtest/gtest.h>
 
 #include <atomic>
@@ -67,3 +67,36 @@ TEST(LoopAllocations, NoneAfterStartUp) { run_and_count(ScheduleMode::automatic)
 
 // Sync: settling, the sync wait, chunks from action 0, the held-pose guidance.
 TEST(LoopAllocations, NoneAfterStartUpInSyncMode) { run_and_count(ScheduleMode::sync); }
+
+// The inference thread allocates nothing per request either, with the world-model monitor (score, future pass) and
+// the chunk screening (limits and geometry) on: the latency hook, called on that thread after each infer(), marks it.
+namespace {
+int64_t mark_worker(void*, uint32_t) {
+  alloc::count_this_thread(true);
+  return 0;
+}
+}  // namespace
+
+TEST(LoopAllocations, InferenceThreadNoneWithMonitorAndScreening) {
+  alloc::reset();
+  FakePolicyConfig pc;
+  pc.latency_ns = 60'000'000;
+  pc.world_model = true;
+  FakePolicy policy(pc);
+  FakeArmConfig ac;
+  ac.initial = pc.base;
+  FakeArmSystem arm(ac);
+  ASSERT_TRUE(arm.start().is_ok());
+  auto cams = synthetic_cameras();
+  ASSERT_TRUE(cams);
+  RolloutConfig cfg = short_config(2.5);
+  cfg.safety.geometry = geometry::GeometryConfig{};
+  cfg.inference.monitor.mode = MonitorMode::log;
+  cfg.inference.latency_hook = &mark_worker;
+  Rollout r(policy, arm, *cams, cfg);
+  auto rep = run_with(r);
+  ASSERT_TRUE(rep.is_ok()) << rep.message();
+  EXPECT_GE(rep->summary.monitor_scored, 2u);
+  EXPECT_GE(policy.futures(), 2u);
+  EXPECT_EQ(alloc::counted(), 0u) << "the inference thread allocated while handling requests";
+}
