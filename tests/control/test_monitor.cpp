@@ -473,6 +473,31 @@ TEST(MonitorRollout, LogScoresEveryChunkAndMostAreComparable) {
   EXPECT_TRUE(scored_row);
 }
 
+TEST(MonitorRollout, SyncOffsetsFollowTheMeasuredSettle) {
+  FakePolicy policy(world_model_policy());
+  FakeArmSystem arm(arm_at(FakePolicyConfig{}.base));
+  ASSERT_TRUE(arm.start().is_ok());
+  auto cams = synthetic_cameras();
+  ASSERT_TRUE(cams);
+  const std::string dir = fresh_dir("sync");
+  RolloutConfig cfg = short_config(6.0);
+  cfg.loop.schedule = ScheduleMode::sync;
+  cfg.inference.monitor.mode = MonitorMode::log;
+  cfg.telemetry_dir = dir;
+  Rollout r(policy, arm, *cams, cfg);
+  auto rep = run_with(r);
+  ASSERT_TRUE(rep.is_ok()) << rep.message();
+  const Summary& s = rep->summary;
+  std::printf("%s", s.to_text().c_str());
+  EXPECT_EQ(s.stop_reason, StopReason::duration_elapsed);
+  ASSERT_GE(s.monitor_scored, 3u);
+  // The first sync score uses a one-period settle guess; from the second on the measured settle: comparable.
+  EXPECT_GE(s.monitor_scored - s.monitor_not_comparable, s.monitor_scored - 1) << s.to_text();
+  EXPECT_EQ(s.monitor_over, 0u);  // no threshold: nothing is over
+  // k is beyond E (24): the executed steps plus the settle.
+  EXPECT_GE(policy.last_k(), 25);
+}
+
 TEST(MonitorRollout, HoldLatchesTheArmsUntilTheEnd) {
   FakePolicy policy(world_model_policy());
   FakeArmSystem arm(arm_at(FakePolicyConfig{}.base));

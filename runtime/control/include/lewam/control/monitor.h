@@ -5,12 +5,12 @@
 // and the tools call them.
 //
 // Score: upstream trains the future head on targets made exactly like observed_features() (final-layer I-JEPA
-// features through a LayerNorm without affine parameters); its repository ships no training loop, and the JEPA
-// family it follows (V-JEPA) regresses such targets with an L1 loss, averaged over patches and channels. The
-// surprise is that loss evaluated on one frame: per patch the mean absolute difference over the encoder channels,
-// then the mean over the patches. A trained head has made that number small on its training distribution, so a
-// large one says the scene did not evolve as the model expected under the executed actions; with random weights it
-// says nothing.
+// features through a LayerNorm without affine parameters); its repository ships no training loop. Of the JEPA
+// family's losses on such targets (I-JEPA: squared distance; V-JEPA and its action-conditioned world model: L1,
+// averaged over patches and channels) the monitor uses L1, the action-conditioned one: per patch the mean absolute
+// difference over the encoder channels, then the mean over the patches (docs/deployment.md §World-model monitor).
+// A trained head has made that number small on its training distribution, so a large one says the scene did not
+// evolve as the model expected under the executed actions; with random weights it says nothing.
 #pragma once
 
 #include <cstdint>
