@@ -75,7 +75,17 @@ Result<ExportReport> export_model(Checkpoint& ck, const std::string& out_path, c
       rep.checkpoint_parameters += n;
     }
 
-  const auto specs = format::expected_tensors(cfg);
+  // The world-model group is written when the checkpoint has all of its upstream tensors, else left out whole (the
+  // file then loads without a world model).
+  const bool world_model = [&] {
+    const auto& pm = src_info[static_cast<int>(Component::predictor)];
+    for (const char* up : {"mask_token", "query_pos_embed", "next_feature_head.net.0.weight",
+                           "next_feature_head.net.0.bias", "next_feature_head.net.3.weight", "next_feature_head.net.3.bias"})
+      if (!pm.count(up)) return false;
+    return true;
+  }();
+  auto specs = format::expected_tensors(cfg);
+  if (!world_model) std::erase_if(specs, [](const format::TensorSpec& s) { return s.optional; });
   Progress prog;
   prog.on = opt.progress;
   for (const auto& s : specs) {
@@ -182,6 +192,17 @@ Result<ExportReport> export_model(Checkpoint& ck, const std::string& out_path, c
         const bool fc1 = n.compare(6, 3, "fc1") == 0;
         return wb(std::string(up) + (fc1 ? "net.0" : "net.3"));
       }
+    }
+    // --- world model (optional group): the future-feature head and its query tokens ---
+    if (starts("future.head.")) return wb(std::string("next_feature_head.") + (n.compare(12, 3, "fc1") == 0 ? "net.0" : "net.3"));
+    if (n == "future.mask_token") return readp("mask_token");
+    if (n == "future.query_pos") return readp("query_pos_embed");
+    if (n == "future.rope.cos" || n == "future.rope.sin") {
+      std::vector<float> c, s;
+      future_rope_tables(cfg, c, s);
+      const auto& v = n == "future.rope.cos" ? c : s;
+      std::copy(v.begin(), v.end(), logical.begin());
+      return Status::ok();
     }
     if (n == "task_embed") return readp("task_embed.weight");
     if (n == "time.emb") {

@@ -70,10 +70,12 @@ Result<EulerSchedule> flow_match_euler_schedule(uint32_t steps, double shift, co
   return s;
 }
 
-void rope_tables(const ModelConfig& cfg, std::vector<float>& cos, std::vector<float>& sin) {
-  const auto& p = cfg.predictor;
+namespace {
+
+// cos / sin of the rotation pairs of the position ids pos(r) = {t, h, w} for rows r < rows.
+template <class Pos>
+void rope_rows(const PredictorConfig& p, uint32_t rows, Pos pos_of, std::vector<float>& cos, std::vector<float>& sin) {
   const uint32_t half = p.dim_head / 2;
-  const uint32_t rows = p.context_length + p.horizon;
   cos.assign(size_t(rows) * half, 0.0f);
   sin.assign(size_t(rows) * half, 0.0f);
   const uint32_t dims[3] = {p.rope_dt, p.rope_dh, p.rope_dw};
@@ -87,6 +89,22 @@ void rope_tables(const ModelConfig& cfg, std::vector<float>& cos, std::vector<fl
     }
   for (uint32_t r = 0; r < rows; ++r) {
     int64_t pos[3];
+    pos_of(r, pos);
+    uint32_t col = 0;
+    for (int a = 0; a < 3; ++a)
+      for (uint32_t i = 0; i < dims[a] / 2; ++i, ++col) {
+        const float ang = static_cast<float>(pos[a]) * inv[a][i];  // fp32 angle, as torch.outer
+        cos[size_t(r) * half + col] = static_cast<float>(std::cos(static_cast<double>(ang)));
+        sin[size_t(r) * half + col] = static_cast<float>(std::sin(static_cast<double>(ang)));
+      }
+  }
+}
+
+}  // namespace
+
+void rope_tables(const ModelConfig& cfg, std::vector<float>& cos, std::vector<float>& sin) {
+  const auto& p = cfg.predictor;
+  rope_rows(p, p.context_length + p.horizon, [&](uint32_t r, int64_t* pos) {
     if (r < p.context_length) {
       pos[0] = 0;
       pos[1] = r / p.grid_w;
@@ -96,14 +114,17 @@ void rope_tables(const ModelConfig& cfg, std::vector<float>& cos, std::vector<fl
       pos[1] = -1;
       pos[2] = -1;
     }
-    uint32_t col = 0;
-    for (int a = 0; a < 3; ++a)
-      for (uint32_t i = 0; i < dims[a] / 2; ++i, ++col) {
-        const float ang = static_cast<float>(pos[a]) * inv[a][i];  // fp32 angle, as torch.outer
-        cos[size_t(r) * half + col] = static_cast<float>(std::cos(static_cast<double>(ang)));
-        sin[size_t(r) * half + col] = static_cast<float>(std::sin(static_cast<double>(ang)));
-      }
-  }
+  }, cos, sin);
+}
+
+void future_rope_tables(const ModelConfig& cfg, std::vector<float>& cos, std::vector<float>& sin) {
+  const auto& p = cfg.predictor;
+  rope_rows(p, p.horizon * p.context_length, [&](uint32_t r, int64_t* pos) {
+    const uint32_t patch = r % p.context_length;
+    pos[0] = r / p.context_length + 1;  // grid at offset k = r / P + 1: (k, p / gw, p % gw)
+    pos[1] = patch / p.grid_w;
+    pos[2] = patch % p.grid_w;
+  }, cos, sin);
 }
 
 void time_embedding(float t, uint32_t freq_dim, uint32_t D, const float* w0, const float* b0, const float* w2,

@@ -269,6 +269,64 @@ TEST_F(ExportTest, RopeTablesFollowTheSplitAndPositions) {
   }
 }
 
+// The world-model group: mask_token, query_pos_embed and next_feature_head copied exactly (the head f32 in an int8
+// file), the query grids' RoPE table at positions (k, p / grid_w, p % grid_w), k = 1..H, and a 1.2 file.
+TEST_F(ExportTest, WorldModelTensorsAreCopiedAndTheirRopeTableFollowsTheGrids) {
+  for (WeightDtype dt : {WeightDtype::f32, WeightDtype::int8}) {
+    TinySpec s;
+    s.dim_head = 16;  // split (4, 6, 6)
+    s.grid = 2;
+    ExportOptions o;
+    o.dtype = dt;
+    Exported e = run(s, o);
+    ASSERT_TRUE(e.error.empty()) << e.error;
+    EXPECT_EQ(e.file->version_minor(), 2);
+    const auto& P = e.ck.predictor;
+    for (auto [ours, up] : std::initializer_list<std::pair<const char*, const char*>>{
+             {"future.mask_token", "mask_token"}, {"future.query_pos", "query_pos_embed"},
+             {"future.head.fc1.w", "next_feature_head.net.0.weight"}, {"future.head.fc1.b", "next_feature_head.net.0.bias"},
+             {"future.head.fc2.w", "next_feature_head.net.3.weight"}, {"future.head.fc2.b", "next_feature_head.net.3.bias"}}) {
+      const auto* t = e.file->find(ours);
+      ASSERT_NE(t, nullptr) << ours;
+      EXPECT_EQ(t->dtype, format::DType::f32) << ours;
+      EXPECT_EQ(logical(*t), P.at(up)) << ours;
+    }
+    const auto& p = e.file->config().predictor;
+    const auto cs = logical(*e.file->find("future.rope.cos")), sn = logical(*e.file->find("future.rope.sin"));
+    const uint32_t Pn = p.context_length, H = p.horizon, half = 8;
+    ASSERT_EQ(cs.size(), size_t(H) * Pn * half);
+    const uint32_t dims[3] = {4, 6, 6};
+    for (uint32_t r = 0; r < H * Pn; ++r) {
+      const uint32_t patch = r % Pn;
+      const double pos[3] = {double(r / Pn + 1), double(patch / 2), double(patch % 2)};
+      uint32_t col = 0;
+      for (int a = 0; a < 3; ++a)
+        for (uint32_t i = 0; i < dims[a] / 2; ++i, ++col) {
+          const double ang = pos[a] / std::pow(10000.0, 2.0 * i / dims[a]);
+          EXPECT_NEAR(cs[r * half + col], std::cos(ang), 2e-6) << r << "," << col;
+          EXPECT_NEAR(sn[r * half + col], std::sin(ang), 2e-6) << r << "," << col;
+        }
+    }
+  }
+}
+
+// A checkpoint without the head (or with only part of it) exports without the group: the file stays 1.0 (f32) /
+// 1.1 (int8), byte-compatible with older readers.
+TEST_F(ExportTest, WithoutTheWholeHeadTheFileHasNoWorldModelTensors) {
+  for (int variant = 0; variant < 2; ++variant)
+    for (WeightDtype dt : {WeightDtype::f32, WeightDtype::int8}) {
+      TinySpec s;
+      if (variant == 0) s.include_unused = false;
+      else s.drop = {"next_feature_head.net.3.bias"};
+      ExportOptions o;
+      o.dtype = dt;
+      Exported e = run(s, o);
+      ASSERT_TRUE(e.error.empty()) << e.error;
+      EXPECT_EQ(e.file->version_minor(), dt == WeightDtype::int8 ? 1 : 0);
+      for (const auto& t : e.file->tensors()) EXPECT_NE(t.name.rfind("future.", 0), 0u) << t.name;
+    }
+}
+
 TEST_F(ExportTest, Bf16ExportRoundsToNearestEvenAndKeepsVectorsF32) {
   TinySpec s;
   ExportOptions o;
@@ -300,7 +358,7 @@ TEST_F(ExportTest, Int8ExportQuantizesTheBigLinearsPerChannelAndKeepsTheRestExac
   Exported e = run(s, o);
   ASSERT_TRUE(e.error.empty()) << e.error;
   EXPECT_EQ(e.file->config().weight_dtype, WeightDtype::int8);
-  EXPECT_EQ(e.file->version_minor(), 1);
+  EXPECT_EQ(e.file->version_minor(), 2);  // the checkpoint has the world-model head (1.1 without it: below)
   size_t quantized = 0;
   for (const auto& [name, want] : expected_copies(e.ck, s)) {
     const auto* t = e.file->find(name);

@@ -57,7 +57,9 @@ TEST_F(WeightFileTest, RoundTripConfigAndData) {
   EXPECT_EQ(f.version_minor(), 0);  // an f32 file stays 1.0 (version_minor_for): older readers load it
   EXPECT_EQ(encode_config(f.config()), encode_config(tiny_config()));
   EXPECT_EQ(f.config().arena_bytes, 12345u);
-  EXPECT_EQ(f.tensors().size(), expected_tensors(tiny_config()).size());
+  size_t required = 0;
+  for (const auto& s : expected_tensors(tiny_config())) required += !s.optional;
+  EXPECT_EQ(f.tensors().size(), required);
   for (const auto& [name, data] : written_) {
     const TensorView* t = f.find(name);
     ASSERT_NE(t, nullptr) << name;
@@ -81,6 +83,56 @@ TEST_F(WeightFileTest, Bf16FileRoundTrips) {
   EXPECT_EQ(t->nbytes, packed_bytes(48, 16, 2));
   EXPECT_EQ((*r)->find("enc.0.qkv.b")->dtype, DType::f32);  // 1-D tensors stay f32
   std::remove(p.c_str());
+}
+
+// The optional world-model group: a file with all of it is 1.2 and loads with it; the writer refuses part of it; a
+// reader refuses part of it (naming the missing ones) and the group under a 1.1 header.
+TEST_F(WeightFileTest, WorldModelGroupIsAllOrNoneAndNeedsVersion12) {
+  const std::string p = temp_path("wm");
+  write_tiny_file(p, tiny_config(), 3, true);
+  {
+    auto r = WeightFile::open(p);
+    ASSERT_TRUE(r.is_ok()) << r.message();
+    EXPECT_EQ((*r)->version_minor(), 2);
+    ASSERT_NE((*r)->find("future.head.fc1.w"), nullptr);
+    EXPECT_EQ((*r)->find("future.head.fc1.w")->layout, Layout::panel16);
+  }
+  std::vector<uint8_t> b = read_bytes(p);
+  store_u16(b.data() + hdr::version_minor, 1);
+  reseal_metadata(b);
+  std::string e = open_error(b);
+  EXPECT_NE(e.find("the world-model tensors need format version 1.2, the header says 1.1"), std::string::npos) << e;
+  // a directory entry renamed from a group member to a name outside the table: one member missing, one unexpected
+  b = read_bytes(p);
+  const size_t ent = entry_offset(b, entry_index(b, "future.rope.sin"));
+  std::memcpy(b.data() + ent, "future.rope.zzz", 15);
+  reseal_metadata(b);
+  e = open_error(b);
+  EXPECT_NE(e.find("missing tensor 'future.rope.sin'"), std::string::npos) << e;
+  EXPECT_NE(e.find("come all together"), std::string::npos) << e;
+  // the writer: everything but one member of the group
+  {
+    auto w = WeightFileWriter::create(p + ".part", tiny_config());
+    ASSERT_TRUE(w.is_ok()) << w.message();
+    for (const auto& spec : expected_tensors(tiny_config())) {
+      if (spec.name == "future.mask_token") continue;
+      uint64_t bytes = spec.layout == Layout::panel16 ? packed_bytes(spec.shape[0], spec.shape[1], dtype_bytes(spec.dtype))
+                                                       : dtype_bytes(spec.dtype);
+      if (spec.layout != Layout::panel16)
+        for (auto d : spec.shape) bytes *= d;
+      std::vector<uint8_t> data(bytes, 0);
+      if (spec.name == "action.std") {
+        const float one = 1.0f;
+        for (size_t i = 0; i + 4 <= data.size(); i += 4) std::memcpy(data.data() + i, &one, 4);
+      }
+      ASSERT_TRUE((*w)->add(spec.name, spec.dtype, spec.layout, spec.shape, data.data(), bytes).is_ok()) << spec.name;
+    }
+    const Status st = (*w)->finish();
+    ASSERT_FALSE(st.is_ok());
+    EXPECT_NE(st.message().find("future.mask_token"), std::string::npos) << st.message();
+  }
+  std::remove(p.c_str());
+  std::remove((p + ".part").c_str());
 }
 
 TEST_F(WeightFileTest, TruncatedAtEveryRegion) {
@@ -575,8 +627,17 @@ TEST(ValidateConfig, ImpossibleConfigsNameTheField) {
 TEST(ExpectedTensors, ReleasedArchitectureTable) {
   const ModelConfig c;  // defaults = the released model
   const auto t = expected_tensors(c);
-  // encoder 3 + 12/layer + 2; fuse 3; proj/heads 12; task + time 2; predictor 13/layer + 2; rope 2; sched 3; action 2
-  EXPECT_EQ(t.size(), 3 + 12 * 32 + 2 + 3 + 12 + 2 + 13 * 12 + 2 + 2 + 3 + 2);
+  // encoder 3 + 12/layer + 2; fuse 3; proj/heads 12; task + time 2; predictor 13/layer + 2; rope 2; sched 3; action 2;
+  // then the optional world-model group: mask token, query positions, head 4, its rope 2
+  EXPECT_EQ(t.size(), 3 + 12 * 32 + 2 + 3 + 12 + 2 + 13 * 12 + 2 + 2 + 3 + 2 + 8);
+  size_t optional = 0;
+  for (size_t i = 0; i < t.size(); ++i)
+    if (t[i].optional) {
+      ++optional;
+      EXPECT_EQ(t[i].name.rfind("future.", 0), 0u) << t[i].name;
+      EXPECT_GE(i, t.size() - 8) << "the optional group comes last";
+    }
+  EXPECT_EQ(optional, 8u);
   auto find = [&](const std::string& n) -> const TensorSpec* {
     for (const auto& s : t)
       if (s.name == n) return &s;

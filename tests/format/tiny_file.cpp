@@ -44,12 +44,13 @@ ModelConfig tiny_config(WeightDtype dtype) {
 }
 
 std::map<std::string, std::vector<uint8_t>> write_tiny_file(const std::string& path, const ModelConfig& cfg,
-                                                            uint64_t seed) {
+                                                            uint64_t seed, bool world_model) {
   std::map<std::string, std::vector<uint8_t>> out;
   auto w = WeightFileWriter::create(path, cfg);
   if (!w) throw std::runtime_error(w.message());
   uint64_t s = seed * 0x9E3779B97F4A7C15ull + 1;
   for (const auto& spec : expected_tensors(cfg)) {
+    if (spec.optional && !world_model) continue;
     uint64_t bytes;
     if (spec.layout == Layout::panel16)
       bytes = packed_bytes(spec.shape[0], spec.shape[1], dtype_bytes(spec.dtype));

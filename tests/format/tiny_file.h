@@ -14,9 +14,10 @@ namespace lewam::format::test {
 
 ModelConfig tiny_config(WeightDtype dtype = WeightDtype::f32);
 
-// Writes every tensor of expected_tensors(cfg) with seeded bytes; returns the stored bytes per tensor name.
+// Writes every tensor of expected_tensors(cfg) with seeded bytes (the optional world-model group only when asked);
+// returns the stored bytes per tensor name.
 std::map<std::string, std::vector<uint8_t>> write_tiny_file(const std::string& path, const ModelConfig& cfg,
-                                                            uint64_t seed = 1);
+                                                            uint64_t seed = 1, bool world_model = false);
 
 std::string temp_path(const std::string& stem);
 std::vector<uint8_t> read_bytes(const std::string& path);

@@ -214,6 +214,15 @@ std::vector<TensorSpec> expected_tensors(const ModelConfig& cfg) {
   vec("sched.t", {S});
   vec("action.mean", {A});
   vec("action.std", {A});
+  // The world-model group (optional, all or none): the predictor's future-feature head and its query tokens.
+  const size_t first_optional = t.size();
+  vec("future.mask_token", {D});
+  vec("future.query_pos", {P, D});
+  linear("future.head.fc1", 4 * D, D);
+  linear("future.head.fc2", E, 4 * D);
+  vec("future.rope.cos", {H * P, p.dim_head / 2});
+  vec("future.rope.sin", {H * P, p.dim_head / 2});
+  for (size_t i = first_optional; i < t.size(); ++i) t[i].optional = true;
   return t;
 }
 

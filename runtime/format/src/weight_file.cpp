@@ -312,11 +312,24 @@ Result<std::unique_ptr<WeightFile>> WeightFile::parse(std::unique_ptr<WeightFile
     const std::vector<TensorSpec> specs = expected_tensors(wf->config_);
     std::vector<std::string> errs;
     std::unordered_set<std::string> expected_names;
+    // The optional world-model group is all or none: a file with some of it is broken, one with none has no head.
+    size_t optional_present = 0, optional_total = 0;
+    for (const auto& s : specs)
+      if (s.optional) {
+        ++optional_total;
+        optional_present += index.count(s.name);
+      }
+    const bool world_model = optional_present > 0;
     for (const auto& s : specs) {
       expected_names.insert(s.name);
       auto it = index.find(s.name);
       if (it == index.end()) {
-        errs.push_back("missing tensor '" + s.name + "' " + shape_str(s.shape));
+        if (s.optional && !world_model) continue;
+        errs.push_back("missing tensor '" + s.name + "' " + shape_str(s.shape) +
+                       (s.optional ? " (the world-model tensors future.* come all together: " +
+                                         std::to_string(optional_present) + " of " + std::to_string(optional_total) +
+                                         " present)"
+                                   : std::string()));
         continue;
       }
       const TensorView& t = wf->tensors_[it->second];
@@ -332,6 +345,10 @@ Result<std::unique_ptr<WeightFile>> WeightFile::parse(std::unique_ptr<WeightFile
     }
     for (const auto& t : wf->tensors_)
       if (!expected_names.count(t.name)) errs.push_back("unexpected tensor '" + t.name + "' (not in the config's table)");
+    if (world_model && wf->minor_ < version_minor_for(wf->config_.weight_dtype, true))
+      errs.push_back("the world-model tensors need format version " + std::to_string(kVersionMajor) + "." +
+                     std::to_string(version_minor_for(wf->config_.weight_dtype, true)) + ", the header says " +
+                     std::to_string(wf->major_) + "." + std::to_string(wf->minor_));
     if (!errs.empty()) {
       std::string m = "tensor directory does not match the config (" + std::to_string(errs.size()) + " problems): ";
       for (size_t i = 0; i < errs.size() && i < 24; ++i) { if (i) m += "; "; m += errs[i]; }

@@ -207,8 +207,11 @@ Status WeightFileWriter::finish() {
   if (m.failed || m.finished) return Status::error(m.path + ": writer is no longer usable");
   std::string missing;
   size_t n_missing = 0;
-  for (const auto& s : expected_tensors(m.cfg))
-    if (!m.written.count(s.name)) {
+  const std::vector<TensorSpec> specs = expected_tensors(m.cfg);
+  bool world_model = false;  // any of the optional group written: then all of it must be
+  for (const auto& s : specs) world_model = world_model || (s.optional && m.written.count(s.name));
+  for (const auto& s : specs)
+    if (!m.written.count(s.name) && (!s.optional || world_model)) {
       if (n_missing++ < 16) missing += (missing.empty() ? "" : ", ") + s.name;
     }
   if (n_missing)
@@ -222,7 +225,7 @@ Status WeightFileWriter::finish() {
   uint8_t h[kHeaderBytes] = {};
   std::memcpy(h + hdr::magic, kMagic.data(), kMagic.size());
   store_u16(h + hdr::version_major, kVersionMajor);
-  store_u16(h + hdr::version_minor, version_minor_for(m.cfg.weight_dtype));
+  store_u16(h + hdr::version_minor, version_minor_for(m.cfg.weight_dtype, world_model));
   store_u32(h + hdr::endian, kEndianMarker);
   store_u32(h + hdr::header_bytes, kHeaderBytes);
   store_u32(h + hdr::config_bytes, kConfigBytesV1);

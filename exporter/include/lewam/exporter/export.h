@@ -101,6 +101,9 @@ Result<EulerSchedule> flow_match_euler_schedule(uint32_t steps, double shift, co
 
 // rope.cos / rope.sin, [P + H][dim_head/2] each.
 void rope_tables(const ModelConfig& cfg, std::vector<float>& cos, std::vector<float>& sin);
+// The world model's query grids: row (k−1)·P + p = position (k, p / grid_w, p % grid_w) for offsets k = 1..H, with
+// the arithmetic of rope_tables.
+void future_rope_tables(const ModelConfig& cfg, std::vector<float>& cos, std::vector<float>& sin);
 
 // TimeEmb(t) = W2·SiLU(W0·[cos(t·f), sin(t·f)] + b0) + b2; W0 [4D, F], W2 [D, 4D] row-major fp32.
 void time_embedding(float t, uint32_t freq_dim, uint32_t D, const float* w0, const float* b0, const float* w2,

@@ -23,9 +23,11 @@ namespace lewam::format {
 constexpr uint16_t kVersionMajor = 1;
 // The newest minor this reader understands. 1.1 adds int8 weight files (weight_dtype 2, dtype code 2, the i8
 // PANEL16 quads, the .w_scale tensors); a writer stamps 1.1 on int8 files only, so f32 and bf16 files stay 1.0,
-// byte for byte, and load in 1.0 readers.
-constexpr uint16_t kVersionMinor = 1;
+// byte for byte, and load in 1.0 readers. 1.2 adds the optional world-model tensors (future.*); a writer stamps 1.2
+// only on files that carry them (older readers refuse those files, naming the tensors as unexpected).
+constexpr uint16_t kVersionMinor = 2;
 inline uint16_t version_minor_for(WeightDtype d) { return d == WeightDtype::int8 ? 1 : 0; }
+inline uint16_t version_minor_for(WeightDtype d, bool world_model) { return world_model ? 2 : version_minor_for(d); }
 constexpr std::array<char, 8> kMagic = {'L', 'E', 'W', 'A', 'M', 'L', 'W', 'M'};
 constexpr uint32_t kEndianMarker = 0x01020304u;  // stored as bytes 04 03 02 01
 constexpr uint32_t kAlignment = 4096;

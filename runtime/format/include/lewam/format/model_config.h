@@ -46,6 +46,13 @@
 //   sched.dt                      [steps]                f32                   σ_{k+1} − σ_k
 //   sched.t                       [steps]                f32                   model time t_k = σ_k·1000 (fp32, not bf16-rounded)
 //   action.mean / action.std      [A]                    f32                   std already clipped at 1e-6
+//   --- world model (optional group: all of it or none; format 1.2) ---
+//   future.mask_token             [D]                    f32                   mask_token
+//   future.query_pos              [P, D]                 f32                   query_pos_embed
+//   future.head.fc1.w / .b        [4D, D] / [4D]         W / f32      packed   next_feature_head.net.0 (f32 in int8)
+//   future.head.fc2.w / .b        [E, 4D] / [E]          W / f32      packed   next_feature_head.net.3 (f32 in int8)
+//   future.rope.cos / .sin        [H * P, dim_head/2]    f32                   row (k-1)*P + p: grid at offset k,
+//                                                                              patch p: position (k, p/gw, p%gw)
 //
 //   W = the file's weight dtype (f32 or bf16, WeightDtype below); "packed" = layout PANEL16 (lewam/format/panel16.h).
 //   All 1-D tensors and all precomputed tables are f32 in every file dtype.

@@ -43,11 +43,13 @@ struct TensorView {
 
 // What the architecture needs: every tensor of the config with its logical shape, dtype and layout (the table in
 // model_config.h). Used by the exporter to build the file and by the reader to validate it.
+// optional: a member of the world-model group (future.*): a file carries all of the group or none of it.
 struct TensorSpec {
   std::string name;
   DType dtype;
   Layout layout;
   std::vector<uint64_t> shape;
+  bool optional = false;
 };
 std::vector<TensorSpec> expected_tensors(const ModelConfig& cfg);
 
