@@ -9,6 +9,9 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
 #include <string>
 #include <vector>
 
@@ -165,6 +168,60 @@ TEST(GlesAlloc, PolicyInferenceAllocatesNothingAndCreatesNoGlObject) {
     }
     EXPECT_EQ(c.news(), 0u) << "operator new calls during GLES inference";
     EXPECT_EQ(c.new_objects(), 0u) << "GL objects created during GLES inference";
+  }
+}
+
+// The world model's future pass on the GLES backend: no allocation or GL object per call, the next chunk unchanged
+// (bit for bit against a policy that never calls it), and the features close to the CPU backend's (f32 file; the
+// oracle comparison is the parity tests' --future).
+TEST(GlesAlloc, FuturePassAllocatesNothingLeavesTheChunkAndMatchesTheCpu) {
+  const std::string path = gt::temp_path("future.lwm");
+  auto ck = lewam::exporter::make_synthetic_checkpoint(lewam::exporter::SyntheticKind::tiny, 3);
+  ASSERT_TRUE(lewam::exporter::export_model(ck, path, {}).is_ok());
+  auto make = [&](lewam::model::BackendKind k) {
+    lewam::PolicyOptions po;
+    po.backend = k;
+    auto pr = lewam::Policy::create(path, po);
+    EXPECT_TRUE(pr.is_ok()) << pr.message();
+    return pr.is_ok() ? std::move(pr.value()) : nullptr;
+  };
+  auto g = make(lewam::model::BackendKind::gles), g2 = make(lewam::model::BackendKind::gles);
+  auto cpu = make(lewam::model::BackendKind::cpu);
+  std::remove(path.c_str());
+  ASSERT_TRUE(g && g2 && cpu);
+  ASSERT_TRUE(g->has_world_model());
+  const int H = g->horizon(), A = g->action_dim();
+  const auto& e = g->config().encoder;
+  const size_t feat = static_cast<size_t>(e.image_size / e.patch_size) * (e.image_size / e.patch_size) * e.hidden;
+  std::vector<uint8_t> img(80 * 60 * 3, 70);
+  for (size_t i = 0; i < img.size(); ++i) img[i] = static_cast<uint8_t>((i * 37) & 0xff);
+  const lewam::ImageView im{img.data(), 80, 60, 80 * 3};
+  std::vector<float> out(static_cast<size_t>(H * A)), out2(out.size()), noise(out.size());
+  for (size_t i = 0; i < noise.size(); ++i) noise[i] = 0.1f * static_cast<float>(i % 7) - 0.3f;
+  std::vector<float> f(feat), fc(feat);
+  ASSERT_EQ(g->infer(im, im, im, 1, noise.data(), out.data()), lewam::InferStatus::ok);
+  ASSERT_EQ(g->predict_future(H, f.data()), lewam::InferStatus::ok);  // warm-up
+  ASSERT_EQ(cpu->infer(im, im, im, 1, noise.data(), out2.data()), lewam::InferStatus::ok);
+  ASSERT_EQ(cpu->predict_future(H, fc.data()), lewam::InferStatus::ok);
+  double err = 0, scale = 1;
+  for (size_t i = 0; i < feat; ++i) {
+    err = std::max(err, std::abs(double(f[i]) - double(fc[i])));
+    scale = std::max(scale, std::abs(double(fc[i])));
+  }
+  EXPECT_LE(err, 1e-4 * scale) << "GLES vs CPU future features";
+  {
+    Counting c;
+    for (int k = 1; k <= H; ++k) EXPECT_EQ(g->predict_future(k, f.data()), lewam::InferStatus::ok);
+    EXPECT_EQ(g->observed_features(f.data()), lewam::InferStatus::ok);
+    EXPECT_EQ(c.news(), 0u) << "operator new calls in the GLES future pass";
+    EXPECT_EQ(c.new_objects(), 0u) << "GL objects created in the GLES future pass";
+  }
+  for (int rep = 0; rep < 2; ++rep) {
+    noise[static_cast<size_t>(rep)] += 0.5f;
+    ASSERT_EQ(g->infer(im, im, im, rep, noise.data(), out.data()), lewam::InferStatus::ok);
+    ASSERT_EQ(g2->infer(im, im, im, rep, noise.data(), out2.data()), lewam::InferStatus::ok);
+    EXPECT_EQ(out, out2) << "the future pass changed the next GLES chunk";
+    ASSERT_EQ(g->predict_future(1, f.data()), lewam::InferStatus::ok);
   }
 }
 

@@ -7,6 +7,14 @@ lewam_target_defaults(lewam_policy_test)
 # Not "arm64": under qemu these take ~10 s each; the arm64 preset covers the model through the parity tests.
 lewam_gtest(lewam_policy_test "model." "sanitize;tsan")
 
+# The world-model monitor's model side (predict_future / observed_features): statuses, a file without the head,
+# zero allocations, no effect on the next chunk; its values against the oracle are the parity tests' (--future).
+add_executable(lewam_world_model_test test_world_model.cpp)
+target_link_libraries(lewam_world_model_test PRIVATE lewam_model lewam_exporter lewam_test_alloc_counter
+  GTest::gtest_main)
+lewam_target_defaults(lewam_world_model_test)
+lewam_gtest(lewam_world_model_test "model." "sanitize;tsan")
+
 # Hostile weight files (NaN/Inf that pass the checksums, bad action stats) and a file changing under a policy.
 add_executable(lewam_hostile_weights_test test_hostile_weights.cpp ${PROJECT_SOURCE_DIR}/tests/format/tiny_file.cpp)
 target_link_libraries(lewam_hostile_weights_test PRIVATE lewam_model lewam_exporter GTest::gtest_main)

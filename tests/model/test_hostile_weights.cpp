@@ -168,3 +168,26 @@ TEST(HostileWeights, RunningPolicySurvivesItsFileBeingTruncatedRewrittenOrDelete
   }
   std::filesystem::remove(path);
 }
+
+// A hostile world-model tensor (the head's query tokens or its RoPE table) leaves the chunk alone and makes
+// predict_future report non_finite rather than hand back NaN features.
+TEST(HostileWeights, NanInAWorldModelTensorIsNonFiniteForTheFuturePassOnly) {
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  const Case cases[] = {{"future.query_pos", 3, nan}, {"future.mask_token", 0, nan}, {"future.rope.cos", 2, nan},
+                        {"future.head.fc2.b", 1, nan}};
+  for (const Case& c : cases) {
+    const std::string path = temp_path("patched_future.lwm");
+    lf::test::write_bytes(path, patched(lewam::WeightDtype::f32, c.tensor, c.index, c.value));
+    auto p = lewam::Policy::create(path, {});
+    ASSERT_TRUE(p.is_ok()) << p.message();
+    ASSERT_TRUE((*p)->has_world_model());
+    Images im;
+    std::vector<float> noise(static_cast<size_t>((*p)->horizon() * (*p)->action_dim()), 0.5f), a(noise.size());
+    EXPECT_EQ((*p)->infer(im.view(0), im.view(1), im.view(2), 1, noise.data(), a.data()), lewam::InferStatus::ok)
+        << c.tensor;
+    const auto& e = (*p)->config().encoder;
+    std::vector<float> f(static_cast<size_t>(e.image_size / e.patch_size) * (e.image_size / e.patch_size) * e.hidden);
+    EXPECT_EQ((*p)->predict_future(1, f.data()), lewam::InferStatus::non_finite) << c.tensor;
+    std::filesystem::remove(path);
+  }
+}

@@ -32,6 +32,8 @@ const char* buf_name(Buf b) {
     case Buf::act_mlp: return "act_mlp";
     case Buf::guide_target: return "guide_target";
     case Buf::guide_weight: return "guide_weight";
+    case Buf::observed: return "observed";
+    case Buf::future_out: return "future_out";
     case Buf::count: break;
   }
   return "none";
@@ -77,11 +79,11 @@ int buffer_phase(Buf b) {
     case Buf::act_mlp:
       return 2;
     default:
-      return -1;  // fused, cond, mod, guide_target, guide_weight
+      return -1;  // fused, cond, mod, guide_target, guide_weight, observed, future_out
   }
 }
 
-size_t buffer_floats(const ModelConfig& cfg, Buf b) {
+size_t buffer_floats(const ModelConfig& cfg, Buf b, bool world_model) {
   const ModelDims d = ModelDims::of(cfg);
   const size_t S = d.S, ps = d.ps, ch = d.ch, Pe = d.Pe, E = d.E, Fe = d.Fe;
   const size_t D = d.D, I = d.I, P = d.P, H = d.H, A = d.A, depth = d.depth, rows = d.steps + 1, Fmax = d.Fmax;
@@ -111,6 +113,8 @@ size_t buffer_floats(const ModelConfig& cfg, Buf b) {
     case Buf::act_attn: return H * I;
     case Buf::act_mlp: return H * Fmax;
     case Buf::guide_weight: return H;
+    case Buf::observed: return world_model ? Pe * E : 0;
+    case Buf::future_out: return world_model ? P * E : 0;
     case Buf::count: break;
   }
   return 0;

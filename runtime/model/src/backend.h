@@ -55,15 +55,20 @@ enum class Buf : uint8_t {
   act_mlp,       // [H][max(F, 4D)]
   guide_target,  // [H][A]           RTC: normalised target
   guide_weight,  // [H]              RTC: per-row weights
+  observed,      // [Pe][E]          world model: the encoder's final LayerNorm output of the last infer()
+  future_out,    // [P][E]           world model: next_feature_head's output (the predicted features)
   count
 };
 constexpr size_t kBufCount = static_cast<size_t>(Buf::count);
 const char* buf_name(Buf b);
-size_t buffer_floats(const ModelConfig& cfg, Buf b);
+// world_model: the file carries the world-model head; without it observed and future_out have 0 floats.
+size_t buffer_floats(const ModelConfig& cfg, Buf b, bool world_model = false);
 // The graph's buffer lifetimes: 0 = the encoder's working buffers (dead once AdaFuse has written `fused`), 1 = the
 // vision prefill's (dead once the K/V cache holds the vision keys), 2 = the Euler loop's (written only after the
-// prefill); -1 = lives across phases (fused, cond, mod, the guidance). Buffers of different phases 0..2 are never
-// live together, so a backend may overlay them (the CPU backend does).
+// prefill); -1 = lives across phases (fused, cond, mod, the guidance, the world model's observed / future_out).
+// Buffers of different phases 0..2 are never live together, so a backend may overlay them (the CPU backend does).
+// The world model's future pass (after the Euler loop) runs its clean-action rows through every block in the act_*
+// buffers first and its query grid in the vis_* buffers after that, so the overlay holds for it too.
 int buffer_phase(Buf b);
 
 // The model's sizes, derived once from a config (the graph, the backends' plans and buffer_floats use the same).
@@ -116,6 +121,9 @@ struct BackendOptions {
   // default their attention runs with bf16 operands and f32 accumulation on the paths that multiply bf16 natively
   // (avx512bf16, neonbf16); the widening paths keep f32, which is faster there.
   bool f32_attention = false;
+  // The file carries the world-model head: plan observed / future_out and a K/V cache of P + H + P slots (vision,
+  // actions, one query grid) instead of P + H.
+  bool world_model = false;
 };
 
 class Backend {
@@ -191,6 +199,10 @@ class Backend {
   // Predictor: RMSNorm of q (weights qn) and k (weights kn) per token over heads·dh, then the 3-axis RoPE of both
   // with table rows [tok0, tok0 + T) (rope.cos / rope.sin, dh/2 columns; split dt, dhh, dw).
   virtual void qk_norm_rope(View qkv, size_t T, float eps, TensorRef qn, TensorRef kn, size_t tok0) noexcept = 0;
+  // qk_norm_rope with the rotation of token r taken from row r of the tables cos / sin (dh/2 columns each, from
+  // their offsets on) instead of the rope.cos / rope.sin rows: the world model's query grid (future.rope.*).
+  virtual void qk_norm_rope_table(View qkv, size_t T, float eps, TensorRef qn, TensorRef kn, TensorRef cos,
+                                  TensorRef sin) noexcept = 0;
   // Writes K and V of qkv's T tokens to cache slots [tok0, tok0 + T) of predictor layer `layer`.
   virtual void kv_write(size_t layer, View qkv, size_t T, size_t tok0) noexcept = 0;
   // qk_norm_rope, then kv_write of the same tokens. A backend may run both per token while the row is in cache (the
@@ -204,6 +216,9 @@ class Backend {
   // 1/sqrt(dim_head): with tok0 = 0 (the vision prefix) every query sees all T keys; with tok0 > 0 (the action
   // tokens) query i sees keys [0, tok0 + i] (all vision keys, causal over the actions).
   virtual void cached_attention(size_t layer, View qkv, size_t T, size_t tok0, View out) noexcept = 0;
+  // Queries of qkv's T tokens (cache slots [tok0, tok0 + T)) against every cached key [0, tok0 + T), no causal mask
+  // (the world model's query grid: Z0, the clean actions before it, and its own grid in both directions).
+  virtual void cached_attention_full(size_t layer, View qkv, size_t T, size_t tok0, View out) noexcept = 0;
   // An attention followed by its output projection: self_attention / cached_attention into out, then
   // linear(out, T, w, bias, op, gate, y). out's contents are unspecified afterwards: a backend may hand the
   // attention's output to the GEMM in the form it multiplies and never write out (the CPU with bf16 weights: bf16
@@ -216,6 +231,11 @@ class Backend {
   virtual void cached_attention_linear(size_t layer, View qkv, size_t T, size_t tok0, View out, TensorRef w,
                                        TensorRef bias, Epi op, View gate, View y) noexcept {
     cached_attention(layer, qkv, T, tok0, out);
+    linear(out, T, w, bias, op, gate, y);
+  }
+  virtual void cached_attention_full_linear(size_t layer, View qkv, size_t T, size_t tok0, View out, TensorRef w,
+                                            TensorRef bias, Epi op, View gate, View y) noexcept {
+    cached_attention_full(layer, qkv, T, tok0, out);
     linear(out, T, w, bias, op, gate, y);
   }
 

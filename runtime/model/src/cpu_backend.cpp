@@ -38,14 +38,14 @@ static_assert(static_cast<int>(Epi::store) == static_cast<int>(kernels::Epi::sto
 class CpuBackend final : public Backend {
  public:
   CpuBackend(const ModelConfig& cfg, const BackendOptions& opt) : cfg_(cfg), pre_(cfg, opt.threads) {
-    plan_ = cpu_plan(cfg, opt.threads, opt.f32_attention);
+    plan_ = cpu_plan(cfg, opt.threads, opt.f32_attention, opt.world_model);
     min_work_ = opt.min_parallel_work;
     bf16_ = cfg.weight_dtype == WeightDtype::bf16;
     i8_ = cfg.weight_dtype == WeightDtype::int8;
     dh_ = cfg.predictor.dim_head;
     heads_ = cfg.predictor.heads;
     I_ = heads_ * dh_;
-    cap_ = size_t{cfg.predictor.context_length} + cfg.predictor.horizon;
+    cap_ = plan_.kv_cap;
     name_ = std::string("cpu (") + kernels::isa_name(kernels::active_isa()) + ", " + std::to_string(opt.threads) +
             (opt.threads == 1 ? " thread" : " threads") +
             (bf16_ ? plan_.kv_type == kernels::WType::bf16 ? ", bf16 attention)" : ", f32 attention)"
@@ -249,7 +249,17 @@ class CpuBackend final : public Backend {
     par(T * I_ * 16, [&](int tid, int nt) {
       size_t r0, r1;
       ThreadPool::split(T, tid, nt, 1, r0, r1);
-      norm_rope_rows(qkv, qkvv.ld, eps, f32(qn), f32(kn), tok0, r0, r1);
+      norm_rope_rows(qkv, qkvv.ld, eps, f32(qn), f32(kn), rope_cos_ + tok0 * (dh_ / 2), rope_sin_ + tok0 * (dh_ / 2),
+                     r0, r1);
+    });
+  }
+  void qk_norm_rope_table(View qkvv, size_t T, float eps, TensorRef qn, TensorRef kn, TensorRef cos,
+                          TensorRef sin) noexcept override {
+    float* qkv = p(qkvv);
+    par(T * I_ * 16, [&](int tid, int nt) {
+      size_t r0, r1;
+      ThreadPool::split(T, tid, nt, 1, r0, r1);
+      norm_rope_rows(qkv, qkvv.ld, eps, f32(qn), f32(kn), f32(cos), f32(sin), r0, r1);
     });
   }
   // Each thread normalises and rotates its rows, then packs their K and V while they are in its cache: one fork-join
@@ -266,7 +276,8 @@ class CpuBackend final : public Backend {
       size_t r0, r1;
       ThreadPool::split(T, tid, nt, 16, r0, r1);
       if (r0 >= r1) return;
-      norm_rope_rows(qkv, ld, eps, f32(qn), f32(kn), tok0, r0, r1);
+      norm_rope_rows(qkv, ld, eps, f32(qn), f32(kn), rope_cos_ + tok0 * (dh_ / 2), rope_sin_ + tok0 * (dh_ / 2), r0,
+                     r1);
       for (size_t hd = 0; hd < heads_; ++hd)
         cache_kv(kv_layer, qkv + r0 * ld, ld, hd, tok0 + r0, tok0 + r1);
       kernels::stream_fence();
@@ -285,7 +296,22 @@ class CpuBackend final : public Backend {
   void cached_attention(size_t layer, View qkvv, size_t T, size_t tok0, View outv) noexcept override {
     run_cached_attention(layer, qkvv, T, tok0, outv, nullptr);
   }
-  void run_cached_attention(size_t layer, View qkvv, size_t T, size_t tok0, View outv, uint16_t* out16) noexcept {
+  void cached_attention_full(size_t layer, View qkvv, size_t T, size_t tok0, View outv) noexcept override {
+    run_cached_attention(layer, qkvv, T, tok0, outv, nullptr, false);
+  }
+  void cached_attention_full_linear(size_t layer, View qkvv, size_t T, size_t tok0, View outv, TensorRef w,
+                                    TensorRef bias, Epi op, View gate, View yv) noexcept override {
+    if (!bf16_) {
+      Backend::cached_attention_full_linear(layer, qkvv, T, tok0, outv, w, bias, op, gate, yv);
+      return;
+    }
+    uint16_t* a16 = reinterpret_cast<uint16_t*>(arena_ + plan_.gemm_a16.offset);
+    run_cached_attention(layer, qkvv, T, tok0, outv, a16, false);
+    run_linear(outv, a16, a16_stride(I_), T, w, bias, op, gate, yv, nullptr);
+  }
+  // causal: query i sees keys [0, tok0 + i] when tok0 > 0 (the action tokens); otherwise every key [0, tok0 + T).
+  void run_cached_attention(size_t layer, View qkvv, size_t T, size_t tok0, View outv, uint16_t* out16,
+                            bool causal = true) noexcept {
     const float* qkv = p(qkvv);
     float* out = p(outv);
     const size_t ldq = qkvv.ld, ldo = outv.ld;
@@ -294,10 +320,10 @@ class CpuBackend final : public Backend {
     par_chunks(2 * T * (tok0 + T) * I_, heads_, [&](int worker, int chunk, int) {
       const size_t hd = static_cast<size_t>(chunk);
       const float* kp = kv_layer + hd * plan_.kv_head_floats;
-      // causal base tok0: 0 for the vision prefix (full attention)
+      // causal base tok0: 0 for the vision prefix and the full variant (no mask)
       const kernels::Attention at =
-          attention_call(qkv, ldq, dh_, kp, kp + plan_.kv_k_floats, cap_, tok0 + T, tok0, out, ldo, scale, out16,
-                         a16_stride(I_));
+          attention_call(qkv, ldq, dh_, kp, kp + plan_.kv_k_floats, cap_, tok0 + T, causal ? tok0 : 0, out, ldo, scale,
+                         out16, a16_stride(I_));
       kernels::attention(at, hd, 0, T, scratch(worker) + plan_.ts_scores);
     });
   }
@@ -596,13 +622,12 @@ class CpuBackend final : public Backend {
     at.ldo16 = ld16;
     return at;
   }
-  // RMSNorm of q and k, then their RoPE, on rows [r0, r1) of a [T][q | k | v] matrix whose row 0 is token tok0.
-  void norm_rope_rows(float* qkv, size_t ld, float eps, const float* qw, const float* kw, size_t tok0, size_t r0,
-                      size_t r1) const noexcept {
+  // RMSNorm of q and k, then their RoPE, on rows [r0, r1) of a [T][q | k | v] matrix whose row r rotates by row r
+  // of the tables rc / rs.
+  void norm_rope_rows(float* qkv, size_t ld, float eps, const float* qw, const float* kw, const float* rc,
+                      const float* rs, size_t r0, size_t r1) const noexcept {
     const auto& pc = cfg_.predictor;
     const size_t I = I_, half = dh_ / 2;
-    const float* rc = rope_cos_ + tok0 * half;
-    const float* rs = rope_sin_ + tok0 * half;
     kernels::rmsnorm(qkv, ld, qkv, ld, I, eps, qw, r0, r1);
     kernels::rmsnorm(qkv + I, ld, qkv + I, ld, I, eps, kw, r0, r1);
     kernels::rope(qkv, ld, heads_, dh_, rc, rs, half, pc.rope_dt, pc.rope_dh, pc.rope_dw, r0, r1);

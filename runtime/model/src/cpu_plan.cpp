@@ -22,7 +22,7 @@ struct Planner {
 };
 }  // namespace
 
-CpuPlan cpu_plan(const ModelConfig& cfg, int threads, bool f32_attention) {
+CpuPlan cpu_plan(const ModelConfig& cfg, int threads, bool f32_attention, bool world_model) {
   const ModelDims d = ModelDims::of(cfg);
   const size_t Pe = d.Pe, E = d.E, Fe = d.Fe, D = d.D, I = d.I, F = d.F, Hd = d.Hd, P = d.P, H = d.H, A = d.A;
   const size_t depth = d.depth, steps = d.steps, Kpatch = d.Kpatch;
@@ -39,18 +39,19 @@ CpuPlan cpu_plan(const ModelConfig& cfg, int threads, bool f32_attention) {
   // (overlaid at the same offset); what lives across phases (fused, the modulation cache, the guidance, the K/V
   // cache, staging and scratch) gets its own slot.
   for (size_t b = 0; b < kBufCount; ++b)
-    if (buffer_phase(static_cast<Buf>(b)) < 0) L.buf[b] = pl.floats(buffer_floats(cfg, static_cast<Buf>(b)));
+    if (buffer_phase(static_cast<Buf>(b)) < 0) L.buf[b] = pl.floats(buffer_floats(cfg, static_cast<Buf>(b), world_model));
   const size_t shared_base = pl.cursor;
   size_t shared_end = shared_base;
   for (int ph = 0; ph < 3; ++ph) {
     pl.cursor = shared_base;
     for (size_t b = 0; b < kBufCount; ++b)
-      if (buffer_phase(static_cast<Buf>(b)) == ph) L.buf[b] = pl.floats(buffer_floats(cfg, static_cast<Buf>(b)));
+      if (buffer_phase(static_cast<Buf>(b)) == ph) L.buf[b] = pl.floats(buffer_floats(cfg, static_cast<Buf>(b), world_model));
     shared_end = std::max(shared_end, pl.cursor);
   }
   pl.cursor = shared_end;
   {
-    const size_t dh = d.dh, cap = P + H;
+    const size_t dh = d.dh, cap = P + H + (world_model ? P : 0);
+    L.kv_cap = cap;
     L.kv_k_floats = (kernels::k_pack_floats(cap, dh, L.kv_type) + 15) / 16 * 16;
     L.kv_head_floats = (L.kv_k_floats + kernels::v_pack_floats(cap, dh, L.kv_type) + 15) / 16 * 16;
     L.kv = pl.floats(depth * d.heads * L.kv_head_floats);
@@ -72,7 +73,7 @@ CpuPlan cpu_plan(const ModelConfig& cfg, int threads, bool f32_attention) {
     L.ts_enc_k = 0;
     L.ts_enc_v = L.ts_enc_k + r16(kernels::k_pack_floats(Pe, dhe, L.kv_type));
     L.ts_scores = L.ts_enc_v + r16(kernels::v_pack_floats(Pe, dhe, L.kv_type));
-    L.ts_row = L.ts_scores + r16(kernels::attention_scratch_floats(std::max(Pe, P + H), std::max(dhe, d.dh)));
+    L.ts_row = L.ts_scores + r16(kernels::attention_scratch_floats(std::max(Pe, L.kv_cap), std::max(dhe, d.dh)));
     const size_t per_thread = (L.ts_row + r16(row)) * sizeof(float);
     L.thread_scratch_stride = (per_thread + kAlign - 1) / kAlign * kAlign;
     L.thread_scratch = pl.take(L.thread_scratch_stride * static_cast<size_t>(std::clamp(threads, 1, kMaxThreads)));

@@ -22,8 +22,9 @@ struct Slot {
 struct CpuPlan {
   Slot buf[kBufCount];   // every logical buffer (buffer_floats(cfg, b) floats)
   // vision + action K/V cache: per layer, per head, a K pack then a V pack (kernels.h layouts, capacity P+H tokens,
-  // sizes in floats for either kv_type);
-  // tokens 0..P-1 = vision (written once by the prefill), P.. = action tokens (every step)
+  // P+H+P with the world model, sizes in floats for either kv_type);
+  // tokens 0..P-1 = vision (written once by the prefill), P.. = action tokens (every step); the world model's
+  // future pass writes its k clean actions at P.. and its query grid right after them
   Slot kv;
   kernels::WType kv_type = kernels::WType::f32;  // of the cache and the encoder's packs (bf16 for a bf16 model)
   size_t kv_head_floats = 0;   // floats per (layer, head): k_pack + v_pack
@@ -42,6 +43,7 @@ struct CpuPlan {
   Slot thread_scratch;
   size_t thread_scratch_stride = 0;  // bytes per thread
   size_t ts_enc_k = 0, ts_enc_v = 0, ts_scores = 0, ts_row = 0;  // float offsets inside one thread's scratch
+  size_t kv_cap = 0;           // token slots of the cache
   size_t total_bytes = 0;
 };
 
@@ -50,6 +52,7 @@ inline size_t a16_stride(size_t k) { return (k + 31) / 32 * 32; }
 
 // f32_attention: keep a bf16 model's K/V and attention products in f32 (BackendOptions::f32_attention); they are
 // f32 anyway unless the active kernels multiply bf16 natively (kernels::multiplies_bf16).
-CpuPlan cpu_plan(const ModelConfig& cfg, int threads, bool f32_attention = false);
+// world_model: BackendOptions::world_model (observed / future_out planned, K/V capacity P + H + P).
+CpuPlan cpu_plan(const ModelConfig& cfg, int threads, bool f32_attention = false, bool world_model = false);
 
 }  // namespace lewam::model

@@ -157,6 +157,9 @@ class PolicyImpl final : public Policy {
     return be_->note().empty() ? std::string(be_->name()) : std::string(be_->name()) + "; " + be_->note();
   }
   std::string backend_failure() const override { return be_->failure(); }
+  bool has_world_model() const noexcept override { return wm_; }
+  InferStatus predict_future(int k, float* out_features) noexcept override;
+  InferStatus observed_features(float* out_features) noexcept override;
 
  private:
   PolicyImpl() = default;
@@ -191,9 +194,12 @@ class PolicyImpl final : public Policy {
   void encoder(StageCapture* cap);
   void update_task(int task);
   void prefill();
+  // grid_rope: the world model's query grid, its RoPE rows at grid_rope (future.rope.cos; .sin at the same
+  // offset) instead of the rope.cos rows [tok0, tok0 + T), attending every cached key [0, tok0 + T).
   void predictor_block(size_t layer, size_t mod_row, Buf x, Buf n, Buf qkv, Buf attn, Buf mlp, size_t T,
-                       size_t tok0, bool need_residual, int64_t* part_ns = nullptr);
+                       size_t tok0, bool need_residual, int64_t* part_ns = nullptr, const TensorRef* grid_rope = nullptr);
   void euler(StageCapture* cap, const ChunkGuidance* guidance);
+  Status bind_world_model(const format::WeightFile& f, std::string& missing);
 
   ModelConfig cfg_{};
   std::unique_ptr<format::WeightFile> file_;
@@ -202,6 +208,10 @@ class PolicyImpl final : public Policy {
   StageTimings timings_{};
   int cached_task_ = -1;
   std::vector<float> host_x_, host_y_, host_w_;  // [H][A] state / guidance target, [H] guidance weights
+  // World model: the file has the head (wm_); the last infer() that started computing returned ok (wm_ready_), so
+  // host_x_ holds its normalised chunk, Buf::observed its features and the K/V cache its vision keys.
+  bool wm_ = false, wm_ready_ = false;
+  std::vector<float> host_query_;  // [P][D] mask_token + query_pos_embed (uploaded as the grid's input)
 
   // derived sizes
   size_t S_ = 0, ps_ = 0, grid_e_ = 0, Pe_ = 0, E_ = 0, Fe_ = 0, He_ = 0, dhe_ = 0, Kpatch_ = 0;
@@ -217,6 +227,8 @@ class PolicyImpl final : public Policy {
   TensorRef task_embed_, time_emb_;
   std::vector<PredLayer> pred_;
   TensorRef pred_norm_w_, pred_norm_b_;
+  Linear fhead1_, fhead2_;                  // next_feature_head (world model)
+  TensorRef fmask_, fquery_pos_, frope_cos_, frope_sin_;
   const float *sched_dt_ = nullptr, *sched_sigma_ = nullptr;
   const float *act_mean_ = nullptr, *act_std_ = nullptr;
 };
@@ -243,6 +255,7 @@ Result<std::unique_ptr<Policy>> PolicyImpl::make(const std::string& path, const 
   bo.lock_memory = opt.lock_memory;
   bo.min_parallel_work = opt.min_parallel_work;
   bo.f32_attention = opt.f32_attention;
+  bo.world_model = p->wm_;
   auto be = model::create_backend(opt.backend, p->cfg_, *p->file_, bo);
   if (!be) return R::failure(path + ": backend " + model::to_string(opt.backend) + ": " + be.message());
   p->be_ = std::move(be.value());
@@ -250,6 +263,13 @@ Result<std::unique_ptr<Policy>> PolicyImpl::make(const std::string& path, const 
   p->host_x_.assign(p->H_ * p->A_, 0.0f);
   p->host_y_.assign(p->H_ * p->A_, 0.0f);
   p->host_w_.assign(p->H_, 0.0f);
+  if (p->wm_) {
+    const float* mask = p->fmask_.t->f32();
+    const float* pos = p->fquery_pos_.t->f32();
+    p->host_query_.resize(p->P_ * p->D_);
+    for (size_t r = 0; r < p->P_; ++r)
+      for (size_t j = 0; j < p->D_; ++j) p->host_query_[r * p->D_ + j] = mask[j] + pos[r * p->D_ + j];
+  }
   return R(std::unique_ptr<Policy>(std::move(p)));
 }
 
@@ -372,7 +392,43 @@ Status PolicyImpl::bind(const format::WeightFile& f) {
   sched_sigma_ = host("sched.sigmas");
   act_mean_ = host("action.mean");
   act_std_ = host("action.std");
+  if (Status s = bind_world_model(f, missing); !s) return s;
   if (!missing.empty()) return Status::error("missing or mistyped tensors:" + missing);
+  return Status::ok();
+}
+
+// The optional world-model group (the reader has checked it is all there or all absent): bound when present.
+Status PolicyImpl::bind_world_model(const format::WeightFile& f, std::string& missing) {
+  wm_ = f.find("future.head.fc1.w") != nullptr;
+  if (!wm_) return Status::ok();
+  const format::DType wdt = cfg_.weight_dtype == WeightDtype::bf16 ? format::DType::bf16 : format::DType::f32;
+  auto t32 = [&](const std::string& name, size_t elements) -> TensorRef {
+    const format::TensorView* v = f.find(name);
+    if (!v || v->dtype != format::DType::f32 || v->elements() != elements) {
+      missing += " " + name;
+      return {};
+    }
+    return TensorRef{v, 0};
+  };
+  // The head stays f32 in int8 files (as the action ends): docs/format.md.
+  auto lin = [&](const std::string& base, size_t n, size_t k) {
+    Linear l;
+    const format::TensorView* v = f.find(base + ".w");
+    if (!v || v->layout != kernels::Layout::panel16 || v->dtype != wdt || v->ndim != 2 || v->shape[0] != n ||
+        v->shape[1] != k) {
+      missing += " " + base + ".w";
+      return l;
+    }
+    l.w = TensorRef{v, 0};
+    l.b = t32(base + ".b", n);
+    return l;
+  };
+  fhead1_ = lin("future.head.fc1", Hd_, D_);
+  fhead2_ = lin("future.head.fc2", E_, Hd_);
+  fmask_ = t32("future.mask_token", D_);
+  fquery_pos_ = t32("future.query_pos", P_ * D_);
+  frope_cos_ = t32("future.rope.cos", H_ * P_ * (dh_ / 2));
+  frope_sin_ = t32("future.rope.sin", H_ * P_ * (dh_ / 2));
   return Status::ok();
 }
 
@@ -411,8 +467,9 @@ void PolicyImpl::encoder(StageCapture* cap) {
     const bool last = l + 1 == L;
     View feat = h;
     if (last) {
-      ln(h, a, Pe, E, ln_eps, enc_ln_w_, enc_ln_b_);
-      feat = a;
+      // with the world model the final LN goes where it survives the vision prefill (observed_features)
+      feat = wm_ ? whole(Buf::observed, E) : a;
+      ln(h, feat, Pe, E, ln_eps, enc_ln_w_, enc_ln_b_);
     }
     if (cap && cap->encoder_layers) be_->download(cap->encoder_layers + l * Pe * E, feat, Pe, E);
     // AdaFuse is timed on its own only on a synchronous backend; on a GPU queue it stays in the encoder's time.
@@ -444,7 +501,8 @@ void PolicyImpl::update_task(int task) {
 // keys.
 // part_ns: when set, each part's time is added to part_ns[EulerPart] (synchronous backends only).
 void PolicyImpl::predictor_block(size_t layer, size_t mod_row, Buf xb, Buf nb, Buf qkvb, Buf attnb, Buf mlpb,
-                                 size_t T, size_t tok0, bool need_residual, int64_t* part_ns) {
+                                 size_t T, size_t tok0, bool need_residual, int64_t* part_ns,
+                                 const TensorRef* grid_rope) {
   const PredLayer& W = pred_[layer];
   const auto& pc = cfg_.predictor;
   const size_t D = D_, I = I_;
@@ -464,10 +522,19 @@ void PolicyImpl::predictor_block(size_t layer, size_t mod_row, Buf xb, Buf nb, B
   norm_lin(x, n, T, D, Norm{pc.attn_ln_eps, W.attn_ln_w, W.attn_ln_b, kNone, kNone, &modulate}, W.qkv, Epi::store,
            qkv);
   part_end(EulerPart::norm_qkv);
-  be_->qk_norm_rope_kv_write(layer, qkv, T, pc.qk_norm_eps, W.q_norm, W.k_norm, tok0);
+  if (grid_rope) {
+    be_->qk_norm_rope_table(qkv, T, pc.qk_norm_eps, W.q_norm, W.k_norm, TensorRef{frope_cos_.t, grid_rope->offset},
+                            TensorRef{frope_sin_.t, grid_rope->offset});
+    be_->kv_write(layer, qkv, T, tok0);
+  } else {
+    be_->qk_norm_rope_kv_write(layer, qkv, T, pc.qk_norm_eps, W.q_norm, W.k_norm, tok0);
+  }
   part_end(EulerPart::qk_norm_kv);
   if (!need_residual) return;
-  be_->cached_attention_linear(layer, qkv, T, tok0, attn, W.out.w, W.out.b, Epi::gated_add, gate_msa, x);
+  if (grid_rope)
+    be_->cached_attention_full_linear(layer, qkv, T, tok0, attn, W.out.w, W.out.b, Epi::gated_add, gate_msa, x);
+  else
+    be_->cached_attention_linear(layer, qkv, T, tok0, attn, W.out.w, W.out.b, Epi::gated_add, gate_msa, x);
   part_end(EulerPart::attention_out);
   const Norm modulate_mlp{pc.norm_eps, {}, {}, shift_mlp, scale_mlp, nullptr};
   norm_mlp(x, n, T, D, modulate_mlp, W.fc1, mlp_h, W.fc2, Epi::gated_add, x, gate_mlp);
@@ -527,6 +594,7 @@ InferStatus PolicyImpl::infer(const ImageView& head, const ImageView& left, cons
   // target_rows == 0 is "no guidance": the plain sampler, bit-identical to a null guidance.
   const ChunkGuidance* guide = guidance && guidance->target_rows > 0 ? guidance : nullptr;
   timings_ = StageTimings{};
+  wm_ready_ = false;  // the buffers the future pass reads are rewritten from here on
   const auto t_start = Clock::now();
 
   auto t = Clock::now();
@@ -587,7 +655,47 @@ InferStatus PolicyImpl::infer(const ImageView& head, const ImageView& left, cons
       finite = finite && std::isfinite(a);
     }
   timings_.total_ns = ns_since(t_start);
+  wm_ready_ = wm_ && finite;
   return finite ? InferStatus::ok : InferStatus::non_finite;
+}
+
+// The world model's future pass (docs/architecture.md "World-model monitor"; upstream
+// predict_future_state_hidden with one grid): the sequence Z0 | clean A[0, k) | Q, where Z0's per-layer K/V are the
+// prefill's (still cached), the clean actions are the denoised chunk through action_proj (row i sees Z0 and clean
+// rows 0..i: the action tokens' causal attention) and the grid Q = mask_token + query_pos_embed sees Z0, the k clean
+// rows and itself; every row is conditioned on TimeEmb(0) + task (modulation row 0, the vision tokens' own). The
+// clean rows go through every block first (the last block needs only their K/V), then the grid; the rows past k
+// cannot reach the grid and are not computed.
+InferStatus PolicyImpl::predict_future(int k, float* out_features) noexcept {
+  if (!wm_) return InferStatus::no_world_model;
+  if (k < 1 || static_cast<size_t>(k) > H_ || !out_features) return InferStatus::bad_offset;
+  if (!wm_ready_) return InferStatus::no_world_model;
+  const size_t K = static_cast<size_t>(k);
+  // act_x shares memory with the grid's buffers (buffer_phase): the chunk comes from the host copy every call
+  be_->upload(whole(Buf::act_x, A_), host_x_.data(), H_, A_);
+  mlp(whole(Buf::act_x, A_), K, aproj1_, whole(Buf::act_mlp, Hd_), aproj2_, Epi::store, whole(Buf::act_h, D_));
+  for (size_t i = 0; i < depth_; ++i)
+    predictor_block(i, 0, Buf::act_h, Buf::act_n, Buf::act_qkv, Buf::act_attn, Buf::act_mlp, K, P_, i + 1 < depth_);
+  be_->upload(whole(Buf::vis_x, D_), host_query_.data(), P_, D_);
+  const TensorRef rope{frope_cos_.t, (K - 1) * P_ * (dh_ / 2)};
+  for (size_t i = 0; i < depth_; ++i)
+    predictor_block(i, 0, Buf::vis_x, Buf::vis_n, Buf::vis_qkv, Buf::vis_attn, Buf::vis_mlp, P_, P_ + K, true,
+                    nullptr, &rope);
+  const Norm final_norm{cfg_.predictor.final_ln_eps, pred_norm_w_, pred_norm_b_, kNone, kNone, nullptr};
+  norm_mlp(whole(Buf::vis_x, D_), whole(Buf::vis_n, D_), P_, D_, final_norm, fhead1_, whole(Buf::vis_mlp, Hd_),
+           fhead2_, Epi::store, whole(Buf::future_out, E_));
+  if (!be_->download(out_features, whole(Buf::future_out, E_), P_, E_)) return InferStatus::backend_failed;
+  for (size_t i = 0; i < P_ * E_; ++i)
+    if (!std::isfinite(out_features[i])) return InferStatus::non_finite;  // e.g. a hostile future.* tensor
+  return InferStatus::ok;
+}
+
+InferStatus PolicyImpl::observed_features(float* out_features) noexcept {
+  if (!wm_) return InferStatus::no_world_model;
+  if (!out_features) return InferStatus::bad_offset;
+  if (!wm_ready_) return InferStatus::no_world_model;
+  if (!be_->download(out_features, whole(Buf::observed, E_), Pe_, E_)) return InferStatus::backend_failed;
+  return InferStatus::ok;
 }
 
 }  // namespace

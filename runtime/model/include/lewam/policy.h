@@ -129,7 +129,10 @@ class Policy {
   // After an infer() that returned ok: the final-layer, LayerNorm'd I-JEPA features [patches][encoder dim] (float32,
   // row-major, patch-major) the model predicts for the frame k action rows (1..horizon) after that infer()'s
   // observation, from its vision K/V and its denoised chunk (upstream predict_future_states_from_actions, one grid at
-  // offset k). No heap allocation; call it from the thread that calls infer(), after the chunk is published.
+  // offset k). No heap allocation; call it from the thread that calls infer(), after the chunk is published. It
+  // leaves the next infer() unchanged (bit for bit). non_finite: the features contain NaN/Inf (must not be scored);
+  // backend_failed: as for infer(). An infer() refused before it computes (bad_image, bad_task, bad_guidance) keeps
+  // the previous ok one's state; any other infer() that does not return ok leaves no_world_model until the next ok.
   virtual InferStatus predict_future(int k, float* out_features) noexcept {
     (void)k;
     (void)out_features;

@@ -119,8 +119,11 @@ class GlesBackendImpl final : public GlesBackend {
   void cond_embed(View cond, size_t rows, size_t n, TensorRef time, TensorRef task) noexcept override;
   void self_attention(View qkv, size_t T, size_t heads, size_t dh, float scale, View out) noexcept override;
   void qk_norm_rope(View qkv, size_t T, float eps, TensorRef qn, TensorRef kn, size_t tok0) noexcept override;
+  void qk_norm_rope_table(View qkv, size_t T, float eps, TensorRef qn, TensorRef kn, TensorRef cos,
+                          TensorRef sin) noexcept override;
   void kv_write(size_t layer, View qkv, size_t T, size_t tok0) noexcept override;
   void cached_attention(size_t layer, View qkv, size_t T, size_t tok0, View out) noexcept override;
+  void cached_attention_full(size_t layer, View qkv, size_t T, size_t tok0, View out) noexcept override;
   void axpy(View x, View v, size_t n, float dt) noexcept override;
   void guided_update(View x, View v, View y, View w, size_t rows, size_t cols, float sigma, float g,
                      float dt) noexcept override;
@@ -167,6 +170,11 @@ class GlesBackendImpl final : public GlesBackend {
                  uint32_t k_off, size_t ldk, size_t kh, uint32_t v_off, size_t ldv, size_t vh, uint32_t o_off,
                  size_t ldo, size_t vb, size_t vs, float scale) noexcept;
   bool check_health(const char* where) noexcept;
+  // The RMSNorm + RoPE dispatches of T rows whose rotation rows start at row0 of the tables at cos_off / sin_off.
+  void norm_rope(uint32_t qo, size_t ld, size_t T, float eps, uint32_t qwo, uint32_t kwo, uint32_t cos_off,
+                 uint32_t sin_off, size_t row0) noexcept;
+  // cached_attention (causal = true) and cached_attention_full (false).
+  void cached_attention_at(size_t layer, View qkv, size_t T, size_t tok0, View out, bool causal) noexcept;
 
   // ---- timing ----
   void enter_stage(Stage s) noexcept;
@@ -334,7 +342,8 @@ Status GlesBackendImpl::init() {
   heads_ = pc.heads;
   dh_ = pc.dim_head;
   I_ = heads_ * dh_;
-  cap_ = size_t{pc.context_length} + pc.horizon;
+  // the world model's query grid takes P more slots after the actions (backend.h BackendOptions::world_model)
+  cap_ = size_t{pc.context_length} + pc.horizon + (opt_.world_model ? pc.context_length : 0);
   depth_ = pc.depth;
 
   // kernels
@@ -347,7 +356,7 @@ Status GlesBackendImpl::init() {
   size_t off = 0;
   for (size_t b = 0; b < kBufCount; ++b) {
     base_[b] = off;
-    size_[b] = buffer_floats(cfg_, static_cast<Buf>(b));
+    size_[b] = buffer_floats(cfg_, static_cast<Buf>(b), opt_.world_model);
     off += round_up(size_[b], kAlign);
   }
   act_floats_ = off;
@@ -355,7 +364,7 @@ Status GlesBackendImpl::init() {
   kv_floats_ = depth_ * 2 * heads_ * cap_ * dh_;
   const size_t S = cfg_.encoder.image_size, ps = cfg_.encoder.patch_size, grid = ps ? S / ps : 0;
   const size_t Pe = grid * grid, He = cfg_.encoder.heads, P = pc.context_length, H = pc.horizon;
-  scores_floats_ = std::max({He * Pe * Pe, heads_ * P * P, heads_ * H * cap_});
+  scores_floats_ = std::max({He * Pe * Pe, heads_ * P * (opt_.world_model ? cap_ : P), heads_ * H * cap_});
   if (Status s = make_buffer("the activation buffer", act_floats_ * 4, nullptr, GL_DYNAMIC_COPY, act_); !s) return s;
   if (Status s = make_buffer("the K/V cache", kv_floats_ * 4, nullptr, GL_DYNAMIC_COPY, kv_); !s) return s;
   if (Status s = make_buffer("the attention scores", scores_floats_ * 4, nullptr, GL_DYNAMIC_COPY, scores_); !s)
@@ -1054,6 +1063,32 @@ void GlesBackendImpl::qk_norm_rope(View qkv, size_t T, float eps, TensorRef qn, 
     fail("GLES backend: qk_norm_rope: tokens [%zu, %zu) past the %zu RoPE table rows", tok0, tok0 + T, rope_rows_);
     return;
   }
+  norm_rope(qo, qkv.ld, T, eps, qwo, kwo, rope_cos_, rope_sin_, tok0);
+}
+
+void GlesBackendImpl::qk_norm_rope_table(View qkv, size_t T, float eps, TensorRef qn, TensorRef kn, TensorRef cos,
+                                         TensorRef sin) noexcept {
+  if (!begin(Stage::steps)) return;
+  uint32_t qo = 0, qwo = kNone, kwo = kNone, co = kNone, so = kNone;
+  const size_t half = dh_ / 2;
+  if (!view(qkv, T, 2 * I_, "qk_norm_rope_table", "qkv", qo) || !param(qn, I_, "qk_norm_rope_table", qwo) ||
+      !param(kn, I_, "qk_norm_rope_table", kwo) || !param(cos, T * half, "qk_norm_rope_table", co) ||
+      !param(sin, T * half, "qk_norm_rope_table", so))
+    return;
+  if (qwo == kNone || kwo == kNone || co == kNone || so == kNone) {
+    fail("GLES backend: qk_norm_rope_table: missing q_norm / k_norm weights or RoPE tables");
+    return;
+  }
+  if (cos.t->shape[1] != half || sin.t->shape[1] != half) {
+    fail("GLES backend: qk_norm_rope_table: RoPE tables of %zu / %zu columns, expected %zu",
+         static_cast<size_t>(cos.t->shape[1]), static_cast<size_t>(sin.t->shape[1]), half);
+    return;
+  }
+  norm_rope(qo, qkv.ld, T, eps, qwo, kwo, co, so, 0);
+}
+
+void GlesBackendImpl::norm_rope(uint32_t qo, size_t ld, size_t T, float eps, uint32_t qwo, uint32_t kwo,
+                                uint32_t cos_off, uint32_t sin_off, size_t row0) noexcept {
   if (T == 0) return;
   const auto& pc = cfg_.predictor;
   const float f[1] = {eps};
@@ -1062,9 +1097,9 @@ void GlesBackendImpl::qk_norm_rope(View qkv, size_t T, float eps, TensorRef qn, 
   for (size_t r0 = 0; r0 < T; r0 += 65535) {  // one work group per (token, q|k)
     const size_t rows = std::min<size_t>(T - r0, 65535);
     const uint32_t u[15] = {static_cast<uint32_t>(rows), static_cast<uint32_t>(I_), static_cast<uint32_t>(heads_),
-                            static_cast<uint32_t>(dh_), qo + static_cast<uint32_t>(r0 * qkv.ld),
-                            static_cast<uint32_t>(qkv.ld), qwo, kwo, rope_cos_, rope_sin_,
-                            static_cast<uint32_t>(tok0 + r0), pc.rope_dt, pc.rope_dh, pc.rope_dw, rope_ld_};
+                            static_cast<uint32_t>(dh_), qo + static_cast<uint32_t>(r0 * ld), static_cast<uint32_t>(ld),
+                            qwo, kwo, cos_off, sin_off, static_cast<uint32_t>(row0 + r0), pc.rope_dt, pc.rope_dh,
+                            pc.rope_dw, rope_ld_};
     dispatch(Kernel::qk_norm_rope, u, 15, f, 1, static_cast<GLuint>(rows), 2, 1);
   }
 }
@@ -1087,6 +1122,15 @@ void GlesBackendImpl::kv_write(size_t layer, View qkv, size_t T, size_t tok0) no
 }
 
 void GlesBackendImpl::cached_attention(size_t layer, View qkv, size_t T, size_t tok0, View out) noexcept {
+  cached_attention_at(layer, qkv, T, tok0, out, true);
+}
+
+void GlesBackendImpl::cached_attention_full(size_t layer, View qkv, size_t T, size_t tok0, View out) noexcept {
+  cached_attention_at(layer, qkv, T, tok0, out, false);
+}
+
+void GlesBackendImpl::cached_attention_at(size_t layer, View qkv, size_t T, size_t tok0, View out,
+                                          bool causal) noexcept {
   if (!begin(tok0 == 0 ? Stage::prefill : Stage::steps)) return;
   uint32_t qo = 0, oo = 0;
   if (!view(qkv, T, I_, "cached_attention", "qkv", qo) || !view(out, T, I_, "cached_attention", "out", oo)) return;
@@ -1097,8 +1141,10 @@ void GlesBackendImpl::cached_attention(size_t layer, View qkv, size_t T, size_t 
   const size_t tk = tok0 + T;
   const uint32_t k_off = static_cast<uint32_t>(layer * 2 * heads_ * cap_ * dh_);
   const uint32_t v_off = k_off + static_cast<uint32_t>(heads_ * cap_ * dh_);
-  // tok0 = 0: every query sees all T keys; else query i sees keys [0, tok0 + i] (kernels::attention causal_base)
-  const size_t vb = tok0 == 0 ? tk : tok0 + 1, vs = tok0 == 0 ? 0 : 1;
+  // tok0 = 0 or not causal: every query sees all tk keys; else query i sees keys [0, tok0 + i] (kernels::attention
+  // causal_base)
+  const bool masked = causal && tok0 != 0;
+  const size_t vb = masked ? tok0 + 1 : tk, vs = masked ? 1 : 0;
   const float scale = 1.0f / std::sqrt(static_cast<float>(dh_));
   attention(heads_, T, tk, dh_, qo, qkv.ld, kv_, k_off, dh_, cap_ * dh_, v_off, dh_, cap_ * dh_, oo, out.ld, vb, vs,
             scale);
