@@ -178,3 +178,33 @@ TEST_F(InferCli, GuidanceFlags) {
 }
 
 }  // namespace
+
+// The world model's outputs: --future-offset / --future-out and --observed-out write float32 [patches][encoder dim];
+// an offset outside [1, horizon] and a file without the head are clear errors (exit 1); a lone flag is a usage error.
+TEST_F(InferCli, WorldModelFlags) {
+  const size_t feat = 16 * 64 * 4;  // the tiny synthetic model: 4x4 patches of 64 channels
+  const fs::path fut = dir_ / "future.f32", obs = dir_ / "observed.f32";
+  CliResult r = run(base() + " --task 0 --output " + (dir_ / "w.json").string() + " --future-offset " +
+                    std::to_string(horizon_) + " --future-out " + fut.string() + " --observed-out " + obs.string());
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_EQ(fs::file_size(fut), feat);
+  EXPECT_EQ(fs::file_size(obs), feat);
+  r = run(base() + " --task 0 --future-offset " + std::to_string(horizon_ + 1) + " --future-out " + fut.string());
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.err.find("future offset " + std::to_string(horizon_ + 1) + " is out of range"), std::string::npos)
+      << r.err;
+  r = run(base() + " --task 0 --future-offset 0 --future-out " + fut.string());
+  EXPECT_EQ(r.code, 2) << r.err;
+  r = run(base() + " --task 0 --future-offset 1");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.err.find("--future-offset and --future-out go together"), std::string::npos) << r.err;
+  r = run(base() + " --task 0 --dump-future 1,2");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.err.find("--dump-future needs --dump-stages"), std::string::npos) << r.err;
+  const fs::path dump = dir_ / "dump_future";
+  fs::create_directories(dump);
+  r = run(base() + " --task 0 --output " + (dir_ / "w2.json").string() + " --dump-stages " + dump.string() +
+          " --dump-future 1,2");
+  ASSERT_EQ(r.code, 0) << r.err;
+  for (const char* n : {"future_k1.f32", "future_k2.f32", "observed.f32"}) EXPECT_EQ(fs::file_size(dump / n), feat) << n;
+}

@@ -32,6 +32,8 @@ const char* kUsage =
     "                   [--backend cpu|gles|auto]  (default auto: GLES on a hardware GPU, else CPU)\n"
     "                   [--actions-out FILE]   (actions of the first call, as {\"actions\": [...]}, for parity checks)\n"
     "                   [--f32-attention]      (CPU, bf16 model: f32 K/V and attention products instead of bf16)\n"
+    "                   [--future-offset K]    (a file with the world-model head: time predict_future(K) after each\n"
+    "                                           chunk; default min(24, horizon))\n"
     "  --synthetic exports the seeded (seed 1) synthetic model to <build>/share/lewam/bench-<kind>-<dtype>.lwm once\n";
 
 double median(std::vector<double> v) {
@@ -117,7 +119,7 @@ bool write_actions(const std::string& path, const std::vector<float>& a, int hor
 
 int main(int argc, char** argv) {
   std::string weights, synthetic, dtype = "f32", isa, actions_out;
-  int iterations = 5, warmup = 1, threads = 2, pin = -1;
+  int iterations = 5, warmup = 1, threads = 2, pin = -1, future_offset = 0;
   bool json = false;
   lewam::model::BackendKind backend = lewam::model::BackendKind::automatic;
   bool f32_attention = false;
@@ -159,6 +161,7 @@ int main(int argc, char** argv) {
       else if (a == "--json") json = true;
       else if (a == "--f32-attention") f32_attention = true;
       else if (a == "--actions-out") actions_out = need();
+      else if (a == "--future-offset") future_offset = integer(1, 1 << 20);
       else if (a == "-h" || a == "--help") {
         std::cout << kUsage;
         return 0;
@@ -253,6 +256,15 @@ int main(int argc, char** argv) {
   };
   std::vector<std::vector<double>> per_step(steps);
   std::vector<double> part_ms[lewam::kEulerParts], gap_ms;  // per iteration: ms per step
+  // The world model's future pass after each chunk (wall time of predict_future, its download included).
+  const bool future = p.has_world_model();
+  if (future_offset == 0) future_offset = std::min(24, p.horizon());
+  if (future && future_offset > p.horizon()) {
+    std::cerr << "lewam-bench: --future-offset " << future_offset << " is outside [1, " << p.horizon() << "]\n";
+    return 2;
+  }
+  std::vector<float> future_out(future ? static_cast<size_t>(cfg.predictor.context_length) * cfg.encoder.hidden : 0);
+  std::vector<double> future_ms;
   for (int it = 0; it < warmup + iterations; ++it) {
     const double c0 = cpu_ms_now();
     const auto st = p.infer(views[0], views[1], views[2], 0, nullptr, out.data());
@@ -264,6 +276,16 @@ int main(int argc, char** argv) {
     if (it == 0 && !actions_out.empty() && !write_actions(actions_out, out, p.horizon(), p.action_dim())) {
       std::cerr << "lewam-bench: cannot write " << actions_out << "\n";
       return 1;
+    }
+    if (future) {
+      const auto f0 = std::chrono::steady_clock::now();
+      const auto fs = p.predict_future(future_offset, future_out.data());
+      if (fs != lewam::InferStatus::ok) {
+        std::cerr << "lewam-bench: predict_future failed: " << lewam::to_string(fs) << "\n";
+        return 1;
+      }
+      if (it >= warmup)
+        future_ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - f0).count());
     }
     if (it < warmup) continue;
     const auto& t = p.last_timings();
@@ -375,6 +397,7 @@ int main(int argc, char** argv) {
     j["arena_bytes"] = p.arena_bytes();
     j["weight_bytes"] = p.weight_bytes();
     j["load_ms"] = load_ms;
+    if (future) j["future_pass"] = {{"offset", future_offset}, {"median_ms", median(future_ms)}};
     std::cout << j.dump(1) << "\n";
     return 0;
   }
@@ -418,6 +441,9 @@ int main(int argc, char** argv) {
   }
   std::printf("process CPU time per chunk %.1f ms (%.1f GFLOP per CPU-second); 1-min load average %.2f\n",
               median(cpu), median(cpu) > 0 ? total_flops / (median(cpu) * 1e6) : 0.0, load1);
+  if (future)
+    std::printf("future pass (k=%d) ms %.3f median (predict_future after each chunk; not in total)\n", future_offset,
+                median(future_ms));
   std::printf("euler steps (median ms each):");
   for (size_t k = 0; k < steps; ++k) std::printf(" %.2f", median(per_step[k]));
   std::printf("\npeak RSS %.1f MB, arena %.2f MB, weights %.3f GB, load %.1f ms\n", rss_mb,

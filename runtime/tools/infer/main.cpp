@@ -7,11 +7,15 @@
 // on stderr. --isa forces a CPU kernel path (parity tests run every path the CPU has).
 // --guide-*: RTC guidance toward committed actions (Policy ChunkGuidance); T.f32 holds float32 [rows][action_dim]
 // in policy units (what ACTIONS.json holds), 1 <= rows <= horizon.
+// --future-offset K --future-out F.f32: the world model's predicted features of the frame K action rows ahead
+// (Policy::predict_future, float32 [patches][encoder dim]); --observed-out F.f32: this observation's own features
+// (Policy::observed_features). --dump-future K1,K2,..: with --dump-stages, also observed.f32 and future_kK.f32 there.
 // Exit codes: 0 ok, 1 failure (file, image, model), 2 usage.
 #include <fcntl.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <cmath>
 #include <cstdio>
@@ -36,14 +40,19 @@ const char* kUsage =
     "                   [--noise NOISE.f32] [--output ACTIONS.json] [--threads N] [--dump-stages DIR]\n"
     "                   [--guide-target T.f32 --guide-delay D --guide-horizon S [--guide-max-weight B]]\n"
     "                   [--backend cpu|gles|auto] [--isa portable|avx2|avx512f|avx512bf16|neon|neonbf16]\n"
-    "                   [--f32-attention]\n"
+    "                   [--f32-attention] [--future-offset K --future-out F.f32] [--observed-out F.f32]\n"
+    "                   [--dump-future K1,K2,...]\n"
     "  --backend: what runs the graph (default auto: GLES on a hardware GPU, else CPU; printed on stderr)\n"
     "  --isa: force a CPU kernel path (one this CPU supports)\n"
     "  --f32-attention: CPU, bf16 and int8 files: attention in f32 where it would run in bf16 (avx512bf16,\n"
     "                   neonbf16); the int8 parity tests check the int8 arithmetic with it\n"
     "  --guide-target: float32 [rows][action_dim] actions (policy units) the chunk's rows 0..rows-1 are guided to\n"
     "  --guide-delay D: rows [0, D) get full weight; --guide-horizon S >= D: rows [D, S) a decaying weight\n"
-    "  --guide-max-weight B: cap of the guidance weight (default 10)\n";
+    "  --guide-max-weight B: cap of the guidance weight (default 10)\n"
+    "  --future-offset K --future-out F.f32: the world model's predicted features of the frame K action rows\n"
+    "                   ahead (1 <= K <= horizon; float32 [patches][encoder dim]); needs a file with the head\n"
+    "  --observed-out F.f32: this observation's features (the encoder's final LayerNorm output), same layout\n"
+    "  --dump-future K1,K2,..: with --dump-stages, also observed.f32 and future_kK.f32 for each K there\n";
 
 [[noreturn]] void usage_error(const std::string& msg) {
   std::cerr << "lewam-infer: " << msg << "\n" << kUsage;
@@ -105,6 +114,9 @@ struct Args {
   long task = -1, threads = 2;
   bool have_task = false, f32_attention = false;
   long guide_delay = -1, guide_horizon = -1;
+  long future_offset = 0;  // 0 = none
+  std::string future_out, observed_out;
+  std::vector<long> dump_future;
   double guide_beta = lewam::ChunkGuidance::kDefaultMaxGuidanceWeight;
   lewam::model::BackendKind backend = lewam::model::BackendKind::automatic;
 };
@@ -129,6 +141,21 @@ void select_isa(const std::string& v) {
   lewam::kernels::set_isa(isa);
 }
 
+// "1,8,24": offsets >= 1 (the horizon is checked after loading)
+std::vector<long> offsets(const std::string& name, const std::string& v) {
+  std::vector<long> out;
+  size_t at = 0;
+  while (at <= v.size()) {
+    const size_t comma = std::min(v.find(',', at), v.size());
+    long long k = 0;
+    std::string err;
+    if (!lewam::cli::parse_int(name, v.substr(at, comma - at), 1, 1 << 20, k, err)) usage_error(err);
+    out.push_back(static_cast<long>(k));
+    at = comma + 1;
+  }
+  return out;
+}
+
 Args parse(int argc, char** argv) {
   Args a;
   lewam::cli::ArgParser p(argc, argv, usage_error);
@@ -151,6 +178,10 @@ Args parse(int argc, char** argv) {
     else if (p.is("--task")) a.task = integer(p, 0, 65535), a.have_task = true;  // the file's count: after loading
     else if (p.is("--threads")) a.threads = integer(p, 1, 16);
     else if (p.is("--f32-attention")) p.flag(), a.f32_attention = true;
+    else if (p.is("--future-offset")) a.future_offset = integer(p, 1, 1 << 20);  // the horizon: after loading
+    else if (p.is("--future-out")) a.future_out = p.value();
+    else if (p.is("--observed-out")) a.observed_out = p.value();
+    else if (p.is("--dump-future")) a.dump_future = offsets(p.name(), p.value());
     else if (p.is("--guide-target")) a.guide_path = p.value();
     else if (p.is("--guide-delay")) a.guide_delay = integer(p, 0, 1 << 20);
     else if (p.is("--guide-horizon")) a.guide_horizon = integer(p, 0, 1 << 20);
@@ -167,6 +198,8 @@ Args parse(int argc, char** argv) {
   if (a.guide_path.empty() && (a.guide_delay >= 0 || a.guide_horizon >= 0))
     usage_error("--guide-delay / --guide-horizon need --guide-target");
   if (!a.guide_path.empty() && a.guide_horizon < a.guide_delay) usage_error("--guide-horizon must be >= --guide-delay");
+  if ((a.future_offset > 0) != !a.future_out.empty()) usage_error("--future-offset and --future-out go together");
+  if (!a.dump_future.empty() && a.dump_dir.empty()) usage_error("--dump-future needs --dump-stages");
   return a;
 }
 
@@ -228,6 +261,48 @@ struct Infer {
              " tasks (0.." + std::to_string(tasks - 1) + ")";
     H = static_cast<size_t>(policy->horizon());
     A = static_cast<size_t>(policy->action_dim());
+    const bool wants_world = a.future_offset > 0 || !a.observed_out.empty() || !a.dump_future.empty();
+    if (wants_world && !policy->has_world_model())
+      return a.weights + " has no world-model head (future.* tensors): --future-offset, --observed-out and "
+             "--dump-future need a file exported from a checkpoint with next_feature_head, mask_token and "
+             "query_pos_embed";
+    std::vector<long> ks = a.dump_future;
+    if (a.future_offset > 0) ks.push_back(a.future_offset);
+    for (long k : ks)
+      if (k > static_cast<long>(H))
+        return "future offset " + std::to_string(k) + " is out of range: the model's horizon is " +
+               std::to_string(H) + " (1.." + std::to_string(H) + ")";
+    return std::nullopt;
+  }
+  // The world model's outputs of the inference just run (each file float32 [patches][encoder dim]).
+  Step write_world_model() {
+    if (a.future_offset == 0 && a.observed_out.empty() && a.dump_future.empty()) return std::nullopt;
+    const auto& cfg = policy->config();
+    const size_t grid = cfg.encoder.image_size / cfg.encoder.patch_size;
+    std::vector<float> feat(grid * grid * cfg.encoder.hidden);
+    std::string err;
+    auto future = [&](long k, const std::string& path) -> Step {
+      const lewam::InferStatus st = policy->predict_future(static_cast<int>(k), feat.data());
+      if (st != lewam::InferStatus::ok)
+        return "predict_future(" + std::to_string(k) + ") failed: " + lewam::to_string(st) +
+               (st == lewam::InferStatus::backend_failed ? ": " + policy->backend_failure() : std::string());
+      if (!write_f32(path, feat, err)) return err;
+      return std::nullopt;
+    };
+    auto observed = [&](const std::string& path) -> Step {
+      const lewam::InferStatus st = policy->observed_features(feat.data());
+      if (st != lewam::InferStatus::ok) return std::string("observed_features failed: ") + lewam::to_string(st);
+      if (!write_f32(path, feat, err)) return err;
+      return std::nullopt;
+    };
+    if (a.future_offset > 0)
+      if (Step e = future(a.future_offset, a.future_out)) return e;
+    if (!a.observed_out.empty())
+      if (Step e = observed(a.observed_out)) return e;
+    for (long k : a.dump_future)
+      if (Step e = future(k, a.dump_dir + "/future_k" + std::to_string(k) + ".f32")) return e;
+    if (!a.dump_future.empty())
+      if (Step e = observed(a.dump_dir + "/observed.f32")) return e;
     return std::nullopt;
   }
   Step load_images() {
@@ -322,7 +397,7 @@ int main(int argc, char** argv) {
   const Args args = parse(argc, argv);
   Infer run(args);
   for (Infer::Step (Infer::*step)() : {&Infer::load_policy, &Infer::load_images, &Infer::read_noise,
-                                       &Infer::read_guidance, &Infer::run}) {
+                                       &Infer::read_guidance, &Infer::run, &Infer::write_world_model}) {
     if (Infer::Step err = (run.*step)()) return fail(*err);
   }
   if (Infer::Step err = run.write_output()) return fail(*err);
