@@ -8,7 +8,8 @@
 #   parity.C.sensitivity         every used tensor / adaLN chunk / stat moves a stage labels: reference
 #   parity.C.int8_smooth         the same for lewam-export --dtype int8 --smooth                   labels: parity;arm64
 #   parity.C.{f32,bf16,int8}     export -> infer --dump-stages -> compare.py, once per CPU kernel path this
-#                                machine has (--isa all: portable, avx2, avx512f, avx512bf16 / neon) labels: parity;arm64
+#                                machine has (--isa all: portable, avx2, avx512f, avx512bf16 / neon), the world
+#                                model's observed / future features included (--future)   labels: parity;arm64
 #   parity.C.export_{f32,bf16}   lewam-export alone: .lwm weights + tables vs oracle    labels: parity
 #   parity.{a,c}.mutation        mutated gate/query/fuse bias must fail at the right stage, key bias must pass
 #   parity.a_fuse_4x4.f32_steps3_shift2  export --steps 3 --shift 2.0 -> infer -> compare  labels: parity
@@ -74,7 +75,7 @@ foreach(cfg IN LISTS LEWAM_PARITY_CONFIGS)
     add_test(NAME parity.${cfg}.${dtype}
              COMMAND ${py} ${CMAKE_CURRENT_SOURCE_DIR}/run_case.py --case ${case_dir}
                      --export $<TARGET_FILE:lewam-export> --infer $<TARGET_FILE:lewam-infer>
-                     --dtype ${dtype} --work ${case_dir}/run ${emulator_arg} --isa all)
+                     --dtype ${dtype} --work ${case_dir}/run ${emulator_arg} --isa all --future)
     set_tests_properties(parity.${cfg}.${dtype} PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
                          LABELS "parity;arm64" TIMEOUT 300)
   endforeach()
@@ -85,7 +86,7 @@ foreach(cfg IN LISTS LEWAM_PARITY_CONFIGS)
       add_test(NAME parity.${cfg}.gles_${dtype}
                COMMAND ${py} ${CMAKE_CURRENT_SOURCE_DIR}/run_case.py --case ${case_dir}
                        --export $<TARGET_FILE:lewam-export> --infer $<TARGET_FILE:lewam-infer>
-                       --dtype ${dtype} --work ${case_dir}/run_gles --backend gles)
+                       --dtype ${dtype} --work ${case_dir}/run_gles --backend gles --future)
       set_tests_properties(parity.${cfg}.gles_${dtype} PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
                            LABELS "gles;parity" TIMEOUT 300)
     endforeach()

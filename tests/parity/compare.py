@@ -9,6 +9,8 @@ Stages (raw little-endian float32, row-major; names are the contract with lewam-
   encoder_input [3][S][S]  encoder_layers [L][P][E]  fused [P][E]  vision_tokens [P][D]
   first_velocity [H][A]    normalized_actions [H][A] actions [H][A]
 encoder_layers holds the captured block outputs with the last replaced by the final-LN output (last_hidden_state).
+--future also compares the world model's outputs (lewam-infer --dump-future): observed [P][E] (observed_features)
+and future_k{K} [P][E] (predict_future(K)) for every K of the case's future_offsets, with the same bounds.
 With fusion off a dump may hold only that last entry ([1][P][E]); it is then compared with the last expected layer.
 
 Bounds, per stage, with scale = max(1, max|expected|):
@@ -98,6 +100,7 @@ def main():
     ap.add_argument("dump_dir")
     ap.add_argument("--actions", default=None, help="ACTIONS.json written by lewam-infer --output")
     ap.add_argument("--mode", choices=sorted(BOUND), default="f32")
+    ap.add_argument("--future", action="store_true", help="also compare observed.f32 and future_k*.f32")
     ap.add_argument("--expected", default="expected",
                     help="expected set inside CASE_DIR (e.g. expected_steps3_shift2 for an export with overrides)")
     args = ap.parse_args()
@@ -112,8 +115,14 @@ def main():
     print(f"parity {case['name']} ({args.mode} weights, {args.expected}/): bound max|err| <= {bound:g} * max(1, max|expected|)")
     print(f"       {'stage':18s} {'shape':>14s} {'max|err|':>10s} {'scale':>8s} {'err/scale':>10s}   worst at")
     first_bad, failed = None, []
-    for s in STAGES:
-        shape = list(case["shapes"][s])
+    stages = list(STAGES)
+    shapes = dict(case["shapes"])
+    if args.future:
+        for name in ["observed"] + [f"future_k{k}" for k in case["future_offsets"]]:
+            stages.append(name)
+            shapes[name] = [case["P"], case["E"]]
+    for s in stages:
+        shape = list(shapes[s])
         exp_dir = args.expected + int8_suffix
         exp = read_f32(os.path.join(args.case_dir, exp_dir, s + ".f32"))
         path = os.path.join(args.dump_dir, s + ".f32")

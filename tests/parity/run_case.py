@@ -9,6 +9,8 @@ usage: run_case.py --case CASE_DIR --export LEWAM_EXPORT --infer LEWAM_INFER --d
                    [--isa NAME|all] (lewam-infer --isa: one CPU kernel path, or every path this CPU has, each
                                      compared with the oracle; default: the path lewam-infer picks)
                    [--backend NAME] (lewam-infer --backend cpu|gles|auto; default cpu)
+                   [--future]       (also the world model: lewam-infer --dump-future with the case's offsets,
+                                     compare.py --future; plain runs only, not with --extra / --guided)
 
 --model skips the export and uses an existing .lwm (e.g. one exported on the host, for a cross-built lewam-infer).
 Standard library only.
@@ -58,7 +60,11 @@ def main():
                     help="a guided_runs entry of case.json: RTC-guided inference, compare with expected_<guided>")
     ap.add_argument("--isa", default=None, help="portable|avx2|avx512f|avx512bf16|neon|neonbf16, or all")
     ap.add_argument("--backend", default="cpu", help="cpu|gles|auto")
+    ap.add_argument("--future", action="store_true", help="also compare the world model's outputs")
     args = ap.parse_args()
+    if args.future and (args.extra or args.guided):
+        print("run_case: --future goes with plain runs only")
+        return 2
     if args.extra and args.guided:
         print("run_case: --extra and --guided are exclusive")
         return 2
@@ -116,6 +122,9 @@ def main():
             cmd += ["--isa", isa]
         if args.dtype == "int8":
             cmd += ["--f32-attention"]
+        future_args = ["--future"] if args.future else []
+        if args.future:
+            cmd += ["--dump-future", ",".join(str(k) for k in case_info["future_offsets"])]
         if isa and args.isa == "all":
             # a path this CPU lacks is skipped (lewam-infer says so and exits 1 before loading anything)
             probe = subprocess.run(emu + [args.infer, "--isa", isa, "--help"], stdout=subprocess.PIPE,
@@ -127,7 +136,7 @@ def main():
         if not run(cmd, "lewam-infer"):
             return 1
         r = subprocess.run([sys.executable, os.path.join(HERE, "compare.py"), case, dump, "--actions", actions,
-                            "--mode", args.dtype, "--expected", expected])
+                            "--mode", args.dtype, "--expected", expected] + future_args)
         if r.returncode != 0:
             print(f"compare FAILED for {sub}")
             return r.returncode
@@ -146,7 +155,8 @@ def main():
             if not run(bcmd, "lewam-infer"):
                 return 1
             r = subprocess.run([sys.executable, os.path.join(HERE, "compare.py"), case, bdump, "--actions",
-                                actions + ".bf16attn.json", "--mode", "int8_bf16attn", "--expected", expected])
+                                actions + ".bf16attn.json", "--mode", "int8_bf16attn", "--expected", expected]
+                               + future_args)
             if r.returncode != 0:
                 print(f"compare FAILED for {sub} (bf16 attention)")
                 return r.returncode

@@ -292,6 +292,12 @@ def position_ids(num_patches: int, grid_w: int, horizon: int) -> torch.Tensor:
     return torch.cat([vis, act], dim=0)
 
 
+def future_position_ids(num_patches: int, grid_w: int, k: int) -> torch.Tensor:
+    """(t, h, w) of the world model's query grid at temporal offset k: patch p -> (k, p // grid_w, p % grid_w)."""
+    p = torch.arange(num_patches, dtype=torch.long)
+    return torch.stack([torch.full_like(p, k), p // grid_w, p % grid_w], dim=-1)
+
+
 def rope_tables(pos: torch.Tensor, split: Tuple[int, int, int], theta: float, dtype) -> Tuple[torch.Tensor, torch.Tensor]:
     """cos/sin [T, dim_head] in the cat(freqs, freqs)-per-chunk layout; angles computed in fp32 as upstream."""
     cos, sin = [], []
@@ -577,7 +583,7 @@ class Predictor:
                    p[f"transformer.layers.{i}.adaLN_modulation.1.bias"])
         return list(m.chunk(6, dim=-1))  # shift_msa, scale_msa, gate_msa, shift_mlp, scale_mlp, gate_mlp
 
-    def _qkv(self, i: int, x: torch.Tensor, shift, scale, rows: slice):
+    def _qkv(self, i: int, x: torch.Tensor, shift, scale, rows: slice, tables=None):
         p, ck = self.p, self.ck
         pre = f"transformer.layers.{i}.attn."
         h = modulate(layer_norm(x, 1e-6), shift, scale)                       # norm1 + modulate
@@ -587,7 +593,7 @@ class Predictor:
         k = rms_norm(k, p[pre + "norm_k.weight"], 1e-6)
         T = x.shape[0]
         q, k, v = (z.view(T, ck.heads, ck.dim_head).transpose(0, 1) for z in (q, k, v))
-        cos, sin = self.cos[rows], self.sin[rows]
+        cos, sin = (self.cos[rows], self.sin[rows]) if tables is None else tables
         return rope_apply(q, cos, sin, ck.split), rope_apply(k, cos, sin, ck.split), v
 
     def _finish(self, i: int, x, o, gate, shift_ff, scale_ff, gate_ff):
@@ -648,6 +654,52 @@ class Predictor:
             o = attention(q, kv_k, kv_v, amask)
             h = self._finish(i, h, o, gm, sf, cf, gf)
         return self.head(h)
+
+
+    # --- world model: upstream predict_future_state_hidden, one query grid at offset k, as a joint sequence ---
+    def future_mask(self, k: int) -> torch.Tensor:  # noqa: D401
+        """The training mask over Z0 (P) | clean A (H) | Q (P): Z0 sees Z0; clean row i sees Z0 and clean[0..i]; the
+        grid sees Z0, clean[0, k) and its whole own grid; nothing else sees the grid."""
+        P, H = self.ck.P, self.ck.H
+        n = P + H + P
+        m = torch.zeros(n, n, dtype=torch.bool)
+        m[:, :P] = True
+        m[P:P + H, P:P + H] = torch.tril(torch.ones(H, H, dtype=torch.bool))
+        m[P + H:, P:P + k] = True
+        m[P + H:, P + H:] = True
+        return m
+
+    def predict_future(self, z0: torch.Tensor, clean_x: torch.Tensor, task: int, k: int,
+                       rope_offset: Optional[int] = None, seen: Optional[int] = None) -> torch.Tensor:
+        """Predicted final-layer LayerNorm'd I-JEPA features [P, E] of the frame k action rows ahead: Z0 | the
+        denoised chunk through action_proj (clean actions) | mask_token + query_pos_embed, every row conditioned on
+        TimeEmb(0) + task, RoPE (i, -1, -1) for clean action i and (k, h, w) for the grid; transformer.norm on the
+        grid rows, then next_feature_head. rope_offset / seen (the parity cases' sensitivity check only): the grid's
+        RoPE t / the number of clean actions it sees, when they are to differ from k."""
+        ck, p = self.ck, self.p
+        P, H = ck.P, ck.H
+        if not 1 <= k <= H:
+            raise ValueError(f"future offset {k} outside [1, {H}]")
+        a = mlp(clean_x.to(self.dtype), p, "action_proj")
+        q = p["mask_token"].reshape(1, -1) + p["query_pos_embed"].reshape(P, -1)
+        h = torch.cat([z0, a, q], dim=0)
+        c = self.cond(0.0, task).expand(h.shape[0], -1)
+        t = k if rope_offset is None else rope_offset
+        pos = torch.cat([position_ids(P, ck.grid_w, H), future_position_ids(P, ck.grid_w, t)], dim=0)
+        tables = rope_tables(pos, ck.split, ck.theta, self.dtype)
+        mask = self.future_mask(k if seen is None else seen)
+        for i in range(ck.depth):
+            sm, cm, gm, sf, cf, gf = self._mod(i, c)
+            qq, kk, vv = self._qkv(i, h, sm, cm, slice(None), tables)
+            o = attention(qq, kk, vv, mask)
+            h = self._finish(i, h, o, gm, sf, cf, gf)
+        g = layer_norm(h[P + H:], 1e-5, p["transformer.norm.weight"], p["transformer.norm.bias"])
+        return mlp(g, p, "next_feature_head")
+
+
+def future_offsets(H: int) -> List[int]:
+    """The offsets the parity cases check: 1, 8, 24, 32 where the horizon has them, plus H/2 and H."""
+    return sorted({k for k in (1, 8, 24, 32) if k <= H} | {max(1, H // 2), H})
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -733,8 +785,9 @@ def guided_velocity(u: torch.Tensor, a_tau: torch.Tensor, tau: float, y: torch.T
 
 def action_stages(ck: Checkpoint, fused: torch.Tensor, task: int, noise: np.ndarray, steps: Optional[int] = None,
                   shift: float = 1.0, path: str = "cached", dtype=torch.float32,
-                  guidance: Optional[Guidance] = None) -> Dict[str, torch.Tensor]:
-    """Fused tokens -> vision_proj -> prefill -> Euler steps (optionally RTC-guided) -> de-normalised chunk."""
+                  guidance: Optional[Guidance] = None, world_model: bool = False) -> Dict[str, torch.Tensor]:
+    """Fused tokens -> vision_proj -> prefill -> Euler steps (optionally RTC-guided) -> de-normalised chunk;
+    world_model: also the future pass's predicted features future_k{K} for K in future_offsets(H)."""
     if not (0 <= task < int(ck.pcfg["num_tasks"])):
         raise ValueError(f"task {task} out of range")
     steps = ck.steps if steps is None else steps
@@ -771,15 +824,18 @@ def action_stages(ck: Checkpoint, fused: torch.Tensor, task: int, noise: np.ndar
     out["velocities"] = torch.stack(velocities, dim=0)
     out["normalized_actions"] = x
     out["actions"] = x * std + mean
+    if world_model and "mask_token" in ck.pred:
+        for k in future_offsets(ck.H):
+            out[f"future_k{k}"] = pred.predict_future(z0, x, task, k)
     return out
 
 
 def run_pipeline(ck: Checkpoint, head: torch.Tensor, left: torch.Tensor, right: torch.Tensor, task: int,
                  noise: np.ndarray, steps: Optional[int] = None, shift: float = 1.0, path: str = "cached",
-                 dtype=torch.float32) -> Dict[str, torch.Tensor]:
+                 dtype=torch.float32, world_model: bool = False) -> Dict[str, torch.Tensor]:
     """One observation -> one chunk. Returns every stage named as in expected/ (plus a few extras)."""
     out = vision_stages(ck, head, left, right, dtype)
-    out.update(action_stages(ck, out["fused"], task, noise, steps, shift, path, dtype))
+    out.update(action_stages(ck, out["fused"], task, noise, steps, shift, path, dtype, world_model=world_model))
     return out
 
 

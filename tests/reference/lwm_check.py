@@ -157,6 +157,21 @@ def main():
     want["sched.t"] = (sc.timesteps.numpy(), False)
     want["action.mean"] = (ck.mean, False)
     want["action.std"] = (ck.std, False)
+    # the world model's tensors (the case checkpoints carry the upstream head and query tokens)
+    want["future.mask_token"] = (p["mask_token"].reshape(-1), False)
+    want["future.query_pos"] = (p["query_pos_embed"].reshape(ck.P, -1), False)
+    want["future.head.fc1.w"] = (p["next_feature_head.net.0.weight"], True)
+    want["future.head.fc1.b"] = (p["next_feature_head.net.0.bias"], False)
+    want["future.head.fc2.w"] = (p["next_feature_head.net.3.weight"], True)
+    want["future.head.fc2.b"] = (p["next_feature_head.net.3.bias"], False)
+    gpos = torch.cat([ref.future_position_ids(ck.P, ck.grid_w, k) for k in range(1, ck.H + 1)], 0)
+    cos, sin = [], []
+    for axis, d in enumerate(ck.split):
+        ang = torch.outer(gpos[:, axis].to(torch.float32), ref.rope_inv_freq(d, ck.theta))
+        cos.append(ang.cos())
+        sin.append(ang.sin())
+    want["future.rope.cos"] = (torch.cat(cos, 1).numpy(), False)
+    want["future.rope.sin"] = (torch.cat(sin, 1).numpy(), False)
 
     # tables computed (not copied) by the exporter get a float tolerance; copied tensors must be bit-exact
     computed_tol = {"fuse.weights": 1e-6, "time.emb": 1e-5, "rope.cos": 1e-6, "rope.sin": 1e-6,

@@ -48,6 +48,7 @@ BF16_MATRIX_SUFFIXES_ENC = (
 BF16_MATRIX_PRED = (
     "vision_proj.net.0.weight", "vision_proj.net.3.weight", "action_proj.net.0.weight", "action_proj.net.3.weight",
     "action_head.net.0.weight", "action_head.net.3.weight",
+    "next_feature_head.net.0.weight", "next_feature_head.net.3.weight",
 )
 BF16_MATRIX_PRED_BLOCK = ("adaLN_modulation.1.weight", "attn.to_qkv.weight", "attn.to_out.0.weight",
                           "mlp.net.0.weight", "mlp.net.3.weight")
@@ -127,15 +128,15 @@ def predictor_tensors(r: Rand, cfg: dict) -> dict:
         "time_embedder.net.0.bias": r.vec(4 * D, 0.3),
         "time_embedder.net.2.weight": r.lin(D, 4 * D, 1.0),
         "time_embedder.net.2.bias": r.vec(D, 0.2),
-        "mask_token": r.normal((1, 1, D), 1.0),             # unused at inference
-        "query_pos_embed": r.normal((1, P, D), 0.02),       # unused at inference
+        "mask_token": r.normal((1, 1, D), 1.0),             # the world model's query tokens
+        "query_pos_embed": r.normal((1, P, D), 0.02),
         "transformer.norm.weight": r.lnw(D),
         "transformer.norm.bias": r.vec(D, 0.1),
     }
     t.update(mlp_t("action_proj", A, 4 * D, D))
     t.update(mlp_t("vision_proj", E, 4 * D, D))
     t.update(mlp_t("action_head", D, 4 * D, A, 1.0, 1.0))
-    t.update(mlp_t("next_feature_head", D, 4 * D, E))       # unused at inference
+    t.update(mlp_t("next_feature_head", D, 4 * D, E))       # the world model's head
     for i in range(pr["depth"]):
         p = f"transformer.layers.{i}."
         bias = r.vec(6 * D, 0.3)
@@ -191,10 +192,17 @@ def write_f32(path: str, t: torch.Tensor) -> None:
     np.ascontiguousarray(t.detach().to(torch.float32).numpy()).astype("<f4").tofile(path)
 
 
-def write_expected(d: str, stages: dict) -> None:
+def write_expected(d: str, stages: dict, futures: bool = False) -> None:
+    """The stages of ref.STAGES; with futures also the world model's: observed.f32 (the encoder's final LN output,
+    what observed_features returns) and future_k{K}.f32 for each offset the oracle computed."""
     os.makedirs(d, exist_ok=True)
     for s in ref.STAGES:
         write_f32(os.path.join(d, s + ".f32"), stages[s])
+    if futures:
+        write_f32(os.path.join(d, "observed.f32"), stages["encoder_layers"][-1])
+        for name, t in stages.items():
+            if name.startswith("future_k"):
+                write_f32(os.path.join(d, name + ".f32"), t)
     with open(os.path.join(d, "ACTIONS.json"), "w") as f:
         json.dump({"actions": stages["actions"].tolist()}, f)
 
@@ -301,15 +309,15 @@ def main() -> int:
     # --- oracle, run from the files just written (the same bytes the exporter reads) ---
     ckpt = ref.load_checkpoint(ck)
     imgs = [ref.load_png(os.path.join(out, n + ".png")) for n in ("head", "left", "right")]
-    st = ref.run_pipeline(ckpt, *imgs, task, noise, path="cached")
+    st = ref.run_pipeline(ckpt, *imgs, task, noise, path="cached", world_model=True)
     full = ref.run_pipeline(ckpt, *imgs, task, noise, path="full")
-    write_expected(os.path.join(out, "expected"), st)
+    write_expected(os.path.join(out, "expected"), st, futures=True)
 
     bf = ref.load_checkpoint(ck)
     bf.enc = {k: (ref.round_bf16(v) if is_packed_matrix_enc(k) else v) for k, v in bf.enc.items()}
     bf.pred = {k: (ref.round_bf16(v) if is_packed_matrix_pred(k) else v) for k, v in bf.pred.items()}
-    st_bf = ref.run_pipeline(bf, *imgs, task, noise, path="cached")
-    write_expected(os.path.join(out, "expected_bf16w"), st_bf)
+    st_bf = ref.run_pipeline(bf, *imgs, task, noise, path="cached", world_model=True)
+    write_expected(os.path.join(out, "expected_bf16w"), st_bf, futures=True)
 
     # int8 files: the oracle with the same fake quantization (lewam_ref.qlinear), expected_int8/; with the bf16
     # attention of the paths that multiply bf16 natively, expected_int8_bf16attn/; exported with --smooth, the oracle
@@ -322,10 +330,10 @@ def main() -> int:
         for suffix, bf16_attention in (("", False), ("_bf16attn", True)):
             ref.INT8, ref.BF16_ATTENTION = True, bf16_attention
             try:
-                st_q = ref.run_pipeline(model, *imgs, task, noise, path="cached")
+                st_q = ref.run_pipeline(model, *imgs, task, noise, path="cached", world_model=model is ckpt)
             finally:
                 ref.INT8, ref.BF16_ATTENTION = False, False
-            write_expected(os.path.join(out, name + suffix), st_q)
+            write_expected(os.path.join(out, name + suffix), st_q, futures=model is ckpt)
 
     # Extra expected sets for exporter overrides (lewam-export --steps N --shift S): expected_<name>/
     extras = {"smooth": {"export_args": ["--smooth"]}}  # int8 only (parity.C.int8_smooth)
@@ -386,6 +394,7 @@ def main() -> int:
                    "actions": [H, A]},
         "sigmas": [float(v) for v in sched.sigmas], "timesteps": [float(v) for v in sched.timesteps],
         "rope_split": list(ckpt.split),
+        "future_offsets": ref.future_offsets(H),
         "extra_runs": extras,
         "guided_runs": guided,
     }
@@ -416,6 +425,32 @@ def main() -> int:
                 ok = False
         if not dg < 0.5 * du:
             print(f"FAIL: guided run {name} does not pull the committed rows toward the target", file=sys.stderr)
+            ok = False
+    # World model: the grid at offset k must not see clean actions >= k (the mask, exactly), and a runtime with the
+    # grid's RoPE offset or its clean-action window off by one must fail parity (>= 10x the f32 bound).
+    pred = ref.Predictor(ckpt)
+    z0, xs = st["vision_tokens"], st["normalized_actions"]
+    for k in ref.future_offsets(H):
+        base = pred.predict_future(z0, xs, task, k)
+        ok &= rel(base, st[f"future_k{k}"]) == 0.0
+        msg = []
+        if k < H:
+            bumped = xs.clone()
+            bumped[k:] += 1.0
+            leak = rel(pred.predict_future(z0, bumped, task, k), base)
+            msg.append(f"clean rows >= k change it by {leak:.1e}")
+            ok &= leak == 0.0
+        moves = {}
+        for name, kw in (("rope offset - 1", {"rope_offset": k - 1}), ("rope offset + 1", {"rope_offset": k + 1}),
+                         ("sees k - 1 actions", {"seen": k - 1}), ("sees k + 1 actions", {"seen": k + 1})):
+            if kw.get("seen", 1) < 0 or kw.get("seen", 0) > H:
+                continue
+            moves[name] = rel(pred.predict_future(z0, xs, task, k, **kw), base)
+        weak = {n: m for n, m in moves.items() if m < 1e-3}
+        msg.append(", ".join(f"{n} moves it by {m:.1e}" for n, m in moves.items()))
+        print(f"  future k={k}: max|x| {float(base.abs().max()):.3f}; " + "; ".join(msg))
+        if weak:
+            print(f"FAIL: future k={k}: a runtime with {', '.join(weak)} would pass parity", file=sys.stderr)
             ok = False
     drift = st["normalized_actions"] - torch.from_numpy(noise)
     print(f"  |x_final - noise| max {float(drift.abs().max()):.3f}, |noise| max {float(np.abs(noise).max()):.3f}")
