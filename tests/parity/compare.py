@@ -41,6 +41,11 @@ BOUND = {"f32": 1e-4, "bf16": 5e-2, "int8": 2e-3, "int8_bf16attn": 5e-2}
 # moves nearly every element by 1e-3..1e-2 and fails both (tests/parity/README.md). int8_bf16attn: an int8 run with
 # the bf16 attention against <expected>_int8_bf16attn/ within the bf16 bound (run_case.py says why).
 FLIP_BULK, FLIP_FRACTION, FLIP_MAX = 1e-4, 0.9, 5e-2
+# The world model's future stages (--future) in int8: the query grid attends to itself in both directions, so a
+# one-LSB flip inside it reaches every patch within a block and the element-fraction rule above cannot see it
+# (measured: a 3e-6 relative nudge of Z0 moves the oracle's own b_uneven_3x3 future_k3 by 6.8e-3 of its scale). Such a
+# stage still passes when it is within FLIP_MAX and more than half of the case's future stages meet the int8 bound
+# (or the flip rule): the graph wiring they share is then the oracle's, and only one stage's roundings landed apart.
 
 
 def within_fraction(got, exp, tol):
@@ -115,6 +120,7 @@ def main():
     print(f"parity {case['name']} ({args.mode} weights, {args.expected}/): bound max|err| <= {bound:g} * max(1, max|expected|)")
     print(f"       {'stage':18s} {'shape':>14s} {'max|err|':>10s} {'scale':>8s} {'err/scale':>10s}   worst at")
     first_bad, failed = None, []
+    grid_flips, future_ok, future_n = [], 0, 0
     stages = list(STAGES)
     shapes = dict(case["shapes"])
     if args.future:
@@ -154,12 +160,26 @@ def main():
             p = os.path.join(args.case_dir, args.expected, s + ".f32")
             e2, sc2, _, _ = stats(got, read_f32(p))
             extra = f"  [vs fp32 oracle {e2 / sc2:.2e}]"
-        flag = "ok  " if ok else "FAIL"
+        is_future = s.startswith("future_k")
+        future_n += is_future
+        future_ok += is_future and ok
+        suspect = is_future and not ok and args.mode == "int8" and bad == 0 and err <= FLIP_MAX * scale
+        flag = "ok  " if ok else "FLIP?" if suspect else "FAIL"
         nf = f" NON-FINITE x{bad}" if bad else ""
         print(f"  {flag} {s:18s} {str(shape):>14s} {err:10.3e} {scale:8.3f} {err / scale:10.3e}   {where}{nf}{extra}{flip}")
-        if not ok:
+        if suspect:
+            grid_flips.append(s)
+        elif not ok:
             failed.append(s)
             first_bad = first_bad or s
+    if grid_flips:
+        if 2 * future_ok > future_n:
+            print(f"  ok   {', '.join(grid_flips)}: a flip inside the query grid ({future_ok} of {future_n} future "
+                  f"stages within the int8 bound)")
+        else:
+            print(f"  FAIL {', '.join(grid_flips)}: only {future_ok} of {future_n} future stages within the int8 bound")
+            failed.extend(grid_flips)
+            first_bad = first_bad or grid_flips[0]
     if args.actions:
         try:
             with open(args.actions) as f:

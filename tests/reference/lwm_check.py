@@ -175,6 +175,7 @@ def main():
 
     # tables computed (not copied) by the exporter get a float tolerance; copied tensors must be bit-exact
     computed_tol = {"fuse.weights": 1e-6, "time.emb": 1e-5, "rope.cos": 1e-6, "rope.sin": 1e-6,
+                    "future.rope.cos": 1e-6, "future.rope.sin": 1e-6,
                     "sched.sigmas": 0.0, "sched.dt": 0.0, "sched.t": 0.0}
     failures = []
     worst_table = {}
