@@ -20,8 +20,9 @@
 # plus parity.oracle_crosscheck (resize, norms, schedule, RoPE table, safetensors)     labels: reference
 set(LEWAM_REF_DIR ${CMAKE_CURRENT_SOURCE_DIR}/../reference)
 set(LEWAM_PARITY_OUT ${CMAKE_BINARY_DIR}/parity)
-set(LEWAM_PARITY_CONFIGS "a_fuse_4x4;b_uneven_3x3;c_nofuse_patch7;d_h1_odd;e_grid2x8" CACHE STRING
-    "parity case configs (tests/reference/configs/<name>.json); e_grid2x8 is opt-in, see its comment")
+set(LEWAM_PARITY_CONFIGS "a_fuse_4x4;b_uneven_3x3;c_nofuse_patch7;d_h1_odd;e_grid2x8;f_h32_future" CACHE STRING
+    "parity case configs (tests/reference/configs/<name>.json); e_grid2x8 is opt-in, see its comment; f_h32_future
+    gives the world model's offsets 24 and 32 on a tiny model")
 
 # The oracle needs Debian's python3-torch, which lives only behind /usr/bin/python3 (the python3 on PATH has no torch).
 find_program(LEWAM_REFERENCE_PYTHON NAMES python3 PATHS /usr/bin NO_DEFAULT_PATH NO_CMAKE_FIND_ROOT_PATH
