@@ -80,8 +80,13 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
       FUZZ_CHECK(std::memcmp(t.data, bytes.data() + t.offset, t.nbytes) == 0, "tensor %s bytes differ from the file",
                  t.name.c_str());
     }
+    // the optional world-model group is all or none
+    bool world_model = false;
+    for (const TensorSpec& spec : expected_tensors(w.config()))
+      world_model = world_model || (spec.optional && w.find(spec.name));
     for (const TensorSpec& spec : expected_tensors(w.config())) {
       const TensorView* t = w.find(spec.name);
+      if (!t && spec.optional && !world_model) continue;
       FUZZ_CHECK(t != nullptr, "expected tensor %s missing from an accepted file", spec.name.c_str());
       FUZZ_CHECK(t->dtype == spec.dtype && t->layout == spec.layout && t->ndim == spec.shape.size(),
                  "tensor %s dtype/layout/rank differ from the config's table", spec.name.c_str());
