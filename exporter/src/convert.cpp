@@ -77,7 +77,7 @@ Result<ExportReport> export_model(Checkpoint& ck, const std::string& out_path, c
 
   // The world-model group is written when the checkpoint has all of its upstream tensors, else left out whole (the
   // file then loads without a world model).
-  const bool world_model = [&] {
+  const bool world_model = opt.world_model && [&] {
     const auto& pm = src_info[static_cast<int>(Component::predictor)];
     for (const char* up : {"mask_token", "query_pos_embed", "next_feature_head.net.0.weight",
                            "next_feature_head.net.0.bias", "next_feature_head.net.3.weight", "next_feature_head.net.3.bias"})

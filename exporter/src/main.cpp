@@ -18,12 +18,13 @@ namespace {
 void usage(FILE* f) {
   std::fputs(
       "usage: lewam-export CHECKPOINT_DIR -o MODEL.lwm [--dtype f32|bf16|int8] [--steps N] [--shift S]\n"
-      "                    [--action-mode absolute|delta] [--execute-steps N] [--smooth]\n"
+      "                    [--action-mode absolute|delta] [--execute-steps N] [--smooth] [--no-world-model]\n"
       "       lewam-export --synthetic full|tiny [--seed N] [--synthetic-outliers GAIN] [--dtype f32|bf16|int8]\n"
       "                    [--steps N] [--shift S] -o MODEL.lwm\n"
       "CHECKPOINT_DIR is the upstream diffusers layout: model_index.json, predictor/{config.json,\n"
       "diffusion_pytorch_model.safetensors}, vision_encoder/{config.json,model.safetensors},\n"
-      "scheduler/scheduler_config.json, stats/dataset_stats.json.\n",
+      "scheduler/scheduler_config.json, stats/dataset_stats.json.\n"
+      "--no-world-model: leave out the future.* tensors (format 1.0 / 1.1, for runtimes without the world model).\n",
       f);
 }
 
@@ -101,6 +102,8 @@ int main(int argc, char** argv) {
       if (synthetic != "full" && synthetic != "tiny") bad(synthetic.c_str(), "full or tiny");
     } else if (a == "--smooth") {
       opt.smooth = true;
+    } else if (a == "--no-world-model") {
+      opt.world_model = false;
     } else if (a == "--synthetic-outliers") {
       std::string err;
       if (!lewam::cli::parse_double(a, value("GAIN"), 1.0, 1000.0, outliers, err)) {

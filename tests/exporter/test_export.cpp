@@ -310,15 +310,16 @@ TEST_F(ExportTest, WorldModelTensorsAreCopiedAndTheirRopeTableFollowsTheGrids) {
   }
 }
 
-// A checkpoint without the head (or with only part of it) exports without the group: the file stays 1.0 (f32) /
-// 1.1 (int8), byte-compatible with older readers.
+// A checkpoint without the head (or with only part of it), or --no-world-model, exports without the group: the file
+// stays 1.0 (f32) / 1.1 (int8), byte-compatible with older readers.
 TEST_F(ExportTest, WithoutTheWholeHeadTheFileHasNoWorldModelTensors) {
-  for (int variant = 0; variant < 2; ++variant)
+  for (int variant = 0; variant < 3; ++variant)
     for (WeightDtype dt : {WeightDtype::f32, WeightDtype::int8}) {
       TinySpec s;
-      if (variant == 0) s.include_unused = false;
-      else s.drop = {"next_feature_head.net.3.bias"};
       ExportOptions o;
+      if (variant == 0) s.include_unused = false;
+      else if (variant == 1) s.drop = {"next_feature_head.net.3.bias"};
+      else o.world_model = false;
       o.dtype = dt;
       Exported e = run(s, o);
       ASSERT_TRUE(e.error.empty()) << e.error;

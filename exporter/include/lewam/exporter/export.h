@@ -68,6 +68,9 @@ struct ExportOptions {
   // g, b /= s and W[:, j] *= s (the same function in f32). Moves the activation outlier channels that the LayerNorm
   // gains make into the weights, whose per-channel scales absorb them (docs/format.md "int8 files").
   bool smooth = false;
+  // Write the world-model group (future.*) when the checkpoint has its tensors. false: leave it out, so the file is
+  // 1.0 / 1.1 and loads in runtimes that predate the group (docs/format.md §7).
+  bool world_model = true;
 };
 
 // Parses and cross-checks every config; the error lists all problems found.
