@@ -48,6 +48,7 @@ class Exporter {
         src_info_[static_cast<int>(c)][t.name] = &t;
         rep_.checkpoint_parameters += elements(t.shape);
       }
+    if (!world_model()) std::erase_if(specs_, [](const format::TensorSpec& s) { return s.optional; });
     rep_.config = cfg;
   }
   Result<ExportReport> run(const std::string& out_path);
@@ -62,6 +63,17 @@ class Exporter {
   Status read_aux(Component c, const std::string& name, std::vector<float>& dst);
   Status readp(const std::string& name, uint64_t at = 0) { return read(Component::predictor, name, at); }
   Status reade(const std::string& name, uint64_t at = 0) { return read(Component::encoder, name, at); }
+  // The world-model group is written when the checkpoint has all of its upstream tensors, else left out whole (the
+  // file then loads without a world model).
+  bool world_model() const {
+    if (!opt_.world_model) return false;
+    const auto& pm = src_info_[static_cast<int>(Component::predictor)];
+    for (const char* up : {"mask_token", "query_pos_embed", "next_feature_head.net.0.weight",
+                           "next_feature_head.net.0.bias", "next_feature_head.net.3.weight",
+                           "next_feature_head.net.3.bias"})
+      if (!pm.count(up)) return false;
+    return true;
+  }
   Status fill(const std::string& n);
   Status fill_encoder(const std::string& n);
   std::optional<Status> fill_predictor(const std::string& n);
@@ -82,7 +94,7 @@ class Exporter {
   const EulerSchedule& sched_;
   TensorSource& src_;
   const bool qkv_bias_;
-  const std::vector<format::TensorSpec> specs_;
+  std::vector<format::TensorSpec> specs_;
   std::unordered_map<std::string, const SourceTensorInfo*> src_info_[2];
   ExportReport rep_;
   std::vector<float> logical_;  // the output tensor being built, fp32 logical values
@@ -178,6 +190,10 @@ std::optional<Status> Exporter::fill_predictor(const std::string& n) {
   if (n == "fuse.post.b") return readp("vision_fuser.post_fusion_norm.bias");
   for (auto [ours, up] : {std::pair{"vproj.", "vision_proj."}, {"aproj.", "action_proj."}, {"ahead.", "action_head."}})
     if (starts(ours)) return wb(std::string(up) + (n.compare(6, 3, "fc1") == 0 ? "net.0" : "net.3"));
+  // the world model (optional group): the future-feature head and its query tokens
+  if (starts("future.head.")) return wb(std::string("next_feature_head.") + (n.compare(12, 3, "fc1") == 0 ? "net.0" : "net.3"));
+  if (n == "future.mask_token") return readp("mask_token");
+  if (n == "future.query_pos") return readp("query_pos_embed");
   if (n == "task_embed") return readp("task_embed.weight");
   if (n == "pred.norm.w") return readp("transformer.norm.weight");
   if (n == "pred.norm.b") return readp("transformer.norm.bias");
@@ -212,10 +228,13 @@ Status Exporter::fill_tables(const std::string& n) {
                      logical_.data() + uint64_t(k + 1) * D);
     return Status::ok();
   }
-  if (n == "rope.cos" || n == "rope.sin") {
+  if (n == "rope.cos" || n == "rope.sin" || n == "future.rope.cos" || n == "future.rope.sin") {
     std::vector<float> c, s;
-    rope_tables(cfg_, c, s);
-    const auto& v = n == "rope.cos" ? c : s;
+    if (n.rfind("future.", 0) == 0)
+      future_rope_tables(cfg_, c, s);
+    else
+      rope_tables(cfg_, c, s);
+    const auto& v = n.size() > 3 && n.compare(n.size() - 3, 3, "cos") == 0 ? c : s;
     std::copy(v.begin(), v.end(), logical_.begin());
     return Status::ok();
   }

@@ -18,7 +18,7 @@ namespace {
 void usage(FILE* f) {
   std::fputs(
       "usage: lewam-export CHECKPOINT_DIR -o MODEL.lwm [--dtype f32|bf16|int8] [--steps N] [--shift S]\n"
-      "                    [--action-mode absolute|delta] [--execute-steps N] [--smooth]\n"
+      "                    [--action-mode absolute|delta] [--execute-steps N] [--smooth] [--no-world-model]\n"
       "                    [--stats DATASET_STATS.json] [--encoder IJEPA_DIR] [--tasks TASK_NAME_TO_ID.json]\n"
       "       lewam-export --synthetic full|tiny [--seed N] [--synthetic-outliers GAIN] [--dtype f32|bf16|int8]\n"
       "                    [--steps N] [--shift S] -o MODEL.lwm\n"
@@ -27,7 +27,8 @@ void usage(FILE* f) {
       "scheduler/scheduler_config.json, stats/dataset_stats.json. A component's safetensors may be sharded\n"
       "(NAME.safetensors.index.json and its shards). --stats replaces stats/dataset_stats.json, --encoder\n"
       "vision_encoder/ (a transformers I-JEPA folder); --tasks stores the task names of a task_name_to_id.json\n"
-      "in the file, so the tools and Python accept --task NAME as well as --task ID.\n",
+      "in the file, so the tools and Python accept --task NAME as well as --task ID.\n"
+      "--no-world-model: leave out the future.* tensors (for runtimes that predate the world model).\n",
       f);
 }
 
@@ -112,6 +113,8 @@ int main(int argc, char** argv) {
       copt.tasks = value("task_name_to_id.json");
     } else if (a == "--smooth") {
       opt.smooth = true;
+    } else if (a == "--no-world-model") {
+      opt.world_model = false;
     } else if (a == "--synthetic-outliers") {
       std::string err;
       if (!lewam::cli::parse_double(a, value("GAIN"), 1.0, 1000.0, outliers, err)) {

@@ -8,7 +8,8 @@
 #   parity.C.sensitivity         every used tensor / adaLN chunk / stat moves a stage labels: reference
 #   parity.C.int8_smooth         the same for lewam-export --dtype int8 --smooth                   labels: parity;arm64
 #   parity.C.{f32,bf16,int8}     export -> infer --dump-stages -> compare.py, once per CPU kernel path this
-#                                machine has (--isa all: portable, avx2, avx512f, avx512bf16 / neon) labels: parity;arm64
+#                                machine has (--isa all: portable, avx2, avx512f, avx512bf16 / neon), the world
+#                                model's observed / future features included (--future)   labels: parity;arm64
 #   parity.C.export_{f32,bf16}   lewam-export alone: .lwm weights + tables vs oracle    labels: parity
 #   parity.{a,c}.mutation        mutated gate/query/fuse bias must fail at the right stage, key bias must pass
 #   parity.a_fuse_4x4.f32_steps3_shift2  export --steps 3 --shift 2.0 -> infer -> compare  labels: parity
@@ -19,8 +20,9 @@
 # plus parity.oracle_crosscheck (resize, norms, schedule, RoPE table, safetensors)     labels: reference
 set(LEWAM_REF_DIR ${CMAKE_CURRENT_SOURCE_DIR}/../reference)
 set(LEWAM_PARITY_OUT ${CMAKE_BINARY_DIR}/parity)
-set(LEWAM_PARITY_CONFIGS "a_fuse_4x4;b_uneven_3x3;c_nofuse_patch7;d_h1_odd;e_grid2x8" CACHE STRING
-    "parity case configs (tests/reference/configs/<name>.json); e_grid2x8 is opt-in, see its comment")
+set(LEWAM_PARITY_CONFIGS "a_fuse_4x4;b_uneven_3x3;c_nofuse_patch7;d_h1_odd;e_grid2x8;f_h32_future" CACHE STRING
+    "parity case configs (tests/reference/configs/<name>.json); e_grid2x8 is opt-in, see its comment; f_h32_future
+    gives the world model's offsets 24 and 32 on a tiny model")
 
 # The oracle needs Debian's python3-torch, which lives only behind /usr/bin/python3 (the python3 on PATH has no torch).
 find_program(LEWAM_REFERENCE_PYTHON NAMES python3 PATHS /usr/bin NO_DEFAULT_PATH NO_CMAKE_FIND_ROOT_PATH
@@ -74,7 +76,7 @@ foreach(cfg IN LISTS LEWAM_PARITY_CONFIGS)
     add_test(NAME parity.${cfg}.${dtype}
              COMMAND ${py} ${CMAKE_CURRENT_SOURCE_DIR}/run_case.py --case ${case_dir}
                      --export $<TARGET_FILE:lewam-export> --infer $<TARGET_FILE:lewam-infer>
-                     --dtype ${dtype} --work ${case_dir}/run ${emulator_arg} --isa all)
+                     --dtype ${dtype} --work ${case_dir}/run ${emulator_arg} --isa all --future)
     set_tests_properties(parity.${cfg}.${dtype} PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
                          LABELS "parity;arm64" TIMEOUT 300)
   endforeach()
@@ -85,7 +87,7 @@ foreach(cfg IN LISTS LEWAM_PARITY_CONFIGS)
       add_test(NAME parity.${cfg}.gles_${dtype}
                COMMAND ${py} ${CMAKE_CURRENT_SOURCE_DIR}/run_case.py --case ${case_dir}
                        --export $<TARGET_FILE:lewam-export> --infer $<TARGET_FILE:lewam-infer>
-                       --dtype ${dtype} --work ${case_dir}/run_gles --backend gles)
+                       --dtype ${dtype} --work ${case_dir}/run_gles --backend gles --future)
       set_tests_properties(parity.${cfg}.gles_${dtype} PROPERTIES FIXTURES_REQUIRED parity_case_${cfg}
                            LABELS "gles;parity" TIMEOUT 300)
     endforeach()

@@ -102,7 +102,7 @@ def test_task_names_from_the_file(tmp_path, tool, demo):
     assert r.returncode == 0, r.stderr
     named = lewam.inspect(str(out))
     assert named["task_names"] == list(names) and named["header"]["version"] == "1.2"
-    assert info["task_names"] == [] and info["header"]["version"] == "1.0"
+    assert info["task_names"] == [] and info["header"]["version"] == "1.2"  # the world model's tensors, no names
     p = lewam.Policy(str(out), backend="cpu")
     imgs, noise = images(2), p.draw_noise()
     assert p.infer(*imgs, "task_c", noise=noise).tobytes() == p.infer(*imgs, 2, noise=noise).tobytes()

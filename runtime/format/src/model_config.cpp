@@ -191,7 +191,7 @@ std::vector<TensorSpec> expected_tensors(const ModelConfig& cfg) {
   // velocity, too few channels for a per-row int8 scale to be harmless (docs/performance.md, fidelity).
   auto alinear = [&](const std::string& base, uint64_t n, uint64_t k) {
     if (!int8) return linear(base, n, k);
-    t.push_back({base + ".w", DType::bf16, Layout::panel16, {n, k}, DType::f32});
+    t.push_back({base + ".w", DType::bf16, Layout::panel16, {n, k}, false, DType::f32});
     vec(base + ".b", {n});
   };
   alinear("aproj.fc1", 4 * D, A);
@@ -221,6 +221,15 @@ std::vector<TensorSpec> expected_tensors(const ModelConfig& cfg) {
   vec("sched.t", {S});
   vec("action.mean", {A});
   vec("action.std", {A});
+  // The world-model group (optional, all or none): the predictor's future-feature head and its query tokens.
+  const size_t first_optional = t.size();
+  vec("future.mask_token", {D});
+  vec("future.query_pos", {P, D});
+  linear("future.head.fc1", 4 * D, D);
+  linear("future.head.fc2", E, 4 * D);
+  vec("future.rope.cos", {H * P, p.dim_head / 2});
+  vec("future.rope.sin", {H * P, p.dim_head / 2});
+  for (size_t i = first_optional; i < t.size(); ++i) t[i].optional = true;
   return t;
 }
 

@@ -81,6 +81,9 @@ struct ExportOptions {
   // g, b /= s and W[:, j] *= s (the same function in f32). Moves the activation outlier channels that the LayerNorm
   // gains make into the weights, whose per-channel scales absorb them (docs/format.md "int8 files").
   bool smooth = false;
+  // Write the world-model group (future.*) when the checkpoint has its tensors. false: leave it out, so the file is
+  // 1.0 / 1.1 and loads in runtimes that predate the group (docs/format.md §7).
+  bool world_model = true;
 };
 
 // Parses and cross-checks every config; the error lists all problems found.
@@ -114,6 +117,9 @@ Result<EulerSchedule> flow_match_euler_schedule(uint32_t steps, double shift, co
 
 // rope.cos / rope.sin, [P + H][dim_head/2] each.
 void rope_tables(const ModelConfig& cfg, std::vector<float>& cos, std::vector<float>& sin);
+// The world model's query grids: row (k−1)·P + p = position (k, p / grid_w, p % grid_w) for offsets k = 1..H, with
+// the arithmetic of rope_tables.
+void future_rope_tables(const ModelConfig& cfg, std::vector<float>& cos, std::vector<float>& sin);
 
 // TimeEmb(t) = W2·SiLU(W0·[cos(t·f), sin(t·f)] + b0) + b2; W0 [4D, F], W2 [D, 4D] row-major fp32.
 void time_embedding(float t, uint32_t freq_dim, uint32_t D, const float* w0, const float* b0, const float* w2,

@@ -23,12 +23,15 @@ namespace lewam::format {
 constexpr uint16_t kVersionMajor = 1;
 // The newest minor this reader understands. 1.1 adds int8 weight files (weight_dtype 2, dtype code 2, the i8
 // PANEL16 quads, the .w_scale tensors); a writer stamps 1.1 on int8 files only, so f32 and bf16 files stay 1.0,
-// byte for byte, and load in 1.0 readers. 1.2 appends the task names to the config block (encode_task_names); a
-// writer stamps 1.2 only on files that carry them, which older readers load as before, ignoring the names.
+// byte for byte, and load in 1.0 readers. 1.2 adds two optional parts: the task names appended to the config block
+// (encode_task_names; older readers load such a file as before, ignoring the names) and the world-model tensors
+// (future.*; older readers refuse such a file, naming the tensors as unexpected). A writer stamps 1.2 only on files
+// that carry either.
 constexpr uint16_t kVersionMinor = 2;
 inline uint16_t version_minor_for(WeightDtype d) { return d == WeightDtype::int8 ? 1 : 0; }
-inline uint16_t version_minor_for(WeightDtype d, bool task_names) { return task_names ? 2 : version_minor_for(d); }
+inline uint16_t version_minor_for(WeightDtype d, bool has_1_2_parts) { return has_1_2_parts ? 2 : version_minor_for(d); }
 constexpr uint16_t kTaskNamesMinor = 2;
+constexpr uint16_t kWorldModelMinor = 2;
 constexpr uint32_t kMaxTaskNameBytes = 64;
 constexpr std::array<char, 8> kMagic = {'L', 'E', 'W', 'A', 'M', 'L', 'W', 'M'};
 constexpr uint32_t kEndianMarker = 0x01020304u;  // stored as bytes 04 03 02 01

@@ -44,11 +44,13 @@ struct TensorView {
 
 // What the architecture needs: every tensor of the config with its logical shape, dtype and layout (the table in
 // model_config.h). Used by the exporter to build the file and by the reader to validate it.
+// optional: a member of the world-model group (future.*): a file carries all of the group or none of it.
 struct TensorSpec {
   std::string name;
   DType dtype;  // what the exporter writes
   Layout layout;
   std::vector<uint64_t> shape;
+  bool optional = false;
   // A second dtype a reader also accepts (int8 files: action ends in f32, as the first int8 exporter wrote them).
   std::optional<DType> also = std::nullopt;
   bool accepts(DType d) const { return d == dtype || (also && d == *also); }
