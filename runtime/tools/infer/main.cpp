@@ -236,7 +236,7 @@ struct Infer {
     auto wf = lewam::format::WeightFile::open(a.weights, {.verify_checksums = false, .lock_memory = false});
     if (!wf) return wf.message();
     auto id = lewam::format::resolve_task(a.task, (*wf)->task_names(), policy->config().predictor.num_tasks);
-    if (!id) return "--task " + id.message();
+    if (!id) return "--task: " + id.message();
     task = *id;
     H = static_cast<size_t>(policy->horizon());
     A = static_cast<size_t>(policy->action_dim());

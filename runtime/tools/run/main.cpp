@@ -435,7 +435,7 @@ Step Run::make_policy() {
     auto wf = format::WeightFile::open(w, {.verify_checksums = false, .lock_memory = false});
     if (!wf) return wf.message();
     auto id = format::resolve_task(a.task_arg, (*wf)->task_names(), policy->config().predictor.num_tasks);
-    if (!id) return "--task " + id.message();
+    if (!id) return "--task: " + id.message();
     task = *id;
   }
   say("policy: " + w + " (horizon " + std::to_string(policy->horizon()) + ", execute_steps " +
@@ -593,7 +593,7 @@ int Run::drive() {
   std::snprintf(line, sizeof(line), "rollout: %s, cap %.1f s, stop mode %s, task %d, schedule %s, rtc %s",
                 a.duration > 0 ? (std::to_string(a.duration).substr(0, std::to_string(a.duration).find('.') + 2) + " s").c_str()
                                : "until stopped",
-                a.cap, a.stop_mode.c_str(), a.task, a.schedule.c_str(), a.rtc.c_str());
+                a.cap, a.stop_mode.c_str(), task, a.schedule.c_str(), a.rtc.c_str());
   say(line);
   std::string sim_report;
   if (dual && dual->simulated() && a.print_sim) {
