@@ -11,8 +11,13 @@ add_test(NAME exporter.cli_missing_dir COMMAND lewam-export /nonexistent/ckpt -o
 set_tests_properties(exporter.cli_usage_error exporter.cli_missing_dir PROPERTIES WILL_FAIL TRUE)
 set_tests_properties(exporter.cli_missing_dir PROPERTIES PASS_REGULAR_EXPRESSION "/nonexistent/ckpt: not a directory"
   WILL_FAIL FALSE)
+# --stats / --encoder replace parts of a checkpoint folder: with --synthetic they are a usage error (exit 2).
+add_test(NAME exporter.cli_stats_needs_a_checkpoint
+  COMMAND lewam-export --synthetic tiny --stats s.json -o ${CMAKE_CURRENT_BINARY_DIR}/z.lwm)
+set_tests_properties(exporter.cli_stats_needs_a_checkpoint PROPERTIES
+  PASS_REGULAR_EXPRESSION "--stats and --encoder apply to CHECKPOINT_DIR only")
 set_tests_properties(exporter.cli_synthetic_tiny exporter.cli_usage_error exporter.cli_missing_dir
-  PROPERTIES LABELS "exporter;sanitize;arm64")
+  exporter.cli_stats_needs_a_checkpoint PROPERTIES LABELS "exporter;sanitize;arm64")
 
 # lewam-export as a program (strict numbers, signals): runs the host binary, so not under qemu.
 if(NOT CMAKE_CROSSCOMPILING)
