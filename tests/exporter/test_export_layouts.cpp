@@ -10,6 +10,7 @@
 
 #include "lewam/exporter/export.h"
 #include "lewam/exporter/safetensors.h"
+#include "lewam/format/file_layout.h"
 #include "lewam/format/weight_file.h"
 #include "tiny_checkpoint.h"
 
@@ -104,7 +105,7 @@ TEST_F(LayoutTest, ShardedStatsEncoderAndTasksExportTheSameBytesAsOneFolder) {
   EXPECT_NE(plain, one);
   auto f = format::WeightFile::open(root_ + "/out-0.lwm");
   ASSERT_TRUE(f.is_ok()) << f.message();
-  EXPECT_EQ((*f)->version_minor(), 2);
+  EXPECT_EQ((*f)->version_minor(), format::kTaskNamesMinor);
   ASSERT_EQ((*f)->task_names().size(), spec_.NT);
   EXPECT_EQ((*f)->task_names()[1], "task_b");
 }

@@ -1,4 +1,4 @@
-// Format 1.2's task names: written only when given (files without stay 1.0 byte for byte), read back, and every
+// Format 1.3's task names: written only when given (files without stay 1.0 byte for byte), read back, and every
 // malformed task-name section refused by name, with the config CRC re-sealed so the section's own checks run.
 #include <gtest/gtest.h>
 
@@ -33,10 +33,10 @@ class TaskNamesTest : public ::testing::Test {
   std::vector<uint8_t> bytes_;
 };
 
-TEST_F(TaskNamesTest, WrittenAsVersion12AndReadBack) {
+TEST_F(TaskNamesTest, WrittenAsVersion13AndReadBack) {
   auto r = WeightFile::open(path_);
   ASSERT_TRUE(r.is_ok()) << r.message();
-  EXPECT_EQ((*r)->version_minor(), 2);
+  EXPECT_EQ((*r)->version_minor(), kTaskNamesMinor);
   EXPECT_EQ((*r)->task_names(), names_);
   const uint32_t section_bytes = load_u32(bytes_.data() + hdr::task_names_bytes);
   EXPECT_EQ(section_bytes, encode_task_names(names_).size());
@@ -103,7 +103,7 @@ TEST_F(TaskNamesTest, MalformedSectionsAreRefused) {
 }
 
 TEST_F(TaskNamesTest, OlderMinorIgnoresTheField) {
-  // A 1.1 file whose reserved field happens to be non-zero: the field means nothing before 1.2.
+  // A 1.0 file whose reserved field happens to be non-zero: the field means nothing before 1.3.
   const std::string plain = test::temp_path("older");
   test::write_tiny_file(plain, test::tiny_config(), 1);
   auto b = read_bytes(plain);

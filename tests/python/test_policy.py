@@ -101,7 +101,7 @@ def test_task_names_from_the_file(tmp_path, tool, demo):
              "-o", out])
     assert r.returncode == 0, r.stderr
     named = lewam.inspect(str(out))
-    assert named["task_names"] == list(names) and named["header"]["version"] == "1.2"
+    assert named["task_names"] == list(names) and named["header"]["version"] == "1.3"
     assert info["task_names"] == [] and info["header"]["version"] == "1.0"
     p = lewam.Policy(str(out), backend="cpu")
     imgs, noise = images(2), p.draw_noise()

@@ -1,4 +1,4 @@
-// The task-name section of a 1.2 config block (file_layout.h, docs/format.md "Task names") and the --task argument
+// The task-name section of a 1.3 config block (file_layout.h, docs/format.md "Task names") and the --task argument
 // that accepts a name or an id.
 #include <cctype>
 #include <unordered_map>

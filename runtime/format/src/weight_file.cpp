@@ -204,7 +204,8 @@ Result<std::unique_ptr<WeightFile>> WeightFile::parse(std::unique_ptr<WeightFile
   const uint64_t config_offset = load_u64(h + hdr::config_offset);
   if (config_offset != kHeaderBytes)
     return fail("config_offset = " + std::to_string(config_offset) + ", expected " + std::to_string(kHeaderBytes));
-  // 1.0 and 1.1 define exactly kConfigBytesV1, 1.2 that plus its task-name section; a newer minor may append more.
+  // Up to 1.2 a minor defines exactly kConfigBytesV1, 1.3 that plus its task-name section; a newer minor may append
+  // more.
   const uint32_t names_bytes = wf->minor_ >= kTaskNamesMinor ? load_u32(h + hdr::task_names_bytes) : 0;
   const uint64_t defined = uint64_t(kConfigBytesV1) + names_bytes;
   const bool exact = wf->minor_ <= kVersionMinor;

@@ -72,7 +72,7 @@ struct WeightFileWriter::Impl {
   uint64_t pos = 0;        // bytes written so far
   uint32_t body_crc = 0;   // CRC32C of bytes [128, pos)
   uint32_t config_crc = 0;
-  uint32_t config_bytes = 0;  // kConfigBytesV1, plus the task-name section in a 1.2 file
+  uint32_t config_bytes = 0;  // kConfigBytesV1, plus the task-name section in a 1.3 file
   uint32_t task_names_bytes = 0;
   uint64_t data_offset = 0;
   std::vector<uint8_t> directory;
@@ -233,7 +233,7 @@ Status WeightFileWriter::finish() {
   uint8_t h[kHeaderBytes] = {};
   std::memcpy(h + hdr::magic, kMagic.data(), kMagic.size());
   store_u16(h + hdr::version_major, kVersionMajor);
-  store_u16(h + hdr::version_minor, version_minor_for(m.cfg.weight_dtype, m.task_names_bytes != 0));
+  store_u16(h + hdr::version_minor, file_version_minor(m.cfg.weight_dtype, m.task_names_bytes != 0));
   store_u32(h + hdr::endian, kEndianMarker);
   store_u32(h + hdr::header_bytes, kHeaderBytes);
   store_u32(h + hdr::config_bytes, m.config_bytes);

@@ -23,12 +23,15 @@ namespace lewam::format {
 constexpr uint16_t kVersionMajor = 1;
 // The newest minor this reader understands. 1.1 adds int8 weight files (weight_dtype 2, dtype code 2, the i8
 // PANEL16 quads, the .w_scale tensors); a writer stamps 1.1 on int8 files only, so f32 and bf16 files stay 1.0,
-// byte for byte, and load in 1.0 readers. 1.2 appends the task names to the config block (encode_task_names); a
-// writer stamps 1.2 only on files that carry them, which older readers load as before, ignoring the names.
-constexpr uint16_t kVersionMinor = 2;
+// byte for byte, and load in 1.0 readers. 1.3 appends the task names to the config block (encode_task_names); a
+// writer stamps 1.3 only on files that carry them, which older readers load as before, ignoring the names.
+constexpr uint16_t kVersionMinor = 3;
 inline uint16_t version_minor_for(WeightDtype d) { return d == WeightDtype::int8 ? 1 : 0; }
-inline uint16_t version_minor_for(WeightDtype d, bool task_names) { return task_names ? 2 : version_minor_for(d); }
-constexpr uint16_t kTaskNamesMinor = 2;
+constexpr uint16_t kTaskNamesMinor = 3;
+// The minor a writer stamps: the lowest that has every feature the file uses.
+inline uint16_t file_version_minor(WeightDtype d, bool task_names) {
+  return task_names ? kTaskNamesMinor : version_minor_for(d);
+}
 constexpr uint32_t kMaxTaskNameBytes = 64;
 constexpr std::array<char, 8> kMagic = {'L', 'E', 'W', 'A', 'M', 'L', 'W', 'M'};
 constexpr uint32_t kEndianMarker = 0x01020304u;  // stored as bytes 04 03 02 01
@@ -56,8 +59,8 @@ constexpr size_t file_bytes = 64;       // u64 total file size
 constexpr size_t config_crc = 72;       // u32 CRC32C of the config block
 constexpr size_t directory_crc = 76;    // u32 CRC32C of the directory
 constexpr size_t body_crc = 80;         // u32 CRC32C of bytes [128, file_bytes): the whole file after the header
-constexpr size_t task_names_bytes = 84; // u32, 1.2: bytes of the task-name section at config block + kConfigBytesV1
-                                        // (0: none); read only in files of minor >= 2
+constexpr size_t task_names_bytes = 84; // u32, 1.3: bytes of the task-name section at config block + kConfigBytesV1
+                                        // (0: none); read only in files of minor >= 3
 // [88, 124) reserved, zero in 1.0 (a newer minor may use it; older readers ignore it)
 constexpr size_t header_crc = 124;      // u32 CRC32C of bytes [0, 124)
 }  // namespace hdr
@@ -80,7 +83,7 @@ extern const uint32_t kConfigBytesV1;
 
 std::vector<uint8_t> encode_config(const ModelConfig& cfg);
 
-// The task-name section a 1.2 config block carries after its kConfigBytesV1 bytes (hdr::task_names_bytes long): u32 count (= num_tasks), then per
+// The task-name section a 1.3 config block carries after its kConfigBytesV1 bytes (hdr::task_names_bytes long): u32 count (= num_tasks), then per
 // task id in order a u16 byte length and that many UTF-8 bytes, zero padding to a multiple of 4.
 // check_task_names: count = num_tasks, every name 1..kMaxTaskNameBytes bytes of printable ASCII other than space,
 // not all digits (so "--task 12" always means an id), no duplicates; the message names the offending entry.

@@ -76,7 +76,7 @@ class WeightFile {
   const ModelConfig& config() const { return config_; }
   uint16_t version_major() const { return major_; }
   uint16_t version_minor() const { return minor_; }
-  // Task id → name, from a 1.2 file's task-name section; empty for files without one (numeric tasks only).
+  // Task id → name, from a 1.3 file's task-name section; empty for files without one (numeric tasks only).
   const std::vector<std::string>& task_names() const { return task_names_; }
   const std::vector<TensorView>& tensors() const { return tensors_; }
   // nullptr when absent. The reader already checked every expected tensor is present with the right shape/dtype.
@@ -105,7 +105,7 @@ class WeightFile {
 // a destination that exists and is not a regular file is refused; a writer destroyed unfinished deletes it.
 class WeightFileWriter {
  public:
-  // task_names (checked by check_task_names): stored in the config block, which makes the file 1.2; empty: none.
+  // task_names (checked by check_task_names): stored in the config block, which makes the file 1.3; empty: none.
   static Result<std::unique_ptr<WeightFileWriter>> create(const std::string& path, const ModelConfig& cfg,
                                                           const std::vector<std::string>& task_names = {});
   ~WeightFileWriter();
