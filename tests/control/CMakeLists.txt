@@ -52,7 +52,9 @@ add_test(NAME control.recorder_cli
                  ${CMAKE_CURRENT_BINARY_DIR}/recorder_cli_work)
 set_tests_properties(control.recorder_cli PROPERTIES LABELS "control" RUN_SERIAL TRUE TIMEOUT 180)
 # World-model monitor (offset, score vs references, conformal threshold and its file, calibration, recorder
-# version 3) and chunk screening, with rollouts of a FakePolicy with synthetic features.
+# version 3) and chunk screening, with rollouts of a FakePolicy with synthetic features. Not labelled tsan: the
+# monitor map's PNG goes through OpenCV, where TSan reports a lock-order inversion inside libgdal (its own mutexes);
+# under TSan the test's own threads report nothing.
 set(LEWAM_CONTROL_TEST_PROPS RUN_SERIAL TRUE)
 lewam_control_test(test_control_monitor "control;sanitize" test_monitor.cpp)
 set(LEWAM_CONTROL_TEST_PROPS)

@@ -79,6 +79,8 @@ TEST(MonitorOffset, SyncIsTheExecutedStepsPlusTheSettle) {
   EXPECT_EQ(choose_offset(in).k, 26);
   in.settle_ns = 400 * MS;  // 1200 ms = 36 periods: clamped to the horizon
   EXPECT_EQ(choose_offset(in).k, 32);
+  in.settle_ns = -20 * MS;  // the observation older than the end of the actions: 780 ms = 23.4 periods -> 23
+  EXPECT_EQ(choose_offset(in).k, 23);
 }
 
 TEST(MonitorOffset, AsyncIsTheExpectedNextRequestOnTheTickGrid) {
@@ -494,8 +496,9 @@ TEST(MonitorRollout, SyncOffsetsFollowTheMeasuredSettle) {
   // The first sync score uses a one-period settle guess; from the second on the measured settle: comparable.
   EXPECT_GE(s.monitor_scored - s.monitor_not_comparable, s.monitor_scored - 1) << s.to_text();
   EXPECT_EQ(s.monitor_over, 0u);  // no threshold: nothing is over
-  // k is beyond E (24): the executed steps plus the settle.
-  EXPECT_GE(policy.last_k(), 25);
+  // k: the executed steps (24) plus the measured settle (the hold less the frame's age, at most settle_max 0.3 s).
+  EXPECT_GE(policy.last_k(), 23);
+  EXPECT_LE(policy.last_k(), 24 + 10);
 }
 
 TEST(MonitorRollout, HoldLatchesTheArmsUntilTheEnd) {

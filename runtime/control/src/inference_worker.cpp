@@ -341,7 +341,8 @@ void InferenceWorker::score_previous(const Chunk& c, const RequestInfo& info, Ch
   rec.comparable = executed && std::isfinite(score) && offset_comparable(pending_.k, rec.actual_offset_ns, P);
   rec.surprise = std::isfinite(score) ? static_cast<float>(score) : -1.0f;
   if (pending_.sync && executed) {
-    settle_estimate_ns_ = std::max<int64_t>(rec.actual_offset_ns - static_cast<int64_t>(execute_steps_) * P, 0);
+    settle_estimate_ns_ = rec.actual_offset_ns - static_cast<int64_t>(execute_steps_) * P;
+    settle_measured_ = true;
   }
   rec.over_threshold = rec.comparable && cfg_.monitor.threshold >= 0 && score > cfg_.monitor.threshold;
   if (!rec.over_threshold) return;
@@ -371,7 +372,7 @@ void InferenceWorker::predict_next(const Chunk& c, const RequestInfo& info) noex
   in.lead_ns = lat + cfg_.monitor.lead_margin_ns;
   in.t_grid_ns = c.t_request_ns;
   in.obs_age_ns = std::max<int64_t>(c.t_request_ns - c.t_obs_ns, 0);
-  in.settle_ns = settle_estimate_ns_ > 0 ? settle_estimate_ns_ : cfg_.period_ns;
+  in.settle_ns = settle_measured_ ? settle_estimate_ns_ : cfg_.period_ns;
   const OffsetChoice k = choose_offset(in);
   if (policy_.predict_future(k.k, predicted_.data()) != InferStatus::ok) return;
   pending_.valid = true;

@@ -40,7 +40,7 @@ OffsetChoice choose_offset(const OffsetInputs& in) noexcept {
   const int64_t P = in.period_ns > 0 ? in.period_ns : 1;
   const int64_t e = static_cast<int64_t>(std::max(in.execute_steps, 0)) * P;
   if (in.sync) {
-    c.expected_offset_ns = e + std::max<int64_t>(in.settle_ns, 0);
+    c.expected_offset_ns = std::max<int64_t>(e + in.settle_ns, 0);
   } else {
     const int64_t earliest = std::max(in.t_obs_ns + e - P / 2 - in.lead_ns, in.t_ready_ns);
     int64_t t_request = earliest;

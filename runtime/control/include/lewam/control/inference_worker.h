@@ -144,7 +144,9 @@ class InferenceWorker {
     int k = 0;
     int64_t t_obs_ns = 0;
   } pending_;
-  int64_t settle_estimate_ns_ = 0;  // sync: the last measured hold after a chunk's E actions (0: one period)
+  // sync: the last measured time from a chunk's E actions to the next observation (before any: one period)
+  bool settle_measured_ = false;
+  int64_t settle_estimate_ns_ = 0;
   uint32_t published_count_ = 0;
   std::atomic<bool> rtc_disabled_{false};
   std::atomic<bool> running_{false}, in_infer_{false}, exited_{true};

@@ -42,7 +42,8 @@ struct OffsetInputs {
   int64_t lead_ns = 0;          // async: the loop's request lead (p90 latency + lead margin)
   int64_t t_grid_ns = 0;        // async: a time on the loop's tick grid (the request's; 0: requests at any time)
   int64_t obs_age_ns = 0;       // async: how old the observation is when a request is handled (the last one's)
-  int64_t settle_ns = 0;        // sync: expected hold after the last action before the next request
+  int64_t settle_ns = 0;        // sync: from the end of the E actions to the next observation: the hold until the
+                                // request, less the observation's age then (negative when the frame is older)
 };
 
 struct OffsetChoice {
@@ -53,7 +54,7 @@ struct OffsetChoice {
 // async: the loop asks again at the first tick at which the chunk's end (t_obs + E·P − P/2) is within the lead,
 // and not before the tick that sees this chunk: request ≈ the first grid tick >= max(t_obs + E·P − P/2 − lead,
 // t_ready); the observation is the newest camera triplet then, obs_age_ns older.
-// sync: the chunk's E actions run from its arrival, then the arms hold settle_ns: offset = E·P + settle.
+// sync: the chunk's E actions run from its arrival, then the arms hold: offset = E·P + settle_ns (at least 0).
 // k = the offset in periods, rounded, clamped to [1, horizon].
 OffsetChoice choose_offset(const OffsetInputs& in) noexcept;
 

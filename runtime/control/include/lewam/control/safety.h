@@ -74,6 +74,8 @@ class SafetyLayer {
   // The verdict of the newest rejected target (check == ok: none yet).
   const geometry::GeometryVerdict& last_geometry_rejection() const noexcept { return last_rejection_; }
   // Checks a 14-D target against the configured geometry (ok when none is configured). noexcept, no allocation.
+  // It and limits() read only what init() fixed, so the inference thread's chunk screening may call them while the
+  // control thread submits.
   geometry::GeometryVerdict check_geometry(const hal::DualVector& target) const noexcept;
 
   // Non-real-time: the blocking stop sequence.
