@@ -15,7 +15,7 @@
 // non-finite or rejected target is refused whole (never published: the loop finishes what it has, then holds), counted
 // and reported to the loop for a chunk_screened event. Here and not on the control thread: 24-32 forward-kinematics
 // and capsule checks would cost the tick a multiple of its usual work, while on the worker it adds a fraction of a
-// millisecond to an inference of hundreds (docs/reliability.md has the measurement).
+// millisecond to an inference of hundreds (docs/deployment.md §Safety layer has the measurement).
 //
 // World-model monitor (monitor.h): after publishing, the worker scores the previous chunk's prediction against this
 // inference's own encoder output (Policy::observed_features), hands the score to the telemetry, the recorder and the
