@@ -40,6 +40,7 @@ struct FakePolicyConfig {
   float predicted_value = 0.0f, observed_value = 1.0f;
   // >= 0: from this call on, row `bad_row` of every chunk gets bad_row_target (absolute joints) instead (screening)
   int64_t bad_row_after = -1;
+  int64_t bad_row_until = -1;  // > bad_row_after: the bad rows stop at this call (exclusive); -1: never
   int bad_row = 19;
   hal::DualVector bad_row_target{};
 };
@@ -115,7 +116,8 @@ class FakePolicy final : public Policy {
       last_delay_.store(d);
       last_rows_.store(rows);
     }
-    if (c_.bad_row_after >= 0 && static_cast<int64_t>(n) >= c_.bad_row_after && c_.bad_row < c_.horizon) {
+    if (c_.bad_row_after >= 0 && static_cast<int64_t>(n) >= c_.bad_row_after &&
+        (c_.bad_row_until < 0 || static_cast<int64_t>(n) < c_.bad_row_until) && c_.bad_row < c_.horizon) {
       for (int i = 0; i < 14; ++i) out[c_.bad_row * 14 + i] = static_cast<float>(c_.bad_row_target[static_cast<size_t>(i)]);
     }
     if (nan_after_.load() >= 0 && static_cast<int64_t>(n) >= nan_after_.load()) {

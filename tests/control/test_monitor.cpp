@@ -580,6 +580,46 @@ TEST(ChunkScreening, AChunkWhose20thTargetLeavesTheWorkspaceIsRefusedBeforeItsFi
   EXPECT_NE(text.find(",screened,"), std::string::npos);
 }
 
+// Sync: a screened-out chunk is asked for again with a fresh overdue bound, so one refused chunk costs one more
+// inference of holding, not the rollout (a bound below two inferences would otherwise run out while the second one
+// runs, as the default 2 × p90 does once the settle and the tick grid are added).
+TEST(ChunkScreening, ASyncRolloutAsksAgainAfterAScreenedChunk) {
+  FakePolicyConfig pc;
+  pc.latency_ns = 250 * MS;
+  pc.bad_row_after = 3;  // one chunk in the middle of the rollout (call 0 is the warm-up)
+  pc.bad_row_until = 4;
+  pc.bad_row = 5;
+  pc.bad_row_target = FakePolicyConfig{}.base;
+  pc.bad_row_target[1] = 2.6;  // into the table, as above
+  pc.bad_row_target[2] = -0.3;
+  pc.bad_row_target[4] = 1.2;
+  for (const int retries : {2, 0}) {  // 0: the wait keeps its first bound, which runs out during the re-request
+    FakePolicy policy(pc);
+    FakeArmSystem arm(arm_at(pc.base));
+    ASSERT_TRUE(arm.start().is_ok());
+    auto cams = synthetic_cameras();
+    ASSERT_TRUE(cams);
+    RolloutConfig cfg = short_config(3.5);
+    cfg.safety.geometry = geo::GeometryConfig{};
+    cfg.loop.schedule = ScheduleMode::sync;
+    cfg.loop.max_screen_retries = retries;
+    cfg.watchdog.inference_stop_after_ns = 300 * MS;  // the sync wait bound: max(0.3 s, 1.5 × p90) = 375 ms
+    cfg.watchdog.sync_wait_p90_factor = 1.5;
+    Rollout r(policy, arm, *cams, cfg);
+    auto rep = run_with(r);
+    ASSERT_TRUE(rep.is_ok()) << rep.message();
+    const Summary& s = rep->summary;
+    std::printf("max_screen_retries %d:\n%s", retries, s.to_text().c_str());
+    EXPECT_EQ(s.chunks_screened, 1u);
+    if (retries > 0) {
+      EXPECT_EQ(s.stop_reason, StopReason::duration_elapsed);
+      EXPECT_GE(s.chunks_used, 3u);
+    } else {
+      EXPECT_EQ(s.stop_reason, StopReason::inference_overdue);
+    }
+  }
+}
+
 TEST(ChunkScreening, NonFiniteChunksAreRefusedWhole) {
   FakePolicy policy(FakePolicyConfig{.latency_ns = 60 * MS});
   policy.nan_after(0);

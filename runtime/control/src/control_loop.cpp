@@ -21,6 +21,8 @@ struct ControlLoop::RunState {
   int late_drops = 0;  // guided chunks dropped in a row for arriving late
   uint32_t requested = 0, answered = 0;
   uint32_t monitor_seen = 0, screened_seen = 0;  // worker's counters already turned into events
+  uint32_t screen_retry_seen = 0;  // the screened count when the last declined sync request was looked at
+  int screen_retries = 0;          // sync waits restarted in a row for screened-out chunks
 
   // Schedule.
   AutoSchedule autos;
@@ -161,7 +163,17 @@ void ControlLoop::take_new_chunk(RunState& s) noexcept {
     }
   }
   const uint32_t declined = channel_.declined.load(std::memory_order_acquire);
-  if (declined == s.sync_request) s.sync_outstanding = false;
+  if (declined == s.sync_request && s.sync_outstanding) {
+    s.sync_outstanding = false;
+    // A sync chunk refused by the screening (the worker counts it before it declines): the re-request is a new
+    // wait, so the overdue bound restarts, at most max_screen_retries times in a row; then it runs on and stops.
+    const uint32_t screened = channel_.screened.load(std::memory_order_acquire);
+    if (screened != s.screen_retry_seen && s.sync_due_since > 0 && s.screen_retries < cfg_.max_screen_retries) {
+      ++s.screen_retries;
+      s.sync_due_since = s.t_tick;
+    }
+    s.screen_retry_seen = screened;
+  }
   s.answered = std::max(s.answered, declined);
 }
 
@@ -193,6 +205,7 @@ void ControlLoop::switch_to(RunState& s, const Chunk& c, int64_t t0, int64_t k0)
   }
   std::memcpy(static_cast<void*>(&active_), &c, sizeof(Chunk));
   active_t0_ = t0;
+  s.screen_retries = 0;
   s.settle_since = 0;
   s.sync_due_since = 0;
   ++s.res.chunks_used;
