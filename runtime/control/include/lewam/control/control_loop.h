@@ -45,7 +45,7 @@ struct LoopConfig {
   int max_late_drops = 2;
   // Sync: a chunk the worker's screening refuses (its path leaves the joint limits or the workspace) is asked for
   // again with a fresh overdue bound, up to this many times in a row; after that the bound stops the rollout.
-  int max_screen_retries = 2;
+  int max_screen_retries = 5;
   RtRequest rt{.fifo_priority = 80, .cpu = -1, .lock_memory = true, .nice = 0};
   int64_t start_ns = 0;                // first tick (CLOCK_MONOTONIC); 0: one period after run() is called
   const std::atomic<bool>* operator_stop = nullptr;   // raised by a signal handler
