@@ -18,6 +18,7 @@
 #include <vector>
 
 #include "cli_run.h"
+#include "without_head.h"
 #include "lewam/exporter/export.h"
 
 namespace fs = std::filesystem;
@@ -212,27 +213,7 @@ TEST_F(InferCli, WorldModelFlags) {
   for (const char* n : {"future_k1.f32", "future_k2.f32", "observed.f32"}) EXPECT_EQ(fs::file_size(dump / n), feat) << n;
 }
 
-// The synthetic checkpoint without its world-model tensors (what a checkpoint without the head gives).
-class WithoutHead final : public lewam::exporter::TensorSource {
- public:
-  explicit WithoutHead(std::unique_ptr<lewam::exporter::TensorSource> inner) : inner_(std::move(inner)) {
-    for (auto c : {lewam::exporter::Component::predictor, lewam::exporter::Component::encoder})
-      for (const auto& t : inner_->list(c))
-        if (t.name != "mask_token" && t.name != "query_pos_embed" && t.name.rfind("next_feature_head.", 0) != 0)
-          lists_[static_cast<int>(c)].push_back(t);
-  }
-  const std::vector<lewam::exporter::SourceTensorInfo>& list(lewam::exporter::Component c) const override {
-    return lists_[static_cast<int>(c)];
-  }
-  lewam::Status read_f32(lewam::exporter::Component c, const std::string& n, float* dst, uint64_t count) override {
-    return inner_->read_f32(c, n, dst, count);
-  }
-  std::string describe(lewam::exporter::Component c) const override { return inner_->describe(c); }
-
- private:
-  std::unique_ptr<lewam::exporter::TensorSource> inner_;
-  std::vector<lewam::exporter::SourceTensorInfo> lists_[2];
-};
+using lewam::test::WithoutHead;
 
 TEST_F(InferCli, WorldModelFlagsOnAFileWithoutTheHeadAreAClearError) {
   auto ck = lewam::exporter::make_synthetic_checkpoint(lewam::exporter::SyntheticKind::tiny, 11);

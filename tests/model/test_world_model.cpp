@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "alloc_counter.h"
+#include "without_head.h"
 #include "lewam/exporter/export.h"
 #include "lewam/policy.h"
 
@@ -24,28 +25,8 @@ std::string temp_path(const std::string& name) {
   return ::testing::TempDir() + "lewam_world_model_test_" + std::to_string(::getpid()) + "_" + name;
 }
 
-// The synthetic checkpoint without the upstream world-model tensors: what an older export (or a checkpoint without
-// the head) gives.
-class WithoutHead final : public lewam::exporter::TensorSource {
- public:
-  explicit WithoutHead(std::unique_ptr<lewam::exporter::TensorSource> inner) : inner_(std::move(inner)) {
-    for (auto c : {lewam::exporter::Component::predictor, lewam::exporter::Component::encoder})
-      for (const auto& t : inner_->list(c))
-        if (t.name != "mask_token" && t.name != "query_pos_embed" && t.name.rfind("next_feature_head.", 0) != 0)
-          lists_[static_cast<int>(c)].push_back(t);
-  }
-  const std::vector<lewam::exporter::SourceTensorInfo>& list(lewam::exporter::Component c) const override {
-    return lists_[static_cast<int>(c)];
-  }
-  lewam::Status read_f32(lewam::exporter::Component c, const std::string& n, float* dst, uint64_t count) override {
-    return inner_->read_f32(c, n, dst, count);
-  }
-  std::string describe(lewam::exporter::Component c) const override { return inner_->describe(c); }
+using lewam::test::WithoutHead;
 
- private:
-  std::unique_ptr<lewam::exporter::TensorSource> inner_;
-  std::vector<lewam::exporter::SourceTensorInfo> lists_[2];
-};
 
 std::string tiny_model(lewam::WeightDtype dtype, bool head) {
   const std::string p = temp_path(std::string(dtype == lewam::WeightDtype::bf16   ? "bf16"
