@@ -2,6 +2,8 @@
 // open() and fails every write with ENOSPC, like a full filesystem) is reported by path, call and errno; the
 // rollout's report and its printed summary say so instead of claiming the files were written.
 #include <gtest/gtest.h>
+#include <chrono>
+#include <sys/stat.h>
 
 #include <unistd.h>
 
@@ -70,6 +72,21 @@ TEST(Telemetry, WriteFileNamesThePathAndErrno) {
   EXPECT_EQ(slurp(dir + "/a.txt"), "hello");
   const Status missing = write_file(dir + "/no/such/folder.txt", "x", 1);
   EXPECT_NE(missing.message().find(std::strerror(ENOENT)), std::string::npos) << missing.message();
+}
+
+// A FIFO where a CSV goes (no reader): start() refuses it at once instead of blocking in the open.
+TEST(Telemetry, AFifoInPlaceOfACsvIsRefusedWithoutBlocking) {
+  const std::string dir = folder("fifo");
+  ASSERT_EQ(::mkfifo((dir + "/ticks.csv").c_str(), 0644), 0);
+  TelemetryOptions o;
+  o.dir = dir;
+  Telemetry t(o);
+  const auto t0 = std::chrono::steady_clock::now();
+  const Status s = t.start(1'000'000'000);
+  EXPECT_LT(std::chrono::steady_clock::now() - t0, std::chrono::seconds(2));
+  ASSERT_FALSE(s.is_ok());
+  EXPECT_NE(s.message().find("ticks.csv"), std::string::npos) << s.message();
+  EXPECT_NE(s.message().find("FIFO"), std::string::npos) << s.message();
 }
 
 TEST(Telemetry, HealthyFilesReportOk) {

@@ -9,6 +9,7 @@
 #include <sstream>
 
 #include "lewam/control/realtime.h"
+#include "lewam/regular_file.h"
 #include "lewam/geometry/arm_geometry.h"
 
 namespace lewam::control {
@@ -139,8 +140,9 @@ Status write_file(const std::string& path, const void* data, size_t size) {
   auto fail = [&](const char* call, int err) {
     return Status::error("telemetry: writing '" + path + "' failed (" + call + "): " + std::strerror(err));
   };
-  std::FILE* f = std::fopen(path.c_str(), "wb");
-  if (!f) return fail("fopen", errno);
+  std::string why;
+  std::FILE* f = open_regular_for_write(path, why);
+  if (!f) return Status::error("telemetry: cannot write '" + path + "': " + why);
   if (size > 0 && std::fwrite(data, 1, size, f) != size) {
     const int err = errno;
     std::fclose(f);
@@ -198,8 +200,9 @@ Telemetry::~Telemetry() { stop(); }
 
 Status Telemetry::open_csv(CsvFile& file, const char* name, const std::string& header) {
   file.path = opt_.dir + "/" + name;
-  file.f = std::fopen(file.path.c_str(), "w");
-  if (!file.f) return Status::error("telemetry: cannot write '" + file.path + "': " + std::strerror(errno));
+  std::string why;
+  file.f = open_regular_for_write(file.path, why);
+  if (!file.f) return Status::error("telemetry: cannot write '" + file.path + "': " + why);
   file.print("%s", header.c_str());
   return Status::ok();
 }

@@ -10,6 +10,7 @@
 
 #include <cerrno>
 #include <cstdint>
+#include <cstdio>
 #include <cstring>
 #include <string>
 
@@ -48,6 +49,32 @@ inline int open_regular_file(const std::string& path, uint64_t& size, std::strin
   if (flags >= 0) (void)::fcntl(fd, F_SETFL, flags & ~O_NONBLOCK);
   size = static_cast<uint64_t>(st.st_size);
   return fd;
+}
+
+// Creates or truncates path for writing (mode 0644 & ~umask) when it is, or becomes, a regular file, or is a
+// character device (/dev/null, /dev/full): a FIFO fails at once (O_NONBLOCK: ENXIO without a reader) or is refused
+// after fstat, as are sockets and block devices; the stream is returned in blocking mode. nullptr with why set
+// otherwise.
+inline std::FILE* open_regular_for_write(const std::string& path, std::string& why) {
+  const int fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC | O_NONBLOCK | O_NOCTTY, 0644);
+  if (fd < 0) {
+    why = errno == ENXIO ? std::string("is a FIFO, expected a regular file") : std::strerror(errno);
+    return nullptr;
+  }
+  struct stat st {};
+  if (::fstat(fd, &st) != 0 || !(S_ISREG(st.st_mode) || S_ISCHR(st.st_mode))) {
+    why = std::string("is ") + file_kind(st.st_mode) + ", expected a regular file";
+    ::close(fd);
+    return nullptr;
+  }
+  const int flags = ::fcntl(fd, F_GETFL);
+  if (flags >= 0) (void)::fcntl(fd, F_SETFL, flags & ~O_NONBLOCK);
+  std::FILE* f = ::fdopen(fd, "w");
+  if (!f) {
+    why = std::strerror(errno);
+    ::close(fd);
+  }
+  return f;
 }
 
 // Reads exactly n bytes at the fd's position; false (why set) on an error or an early end.
