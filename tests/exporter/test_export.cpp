@@ -651,7 +651,7 @@ TEST_F(ExportTest, FifoOrDirectoryInPlaceOfACheckpointFileIsNamed) {
       auto ck = exporter::load_checkpoint_dir(dir);
       EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), 5.0);
       ASSERT_FALSE(ck.is_ok()) << file;
-      EXPECT_NE(ck.message().find(std::string(file) + ": " + (fifo ? "not a regular file" : "is a directory")),
+      EXPECT_NE(ck.message().find(std::string(file) + ": " + (fifo ? "is a FIFO" : "is a directory")),
                 std::string::npos)
           << ck.message();
     }

@@ -30,12 +30,15 @@ import sys
 
 STAGES = ["encoder_input", "encoder_layers", "fused", "vision_tokens", "first_velocity", "normalized_actions",
           "actions"]
-BOUND = {"f32": 1e-4, "bf16": 5e-2, "int8": 2e-3, "int8_bf16attn": 5e-2}
+BOUND = {"f32": 1e-4, "bf16": 5e-2, "int8": 3e-3, "int8_bf16attn": 5e-2}
 # int8 files are compared with <expected>_int8/, the oracle computing the same fake-quantized arithmetic (same scales,
 # same rounding, same per-row activation scales); the error against the fp32 <expected>/ is printed for information.
 # The one difference allowed is a one-LSB flip: an activation that lands within float rounding of a rounding boundary
 # (x * 127 / amax near k + 1/2) may round the other way on one side. Such a flip moves the rows of the GEMMs after it
-# by up to ~1/127 of one term (on the tiny configs up to ~1e-2 of a stage's scale), so a stage over the 2e-3 bound
+# by up to ~1/127 of one term (on the tiny configs up to ~1e-2 of a stage's scale). In the action rows, which attend
+# causally, a flip in row r moves every later row of every later step, so the fraction rule below cannot see it: the
+# bound covers it (measured up to 2.0e-3 on the H = 32 config; exact arithmetic sits at 1e-6, and the encoder stages,
+# int8 too, are 1e-2 from the fp32 oracle, so arithmetic that is not the oracle's still fails). A stage over the bound
 # still passes when the bulk agrees to float rounding: at least 90 % of its elements within the f32 bound (1e-4) and
 # none beyond the bf16 bound (5e-2). Arithmetic that is not the oracle's (no quantization, a wrong scale, a wrong rounding)
 # moves nearly every element by 1e-3..1e-2 and fails both (tests/parity/README.md). int8_bf16attn: an int8 run with

@@ -32,13 +32,16 @@ inline std::string json_excerpt(const nlohmann::json& j, size_t max_chars = 60) 
   return s;
 }
 
-// Parses text into out. On failure returns false and sets err to the parser's message, "duplicate key \"K\" (JSON readers
-// disagree on which one wins)" or "nested deeper than N levels".
+// Parses text into out. On failure returns false and sets err to the parser's message, "duplicate key \"K\" in object
+// PATH (JSON readers disagree on which one wins)" (PATH: (top level) or ["a"]["b"], the keys of the objects around
+// it) or "nested deeper than N levels".
 inline bool parse_json_strict(std::string_view text, nlohmann::json& out, std::string& err,
                               int max_depth = kJsonMaxDepth) {
   using nlohmann::json;
   struct Refused {};
   std::vector<std::unordered_set<std::string>> open;  // keys of each open object or array (arrays: none)
+  std::vector<std::string> path;  // the key each open object or array is the value of ("" for array elements, root)
+  std::string pending;            // the last key: the name of a value about to open
   auto cb = [&](int depth, json::parse_event_t ev, json& parsed) -> bool {
     switch (ev) {
       case json::parse_event_t::object_start:
@@ -48,20 +51,30 @@ inline bool parse_json_strict(std::string_view text, nlohmann::json& out, std::s
           throw Refused{};
         }
         open.emplace_back();
+        path.push_back(pending);
+        pending.clear();
         break;
       case json::parse_event_t::object_end:
       case json::parse_event_t::array_end:
         if (!open.empty()) open.pop_back();
+        if (!path.empty()) path.pop_back();
+        pending.clear();
         break;
       case json::parse_event_t::key: {
-        const std::string& k = parsed.get_ref<const std::string&>();
+        std::string k = parsed.get_ref<const std::string&>();
         if (!open.empty() && !open.back().insert(k).second) {
-          err = "duplicate key " + json_excerpt(json(k), 40) + " (JSON readers disagree on which one wins)";
+          std::string where;
+          for (size_t i = 1; i < path.size(); ++i)
+            if (!path[i].empty()) where += "[" + json_excerpt(json(path[i]), 40) + "]";
+          err = "duplicate key " + json_excerpt(json(k), 40) + " in object " +
+                (where.empty() ? std::string("(top level)") : where) + " (JSON readers disagree on which one wins)";
           throw Refused{};
         }
+        pending = std::move(k);
         break;
       }
       case json::parse_event_t::value:
+        pending.clear();
         break;
     }
     return true;
