@@ -21,7 +21,7 @@ struct ControlLoop::RunState {
   int late_drops = 0;  // guided chunks dropped in a row for arriving late
   uint32_t requested = 0, answered = 0;
   uint32_t monitor_seen = 0, screened_seen = 0;  // worker's counters already turned into events
-  uint32_t screen_retry_seen = 0;  // the screened count when the last declined sync request was looked at
+  uint32_t screened_at_request = 0;  // the worker's screened count when the outstanding request went out
   int screen_retries = 0;          // sync waits restarted in a row for screened-out chunks
 
   // Schedule.
@@ -165,14 +165,14 @@ void ControlLoop::take_new_chunk(RunState& s) noexcept {
   const uint32_t declined = channel_.declined.load(std::memory_order_acquire);
   if (declined == s.sync_request && s.sync_outstanding) {
     s.sync_outstanding = false;
-    // A sync chunk refused by the screening (the worker counts it before it declines): the re-request is a new
-    // wait, so the overdue bound restarts, at most max_screen_retries times in a row; then it runs on and stops.
-    const uint32_t screened = channel_.screened.load(std::memory_order_acquire);
-    if (screened != s.screen_retry_seen && s.sync_due_since > 0 && s.screen_retries < cfg_.max_screen_retries) {
+    // A sync chunk refused by the screening (the worker counts it before it declines, and answers one request at a
+    // time): the re-request is a new wait, so the overdue bound restarts, at most max_screen_retries times in a row;
+    // then it runs on and stops.
+    const bool screened = channel_.screened.load(std::memory_order_acquire) != s.screened_at_request;
+    if (screened && s.sync_due_since > 0 && s.screen_retries < cfg_.max_screen_retries) {
       ++s.screen_retries;
       s.sync_due_since = s.t_tick;
     }
-    s.screen_retry_seen = screened;
   }
   s.answered = std::max(s.answered, declined);
 }
@@ -434,6 +434,7 @@ void ControlLoop::request_next_chunk(RunState& s) noexcept {
   info.active_id = active_.id;
   info.active_t0_ns = active_t0_;
   info.held = safety_.last_target();
+  s.screened_at_request = channel_.screened.load(std::memory_order_acquire);
   s.requested = channel_.request(s.wake);
   s.sync_outstanding = info.sync;
   s.sync_request = s.requested;
