@@ -121,6 +121,51 @@ struct EncLayer {
   Linear qkv, proj, fc1, fc2;
 };
 
+// Looks the graph's tensors up in a file the reader has already checked against the config's table (so each has a
+// dtype its spec allows), collecting the names of any that are missing or not what the graph reads.
+struct Binder {
+  const format::WeightFile& f;
+  const ModelConfig& cfg;
+  std::string missing;
+
+  // An f32 tensor (of `elements` values when nonzero).
+  TensorRef t32(const std::string& name, size_t elements = 0) {
+    const format::TensorView* v = f.find(name);
+    if (!v || v->dtype != format::DType::f32 || (elements && v->elements() != elements)) {
+      missing += " " + name;
+      return {};
+    }
+    return TensorRef{v, 0};
+  }
+  // A PANEL16 [n][k] weight (NAME.w; and its bias NAME.b): in the file's dtype; in an int8 file i8 with its
+  // per-channel scales, or dense (f32 or bf16).
+  Linear lin(const std::string& base, size_t n, size_t k, bool bias) {
+    Linear l;
+    const format::TensorView* v = f.find(base + ".w");
+    if (!v || v->layout != kernels::Layout::panel16 || !(dense(v) || int8_weight(v)) || v->ndim != 2 ||
+        v->shape[0] != n || v->shape[1] != k) {
+      missing += " " + base + ".w";
+      return l;
+    }
+    l.w = TensorRef{v, 0};
+    if (bias) l.b = t32(base + ".b", n);
+    return l;
+  }
+  bool dense(const format::TensorView* v) const {
+    const format::DType wdt = cfg.weight_dtype == WeightDtype::bf16 ? format::DType::bf16 : format::DType::f32;
+    return v->dtype == wdt || (cfg.weight_dtype == WeightDtype::int8 && v->dtype == format::DType::bf16);
+  }
+  bool int8_weight(const format::TensorView* v) const {
+    if (cfg.weight_dtype != WeightDtype::int8 || v->dtype != format::DType::i8) return false;
+    const format::TensorView* s = f.find(v->name + "_scale");
+    return s && s->dtype == format::DType::f32 && s->elements() == v->shape[0];
+  }
+  const float* host(const std::string& name) {
+    const TensorRef r = t32(name);
+    return r.t ? r.t->f32() : nullptr;
+  }
+};
+
 struct PredLayer {
   Linear ada, qkv, out, fc1, fc2;
   TensorRef attn_ln_w, attn_ln_b, q_norm, k_norm;
@@ -199,7 +244,10 @@ class PolicyImpl final : public Policy {
   void predictor_block(size_t layer, size_t mod_row, Buf x, Buf n, Buf qkv, Buf attn, Buf mlp, size_t T,
                        size_t tok0, bool need_residual, int64_t* part_ns = nullptr, const TensorRef* grid_rope = nullptr);
   void euler(StageCapture* cap, const ChunkGuidance* guidance);
-  Status bind_world_model(const format::WeightFile& f, std::string& missing);
+  Status bind_dims();
+  void bind_encoder(Binder& b);
+  void bind_predictor(Binder& b);
+  void bind_world_model(Binder& b);
 
   ModelConfig cfg_{};
   std::unique_ptr<format::WeightFile> file_;
@@ -274,6 +322,17 @@ Result<std::unique_ptr<Policy>> PolicyImpl::make(const std::string& path, const 
 }
 
 Status PolicyImpl::bind(const format::WeightFile& f) {
+  if (Status s = bind_dims(); !s) return s;
+  Binder b{f, cfg_, {}};
+  bind_encoder(b);
+  bind_predictor(b);
+  bind_world_model(b);
+  if (!b.missing.empty()) return Status::error("missing or mistyped tensors:" + b.missing);
+  return Status::ok();
+}
+
+// The sizes the graph works with (ModelDims), and the config relations the graph relies on.
+Status PolicyImpl::bind_dims() {
   const auto& e = cfg_.encoder;
   const auto& pc = cfg_.predictor;
   const model::ModelDims d = model::ModelDims::of(cfg_);
@@ -306,134 +365,79 @@ Status PolicyImpl::bind(const format::WeightFile& f) {
                          std::to_string(pc.rope_dw) + ") must be even chunks summing to dim_head");
   if (pc.fusion_enabled && pc.fusion_layers != e.layers)
     return Status::error("predictor.fusion_layers must equal encoder.layers");
-
-  std::string missing;
-  auto t32 = [&](const std::string& name) -> TensorRef {
-    const format::TensorView* v = f.find(name);
-    if (!v || v->dtype != format::DType::f32) {
-      missing += " " + name;
-      return {};
-    }
-    return TensorRef{v, 0};
-  };
-  const format::DType wdt = cfg_.weight_dtype == WeightDtype::bf16 ? format::DType::bf16 : format::DType::f32;
-  // int8 files: a linear is i8 with its per-channel scales, or dense (format::expected_tensors says which)
-  auto int8_weight = [&](const format::TensorView* v) {
-    if (cfg_.weight_dtype != WeightDtype::int8 || v->dtype != format::DType::i8) return false;
-    const format::TensorView* s = f.find(v->name + "_scale");
-    return s && s->dtype == format::DType::f32 && s->elements() == v->shape[0];
-  };
-  // int8 files: the linears not in int8 are f32 or bf16 (the loader has checked which each may be)
-  auto dense_ok = [&](const format::TensorView* v) {
-    return v->dtype == wdt || (cfg_.weight_dtype == WeightDtype::int8 && v->dtype == format::DType::bf16);
-  };
-  auto lin = [&](const std::string& base, size_t n, size_t k, bool bias) {
-    Linear l;
-    const format::TensorView* v = f.find(base + ".w");
-    if (!v || v->layout != kernels::Layout::panel16 || (!dense_ok(v) && !int8_weight(v)) || v->ndim != 2 ||
-        v->shape[0] != n || v->shape[1] != k) {
-      missing += " " + base + ".w";
-      return l;
-    }
-    l.w = TensorRef{v, 0};
-    if (bias) l.b = t32(base + ".b");
-    return l;
-  };
-  patch_ = lin("enc.patch", E_, Kpatch_, true);
-  pos_ = t32("enc.pos");
-  enc_.resize(e.layers);
-  for (size_t l = 0; l < e.layers; ++l) {
-    const std::string b = "enc." + std::to_string(l) + ".";
-    EncLayer& L = enc_[l];
-    L.ln1_w = t32(b + "ln1.w");
-    L.ln1_b = t32(b + "ln1.b");
-    L.ln2_w = t32(b + "ln2.w");
-    L.ln2_b = t32(b + "ln2.b");
-    L.qkv = lin(b + "qkv", 3 * E_, E_, true);
-    L.proj = lin(b + "proj", E_, E_, true);
-    L.fc1 = lin(b + "fc1", Fe_, E_, true);
-    L.fc2 = lin(b + "fc2", E_, Fe_, true);
-  }
-  enc_ln_w_ = t32("enc.ln.w");
-  enc_ln_b_ = t32("enc.ln.b");
-  if (pc.fusion_enabled) {
-    fuse_w_ = t32("fuse.weights");
-    fuse_post_w_ = t32("fuse.post.w");
-    fuse_post_b_ = t32("fuse.post.b");
-  }
-  vproj1_ = lin("vproj.fc1", Hd_, E_, true);
-  vproj2_ = lin("vproj.fc2", D_, Hd_, true);
-  aproj1_ = lin("aproj.fc1", Hd_, A_, true);
-  aproj2_ = lin("aproj.fc2", D_, Hd_, true);
-  ahead1_ = lin("ahead.fc1", Hd_, D_, true);
-  ahead2_ = lin("ahead.fc2", A_, Hd_, true);
-  task_embed_ = t32("task_embed");
-  time_emb_ = t32("time.emb");
-  pred_.resize(depth_);
-  for (size_t i = 0; i < depth_; ++i) {
-    const std::string b = "pred." + std::to_string(i) + ".";
-    PredLayer& L = pred_[i];
-    L.ada = lin(b + "ada", 6 * D_, D_, true);
-    L.attn_ln_w = t32(b + "attn_ln.w");
-    L.attn_ln_b = t32(b + "attn_ln.b");
-    L.qkv = lin(b + "qkv", 3 * I_, D_, false);
-    L.q_norm = t32(b + "q_norm.w");
-    L.k_norm = t32(b + "k_norm.w");
-    L.out = lin(b + "out", D_, I_, true);
-    L.fc1 = lin(b + "fc1", F_, D_, true);
-    L.fc2 = lin(b + "fc2", D_, F_, true);
-  }
-  pred_norm_w_ = t32("pred.norm.w");
-  pred_norm_b_ = t32("pred.norm.b");
-  (void)t32("rope.cos");  // read by the backends (qk_norm_rope); checked here with the rest
-  (void)t32("rope.sin");
-  // host-side tables (the Euler schedule and the de-normalisation run on the host)
-  auto host = [&](const std::string& name) -> const float* {
-    const TensorRef r = t32(name);
-    return r.t ? r.t->f32() : nullptr;
-  };
-  sched_dt_ = host("sched.dt");
-  sched_sigma_ = host("sched.sigmas");
-  act_mean_ = host("action.mean");
-  act_std_ = host("action.std");
-  if (Status s = bind_world_model(f, missing); !s) return s;
-  if (!missing.empty()) return Status::error("missing or mistyped tensors:" + missing);
   return Status::ok();
 }
 
-// The optional world-model group (the reader has checked it is all there or all absent): bound when present.
-Status PolicyImpl::bind_world_model(const format::WeightFile& f, std::string& missing) {
-  wm_ = f.find("future.head.fc1.w") != nullptr;
-  if (!wm_) return Status::ok();
-  const format::DType wdt = cfg_.weight_dtype == WeightDtype::bf16 ? format::DType::bf16 : format::DType::f32;
-  auto t32 = [&](const std::string& name, size_t elements) -> TensorRef {
-    const format::TensorView* v = f.find(name);
-    if (!v || v->dtype != format::DType::f32 || v->elements() != elements) {
-      missing += " " + name;
-      return {};
-    }
-    return TensorRef{v, 0};
-  };
-  // The head stays f32 in int8 files (as the action ends): docs/format.md.
-  auto lin = [&](const std::string& base, size_t n, size_t k) {
-    Linear l;
-    const format::TensorView* v = f.find(base + ".w");
-    if (!v || v->layout != kernels::Layout::panel16 || v->dtype != wdt || v->ndim != 2 || v->shape[0] != n ||
-        v->shape[1] != k) {
-      missing += " " + base + ".w";
-      return l;
-    }
-    l.w = TensorRef{v, 0};
-    l.b = t32(base + ".b", n);
-    return l;
-  };
-  fhead1_ = lin("future.head.fc1", Hd_, D_);
-  fhead2_ = lin("future.head.fc2", E_, Hd_);
-  fmask_ = t32("future.mask_token", D_);
-  fquery_pos_ = t32("future.query_pos", P_ * D_);
-  frope_cos_ = t32("future.rope.cos", H_ * P_ * (dh_ / 2));
-  frope_sin_ = t32("future.rope.sin", H_ * P_ * (dh_ / 2));
-  return Status::ok();
+void PolicyImpl::bind_encoder(Binder& b) {
+  patch_ = b.lin("enc.patch", E_, Kpatch_, true);
+  pos_ = b.t32("enc.pos");
+  enc_.resize(cfg_.encoder.layers);
+  for (size_t l = 0; l < enc_.size(); ++l) {
+    const std::string p = "enc." + std::to_string(l) + ".";
+    EncLayer& L = enc_[l];
+    L.ln1_w = b.t32(p + "ln1.w");
+    L.ln1_b = b.t32(p + "ln1.b");
+    L.ln2_w = b.t32(p + "ln2.w");
+    L.ln2_b = b.t32(p + "ln2.b");
+    L.qkv = b.lin(p + "qkv", 3 * E_, E_, true);
+    L.proj = b.lin(p + "proj", E_, E_, true);
+    L.fc1 = b.lin(p + "fc1", Fe_, E_, true);
+    L.fc2 = b.lin(p + "fc2", E_, Fe_, true);
+  }
+  enc_ln_w_ = b.t32("enc.ln.w");
+  enc_ln_b_ = b.t32("enc.ln.b");
+  if (cfg_.predictor.fusion_enabled) {
+    fuse_w_ = b.t32("fuse.weights");
+    fuse_post_w_ = b.t32("fuse.post.w");
+    fuse_post_b_ = b.t32("fuse.post.b");
+  }
+}
+
+void PolicyImpl::bind_predictor(Binder& b) {
+  vproj1_ = b.lin("vproj.fc1", Hd_, E_, true);
+  vproj2_ = b.lin("vproj.fc2", D_, Hd_, true);
+  aproj1_ = b.lin("aproj.fc1", Hd_, A_, true);
+  aproj2_ = b.lin("aproj.fc2", D_, Hd_, true);
+  ahead1_ = b.lin("ahead.fc1", Hd_, D_, true);
+  ahead2_ = b.lin("ahead.fc2", A_, Hd_, true);
+  task_embed_ = b.t32("task_embed");
+  time_emb_ = b.t32("time.emb");
+  pred_.resize(depth_);
+  for (size_t i = 0; i < depth_; ++i) {
+    const std::string p = "pred." + std::to_string(i) + ".";
+    PredLayer& L = pred_[i];
+    L.ada = b.lin(p + "ada", 6 * D_, D_, true);
+    L.attn_ln_w = b.t32(p + "attn_ln.w");
+    L.attn_ln_b = b.t32(p + "attn_ln.b");
+    L.qkv = b.lin(p + "qkv", 3 * I_, D_, false);
+    L.q_norm = b.t32(p + "q_norm.w");
+    L.k_norm = b.t32(p + "k_norm.w");
+    L.out = b.lin(p + "out", D_, I_, true);
+    L.fc1 = b.lin(p + "fc1", F_, D_, true);
+    L.fc2 = b.lin(p + "fc2", D_, F_, true);
+  }
+  pred_norm_w_ = b.t32("pred.norm.w");
+  pred_norm_b_ = b.t32("pred.norm.b");
+  (void)b.t32("rope.cos");  // read by the backends (qk_norm_rope); checked here with the rest
+  (void)b.t32("rope.sin");
+  // host-side tables (the Euler schedule and the de-normalisation run on the host)
+  sched_dt_ = b.host("sched.dt");
+  sched_sigma_ = b.host("sched.sigmas");
+  act_mean_ = b.host("action.mean");
+  act_std_ = b.host("action.std");
+}
+
+// The optional world-model group (the reader has checked it is all there or all absent): bound when present. The
+// head is f32 in int8 files too (docs/format.md).
+void PolicyImpl::bind_world_model(Binder& b) {
+  wm_ = b.f.find("future.head.fc1.w") != nullptr;
+  if (!wm_) return;
+  fhead1_ = b.lin("future.head.fc1", Hd_, D_, true);
+  fhead2_ = b.lin("future.head.fc2", E_, Hd_, true);
+  fmask_ = b.t32("future.mask_token", D_);
+  fquery_pos_ = b.t32("future.query_pos", P_ * D_);
+  frope_cos_ = b.t32("future.rope.cos", H_ * P_ * (dh_ / 2));
+  frope_sin_ = b.t32("future.rope.sin", H_ * P_ * (dh_ / 2));
 }
 
 bool PolicyImpl::check_image(const ImageView& im) const {
