@@ -241,110 +241,133 @@ constexpr uint32_t kMaxLayers = 1024;
 constexpr uint32_t kMaxSteps = 10000;
 }  // namespace
 
-Status validate_config(const ModelConfig& c) {
+namespace {
+
+// The problems validate_config collects, all of them before it answers.
+struct ConfigErrors {
   std::vector<std::string> errs;
-  auto bad = [&](const std::string& s) { errs.push_back(s); };
-  auto range = [&](const char* name, uint64_t v, uint64_t lo, uint64_t hi) {
+  void bad(const std::string& s) { errs.push_back(s); }
+  void range(const char* name, uint64_t v, uint64_t lo, uint64_t hi) {
     if (v < lo || v > hi)
       bad(std::string(name) + " = " + std::to_string(v) + ", expected " + std::to_string(lo) + ".." +
           std::to_string(hi));
-  };
-  auto positive = [&](const char* name, float v) {
+  }
+  void positive(const char* name, float v) {
     if (!(std::isfinite(v) && v > 0.0f)) {
       std::ostringstream o;
       o << name << " = " << v << ", expected a finite value > 0";
       bad(o.str());
     }
-  };
-  if (static_cast<uint32_t>(c.weight_dtype) > 2)
-    bad("weight_dtype = " + std::to_string(static_cast<uint32_t>(c.weight_dtype)) +
-        ", expected 0 (f32), 1 (bf16) or 2 (int8)");
-  if (static_cast<uint32_t>(c.action_mode) > 1)
-    bad("action_mode = " + std::to_string(static_cast<uint32_t>(c.action_mode)) +
-        ", expected 0 (absolute_joints) or 1 (delta_joints)");
+  }
+};
 
+void check_encoder(const ModelConfig& c, ConfigErrors& x) {
   const auto& e = c.encoder;
-  range("encoder.image_size", e.image_size, 1, 16384);
-  range("encoder.patch_size", e.patch_size, 1, 1024);
-  if (e.channels != 3) bad("encoder.channels = " + std::to_string(e.channels) + ", expected 3 (RGB)");
-  range("encoder.hidden", e.hidden, 1, kMaxDim);
-  range("encoder.layers", e.layers, 1, kMaxLayers);
-  range("encoder.heads", e.heads, 1, kMaxDim);
-  range("encoder.mlp", e.mlp, 1, kMaxDim);
-  positive("encoder.ln_eps", e.ln_eps);
-  positive("encoder.image_std", e.image_std);
-  if (!std::isfinite(e.image_mean)) bad("encoder.image_mean is not finite");
+  x.range("encoder.image_size", e.image_size, 1, 16384);
+  x.range("encoder.patch_size", e.patch_size, 1, 1024);
+  if (e.channels != 3) x.bad("encoder.channels = " + std::to_string(e.channels) + ", expected 3 (RGB)");
+  x.range("encoder.hidden", e.hidden, 1, kMaxDim);
+  x.range("encoder.layers", e.layers, 1, kMaxLayers);
+  x.range("encoder.heads", e.heads, 1, kMaxDim);
+  x.range("encoder.mlp", e.mlp, 1, kMaxDim);
+  x.positive("encoder.ln_eps", e.ln_eps);
+  x.positive("encoder.image_std", e.image_std);
+  if (!std::isfinite(e.image_mean)) x.bad("encoder.image_mean is not finite");
   if (e.heads && e.hidden % e.heads != 0)
-    bad("encoder.hidden = " + std::to_string(e.hidden) + " is not divisible by encoder.heads = " +
-        std::to_string(e.heads));
+    x.bad("encoder.hidden = " + std::to_string(e.hidden) + " is not divisible by encoder.heads = " +
+          std::to_string(e.heads));
   if (e.patch_size && e.image_size % e.patch_size != 0)
-    bad("encoder.image_size = " + std::to_string(e.image_size) + " is not a multiple of encoder.patch_size = " +
-        std::to_string(e.patch_size));
+    x.bad("encoder.image_size = " + std::to_string(e.image_size) + " is not a multiple of encoder.patch_size = " +
+          std::to_string(e.patch_size));
 
+}
+
+void check_predictor(const ModelConfig& c, ConfigErrors& x) {
+  const auto& e = c.encoder;
   const auto& p = c.predictor;
-  range("predictor.token_dim", p.token_dim, 1, kMaxDim);
-  range("predictor.heads", p.heads, 1, kMaxDim);
-  range("predictor.dim_head", p.dim_head, 1, kMaxDim);
-  range("predictor.mlp", p.mlp, 1, kMaxDim);
-  range("predictor.depth", p.depth, 1, kMaxLayers);
-  range("predictor.action_dim", p.action_dim, 1, kMaxDim);
-  range("predictor.horizon", p.horizon, 1, kMaxDim);
-  range("predictor.num_tasks", p.num_tasks, 1, kMaxDim);
-  range("predictor.context_length", p.context_length, 1, kMaxDim);
-  range("predictor.grid_h", p.grid_h, 1, kMaxDim);
-  range("predictor.grid_w", p.grid_w, 1, kMaxDim);
+  x.range("predictor.token_dim", p.token_dim, 1, kMaxDim);
+  x.range("predictor.heads", p.heads, 1, kMaxDim);
+  x.range("predictor.dim_head", p.dim_head, 1, kMaxDim);
+  x.range("predictor.mlp", p.mlp, 1, kMaxDim);
+  x.range("predictor.depth", p.depth, 1, kMaxLayers);
+  x.range("predictor.action_dim", p.action_dim, 1, kMaxDim);
+  x.range("predictor.horizon", p.horizon, 1, kMaxDim);
+  x.range("predictor.num_tasks", p.num_tasks, 1, kMaxDim);
+  x.range("predictor.context_length", p.context_length, 1, kMaxDim);
+  x.range("predictor.grid_h", p.grid_h, 1, kMaxDim);
+  x.range("predictor.grid_w", p.grid_w, 1, kMaxDim);
   if (uint64_t(p.heads) * p.dim_head > kMaxDim)
-    bad("predictor.heads * dim_head = " + std::to_string(uint64_t(p.heads) * p.dim_head) + " is too large");
+    x.bad("predictor.heads * dim_head = " + std::to_string(uint64_t(p.heads) * p.dim_head) + " is too large");
   if (uint64_t(p.grid_h) * p.grid_w != p.context_length)
-    bad("predictor.grid_h * grid_w = " + std::to_string(p.grid_h) + " * " + std::to_string(p.grid_w) + " = " +
-        std::to_string(uint64_t(p.grid_h) * p.grid_w) + ", expected context_length = " +
-        std::to_string(p.context_length));
+    x.bad("predictor.grid_h * grid_w = " + std::to_string(p.grid_h) + " * " + std::to_string(p.grid_w) + " = " +
+          std::to_string(uint64_t(p.grid_h) * p.grid_w) + ", expected context_length = " +
+          std::to_string(p.context_length));
   if (e.patch_size && e.image_size % e.patch_size == 0) {
     const uint64_t g = e.image_size / e.patch_size;
     if (g * g != p.context_length)
-      bad("encoder patch grid (" + std::to_string(e.image_size) + "/" + std::to_string(e.patch_size) + ")^2 = " +
-          std::to_string(g * g) + " tokens, expected predictor.context_length = " + std::to_string(p.context_length));
+      x.bad("encoder patch grid (" + std::to_string(e.image_size) + "/" + std::to_string(e.patch_size) + ")^2 = " +
+            std::to_string(g * g) + " tokens, expected predictor.context_length = " + std::to_string(p.context_length));
     // Upstream checks only the token count; the predictor's own grid (which may differ from the encoder's, e.g.
     // 2x8 over a 4x4 patch grid) sets the RoPE positions, so it is honoured rather than rejected.
   }
-  positive("predictor.rope_theta", p.rope_theta);
+  x.positive("predictor.rope_theta", p.rope_theta);
   auto split = rope_split(p.dim_head);
   if (!split) {
-    bad(split.message());
+    x.bad(split.message());
   } else if (split->t != p.rope_dt || split->h != p.rope_dh || split->w != p.rope_dw) {
-    bad("predictor.rope split (t,h,w) = (" + std::to_string(p.rope_dt) + "," + std::to_string(p.rope_dh) + "," +
-        std::to_string(p.rope_dw) + "), expected (" + std::to_string(split->t) + "," + std::to_string(split->h) +
-        "," + std::to_string(split->w) + ") for dim_head = " + std::to_string(p.dim_head));
+    x.bad("predictor.rope split (t,h,w) = (" + std::to_string(p.rope_dt) + "," + std::to_string(p.rope_dh) + "," +
+          std::to_string(p.rope_dw) + "), expected (" + std::to_string(split->t) + "," + std::to_string(split->h) +
+          "," + std::to_string(split->w) + ") for dim_head = " + std::to_string(p.dim_head));
   }
-  if (p.fusion_enabled > 1) bad("predictor.fusion_enabled = " + std::to_string(p.fusion_enabled) + ", expected 0 or 1");
+  if (p.fusion_enabled > 1)
+    x.bad("predictor.fusion_enabled = " + std::to_string(p.fusion_enabled) + ", expected 0 or 1");
   if (p.fusion_enabled == 1 && p.fusion_layers != e.layers)
-    bad("predictor.fusion_layers = " + std::to_string(p.fusion_layers) + ", expected encoder.layers = " +
-        std::to_string(e.layers) + " (AdaFuse fuses every encoder block output)");
+    x.bad("predictor.fusion_layers = " + std::to_string(p.fusion_layers) + ", expected encoder.layers = " +
+          std::to_string(e.layers) + " (AdaFuse fuses every encoder block output)");
   if (p.time_freq_dim == 0 || p.time_freq_dim % 2 != 0 || p.time_freq_dim > kMaxDim)
-    bad("predictor.time_freq_dim = " + std::to_string(p.time_freq_dim) + ", expected a positive even number");
-  positive("predictor.norm_eps", p.norm_eps);
-  positive("predictor.attn_ln_eps", p.attn_ln_eps);
-  positive("predictor.qk_norm_eps", p.qk_norm_eps);
-  positive("predictor.final_ln_eps", p.final_ln_eps);
-  positive("predictor.fuse_eps", p.fuse_eps);
+    x.bad("predictor.time_freq_dim = " + std::to_string(p.time_freq_dim) + ", expected a positive even number");
+  x.positive("predictor.norm_eps", p.norm_eps);
+  x.positive("predictor.attn_ln_eps", p.attn_ln_eps);
+  x.positive("predictor.qk_norm_eps", p.qk_norm_eps);
+  x.positive("predictor.final_ln_eps", p.final_ln_eps);
+  x.positive("predictor.fuse_eps", p.fuse_eps);
 
+}
+
+void check_canvas_and_schedule(const ModelConfig& c, ConfigErrors& x) {
   const auto& v = c.canvas;
-  range("canvas.canvas_h", v.canvas_h, 1, 16384);
-  range("canvas.canvas_w", v.canvas_w, 1, 16384);
+  x.range("canvas.canvas_h", v.canvas_h, 1, 16384);
+  x.range("canvas.canvas_w", v.canvas_w, 1, 16384);
   if (v.head_w != v.canvas_w)
-    bad("canvas.head_w = " + std::to_string(v.head_w) + ", expected canvas_w = " + std::to_string(v.canvas_w));
+    x.bad("canvas.head_w = " + std::to_string(v.head_w) + ", expected canvas_w = " + std::to_string(v.canvas_w));
   if (uint64_t(v.wrist_w) * 2 != v.canvas_w)
-    bad("canvas.wrist_w = " + std::to_string(v.wrist_w) + ", expected canvas_w/2 = " + std::to_string(v.canvas_w / 2) +
-        " (left | right)");
+    x.bad("canvas.wrist_w = " + std::to_string(v.wrist_w) + ", expected canvas_w/2 = " +
+          std::to_string(v.canvas_w / 2) + " (left | right)");
   if (uint64_t(v.head_h) + v.wrist_h != v.canvas_h || v.head_h == 0 || v.wrist_h == 0)
-    bad("canvas.head_h + wrist_h = " + std::to_string(uint64_t(v.head_h) + v.wrist_h) + ", expected canvas_h = " +
-        std::to_string(v.canvas_h) + " with both > 0");
+    x.bad("canvas.head_h + wrist_h = " + std::to_string(uint64_t(v.head_h) + v.wrist_h) + ", expected canvas_h = " +
+          std::to_string(v.canvas_h) + " with both > 0");
 
-  range("schedule.steps", c.schedule.steps, 1, kMaxSteps);
-  positive("schedule.shift", c.schedule.shift);
-  range("schedule.num_train_timesteps", c.schedule.num_train_timesteps, 1, 1u << 24);
-  range("execute_steps", c.execute_steps, 1, p.horizon ? p.horizon : 1);
+  x.range("schedule.steps", c.schedule.steps, 1, kMaxSteps);
+  x.positive("schedule.shift", c.schedule.shift);
+  x.range("schedule.num_train_timesteps", c.schedule.num_train_timesteps, 1, 1u << 24);
+  x.range("execute_steps", c.execute_steps, 1, c.predictor.horizon ? c.predictor.horizon : 1);
+}
 
+}  // namespace
+
+Status validate_config(const ModelConfig& c) {
+  ConfigErrors x;
+  if (static_cast<uint32_t>(c.weight_dtype) > 2)
+    x.bad("weight_dtype = " + std::to_string(static_cast<uint32_t>(c.weight_dtype)) +
+          ", expected 0 (f32), 1 (bf16) or 2 (int8)");
+  if (static_cast<uint32_t>(c.action_mode) > 1)
+    x.bad("action_mode = " + std::to_string(static_cast<uint32_t>(c.action_mode)) +
+          ", expected 0 (absolute_joints) or 1 (delta_joints)");
+
+  check_encoder(c, x);
+  check_predictor(c, x);
+  check_canvas_and_schedule(c, x);
+  const std::vector<std::string>& errs = x.errs;
   if (errs.empty()) return Status::ok();
   std::string msg = "invalid model config: ";
   for (size_t i = 0; i < errs.size(); ++i) { if (i) msg += "; "; msg += errs[i]; }
