@@ -493,8 +493,10 @@ TEST(MonitorRollout, SyncOffsetsFollowTheMeasuredSettle) {
   std::printf("%s", s.to_text().c_str());
   EXPECT_EQ(s.stop_reason, StopReason::duration_elapsed);
   ASSERT_GE(s.monitor_scored, 3u);
-  // The first sync score uses a one-period settle guess; from the second on the measured settle: comparable.
-  EXPECT_GE(s.monitor_scored - s.monitor_not_comparable, s.monitor_scored - 1) << s.to_text();
+  // The first sync score uses a one-period settle guess; from the second on the measured settle: comparable, but for
+  // a settle one tick longer or shorter than the previous cycle's (the fake arm's feedback thread, late under load,
+  // moves the settle by a tick: seen once in CI), which the half-tick rule marks not comparable.
+  EXPECT_GE(s.monitor_scored - s.monitor_not_comparable, s.monitor_scored - 2) << s.to_text();
   EXPECT_EQ(s.monitor_over, 0u);  // no threshold: nothing is over
   // k: the executed steps (24) plus the measured settle (the hold less the frame's age, at most settle_max 0.3 s).
   EXPECT_GE(policy.last_k(), 23);
