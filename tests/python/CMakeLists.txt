@@ -17,7 +17,7 @@ elseif(LEWAM_SANITIZE MATCHES "address")
                   OUTPUT_STRIP_TRAILING_WHITESPACE)
   execute_process(COMMAND ${CMAKE_CXX_COMPILER} -print-file-name=libubsan.so OUTPUT_VARIABLE _ubsan
                   OUTPUT_STRIP_TRAILING_WHITESPACE)
-  list(APPEND _py_env "LD_PRELOAD=${_asan}:${_ubsan}" "ASAN_OPTIONS=detect_leaks=0")
+  list(APPEND _py_env "LD_PRELOAD=${_asan}:${_ubsan}" "ASAN_OPTIONS=detect_leaks=0" "LEWAM_SANITIZED_BUILD=1")
 endif()
 foreach(t policy robotwin threads leak bad_inputs export_inspect installed)
   add_test(NAME python.${t}

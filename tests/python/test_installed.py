@@ -28,6 +28,9 @@ def test_module_imports_from_the_installed_layout(tmp_path, build_dir, demo):
 def test_module_imports_from_the_deb(tmp_path, build_dir, demo):
     """The .deb itself (cpack, as install.package_deb builds it), unpacked: the same import from its dist-packages."""
     clis = ["lewam-run", "lewam-infer", "lewam-export", "lewam-bench", "lewam-replay", "lewam-piper", "lewam-fake-piper"]
+    if os.environ.get("LEWAM_SANITIZED_BUILD"):
+        pytest.skip("a sanitizer build's .deb is not a package anyone installs (and cpack on its binaries outlasts the "
+                    "test's timeout); the release build checks the .deb")
     missing = [c for c in clis if not (build_dir / "bin" / c).is_file()]
     if missing:
         pytest.skip(f"the .deb needs the whole build; missing {', '.join(missing)}")
