@@ -8,6 +8,17 @@ import pytest
 from conftest import run
 
 
+def expect_import_from(site, demo, cwd, extra):
+    """Debian's python3 imports lewam (and `extra` modules) from site alone and runs the demo model."""
+    code = ("import lewam,%s numpy as np; p = lewam.Policy(%r); img = np.zeros((96, 128, 3), np.uint8); "
+            "print(lewam.__file__); print(p.infer(img, img, img, 0).shape)" % (extra, demo))
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env["PYTHONPATH"] = str(site)
+    r = subprocess.run(["/usr/bin/python3", "-c", code], capture_output=True, text=True, env=env, cwd=cwd)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines() == [str(site / "lewam" / "__init__.py"), "(32, 14)"]
+
+
 def test_module_imports_from_the_installed_layout(tmp_path, build_dir, demo):
     stage = tmp_path / "root"
     script = build_dir / "runtime" / "python" / "cmake_install.cmake"
@@ -16,13 +27,7 @@ def test_module_imports_from_the_installed_layout(tmp_path, build_dir, demo):
     site = stage / "usr" / "lib" / "python3" / "dist-packages"
     assert sorted(p.name for p in (site / "lewam").iterdir() if p.suffix in (".py", ".so")) == sorted(
         ["__init__.py", "robotwin.py", next(p.name for p in (site / "lewam").iterdir() if p.suffix == ".so")])
-    code = ("import lewam, numpy as np; p = lewam.Policy(%r); img = np.zeros((96, 128, 3), np.uint8); "
-            "print(lewam.__file__); print(p.infer(img, img, img, 0).shape)" % demo)
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    env["PYTHONPATH"] = str(site)
-    r = subprocess.run(["/usr/bin/python3", "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.splitlines() == [str(site / "lewam" / "__init__.py"), "(32, 14)"]
+    expect_import_from(site, demo, tmp_path, "")
 
 
 def test_module_imports_from_the_deb(tmp_path, build_dir, demo):
@@ -41,10 +46,4 @@ def test_module_imports_from_the_deb(tmp_path, build_dir, demo):
     r = run(["dpkg-deb", "-x", deb, tmp_path / "root"])
     assert r.returncode == 0, r.stderr
     site = tmp_path / "root" / "usr" / "lib" / "python3" / "dist-packages"
-    code = ("import lewam, lewam.robotwin, numpy as np; p = lewam.Policy(%r); img = np.zeros((96, 128, 3), np.uint8); "
-            "print(lewam.__file__); print(p.infer(img, img, img, 0).shape)" % demo)
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    env["PYTHONPATH"] = str(site)
-    r = subprocess.run(["/usr/bin/python3", "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.splitlines() == [str(site / "lewam" / "__init__.py"), "(32, 14)"]
+    expect_import_from(site, demo, tmp_path, " lewam.robotwin,")
