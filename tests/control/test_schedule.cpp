@@ -1,6 +1,7 @@
 // Scheduling modes and RTC guidance targets (schedule.h), and the watchdog's sync-wait rule, without threads.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <array>
 #include <cmath>
 
@@ -55,6 +56,32 @@ TEST(Schedule, AutoSwitchesWithHysteresis) {
   EXPECT_EQ(a.current, ScheduleMode::async);
   for (int64_t l : {81, 99, 100}) EXPECT_FALSE(a.update(l * MS, budget)) << l;
   EXPECT_EQ(a.return_threshold_ns(budget), 80 * MS);
+}
+
+TEST(Schedule, TicksStartMidwayInTheLargestGapBetweenCameraFrames) {
+  const int64_t t = 1'000'000 * MS;  // a multiple of nothing in particular
+  // Three cameras started together (phases 2.0, 2.3, 2.6 ms): the ticks go half a period away, at 2.3 + P/2.
+  const int64_t near[3] = {t + 2'000'000 + 7 * P, t + 2'300'000 + 3 * P, t + 2'600'000};
+  const int64_t earliest = t + 5 * P;
+  const int64_t s = camera_aligned_start_ns(earliest, near, 3, P);
+  EXPECT_GE(s, earliest);
+  EXPECT_LT(s, earliest + P);
+  int64_t best = P;  // the start's distance from the nearest camera phase, on the circle
+  for (int64_t st : near) {
+    const int64_t d = ((s - st) % P + P) % P;
+    best = std::min({best, d, P - d});
+  }
+  EXPECT_GT(best, P / 2 - 400'000);  // 3 frames within 0.6 ms: every one ~P/2 from the tick
+  // Two opposed cameras: the tick lands a quarter period from each.
+  const int64_t opposed[2] = {t, t + P / 2};
+  const int64_t s2 = camera_aligned_start_ns(earliest, opposed, 2, P);
+  const int64_t d2 = ((s2 - t) % P + P) % P;
+  EXPECT_NEAR(static_cast<double>(std::min(d2, P - d2)), P / 4.0, 2.0);
+  // No stamp yet, or no period: the earliest time unchanged.
+  const int64_t none[3] = {0, 0, 0};
+  EXPECT_EQ(camera_aligned_start_ns(earliest, none, 3, P), earliest);
+  EXPECT_EQ(camera_aligned_start_ns(earliest, near, 3, 0), earliest);
+  EXPECT_EQ(camera_aligned_start_ns(earliest, nullptr, 3, P), earliest);
 }
 
 TEST(Schedule, ParseAndNames) {

@@ -82,7 +82,8 @@ Result<RolloutReport> Rollout::run() {
   LoopConfig lcfg = cfg_.loop;
   lcfg.rt.lock_memory = false;  // done above
   lcfg.execute_steps = worker_->execute_steps();
-  lcfg.start_ns = mono_ns() + 2 * period;
+  const int64_t stamps[3] = {cameras_.newest_stamp_ns(0), cameras_.newest_stamp_ns(1), cameras_.newest_stamp_ns(2)};
+  lcfg.start_ns = camera_aligned_start_ns(mono_ns() + 2 * period, stamps, 3, period);  // ticks midway between frames
   if (Status s = telemetry.start(lcfg.start_ns); !s) return s;
   if (Status s = worker_->start(); !s) {
     telemetry.stop();

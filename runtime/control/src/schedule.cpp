@@ -87,4 +87,26 @@ double joint_jump(const hal::DualVector& a, const hal::DualVector& b) noexcept {
   return m;
 }
 
+int64_t camera_aligned_start_ns(int64_t earliest_ns, const int64_t* stamps_ns, int n, int64_t period_ns) noexcept {
+  if (period_ns <= 0 || !stamps_ns || n <= 0) return earliest_ns;
+  int64_t phase[8];
+  int m = 0;
+  for (int i = 0; i < n && m < 8; ++i) {
+    if (stamps_ns[i] > 0) phase[m++] = stamps_ns[i] % period_ns;
+  }
+  if (m == 0) return earliest_ns;
+  std::sort(phase, phase + m);
+  // The gap after phase[i] runs to phase[i + 1] (the last one wraps to phase[0] + P).
+  int64_t best_gap = -1, target = 0;
+  for (int i = 0; i < m; ++i) {
+    const int64_t next = i + 1 < m ? phase[i + 1] : phase[0] + period_ns;
+    if (next - phase[i] > best_gap) {
+      best_gap = next - phase[i];
+      target = (phase[i] + best_gap / 2) % period_ns;
+    }
+  }
+  const int64_t base = earliest_ns - earliest_ns % period_ns + target;  // same grid period as earliest, phase target
+  return base >= earliest_ns ? base : base + period_ns;
+}
+
 }  // namespace lewam::control

@@ -32,6 +32,15 @@ inline int64_t async_latency_budget_ns(int execute_steps, int64_t period_ns, int
   return (static_cast<int64_t>(execute_steps) * period_ns - period_ns - margin_ns) / 2;
 }
 
+// The first tick time >= earliest_ns whose phase on the period grid lies midway in the largest gap between the
+// cameras' frame phases (stamps_ns: one recent capture time per camera; <= 0 entries are ignored). A tick that fell
+// just after a frame's capture would take that frame or the one before depending on how late the capture thread
+// publishes it, so the observation age, and with it the world-model offset and the RTC delay, would flip by a
+// whole period from chunk to chunk on a loaded machine; half a period away from every camera it stays put. Cameras
+// at the loop rate keep their phase for minutes (crystal drift of 50 ppm moves it 9 ms in 3 min); at another rate
+// the choice is harmless. No camera stamp: earliest_ns.
+int64_t camera_aligned_start_ns(int64_t earliest_ns, const int64_t* stamps_ns, int n, int64_t period_ns) noexcept;
+
 // Hysteresis of the auto schedule: async → sync when p90 > budget; sync → async when p90 < hysteresis·budget.
 struct AutoSchedule {
   double hysteresis = 0.8;                 // (0, 1]: the return threshold as a share of the budget
