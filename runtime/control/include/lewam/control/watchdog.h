@@ -152,6 +152,13 @@ class Watchdog {
  private:
   void push(WatchdogResult& r, WatchdogEventKind k, int64_t now, int64_t ref, StopReason reason = StopReason::none)
       const noexcept;
+  // The steps of evaluate(), in order (watchdog.cpp).
+  void check_cameras(const WatchdogInputs& in, WatchdogResult& r) noexcept;
+  bool check_unconditional_stops(const WatchdogInputs& in, WatchdogResult& r) noexcept;
+  WatchdogResult sync_wait(const WatchdogInputs& in, WatchdogResult& r) noexcept;
+  WatchdogResult queue_empty(const WatchdogInputs& in, WatchdogResult& r) noexcept;
+  WatchdogResult latch_stop(WatchdogResult& r, int64_t now, StopReason reason, int64_t ref, uint8_t arm = 0xff,
+                            hal::FaultCause f = hal::FaultCause::none) noexcept;
 
   WatchdogConfig cfg_;
   int64_t start_ns_ = 0;
