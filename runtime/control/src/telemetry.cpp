@@ -43,6 +43,80 @@ const char* to_string(TickState s) noexcept {
   return "?";
 }
 
+namespace {
+
+// The summary's schedule, motion, boundary and RTC lines (1 and 4 decimals).
+void summary_motion(std::ostream& out, const Summary& s) {
+  std::ostringstream m;
+  m.setf(std::ios::fixed);
+  m.precision(1);
+  m << "  schedule            " << s.schedule << (s.schedule == "auto" ? ", at the end " + s.final_mode : std::string())
+    << "; time per mode: async " << s.async_s << " s, sync " << s.sync_s << " s; mode switches " << s.mode_switches
+    << "\n";
+  m << "  motion              duty cycle " << s.duty_cycle_pct << " % (ticks executing a chunk action), settle ticks "
+    << s.settle_ticks << ", sync-wait ticks " << s.sync_wait_ticks << "\n";
+  m.precision(4);
+  m << "  chunk boundaries: " << s.boundaries << " switches, max jump " << s.max_jump_rad << " rad, p95 jump "
+    << s.p95_jump_rad << " rad (joints only, grippers excluded; before the safety rate limit)\n";
+  m << "  boundary deviation  max " << s.max_deviation_rad << " rad, p95 " << s.p95_deviation_rad
+    << " rad (first new action vs the old chunk's action for the same tick)\n";
+  m << "  rtc guidance        " << (s.rtc ? "on" : "off") << ", " << s.guided_chunks << " guided chunks, "
+    << s.late_chunks << " dropped as late (arrived past the guided prefix; re-requested)\n";
+  out << m.str();
+}
+
+void summary_monitor(std::ostream& out, const Summary& s) {
+  std::ostringstream m;
+  m.setf(std::ios::fixed);
+  m.precision(4);
+  m << "  world-model monitor " << s.monitor;
+  if (s.monitor != "off") {
+    m << ", threshold ";
+    if (s.monitor_threshold >= 0) {
+      m << s.monitor_threshold;
+    } else {
+      m << "none";
+    }
+    m << "; " << s.monitor_scored << " scored (" << s.monitor_not_comparable << " not comparable: offset off by more "
+      << "than half a period), " << s.monitor_over << " over the threshold";
+    if (s.surprise.n > 0) {
+      m << "; surprise p50 " << s.surprise.p50 << ", p90 " << s.surprise.p90 << ", max " << s.surprise.max;
+    }
+    if (s.monitor_held) m << "; arms held by the monitor";
+  }
+  out << m.str() << "\n";
+}
+
+// One watchdog event: its time from the start, kind and what it carries (o: fixed, 3 decimals).
+void summary_event(std::ostream& o, const WatchdogEvent& e, int64_t start_ns) {
+  o << "    " << (static_cast<double>(e.t_ns - start_ns) * 1e-9) << " s  " << to_string(e.kind);
+  if (e.kind == WatchdogEventKind::schedule_sync || e.kind == WatchdogEventKind::schedule_async) {
+    o << "  inference p90 " << static_cast<double>(e.value_ns) * 1e-6 << " ms "
+      << (e.kind == WatchdogEventKind::schedule_sync ? "> async budget " : "< return threshold ")
+      << static_cast<double>(e.limit_ns) * 1e-6 << " ms\n";
+    return;
+  }
+  if (e.kind == WatchdogEventKind::stop) o << " (" << to_string(e.reason) << ")";
+  if (e.kind == WatchdogEventKind::monitor_over) o << " surprise " << e.score << " > threshold " << e.threshold;
+  if (e.kind == WatchdogEventKind::chunk_screened) o << " first refused row " << e.target_row;
+  if (e.kind == WatchdogEventKind::geometry) {
+    o << " " << geometry::to_string(static_cast<geometry::GeometryCheck>(e.geometry_check)) << " "
+      << (e.arm == 1 ? "right." : "left.") << geometry::link_name(e.link);
+    if (e.other_link != 0xff) o << " vs right." << geometry::link_name(e.other_link);
+    o << " distance " << e.distance_m << " m\n";
+    return;
+  }
+  if (e.kind == WatchdogEventKind::stop && e.limit_ns > 0) {
+    o << " sync wait " << static_cast<double>(e.value_ns) * 1e-6 << " ms >= bound "
+      << static_cast<double>(e.limit_ns) * 1e-6 << " ms";
+  }
+  if (e.arm != 0xff) o << " arm " << (e.arm == 0 ? "left" : "right");
+  if (e.fault != hal::FaultCause::none) o << " fault " << static_cast<int>(e.fault);
+  o << "  reaction " << (static_cast<double>(e.t_ns - e.reference_ns) * 1e-6) << " ms after its cause\n";
+}
+
+}  // namespace
+
 std::string Summary::to_text() const {
   std::ostringstream o;
   o.setf(std::ios::fixed);
@@ -61,77 +135,15 @@ std::string Summary::to_text() const {
     << chunks_skipped << ", declined: camera stale " << camera_skips << ", policy error " << policy_errors << "\n";
   o << "  actions             executed " << actions_executed << ", skipped (delay compensation / replaced) "
     << actions_skipped << ", hold ticks " << hold_ticks << "\n";
-  {
-    std::ostringstream m;
-    m.setf(std::ios::fixed);
-    m.precision(1);
-    m << "  schedule            " << schedule << (schedule == "auto" ? ", at the end " + final_mode : std::string())
-      << "; time per mode: async " << async_s << " s, sync " << sync_s << " s; mode switches " << mode_switches
-      << "\n";
-    m << "  motion              duty cycle " << duty_cycle_pct << " % (ticks executing a chunk action), settle ticks "
-      << settle_ticks << ", sync-wait ticks " << sync_wait_ticks << "\n";
-    m.precision(4);
-    m << "  chunk boundaries: " << boundaries << " switches, max jump " << max_jump_rad << " rad, p95 jump "
-      << p95_jump_rad << " rad (joints only, grippers excluded; before the safety rate limit)\n";
-    m << "  boundary deviation  max " << max_deviation_rad << " rad, p95 " << p95_deviation_rad
-      << " rad (first new action vs the old chunk's action for the same tick)\n";
-    m << "  rtc guidance        " << (rtc ? "on" : "off") << ", " << guided_chunks << " guided chunks, " << late_chunks
-      << " dropped as late (arrived past the guided prefix; re-requested)\n";
-    o << m.str();
-  }
+  summary_motion(o, *this);
   o << "  safety              clamped " << safety_clamped << ", rate-limited " << safety_rate_limited
     << ", non-finite rejected " << safety_non_finite << ", geometry rejected " << safety_geometry
     << ", chunks screened out " << chunks_screened << "\n";
-  {
-    std::ostringstream m;
-    m.setf(std::ios::fixed);
-    m.precision(4);
-    m << "  world-model monitor " << monitor;
-    if (monitor != "off") {
-      m << ", threshold ";
-      if (monitor_threshold >= 0) {
-        m << monitor_threshold;
-      } else {
-        m << "none";
-      }
-      m << "; " << monitor_scored << " scored (" << monitor_not_comparable << " not comparable: offset off by more "
-        << "than half a period), " << monitor_over << " over the threshold";
-      if (surprise.n > 0) m << "; surprise p50 " << surprise.p50 << ", p90 " << surprise.p90 << ", max " << surprise.max;
-      if (monitor_held) m << "; arms held by the monitor";
-    }
-    o << m.str() << "\n";
-  }
+  summary_monitor(o, *this);
   if (telemetry_dropped) o << "  telemetry dropped   " << telemetry_dropped << " records\n";
   if (!telemetry_error.empty()) o << "  telemetry           FAILED: " << telemetry_error << "\n";
   o << "  watchdog events     " << events.size() << "\n";
-  for (const auto& e : events) {
-    o << "    " << (static_cast<double>(e.t_ns - start_ns) * 1e-9) << " s  " << to_string(e.kind);
-    if (e.kind == WatchdogEventKind::schedule_sync || e.kind == WatchdogEventKind::schedule_async) {
-      o << "  inference p90 " << static_cast<double>(e.value_ns) * 1e-6 << " ms "
-        << (e.kind == WatchdogEventKind::schedule_sync ? "> async budget " : "< return threshold ")
-        << static_cast<double>(e.limit_ns) * 1e-6 << " ms\n";
-      continue;
-    }
-    if (e.kind == WatchdogEventKind::stop) o << " (" << to_string(e.reason) << ")";
-    if (e.kind == WatchdogEventKind::monitor_over) o << " surprise " << e.score << " > threshold " << e.threshold;
-    if (e.kind == WatchdogEventKind::chunk_screened) {
-      o << " first refused row " << e.target_row;
-    }
-    if (e.kind == WatchdogEventKind::geometry) {
-      o << " " << geometry::to_string(static_cast<geometry::GeometryCheck>(e.geometry_check)) << " "
-        << (e.arm == 1 ? "right." : "left.") << geometry::link_name(e.link);
-      if (e.other_link != 0xff) o << " vs right." << geometry::link_name(e.other_link);
-      o << " distance " << e.distance_m << " m\n";
-      continue;
-    }
-    if (e.kind == WatchdogEventKind::stop && e.limit_ns > 0) {
-      o << " sync wait " << static_cast<double>(e.value_ns) * 1e-6 << " ms >= bound "
-        << static_cast<double>(e.limit_ns) * 1e-6 << " ms";
-    }
-    if (e.arm != 0xff) o << " arm " << (e.arm == 0 ? "left" : "right");
-    if (e.fault != hal::FaultCause::none) o << " fault " << static_cast<int>(e.fault);
-    o << "  reaction " << (static_cast<double>(e.t_ns - e.reference_ns) * 1e-6) << " ms after its cause\n";
-  }
+  for (const auto& e : events) summary_event(o, e, start_ns);
   if (!rt_report.empty()) o << rt_report;
   return o.str();
 }
