@@ -161,45 +161,65 @@ const ChunkGuidance* InferenceWorker::guide(Chunk& c, const RequestInfo& info, i
   return &out;
 }
 
+// One request, in order: decline it when the cameras are stale; take the observation; infer; decline a failed or
+// screened chunk; publish; then, off the chunk's latency, score the previous prediction and predict the next one.
 void InferenceWorker::handle(uint32_t request) noexcept {
   Inference q;
   q.request = request;
-  ChunkRecord& rec = q.rec;
-  rec.t_request_ns = channel_.request_time_ns.load(std::memory_order_relaxed);
+  q.rec.t_request_ns = channel_.request_time_ns.load(std::memory_order_relaxed);
   // Read before answering: the loop rewrites it only for its next request (channel.h).
   const RequestInfo info = channel_.info;
-  // Fresh frames only: a stale camera means no new inference (the loop holds when its queue drains).
-  const int64_t now = mono_ns();
-  const int64_t oldest = cameras_.oldest_newest_stamp_ns();
-  if (cfg_.camera_stale_ns > 0 && (oldest == 0 || now - oldest > cfg_.camera_stale_ns)) {
-    rec.status = ChunkStatus::camera_stale;
-    rec.t_start_ns = rec.t_ready_ns = now;
-    if (telemetry_) telemetry_->push_chunk(rec);
+  if (decline_stale_cameras(q)) return;
+  Chunk& c = channel_.mailbox.write_buffer();
+  observe(q, c);
+  run_policy(q, c, info);
+  // A delta chunk needs the state at the observation; without it the chunk is unusable.
+  if (q.status != InferStatus::ok || (c.mode == ActionMode::delta_joints && !q.have_state)) {
+    q.rec.status = ChunkStatus::policy_error;
+    if (telemetry_) telemetry_->push_chunk(q.rec);
     channel_.declined.store(request, std::memory_order_release);
+    record(q, c.actions.data());
     return;
   }
+  if (refuse_screened(c, info, q)) return;
+  publish(q, c, info);
+}
+
+// Fresh frames only: a stale camera means no new inference (the loop holds when its queue drains). True when the
+// request was declined for it.
+bool InferenceWorker::decline_stale_cameras(Inference& q) noexcept {
+  const int64_t now = mono_ns();
+  const int64_t oldest = cameras_.oldest_newest_stamp_ns();
+  if (cfg_.camera_stale_ns <= 0 || (oldest != 0 && now - oldest <= cfg_.camera_stale_ns)) return false;
+  q.rec.status = ChunkStatus::camera_stale;
+  q.rec.t_start_ns = q.rec.t_ready_ns = now;
+  if (telemetry_) telemetry_->push_chunk(q.rec);
+  channel_.declined.store(q.request, std::memory_order_release);
+  return true;
+}
+
+// The newest frames and joint state, and the chunk's header (its observation time is the oldest frame's).
+void InferenceWorker::observe(Inference& q, Chunk& c) noexcept {
   cameras_.take_latest(q.views, q.stamps);
   hal::DualArmState st{};
   q.have_state = arm_.read_state(st);
   q.obs = q.have_state ? st.measured() : hal::DualVector{};
-
-  Chunk& c = channel_.mailbox.write_buffer();
   c.t_obs_ns = std::min({q.stamps[0], q.stamps[1], q.stamps[2]});
   c.obs_state = q.obs;
-  c.t_request_ns = rec.t_request_ns;
-  c.request = request;
+  c.t_request_ns = q.rec.t_request_ns;
+  c.request = q.request;
   c.horizon = policy_.horizon();
   c.execute_steps = execute_steps_;
   c.mode = policy_.config().action_mode;
   c.guidance = Chunk::Guidance::none;
   c.guide_rows = c.guide_delay = 0;
+}
 
-  // RTC guidance toward what the loop has committed to execute (schedule.h).
-  ChunkGuidance guidance;
+// The inference itself, with RTC guidance toward what the loop has committed to execute (schedule.h) and, when
+// recording, the noise drawn here (the same samples infer() would draw) so the record can replay it.
+void InferenceWorker::run_policy(Inference& q, Chunk& c, const RequestInfo& info) noexcept {
   const int64_t start = mono_ns();
-  q.guidance = rtc_active() && q.have_state ? guide(c, info, start, guidance) : nullptr;
-
-  // Recording: the noise is drawn here (the same samples infer() would draw) so the record can replay it.
+  q.guidance = rtc_active() && q.have_state ? guide(c, info, start, q.guidance_storage) : nullptr;
   if (cfg_.recorder) {
     policy_.draw_noise(noise_.data());
     q.noise = noise_.data();
@@ -209,12 +229,13 @@ void InferenceWorker::handle(uint32_t request) noexcept {
   q.status = policy_.infer(q.views[0], q.views[1], q.views[2], cfg_.task_id, q.noise, c.actions.data(), nullptr,
                            q.guidance);
   if (cfg_.latency_hook) {
-    const int64_t extra = cfg_.latency_hook(cfg_.latency_hook_ctx, request);
+    const int64_t extra = cfg_.latency_hook(cfg_.latency_hook_ctx, q.request);
     if (extra > 0) sleep_until_ns(mono_ns() + extra);
   }
   c.t_ready_ns = mono_ns();
   in_infer_.store(false, std::memory_order_release);
   if (q.status == InferStatus::bad_guidance) rtc_disabled_.store(true, std::memory_order_relaxed);  // never again
+  ChunkRecord& rec = q.rec;
   rec.guidance = static_cast<uint8_t>(c.guidance);
   rec.guide_rows = c.guide_rows;
   rec.guide_delay = c.guide_delay;
@@ -223,25 +244,19 @@ void InferenceWorker::handle(uint32_t request) noexcept {
   rec.t_ready_ns = c.t_ready_ns;
   rec.infer_status = static_cast<uint8_t>(q.status);
   note_latency(c.t_ready_ns - c.t_infer_start_ns);
-  // A delta chunk needs the state at the observation; without it the chunk is unusable.
-  if (q.status != InferStatus::ok || (c.mode == ActionMode::delta_joints && !q.have_state)) {
-    rec.status = ChunkStatus::policy_error;
-    if (telemetry_) telemetry_->push_chunk(rec);
-    channel_.declined.store(request, std::memory_order_release);
-    record(q, c.actions.data());
-    return;
-  }
-  if (refuse_screened(c, info, q)) return;
+}
+
+void InferenceWorker::publish(Inference& q, Chunk& c, const RequestInfo& info) noexcept {
   c.id = next_id_++;
-  rec.chunk_id = c.id;
+  q.rec.chunk_id = c.id;
   // Copied before publish (the loop may take it at once, and the worker no longer owns the slot after).
   std::memcpy(static_cast<void*>(&published_[published_next_]), &c, sizeof(Chunk));
   published_next_ = (published_next_ + 1) % published_.size();
   const Chunk& sent = published_[(published_next_ + published_.size() - 1) % published_.size()];
   channel_.mailbox.publish();
   // After publishing: the score, the copy and the future pass add nothing to the chunk's latency.
-  score_previous(sent, info, rec);
-  if (telemetry_) telemetry_->push_chunk(rec);
+  score_previous(sent, info, q.rec);
+  if (telemetry_) telemetry_->push_chunk(q.rec);
   record(q, sent.actions.data());
   predict_next(sent, info);
 }

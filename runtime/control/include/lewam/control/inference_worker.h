@@ -108,9 +108,15 @@ class InferenceWorker {
     bool have_state = false;
     hal::DualVector obs{};
     const float* noise = nullptr;
+    ChunkGuidance guidance_storage{};         // what `guidance` points to when set
     const ChunkGuidance* guidance = nullptr;
     ChunkRecord rec;
   };
+  // The steps of handle(), in order (inference_worker.cpp).
+  bool decline_stale_cameras(Inference& q) noexcept;
+  void observe(Inference& q, Chunk& c) noexcept;
+  void run_policy(Inference& q, Chunk& c, const RequestInfo& info) noexcept;
+  void publish(Inference& q, Chunk& c, const RequestInfo& info) noexcept;
   void record(const Inference& q, const float* actions) noexcept;
   bool refuse_screened(const Chunk& c, const RequestInfo& info, Inference& q) noexcept;
   int screen(const Chunk& c, uint8_t& arm) const noexcept;
