@@ -243,45 +243,39 @@ void Recorder::close() {
   if (dir_fd_ >= 0) ::fsync(dir_fd_);
 }
 
-bool Recorder::try_record(const RecordInput& in) noexcept {
-  const int H = opt_.horizon, A = opt_.action_dim;
-  const bool guided = in.guidance && in.guidance->target_rows > 0 && in.guidance->target;
-  const int rows = guided ? std::clamp(in.guidance->target_rows, 0, H) : 0;
+namespace {
+
+// What one record holds and its payload size; fits is false for a record the slots cannot take (a missing array, a
+// frame larger than the recorder was created for).
+struct RecordLayout {
+  bool fits = false, guided = false, map = false;
+  int rows = 0;                       // guidance target rows
+  size_t ha = 0, cells = 0, payload = 0;
+};
+
+RecordLayout record_layout(const RecordInput& in, int H, int A, int max_width, int max_height) noexcept {
+  RecordLayout l;
+  l.guided = in.guidance && in.guidance->target_rows > 0 && in.guidance->target;
+  l.rows = l.guided ? std::clamp(in.guidance->target_rows, 0, H) : 0;
   size_t frame_total = 0;
-  bool fits = in.views && in.noise && in.actions;
-  for (int i = 0; fits && i < 3; ++i) {
+  l.fits = in.views && in.noise && in.actions;
+  for (int i = 0; l.fits && i < 3; ++i) {
     const ImageView& v = in.views[i];
-    fits = v.data && v.width > 0 && v.height > 0 && v.width <= opt_.max_width && v.height <= opt_.max_height &&
-           v.stride_bytes >= 3 * v.width;
-    if (fits) frame_total += frames_bytes(v.width, v.height);
+    l.fits = v.data && v.width > 0 && v.height > 0 && v.width <= max_width && v.height <= max_height &&
+             v.stride_bytes >= 3 * v.width;
+    if (l.fits) frame_total += frames_bytes(v.width, v.height);
   }
-  const size_t ha = static_cast<size_t>(H) * static_cast<size_t>(A);
-  const bool map = in.scored && in.patch_map && in.map_h > 0 && in.map_w > 0;
-  const size_t cells = map ? static_cast<size_t>(in.map_h) * static_cast<size_t>(in.map_w) : 0;
-  const size_t payload = kMetaBytes + (2 * ha + static_cast<size_t>(rows) * static_cast<size_t>(A) + cells) * sizeof(float) +
-                         frame_total;
-  if (!fits || kRecordHeaderBytes + payload > slot_capacity_) {
-    dropped_size_.fetch_add(1, std::memory_order_relaxed);
-    return false;
-  }
-  const uint64_t h = head_.load(std::memory_order_relaxed);
-  if (h - tail_.load(std::memory_order_acquire) >= slots_.size()) {
-    dropped_full_.fetch_add(1, std::memory_order_relaxed);
-    return false;
-  }
-  Slot& s = slots_[h % slots_.size()];
-  Put w{s.bytes.get()};
-  // Header: magic, version and sizes now; the CRCs are the writer's (off this thread).
-  w.bytes(kMagic, 8);
-  w.v<uint32_t>(kRecordVersion);
-  w.v<uint32_t>(static_cast<uint32_t>(kRecordHeaderBytes));
-  w.v<uint64_t>(payload);
-  w.v<uint32_t>(0);  // payload CRC: the writer's
-  w.v<uint32_t>(0);  // reserved
-  w.bytes(id_, kRecordingIdBytes);
-  w.v<uint64_t>(accepted_.load(std::memory_order_relaxed));  // sequence: one producer, so no race on the count
-  std::memset(w.p, 0, 8);  // reserved, header CRC (the writer's)
-  w.p = s.bytes.get() + kRecordHeaderBytes;
+  l.ha = static_cast<size_t>(H) * static_cast<size_t>(A);
+  l.map = in.scored && in.patch_map && in.map_h > 0 && in.map_w > 0;
+  l.cells = l.map ? static_cast<size_t>(in.map_h) * static_cast<size_t>(in.map_w) : 0;
+  l.payload = kMetaBytes + (2 * l.ha + static_cast<size_t>(l.rows) * static_cast<size_t>(A) + l.cells) * sizeof(float) +
+              frame_total;
+  return l;
+}
+
+// The payload's fixed-size fields (kMetaBytes; docs/deployment.md "Flight recorder" lists them in this order).
+void put_meta(Put& w, const RecordInput& in, const RecordLayout& l, int H, int A) noexcept {
+  const bool guided = l.guided;
   w.v<uint32_t>(in.request);
   w.v<int32_t>(in.task_id);
   w.v<int32_t>(static_cast<int32_t>(in.status));
@@ -291,7 +285,7 @@ bool Recorder::try_record(const RecordInput& in) noexcept {
   for (int i = 0; i < 3; ++i) w.v<int32_t>(in.views[i].height);
   w.v<int32_t>(in.state ? 1 : 0);
   w.v<int32_t>(guided ? 1 : 0);
-  w.v<int32_t>(rows);
+  w.v<int32_t>(l.rows);
   w.v<int32_t>(guided ? in.guidance->delay : 0);
   w.v<int32_t>(guided ? in.guidance->execution_horizon : 0);
   w.v<float>(guided ? in.guidance->max_guidance_weight : 0.0f);
@@ -307,18 +301,53 @@ bool Recorder::try_record(const RecordInput& in) noexcept {
   w.v<int64_t>(in.scored ? in.expected_offset_ns : 0);
   w.v<int64_t>(in.scored ? in.actual_offset_ns : 0);
   w.v<float>(in.scored ? in.surprise : 0.0f);
-  w.v<int32_t>(map ? in.map_h : 0);
-  w.v<int32_t>(map ? in.map_w : 0);
-  w.bytes(in.noise, ha * sizeof(float));
-  if (rows > 0) w.bytes(in.guidance->target, static_cast<size_t>(rows) * static_cast<size_t>(A) * sizeof(float));
-  w.bytes(in.actions, ha * sizeof(float));
+  w.v<int32_t>(l.map ? in.map_h : 0);
+  w.v<int32_t>(l.map ? in.map_w : 0);
+}
+
+// The payload's arrays: noise, guidance target, actions, the three frames as packed RGB rows, the surprise map.
+void put_arrays(Put& w, const RecordInput& in, const RecordLayout& l, int A) noexcept {
+  w.bytes(in.noise, l.ha * sizeof(float));
+  if (l.rows > 0) w.bytes(in.guidance->target, static_cast<size_t>(l.rows) * static_cast<size_t>(A) * sizeof(float));
+  w.bytes(in.actions, l.ha * sizeof(float));
   for (int i = 0; i < 3; ++i) {
     const ImageView& v = in.views[i];
     for (int y = 0; y < v.height; ++y) w.bytes(v.data + static_cast<size_t>(y) * static_cast<size_t>(v.stride_bytes),
                                                static_cast<size_t>(v.width) * 3);
   }
-  if (cells) w.bytes(in.patch_map, cells * sizeof(float));
-  s.size = kRecordHeaderBytes + payload;
+  if (l.cells) w.bytes(in.patch_map, l.cells * sizeof(float));
+}
+
+}  // namespace
+
+bool Recorder::try_record(const RecordInput& in) noexcept {
+  const int H = opt_.horizon, A = opt_.action_dim;
+  const RecordLayout l = record_layout(in, H, A, opt_.max_width, opt_.max_height);
+  if (!l.fits || kRecordHeaderBytes + l.payload > slot_capacity_) {
+    dropped_size_.fetch_add(1, std::memory_order_relaxed);
+    return false;
+  }
+  const uint64_t h = head_.load(std::memory_order_relaxed);
+  if (h - tail_.load(std::memory_order_acquire) >= slots_.size()) {
+    dropped_full_.fetch_add(1, std::memory_order_relaxed);
+    return false;
+  }
+  Slot& s = slots_[h % slots_.size()];
+  Put w{s.bytes.get()};
+  // Header: magic, version and sizes now; the CRCs are the writer's (off this thread).
+  w.bytes(kMagic, 8);
+  w.v<uint32_t>(kRecordVersion);
+  w.v<uint32_t>(static_cast<uint32_t>(kRecordHeaderBytes));
+  w.v<uint64_t>(l.payload);
+  w.v<uint32_t>(0);  // payload CRC: the writer's
+  w.v<uint32_t>(0);  // reserved
+  w.bytes(id_, kRecordingIdBytes);
+  w.v<uint64_t>(accepted_.load(std::memory_order_relaxed));  // sequence: one producer, so no race on the count
+  std::memset(w.p, 0, 8);  // reserved, header CRC (the writer's)
+  w.p = s.bytes.get() + kRecordHeaderBytes;
+  put_meta(w, in, l, H, A);
+  put_arrays(w, in, l, A);
+  s.size = kRecordHeaderBytes + l.payload;
   s.request = in.request;
   head_.store(h + 1, std::memory_order_release);
   accepted_.fetch_add(1, std::memory_order_relaxed);
