@@ -57,6 +57,63 @@ const StTensor* SafetensorsFile::find(std::string_view name) const {
   return it == index_.end() ? nullptr : &tensors_[it->second];
 }
 
+namespace {
+
+// One header entry as a tensor inside the data area [data0, data0 + data_size) of the map at base. Empty: t is set;
+// else the reason it is refused (without the tensor's name, which the caller prefixes).
+std::string parse_entry(const std::string& name, const nlohmann::json& v, const uint8_t* base, uint64_t data0,
+                        uint64_t data_size, StTensor& t) {
+  if (!v.is_object() || !v.contains("dtype") || !v["dtype"].is_string() || !v.contains("shape") ||
+      !v["shape"].is_array() || !v.contains("data_offsets") || !v["data_offsets"].is_array() ||
+      v["data_offsets"].size() != 2)
+    return "header entry needs string dtype, array shape and data_offsets [begin, end]";
+  t.name = name;
+  t.dtype = v["dtype"].get<std::string>();
+  t.convertible = t.dtype == "F32" || t.dtype == "BF16" || t.dtype == "F16";
+  for (const auto& d : v["shape"]) {
+    if (!d.is_number_unsigned()) return "shape entries must be non-negative integers";
+    const uint64_t n = d.get<uint64_t>();
+    if (n > (uint64_t(1) << 40) || (n && t.elements > (uint64_t(1) << 50) / n)) return "shape too large";
+    t.shape.push_back(n);
+    t.elements *= n;
+  }
+  const auto& off = v["data_offsets"];
+  if (!off[0].is_number_unsigned() || !off[1].is_number_unsigned()) return "data_offsets must be non-negative integers";
+  const uint64_t b = off[0].get<uint64_t>(), e = off[1].get<uint64_t>();
+  if (b > e || e > data_size)
+    return "data_offsets [" + std::to_string(b) + ", " + std::to_string(e) + ") lie outside the data area of " +
+           std::to_string(data_size) + " bytes (file truncated?)";
+  t.nbytes = e - b;
+  t.data = base + data0 + b;
+  const uint64_t eb = st_elem_bytes(t.dtype);
+  if (eb && t.nbytes != t.elements * eb)
+    return "data_offsets span " + std::to_string(t.nbytes) + " bytes, but " + t.dtype + " shape needs " +
+           std::to_string(t.elements * eb);
+  return {};
+}
+
+// No two tensors may share bytes: aliasing offsets would export one tensor's data under two names. Empty when none
+// do; data: the start of the data area (offsets in the message are relative to it).
+std::string find_overlap(const std::vector<StTensor>& tensors, const uint8_t* data) {
+  std::vector<const StTensor*> by_off;
+  for (const auto& t : tensors)
+    if (t.nbytes) by_off.push_back(&t);
+  std::sort(by_off.begin(), by_off.end(), [](const StTensor* a, const StTensor* b) { return a->data < b->data; });
+  for (size_t i = 1; i < by_off.size(); ++i) {
+    const StTensor& a = *by_off[i - 1];
+    const StTensor& b = *by_off[i];
+    if (b.data < a.data + a.nbytes) {
+      const uint64_t ab = static_cast<uint64_t>(a.data - data), bb = static_cast<uint64_t>(b.data - data);
+      return "tensors '" + a.name + "' data_offsets [" + std::to_string(ab) + ", " + std::to_string(ab + a.nbytes) +
+             ") and '" + b.name + "' [" + std::to_string(bb) + ", " + std::to_string(bb + b.nbytes) +
+             ") overlap: each tensor must own its bytes";
+    }
+  }
+  return {};
+}
+
+}  // namespace
+
 Result<std::unique_ptr<SafetensorsFile>> SafetensorsFile::open(const std::string& path) {
   using R = Result<std::unique_ptr<SafetensorsFile>>;
   auto fail = [&](const std::string& m) { return R::failure(path + ": " + m); };
@@ -88,59 +145,15 @@ Result<std::unique_ptr<SafetensorsFile>> SafetensorsFile::open(const std::string
     return fail("malformed safetensors JSON header: " + json_err);
   if (!header.is_object()) return fail("safetensors header is not a JSON object");
   const uint64_t data0 = 8 + hlen;
-  const uint64_t data_size = size - data0;
   for (auto it = header.begin(); it != header.end(); ++it) {
     if (it.key() == "__metadata__") continue;
-    const std::string where = "tensor '" + it.key() + "': ";
-    const auto& v = it.value();
-    if (!v.is_object() || !v.contains("dtype") || !v["dtype"].is_string() || !v.contains("shape") ||
-        !v["shape"].is_array() || !v.contains("data_offsets") || !v["data_offsets"].is_array() ||
-        v["data_offsets"].size() != 2)
-      return fail(where + "header entry needs string dtype, array shape and data_offsets [begin, end]");
     StTensor t;
-    t.name = it.key();
-    t.dtype = v["dtype"].get<std::string>();
-    t.convertible = t.dtype == "F32" || t.dtype == "BF16" || t.dtype == "F16";
-    for (const auto& d : v["shape"]) {
-      if (!d.is_number_unsigned()) return fail(where + "shape entries must be non-negative integers");
-      const uint64_t n = d.get<uint64_t>();
-      if (n > (uint64_t(1) << 40) || (n && t.elements > (uint64_t(1) << 50) / n)) return fail(where + "shape too large");
-      t.shape.push_back(n);
-      t.elements *= n;
-    }
-    const auto& off = v["data_offsets"];
-    if (!off[0].is_number_unsigned() || !off[1].is_number_unsigned())
-      return fail(where + "data_offsets must be non-negative integers");
-    const uint64_t b = off[0].get<uint64_t>(), e = off[1].get<uint64_t>();
-    if (b > e || e > data_size)
-      return fail(where + "data_offsets [" + std::to_string(b) + ", " + std::to_string(e) +
-                  ") lie outside the data area of " + std::to_string(data_size) + " bytes (file truncated?)");
-    t.nbytes = e - b;
-    t.data = base + data0 + b;
-    const uint64_t eb = st_elem_bytes(t.dtype);
-    if (eb && t.nbytes != t.elements * eb)
-      return fail(where + "data_offsets span " + std::to_string(t.nbytes) + " bytes, but " + t.dtype + " shape needs " +
-                  std::to_string(t.elements * eb));
+    if (std::string e = parse_entry(it.key(), it.value(), base, data0, size - data0, t); !e.empty())
+      return fail("tensor '" + it.key() + "': " + e);
     f->index_.emplace(t.name, f->tensors_.size());
     f->tensors_.push_back(std::move(t));
   }
-  // No two tensors may share bytes: aliasing offsets would export one tensor's data under two names.
-  {
-    std::vector<const StTensor*> by_off;
-    for (const auto& t : f->tensors_)
-      if (t.nbytes) by_off.push_back(&t);
-    std::sort(by_off.begin(), by_off.end(), [](const StTensor* a, const StTensor* b) { return a->data < b->data; });
-    for (size_t i = 1; i < by_off.size(); ++i) {
-      const StTensor& a = *by_off[i - 1];
-      const StTensor& b = *by_off[i];
-      if (b.data < a.data + a.nbytes) {
-        const uint64_t ab = static_cast<uint64_t>(a.data - (base + data0)), bb = static_cast<uint64_t>(b.data - (base + data0));
-        return fail("tensors '" + a.name + "' data_offsets [" + std::to_string(ab) + ", " + std::to_string(ab + a.nbytes) +
-                    ") and '" + b.name + "' [" + std::to_string(bb) + ", " + std::to_string(bb + b.nbytes) +
-                    ") overlap: each tensor must own its bytes");
-      }
-    }
-  }
+  if (std::string e = find_overlap(f->tensors_, base + data0); !e.empty()) return fail(e);
   return R(std::move(f));
 }
 
