@@ -7,7 +7,7 @@
 // become the target, rows [d, s) blend linearly from the target to its own plan, rows >= s stay its own.
 // With world_model set it also has a world model on a small patch grid (monitor tests): predict_future() writes
 // predicted_value into every feature (and notes k), observed_features() observed_value, so every score is
-// |predicted_value − observed_value|.
+// |predicted_value + k · predicted_per_k − observed_value|.
 // Header-only; used by tests/control and tests/hil.
 #pragma once
 
@@ -38,6 +38,7 @@ struct FakePolicyConfig {
   bool world_model = false;
   int grid = 4, feature_dim = 8;  // the world model's patch grid (grid × grid) and feature width
   float predicted_value = 0.0f, observed_value = 1.0f;
+  float predicted_per_k = 0.0f;  // predict_future(k) writes predicted_value + k · predicted_per_k (which k was scored)
   // >= 0: from this call on, row `bad_row` of every chunk gets bad_row_target (absolute joints) instead (screening)
   int64_t bad_row_after = -1;
   int64_t bad_row_until = -1;  // > bad_row_after: the bad rows stop at this call (exclusive); -1: never
@@ -147,7 +148,8 @@ class FakePolicy final : public Policy {
   InferStatus predict_future(int k, float* out) noexcept override {
     if (!c_.world_model || calls_.load() == 0) return InferStatus::no_world_model;
     if (k < 1 || k > c_.horizon || !out) return InferStatus::bad_offset;
-    for (int i = 0, n = c_.grid * c_.grid * c_.feature_dim; i < n; ++i) out[i] = c_.predicted_value;
+    const float v = c_.predicted_value + static_cast<float>(k) * c_.predicted_per_k;
+    for (int i = 0, n = c_.grid * c_.grid * c_.feature_dim; i < n; ++i) out[i] = v;
     last_k_.store(k);
     futures_.fetch_add(1);
     return InferStatus::ok;

@@ -11,6 +11,7 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <sstream>
 #include <vector>
 
 #include "fake_policy.h"
@@ -119,6 +120,36 @@ TEST(MonitorOffset, ComparableWithinHalfATick) {
   EXPECT_TRUE(offset_comparable(16, 16 * P - P / 2, P));
   EXPECT_FALSE(offset_comparable(16, 16 * P + P / 2 + 1, P));
   EXPECT_FALSE(offset_comparable(16, 15 * P, P));
+}
+
+TEST(MonitorOffset, SyncCandidatesAlternateAroundTheExpectedK) {
+  int ks[kMaxMonitorCandidates] = {};
+  ASSERT_EQ(candidate_offsets(26, 32, 3, ks), 3);
+  EXPECT_EQ(ks[0], 26);
+  EXPECT_EQ(ks[1], 27);
+  EXPECT_EQ(ks[2], 25);
+  ASSERT_EQ(candidate_offsets(26, 32, 5, ks), 5);
+  EXPECT_EQ(ks[3], 28);
+  EXPECT_EQ(ks[4], 24);
+  // At the horizon: no repeats, the candidates continue below.
+  ASSERT_EQ(candidate_offsets(32, 32, 3, ks), 3);
+  EXPECT_EQ(ks[0], 32);
+  EXPECT_EQ(ks[1], 31);
+  EXPECT_EQ(ks[2], 30);
+  // A horizon of 2 has two offsets only; n is clamped to 1..kMaxMonitorCandidates.
+  EXPECT_EQ(candidate_offsets(1, 2, 5, ks), 2);
+  EXPECT_EQ(candidate_offsets(5, 32, 0, ks), 1);
+  EXPECT_EQ(candidate_offsets(5, 32, 99, ks), kMaxMonitorCandidates);
+}
+
+TEST(MonitorOffset, TheNearestCandidateIsScored) {
+  const int ks[3] = {26, 27, 25};
+  EXPECT_EQ(nearest_candidate(ks, 3, 26 * P, P), 0);
+  EXPECT_EQ(nearest_candidate(ks, 3, 27 * P + P / 3, P), 1);
+  EXPECT_EQ(nearest_candidate(ks, 3, 20 * P, P), 2);   // far below: the lowest, and not comparable
+  EXPECT_FALSE(offset_comparable(ks[2], 20 * P, P));
+  EXPECT_EQ(nearest_candidate(ks, 3, 26 * P + P / 2, P), 0);  // a tie goes to the first (the expected k)
+  EXPECT_EQ(nearest_candidate(ks, 0, 26 * P, P), -1);
 }
 
 // ---- score ----
@@ -501,6 +532,51 @@ TEST(MonitorRollout, SyncOffsetsFollowTheMeasuredSettle) {
   // k: the executed steps (24) plus the measured settle (the hold less the frame's age, at most settle_max 0.3 s).
   EXPECT_GE(policy.last_k(), 23);
   EXPECT_LE(policy.last_k(), 24 + 10);
+}
+
+TEST(MonitorRollout, SyncScoresTheCandidateNearestToTheEncodedFrame) {
+  FakePolicyConfig pc = world_model_policy();
+  pc.predicted_per_k = 0.01f;  // surprise = 0.5 − 0.01·k: each score says which k it used
+  pc.observed_value = 0.5f;
+  FakePolicy policy(pc);
+  FakeArmSystem arm(arm_at(FakePolicyConfig{}.base));
+  ASSERT_TRUE(arm.start().is_ok());
+  auto cams = synthetic_cameras();
+  ASSERT_TRUE(cams);
+  const std::string dir = fresh_dir("cand");
+  RolloutConfig cfg = short_config(6.0);
+  cfg.loop.schedule = ScheduleMode::sync;
+  cfg.inference.monitor.mode = MonitorMode::log;
+  cfg.inference.monitor.sync_candidates = 3;
+  cfg.telemetry_dir = dir;
+  Rollout r(policy, arm, *cams, cfg);
+  auto rep = run_with(r);
+  ASSERT_TRUE(rep.is_ok()) << rep.message();
+  const Summary& s = rep->summary;
+  ASSERT_GE(s.monitor_scored, 3u);
+  // Three passes per chunk (60 ms inference, 0.8 s of execution: time for all), the last published one's too.
+  EXPECT_GE(policy.futures(), 3 * s.monitor_scored);
+  EXPECT_GE(s.monitor_scored - s.monitor_not_comparable, s.monitor_scored - 1) << s.to_text();
+  // Every scored row: its surprise is the one of the k it reports, and that k is the candidate nearest to the actual
+  // offset (within half a period when comparable).
+  std::ifstream f(dir + "/chunks.csv");
+  std::string row;
+  std::getline(f, row);
+  int rows = 0;
+  while (std::getline(f, row)) {
+    std::vector<std::string> col;
+    std::stringstream ss(row);
+    for (std::string x; std::getline(ss, x, ',');) col.push_back(x);
+    if (col.size() < 16 || col[10].empty()) continue;
+    const int k = std::stoi(col[10]);
+    const double actual_ms = std::stod(col[12]), surprise = std::stod(col[13]);
+    EXPECT_NEAR(surprise, 0.5 - 0.01 * k, 1e-5) << row;
+    if (col[14] == "1") {
+      EXPECT_LE(std::fabs(actual_ms - k * 1000.0 / 30.0), 1000.0 / 60.0 + 1e-3) << row;
+    }
+    ++rows;
+  }
+  EXPECT_EQ(static_cast<uint64_t>(rows), s.monitor_scored);
 }
 
 TEST(MonitorRollout, HoldLatchesTheArmsUntilTheEnd) {

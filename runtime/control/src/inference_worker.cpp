@@ -20,7 +20,7 @@ InferenceWorker::InferenceWorker(Policy& policy, const hal::ArmSystem& arm, Came
     patches_ = static_cast<int>(policy_.config().predictor.context_length);
     feature_dim_ = static_cast<int>(policy_.config().encoder.hidden);
     const size_t n = static_cast<size_t>(patches_) * static_cast<size_t>(feature_dim_);
-    predicted_.assign(n, 0.0f);
+    predicted_.assign(n * kMaxMonitorCandidates, 0.0f);
     observed_.assign(n, 0.0f);
     patch_map_.assign(static_cast<size_t>(patches_), 0.0f);
   }
@@ -62,6 +62,9 @@ Status InferenceWorker::check() const {
                          ": the weight file has no world-model head (next_feature_head); use --monitor off");
   }
   if (cfg_.monitor.every < 1) return Status::error("monitor: every must be >= 1");
+  if (cfg_.monitor.sync_candidates < 1 || cfg_.monitor.sync_candidates > kMaxMonitorCandidates) {
+    return Status::error("monitor: sync_candidates must lie in 1.." + std::to_string(kMaxMonitorCandidates));
+  }
   if (std::isnan(cfg_.monitor.threshold)) return Status::error("monitor: the threshold is not a number");
   return Status::ok();
 }
@@ -258,7 +261,7 @@ void InferenceWorker::publish(Inference& q, Chunk& c, const RequestInfo& info) n
   score_previous(sent, info, q.rec);
   if (telemetry_) telemetry_->push_chunk(q.rec);
   record(q, sent.actions.data());
-  predict_next(sent, info);
+  predict_next(sent, info, q.request);
 }
 
 // A copy into a preallocated slot of the recorder, or dropped and counted.
@@ -338,8 +341,8 @@ int InferenceWorker::screen(const Chunk& c, uint8_t& arm) const noexcept {
 }
 
 // The prediction made after the previous chunk, scored against this inference's encoder output (monitor.h). Its
-// offset is measured from that chunk's action 0: its observation (async), or its arrival tick, which the loop reports
-// in RequestInfo (sync). A chunk the loop did not execute (replaced, skipped) predicted for actions never taken: not
+// offset is measured from that chunk's action 0: its observation (async), or the newest frame at its arrival tick,
+// which the loop reports in RequestInfo (sync). A chunk the loop did not execute (replaced, skipped) predicted for actions never taken: not
 // comparable.
 void InferenceWorker::score_previous(const Chunk& c, const RequestInfo& info, ChunkRecord& rec) noexcept {
   if (!monitor_on_ || !pending_.valid) return;
@@ -347,13 +350,23 @@ void InferenceWorker::score_previous(const Chunk& c, const RequestInfo& info, Ch
   if (policy_.observed_features(observed_.data()) != InferStatus::ok) return;
   const int64_t P = cfg_.period_ns;
   const bool executed = info.active_id == pending_.chunk_id;
-  const int64_t t0 = pending_.sync && executed ? info.active_t0_ns : pending_.t_obs_ns;
+  int64_t t0 = pending_.t_obs_ns;
+  if (pending_.sync && executed) {
+    // The newest frame at the arrival tick, on the cameras' frame grid (this observation's phase): offsets then
+    // count frames, as in async, instead of sitting half a period off every tick when the frames fall between ticks.
+    const int64_t since = info.active_t0_ns - c.t_obs_ns;
+    t0 = info.active_t0_ns - ((since % P) + P) % P;
+  }
   rec.scored = true;
-  rec.monitor_k = static_cast<int16_t>(pending_.k);
-  rec.expected_offset_ns = static_cast<int64_t>(pending_.k) * P;
   rec.actual_offset_ns = c.t_obs_ns - t0;
-  const double score = surprise_score(predicted_.data(), observed_.data(), patches_, feature_dim_, patch_map_.data());
-  rec.comparable = executed && std::isfinite(score) && offset_comparable(pending_.k, rec.actual_offset_ns, P);
+  const int j = std::max(nearest_candidate(pending_.k.data(), pending_.n, rec.actual_offset_ns, P), 0);
+  const int k = pending_.k[static_cast<size_t>(j)];
+  rec.monitor_k = static_cast<int16_t>(k);
+  rec.expected_offset_ns = static_cast<int64_t>(k) * P;
+  const size_t n = static_cast<size_t>(patches_) * static_cast<size_t>(feature_dim_);
+  const double score = surprise_score(predicted_.data() + static_cast<size_t>(j) * n, observed_.data(), patches_,
+                                      feature_dim_, patch_map_.data());
+  rec.comparable = executed && std::isfinite(score) && offset_comparable(k, rec.actual_offset_ns, P);
   rec.surprise = std::isfinite(score) ? static_cast<float>(score) : -1.0f;
   if (pending_.sync && executed) {
     settle_estimate_ns_ = rec.actual_offset_ns - static_cast<int64_t>(execute_steps_) * P;
@@ -371,8 +384,10 @@ void InferenceWorker::score_previous(const Chunk& c, const RequestInfo& info, Ch
 }
 
 // The future pass for the chunk just published, at the offset of the frame the next inference is expected to
-// encode (monitor.h choose_offset), every monitor.every-th chunk.
-void InferenceWorker::predict_next(const Chunk& c, const RequestInfo& info) noexcept {
+// encode (monitor.h choose_offset), every monitor.every-th chunk. sync: more candidates around it (monitor.h
+// candidate_offsets) while the arms execute, each only when the time since the chunk was ready plus one more pass
+// stays within half the chunk's execution and no new request waits.
+void InferenceWorker::predict_next(const Chunk& c, const RequestInfo& info, uint32_t request) noexcept {
   if (!monitor_on_) return;
   if (published_count_++ % static_cast<uint32_t>(cfg_.monitor.every) != 0) return;
   OffsetInputs in;
@@ -388,12 +403,31 @@ void InferenceWorker::predict_next(const Chunk& c, const RequestInfo& info) noex
   in.t_grid_ns = c.t_request_ns;
   in.obs_age_ns = std::max<int64_t>(c.t_request_ns - c.t_obs_ns, 0);
   in.settle_ns = settle_measured_ ? settle_estimate_ns_ : cfg_.period_ns;
-  const OffsetChoice k = choose_offset(in);
-  if (policy_.predict_future(k.k, predicted_.data()) != InferStatus::ok) return;
+  const OffsetChoice choice = choose_offset(in);
+  std::array<int, kMaxMonitorCandidates> ks{};
+  const int wanted = info.sync ? candidate_offsets(choice.k, c.horizon, cfg_.monitor.sync_candidates, ks.data()) : 1;
+  if (!info.sync) ks[0] = choice.k;
+  const size_t n = static_cast<size_t>(patches_) * static_cast<size_t>(feature_dim_);
+  const int64_t budget_end = c.t_ready_ns + static_cast<int64_t>(c.execute_steps) * cfg_.period_ns / 2;
+  int done = 0;
+  for (int64_t pass_ns = 0; done < wanted; ++done) {
+    const int64_t t = mono_ns();
+    if (done > 0 && (t + pass_ns > budget_end || channel_.bell.value() != request ||
+                     !running_.load(std::memory_order_acquire))) {
+      break;
+    }
+    if (policy_.predict_future(ks[static_cast<size_t>(done)], predicted_.data() + static_cast<size_t>(done) * n) !=
+        InferStatus::ok) {
+      break;
+    }
+    pass_ns = mono_ns() - t;
+  }
+  if (done == 0) return;
   pending_.valid = true;
   pending_.sync = info.sync;
   pending_.chunk_id = c.id;
-  pending_.k = k.k;
+  pending_.n = done;
+  pending_.k = ks;
   pending_.t_obs_ns = c.t_obs_ns;
 }
 

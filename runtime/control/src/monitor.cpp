@@ -56,6 +56,32 @@ OffsetChoice choose_offset(const OffsetInputs& in) noexcept {
   return c;
 }
 
+int candidate_offsets(int k, int horizon, int n, int* out) noexcept {
+  const int h = std::max(horizon, 1);
+  n = std::clamp(n, 1, kMaxMonitorCandidates);
+  int m = 0;
+  for (int step = 0; m < n && step <= 2 * h; ++step) {
+    const int d = (step + 1) / 2;                      // 0, 1, 1, 2, 2, ...
+    const int c = std::clamp(step % 2 == 1 ? k + d : k - d, 1, h);
+    if (std::find(out, out + m, c) == out + m) out[m++] = c;
+  }
+  return m;
+}
+
+int nearest_candidate(const int* ks, int n, int64_t actual_offset_ns, int64_t period_ns) noexcept {
+  int best = -1;
+  int64_t best_d = 0;
+  for (int i = 0; i < n; ++i) {
+    int64_t d = actual_offset_ns - static_cast<int64_t>(ks[i]) * period_ns;
+    if (d < 0) d = -d;
+    if (best < 0 || d < best_d) {
+      best = i;
+      best_d = d;
+    }
+  }
+  return best;
+}
+
 double surprise_score(const float* predicted, const float* observed, int patches, int dim, float* patch_map) noexcept {
   if (!predicted || !observed || patches <= 0 || dim <= 0) return std::numeric_limits<double>::quiet_NaN();
   double total = 0;

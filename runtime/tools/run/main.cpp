@@ -146,6 +146,8 @@ World-model monitor (docs/deployment.md §World-model monitor)
   --monitor-threshold T  FILE (lewam-replay --calibrate; refused with another weight file) or a number >= 0;
                          hold and stop need one
   --monitor-every N      the future pass after every N-th chunk (default 1)
+  --monitor-candidates N sync: offsets predicted around the expected one while the arms execute (1..5, default 3;
+                         the score takes the nearest to the frame actually encoded)
 
 Output
   --telemetry DIR        write ticks.csv, chunks.csv, events.csv, summary.txt, timing.png to DIR
@@ -184,6 +186,7 @@ struct Args {
   std::string monitor;                           // --monitor (empty: log with a world model, else off)
   std::string monitor_threshold;                 // --monitor-threshold FILE|X (empty: none)
   int monitor_every = 1;
+  int monitor_candidates = 3;
 };
 
 std::string exe_dir() {
@@ -312,6 +315,7 @@ bool parse_timing_output(cli::ArgParser& p, Values& v, Args& a) {
   else if (p.is("--monitor")) a.monitor = p.value();
   else if (p.is("--monitor-threshold")) a.monitor_threshold = p.value();
   else if (p.is("--monitor-every")) a.monitor_every = static_cast<int>(v.integer(1, 1000));
+  else if (p.is("--monitor-candidates")) a.monitor_candidates = static_cast<int>(v.integer(1, control::kMaxMonitorCandidates));
   else return false;
   return true;
 }
@@ -484,6 +488,7 @@ Step Run::make_monitor() {
   }
   monitor.mode = m;
   monitor.every = a.monitor_every;
+  monitor.sync_candidates = a.monitor_candidates;
   const std::string& t = a.monitor_threshold;
   if (!t.empty()) {
     char* end = nullptr;

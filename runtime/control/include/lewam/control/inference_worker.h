@@ -46,6 +46,8 @@ struct MonitorConfig {
   MonitorMode mode = MonitorMode::off;
   double threshold = -1;                  // < 0: none (scores are logged, nothing is over)
   int every = 1;                          // a future pass after every N-th published chunk (>= 1)
+  int sync_candidates = 3;                // sync: offsets predicted around the expected one (monitor.h
+                                          // candidate_offsets; 1..kMaxMonitorCandidates), time permitting
   int64_t lead_margin_ns = 50'000'000;    // the loop's (Rollout fills them): the async request lead
   int64_t default_latency_ns = 500'000'000;
 };
@@ -121,7 +123,7 @@ class InferenceWorker {
   bool refuse_screened(const Chunk& c, const RequestInfo& info, Inference& q) noexcept;
   int screen(const Chunk& c, uint8_t& arm) const noexcept;
   void score_previous(const Chunk& c, const RequestInfo& info, ChunkRecord& rec) noexcept;
-  void predict_next(const Chunk& c, const RequestInfo& info) noexcept;
+  void predict_next(const Chunk& c, const RequestInfo& info, uint32_t request) noexcept;
 
   Policy& policy_;
   const hal::ArmSystem& arm_;
@@ -143,11 +145,12 @@ class InferenceWorker {
   // observation (the chunk it was made from, k, and what its action 0's time will be measured from).
   bool monitor_on_ = false;
   int patches_ = 0, feature_dim_ = 0;
-  std::vector<float> predicted_, observed_, patch_map_;
+  std::vector<float> predicted_, observed_, patch_map_;  // predicted_: [kMaxMonitorCandidates][patches][dim]
   struct Pending {
     bool valid = false, sync = false;
     uint32_t chunk_id = 0;
-    int k = 0;
+    int n = 0;                                // predicted candidates (1 in async)
+    std::array<int, kMaxMonitorCandidates> k{};
     int64_t t_obs_ns = 0;
   } pending_;
   // sync: the last measured time from a chunk's E actions to the next observation (before any: one period)

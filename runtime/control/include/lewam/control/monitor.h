@@ -42,8 +42,8 @@ struct OffsetInputs {
   int64_t lead_ns = 0;          // async: the loop's request lead (p90 latency + lead margin)
   int64_t t_grid_ns = 0;        // async: a time on the loop's tick grid (the request's; 0: requests at any time)
   int64_t obs_age_ns = 0;       // async: how old the observation is when a request is handled (the last one's)
-  int64_t settle_ns = 0;        // sync: from the end of the E actions to the next observation: the hold until the
-                                // request, less the observation's age then (negative when the frame is older)
+  int64_t settle_ns = 0;        // sync: from the end of the E actions to the next observation, both on the cameras'
+                                // frame grid (the frame at the arrival tick + E·P .. the next observation)
 };
 
 struct OffsetChoice {
@@ -64,6 +64,16 @@ inline bool offset_comparable(int k, int64_t actual_offset_ns, int64_t period_ns
   const int64_t d = actual_offset_ns - static_cast<int64_t>(k) * period_ns;
   return (d < 0 ? -d : d) <= period_ns / 2;
 }
+
+// sync: the settle after a chunk's E actions varies from chunk to chunk by a tick or more (how far the arms lag their
+// last target), so one k would miss the frame the next inference encodes. While the arms execute, the worker is idle
+// for E·P, and it predicts up to n offsets around the expected k, in the order k, k+1, k−1, k+2, k−2, … (clamped to
+// [1, horizon], no repeats); the score takes the one nearest to the actual offset. Returns how many were written
+// to out (1..n; at most kMaxMonitorCandidates).
+constexpr int kMaxMonitorCandidates = 5;
+int candidate_offsets(int k, int horizon, int n, int* out) noexcept;
+// The index of the candidate whose k·P is nearest to the actual offset (the first of a tie); -1 for n <= 0.
+int nearest_candidate(const int* ks, int n, int64_t actual_offset_ns, int64_t period_ns) noexcept;
 
 // Mean over patches of the per-patch mean |predicted − observed| over dim channels ([patches][dim], row-major).
 // patch_map (null: not written) gets the per-patch values. A non-finite input gives NaN (never a threshold crossing
