@@ -72,6 +72,7 @@ expect 1 "not valid UTF-8" "$run" --weights "$work/w$(printf '\xff').lwm" --robo
 expect 2 "--monitor: expected off, log, hold or stop, got 'maybe'" "$run" --monitor maybe
 expect 2 "--monitor-threshold: the monitor is off" "$run" --monitor off --monitor-threshold 0.1
 expect 2 "--monitor-every: expected an integer" "$run" --monitor-every 0
+expect 2 "--monitor-candidates: expected an integer" "$run" --monitor-candidates 6
 expect 1 "has no world-model head" "$run" "${common[@]}" --policy bringup --duration 1 --monitor log
 expect 1 "has no world-model head" "$run" "${common[@]}" --policy bringup --duration 1 --monitor stop --monitor-threshold 0.5
 expect 1 "the monitor is off" "$run" "${common[@]}" --policy bringup --duration 1 --monitor-threshold 0.5
