@@ -3,7 +3,7 @@
 # prints the GLES device and its limits, runs every test labelled gles (op-by-op parity with the CPU backend, the
 # error cases, zero allocations, and the PyTorch-oracle parity runs through lewam-infer --backend gles), then
 # lewam-bench --backend gles on the full-size synthetic bf16 model: its per-stage table (host clock, the graph
-# synchronises after every stage) followed by the per-stage GPU times of the timer queries (LEWAM_GLES_TIMING_REPORT).
+# synchronises after every stage) followed by the per-stage GPU times of the timer queries (Policy::gpu_stage_timings).
 # Exits non-zero when a step fails, or (without --allow-software) when the only GLES device is a software renderer.
 #
 # Usage: toolchain/gpu-check.sh [--build DIR] [--iterations N] [--weights FILE] [--allow-software] [--skip-tests]
@@ -76,5 +76,8 @@ fi
 [[ -f "$weights" ]] || die "no weight file '$weights'"
 
 echo "=== lewam-bench --backend gles ($iterations chunks)"
-LEWAM_GLES_TIMING_REPORT=1 "$build/bin/lewam-bench" --backend gles --weights "$weights" --iterations "$iterations" \
-  --warmup 2
+out="$("$build/bin/lewam-bench" --backend gles --weights "$weights" --iterations "$iterations" \
+  --warmup 2)" || { echo "$out"; die "lewam-bench failed"; }
+echo "$out"
+grep -q '^GPU time per stage' <<<"$out" ||
+  echo "gpu-check: no GPU time per stage (the driver has no GL_EXT_disjoint_timer_query; LEWAM_GLES_TIMING=finish times with glFinish)"

@@ -23,5 +23,6 @@ pkg_check_modules(LEWAM_GLESV2 REQUIRED IMPORTED_TARGET glesv2)
 target_sources(lewam_model PRIVATE
   src/gles/gles_context.cpp
   src/gles/gles_shaders.cpp
+  src/gles/gles_timing.cpp
   src/gles/gles_backend.cpp)
 target_link_libraries(lewam_model PUBLIC PkgConfig::LEWAM_EGL PkgConfig::LEWAM_GLESV2)

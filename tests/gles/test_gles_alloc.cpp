@@ -65,7 +65,10 @@ void run_every_op(Backend& be, const lewam::format::WeightFile& f, const std::ve
   const size_t D = p.token_dim, I = size_t{p.heads} * p.dim_head, H = p.horizon, A = p.action_dim, P = p.context_length;
   auto t = [&](const char* name, size_t off = 0) { return TensorRef{f.find(name), off}; };
   const lewam::ImageView im{img.data(), 64, 48, 64 * 3};
+  using lewam::Stage;
+  be.begin_stage(Stage::preprocess);
   be.preprocess(im, im, im, View{Buf::enc_input, 0, S});
+  be.begin_stage(Stage::encoder);
   be.patchify(View{Buf::enc_input, 0, S}, View{Buf::patches, 0, 3 * ps * ps});
   be.linear(View{Buf::patches, 0, 3 * ps * ps}, Pe, t("enc.patch.w"), t("enc.patch.b"), Epi::store, View{},
             View{Buf::enc_h, 0, E});
@@ -79,14 +82,18 @@ void run_every_op(Backend& be, const lewam::format::WeightFile& f, const std::ve
             View{Buf::enc_mlp, 0, Fe});
   be.linear(View{Buf::enc_mlp, 0, Fe}, Pe, t("enc.0.fc2.w"), t("enc.0.fc2.b"), Epi::add, View{},
             View{Buf::enc_h, 0, E});
+  be.begin_stage(Stage::adafuse);
   be.fuse_accumulate(View{Buf::enc_h, 0, E}, View{Buf::fuse_acc, 0, E}, Pe, E, p.fuse_eps, t("fuse.weights"), true);
   be.layernorm(View{Buf::fuse_acc, 0, E}, View{Buf::fused, 0, E}, Pe, E, p.fuse_eps, t("fuse.post.w"),
                t("fuse.post.b"), View{}, View{});
+  be.begin_stage(Stage::vision_proj);
   be.linear(View{Buf::fused, 0, E}, P, t("vproj.fc1.w"), t("vproj.fc1.b"), Epi::gelu, View{},
             View{Buf::vis_mlp, 0, 4 * D});
+  be.begin_stage(Stage::conditioning);
   be.cond_embed(View{Buf::cond, 0, D}, c.schedule.steps + 1u, D, t("time.emb"), t("task_embed"));
   be.linear(View{Buf::cond, 0, D}, c.schedule.steps + 1u, t("pred.0.ada.w"), t("pred.0.ada.b"), Epi::store, View{},
             View{Buf::mod, 0, 6 * D});
+  be.begin_stage(Stage::steps, 0);
   be.layernorm(View{Buf::act_h, 0, D}, View{Buf::act_n, 0, D}, H, D, p.norm_eps, TensorRef{}, TensorRef{},
                View{Buf::mod, 0, 0}, View{Buf::mod, D, 0});
   be.linear(View{Buf::act_n, 0, D}, H, t("pred.0.qkv.w"), TensorRef{}, Epi::store, View{}, View{Buf::act_qkv, 0, 3 * I});
@@ -96,6 +103,7 @@ void run_every_op(Backend& be, const lewam::format::WeightFile& f, const std::ve
   be.linear(View{Buf::act_attn, 0, I}, H, t("pred.0.out.w"), t("pred.0.out.b"), Epi::gated_add,
             View{Buf::mod, 2 * D, 0}, View{Buf::act_h, 0, D});
   be.axpy(View{Buf::act_x, 0, A}, View{Buf::act_v, 0, A}, H * A, -0.1f);
+  be.begin_stage(Stage::steps, 1);
   be.guided_update(View{Buf::act_x, 0, A}, View{Buf::act_v, 0, A}, View{Buf::guide_target, 0, A},
                    View{Buf::guide_weight, 0, 1}, H, A, 0.5f, 2.0f, -0.1f);
   be.upload(View{Buf::act_v, 0, A}, out, H, A);
@@ -119,11 +127,11 @@ TEST(GlesAlloc, EveryOpAllocatesNothingAndCreatesNoGlObject) {
     for (auto mode : {gles::TimingMode::off, gles::TimingMode::query, gles::TimingMode::finish}) {
       if (!be.set_timing(mode)) continue;
       run_every_op(be, *model.file, img, out.data(), out.size());
-      (void)be.collect_timings();
+      (void)be.gpu_stage_timings();
       Counting c;
       for (int i = 0; i < 3; ++i) {
         run_every_op(be, *model.file, img, out.data(), out.size());
-        (void)be.collect_timings();
+        (void)be.gpu_stage_timings();
       }
       EXPECT_EQ(c.news(), 0u) << "operator new calls with timing " << gles::timing_mode_name(mode);
       EXPECT_EQ(c.new_objects(), 0u) << "GL objects created with timing " << gles::timing_mode_name(mode);
@@ -165,6 +173,7 @@ TEST(GlesAlloc, PolicyInferenceAllocatesNothingAndCreatesNoGlObject) {
     for (int i = 0; i < 2; ++i) {
       EXPECT_EQ(pol.infer(im, im, im, 1, nullptr, out.data()), lewam::InferStatus::ok);
       EXPECT_EQ(pol.infer(im, im, im, 0, noise.data(), out.data(), &cap, &guide), lewam::InferStatus::ok);
+      (void)pol.gpu_stage_timings();
     }
     EXPECT_EQ(c.news(), 0u) << "operator new calls during GLES inference";
     EXPECT_EQ(c.new_objects(), 0u) << "GL objects created during GLES inference";
@@ -213,6 +222,7 @@ TEST(GlesAlloc, FuturePassAllocatesNothingLeavesTheChunkAndMatchesTheCpu) {
     Counting c;
     for (int k = 1; k <= H; ++k) EXPECT_EQ(g->predict_future(k, f.data()), lewam::InferStatus::ok);
     EXPECT_EQ(g->observed_features(f.data()), lewam::InferStatus::ok);
+    (void)g->gpu_stage_timings();
     EXPECT_EQ(c.news(), 0u) << "operator new calls in the GLES future pass";
     EXPECT_EQ(c.new_objects(), 0u) << "GL objects created in the GLES future pass";
   }

@@ -180,31 +180,64 @@ TEST_F(GlesErrors, HardwareProbeAgreesWithTheRenderer) {
   EXPECT_FALSE(gles::is_software_renderer("Mali-G610"));
 }
 
-TEST_F(GlesErrors, TimingReportAtDestruction) {
-  // LEWAM_GLES_TIMING_REPORT=1: the backend keeps every inference's stage times and prints their medians when it
-  // is destroyed (how toolchain/gpu-check.sh shows GPU times through lewam-bench).
-  ::setenv("LEWAM_GLES_TIMING_REPORT", "1", 1);
-  auto g = make();
-  ::unsetenv("LEWAM_GLES_TIMING_REPORT");
-  ASSERT_TRUE(g);
-  if (!g->set_timing(gles::TimingMode::query)) {
-    ASSERT_TRUE(g->set_timing(gles::TimingMode::finish));
+// The GPU times leave through the Policy: every stage the graph announced has its time, the Euler steps one each,
+// the conditioning only when the task changed, the world model's pass in its own stage; the CPU has none.
+TEST_F(GlesErrors, PolicyGivesTheGpuTimePerStage) {
+  using lewam::Stage;
+  const std::string path = gt::temp_path("gpu_timings.lwm");
+  auto ck = lewam::exporter::make_synthetic_checkpoint(lewam::exporter::SyntheticKind::tiny, 4);
+  ASSERT_TRUE(lewam::exporter::export_model(ck, path, {}).is_ok());
+  lewam::PolicyOptions po;
+  po.backend = lewam::model::BackendKind::gles;
+  auto pr = lewam::Policy::create(path, po);
+  po.backend = lewam::model::BackendKind::cpu;
+  auto cr = lewam::Policy::create(path, po);
+  std::remove(path.c_str());
+  ASSERT_TRUE(pr.is_ok()) << pr.message();
+  ASSERT_TRUE(cr.is_ok()) << cr.message();
+  auto& pol = *pr.value();
+  std::vector<uint8_t> img(80 * 60 * 3, 90);
+  const lewam::ImageView im{img.data(), 80, 60, 80 * 3};
+  std::vector<float> out(static_cast<size_t>(pol.horizon() * pol.action_dim()));
+  for (int task : {0, 1, 0}) ASSERT_EQ(pol.infer(im, im, im, task, nullptr, out.data()), lewam::InferStatus::ok);
+  const lewam::GpuStageTimings t = pol.gpu_stage_timings();
+  if (std::string(t.method) == "off") GTEST_SKIP() << "no timer queries on this driver";
+  ASSERT_TRUE(t.valid) << t.method;
+  std::printf("GPU time per stage (%s):", t.method);
+  for (size_t s = 0; s < lewam::kStages; ++s)
+    std::printf(" %s %lld ns", lewam::to_string(static_cast<Stage>(s)), static_cast<long long>(t.stage_ns[s]));
+  std::printf("\n");
+  const int steps = static_cast<int>(pol.config().schedule.steps);
+  EXPECT_EQ(t.steps, steps);
+  for (Stage s : {Stage::preprocess, Stage::encoder, Stage::adafuse, Stage::vision_proj, Stage::conditioning,
+                  Stage::prefill, Stage::steps})
+    EXPECT_GT(t.at(s), 0) << lewam::to_string(s);
+  EXPECT_EQ(t.at(Stage::future), 0);
+  int64_t step_sum = 0, stage_sum = 0;
+  for (int k = 0; k < steps; ++k) {
+    EXPECT_GT(t.step_ns[k], 0) << "step " << k;
+    step_sum += t.step_ns[k];
   }
-  const auto& c = model_.file->config();
-  const size_t S = c.encoder.image_size, ps = c.encoder.patch_size, A = c.predictor.action_dim, H = c.predictor.horizon;
-  for (int inference = 0; inference < 3; ++inference) {
-    g->patchify(View{Buf::enc_input, 0, S}, View{Buf::patches, 0, 3 * ps * ps});
-    for (int k = 0; k < 2; ++k) g->axpy(View{Buf::act_x, 0, A}, View{Buf::act_v, 0, A}, H * A, 0.1f);
-    std::vector<float> x(H * A);
-    ASSERT_TRUE(g->download(x.data(), View{Buf::act_x, 0, A}, H, A)) << g->failure();
+  for (int64_t v : t.stage_ns) stage_sum += v;
+  EXPECT_EQ(step_sum, t.at(Stage::steps));
+  EXPECT_EQ(stage_sum, t.total_ns);
+
+  // the same task again: its modulations are cached, no conditioning runs
+  ASSERT_EQ(pol.infer(im, im, im, 0, nullptr, out.data()), lewam::InferStatus::ok);
+  const lewam::GpuStageTimings same = pol.gpu_stage_timings();
+  ASSERT_TRUE(same.valid);
+  EXPECT_EQ(same.at(Stage::conditioning), 0);
+  EXPECT_GT(same.at(Stage::encoder), 0);
+  if (pol.has_world_model()) {
+    std::vector<float> feat(static_cast<size_t>(pol.config().predictor.context_length) * pol.config().encoder.hidden);
+    ASSERT_EQ(pol.predict_future(1, feat.data()), lewam::InferStatus::ok);
+    const lewam::GpuStageTimings with_future = pol.gpu_stage_timings();
+    ASSERT_TRUE(with_future.valid);
+    EXPECT_GT(with_future.at(Stage::future), 0);
+    EXPECT_EQ(with_future.at(Stage::encoder), same.at(Stage::encoder)) << "the record of the same infer()";
+    EXPECT_EQ(with_future.total_ns, same.total_ns + with_future.at(Stage::future));
   }
-  ::testing::internal::CaptureStderr();
-  g.reset();
-  const std::string out = ::testing::internal::GetCapturedStderr();
-  std::printf("%s", out.c_str());
-  EXPECT_TRUE(contains(out, "lewam-gles: GPU time per stage, median of 3 inferences")) << out;
-  EXPECT_TRUE(contains(out, "encoder")) << out;
-  EXPECT_TRUE(contains(out, "euler steps (ms each): ")) << out;
+  EXPECT_FALSE(cr.value()->gpu_stage_timings().valid) << "the CPU backend does not time a GPU";
 }
 
 TEST_F(GlesErrors, CreatedOnOneThreadRunOnAnother) {

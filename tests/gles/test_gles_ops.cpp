@@ -390,29 +390,55 @@ TEST_P(GlesOps, OutOfBoundsViewsFailCleanly) {
   EXPECT_NE(gl_->failure().find("linear: operand x reaches float"), std::string::npos) << gl_->failure();
 }
 
+// The ops between two stage announcements are timed as the first one's stage; a preprocess announcement starts
+// a new record, and collecting twice gives the same record.
 TEST_P(GlesOps, StageTimingsCoverTheStagesRun) {
-  if (gl_->timing() == lewam::model::gles::TimingMode::off) GTEST_SKIP() << "no timer queries on this driver";
-  for (auto mode : {lewam::model::gles::TimingMode::query, lewam::model::gles::TimingMode::finish}) {
+  using lewam::Stage;
+  using lewam::model::gles::TimingMode;
+  if (gl_->timing() == TimingMode::off) GTEST_SKIP() << "no timer queries on this driver";
+  for (auto mode : {TimingMode::query, TimingMode::finish}) {
     ASSERT_TRUE(gl_->set_timing(mode));
-    gl_->patchify(View{Buf::enc_input, 0, S_}, View{Buf::patches, 0, 3 * cfg_.encoder.patch_size * cfg_.encoder.patch_size});
-    gl_->layernorm(View{Buf::enc_h, 0, E_}, View{Buf::fused, 0, E_}, Pe_, E_, 1e-5f, TensorRef{}, TensorRef{}, View{},
-                   View{});
-    gl_->linear(View{Buf::act_x, 0, A_}, H_, ref("aproj.fc1.w"), ref("aproj.fc1.b"), Epi::gelu, View{},
-                View{Buf::act_mlp, 0, 4 * D_});
-    gl_->axpy(View{Buf::act_x, 0, A_}, View{Buf::act_v, 0, A_}, H_ * A_, 0.1f);
-    gl_->axpy(View{Buf::act_x, 0, A_}, View{Buf::act_v, 0, A_}, H_ * A_, 0.1f);
-    ASSERT_TRUE(gl_->sync()) << gl_->failure();
-    const auto& st = gl_->collect_timings();
-    EXPECT_TRUE(st.valid);
-    EXPECT_EQ(st.mode, mode);
-    EXPECT_EQ(st.steps, 2);
-    using lewam::model::gles::Stage;
-    EXPECT_GT(st.ms[static_cast<size_t>(Stage::encoder)], 0.0);
-    EXPECT_GT(st.ms[static_cast<size_t>(Stage::adafuse)], 0.0);
-    EXPECT_GT(st.ms[static_cast<size_t>(Stage::steps)], 0.0);
-    EXPECT_EQ(st.ms[static_cast<size_t>(Stage::prefill)], 0.0);
-    EXPECT_NEAR(st.step_ms[0] + st.step_ms[1], st.ms[static_cast<size_t>(Stage::steps)], 1e-9);
+    for (int record = 0; record < 2; ++record) {
+      gl_->begin_stage(Stage::preprocess);
+      gl_->begin_stage(Stage::encoder);
+      gl_->patchify(View{Buf::enc_input, 0, S_},
+                    View{Buf::patches, 0, 3 * cfg_.encoder.patch_size * cfg_.encoder.patch_size});
+      gl_->begin_stage(Stage::adafuse);
+      gl_->layernorm(View{Buf::enc_h, 0, E_}, View{Buf::fused, 0, E_}, Pe_, E_, 1e-5f, TensorRef{}, TensorRef{},
+                     View{}, View{});
+      for (int k = 0; k < 2; ++k) {
+        gl_->begin_stage(Stage::steps, k);
+        gl_->linear(View{Buf::act_x, 0, A_}, H_, ref("aproj.fc1.w"), ref("aproj.fc1.b"), Epi::gelu, View{},
+                    View{Buf::act_mlp, 0, 4 * D_});
+        gl_->axpy(View{Buf::act_x, 0, A_}, View{Buf::act_v, 0, A_}, H_ * A_, 0.1f);
+        ASSERT_TRUE(gl_->sync()) << gl_->failure();
+      }
+      const lewam::GpuStageTimings st = gl_->gpu_stage_timings();
+      EXPECT_TRUE(st.valid);
+      EXPECT_NE(std::string(st.method).find(mode == TimingMode::query ? "queries" : "glFinish"), std::string::npos)
+          << st.method;
+      EXPECT_EQ(st.steps, 2);
+      EXPECT_GT(st.at(Stage::encoder), 0);
+      EXPECT_GT(st.at(Stage::adafuse), 0);
+      EXPECT_GT(st.at(Stage::steps), 0);
+      EXPECT_GT(st.step_ns[0], 0);
+      EXPECT_GT(st.step_ns[1], 0);
+      EXPECT_EQ(st.at(Stage::prefill), 0);
+      EXPECT_EQ(st.at(Stage::future), 0);
+      EXPECT_EQ(st.step_ns[0] + st.step_ns[1], st.at(Stage::steps));
+      int64_t sum = 0;
+      for (int64_t v : st.stage_ns) sum += v;
+      EXPECT_EQ(st.total_ns, sum);
+      const lewam::GpuStageTimings again = gl_->gpu_stage_timings();
+      EXPECT_EQ(again.total_ns, st.total_ns) << "collecting again recomputes the same record";
+      EXPECT_EQ(again.steps, 2);
+    }
   }
+  ASSERT_TRUE(gl_->set_timing(TimingMode::off));
+  gl_->begin_stage(Stage::preprocess);
+  gl_->axpy(View{Buf::act_x, 0, A_}, View{Buf::act_v, 0, A_}, H_ * A_, 0.1f);
+  ASSERT_TRUE(gl_->sync()) << gl_->failure();
+  EXPECT_FALSE(gl_->gpu_stage_timings().valid);
 }
 
 INSTANTIATE_TEST_SUITE_P(Files, GlesOps,

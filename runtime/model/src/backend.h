@@ -25,6 +25,7 @@
 #include "lewam/format/weight_file.h"
 #include "lewam/image_view.h"
 #include "lewam/model/backend_kind.h"
+#include "lewam/policy.h"
 #include "lewam/status.h"
 
 namespace lewam::model {
@@ -138,6 +139,22 @@ class Backend {
   // Why this backend runs instead of the one asked for (automatic's fallback to the CPU), or empty.
   const std::string& note() const noexcept { return note_; }
   void set_note(std::string n) { note_ = std::move(n); }
+
+  // ---- stages ----
+  // The graph announces each stage where it begins (lewam::Stage; step = the Euler step's index, -1 for the other
+  // stages): the ops after it belong to that stage until the next announcement, and a preprocess announcement
+  // begins an inference. A backend that times its work per stage on its own clock (GLES: GPU timer queries) uses
+  // it; the default ignores it.
+  virtual void begin_stage(Stage s, int step = -1) noexcept {
+    (void)s;
+    (void)step;
+  }
+  // The GPU time per stage of the work since the last preprocess announcement (Policy::gpu_stage_timings); waits
+  // for the timing results. valid = false on a backend that does not measure it.
+  virtual const GpuStageTimings& gpu_stage_timings() noexcept {
+    static const GpuStageTimings none{};
+    return none;
+  }
 
   // ---- host transfers ----
   // dst/src hold rows × cols floats, row-major, contiguous.

@@ -55,6 +55,20 @@ const char* to_string(EulerPart p) noexcept {
   return "unknown";
 }
 
+const char* to_string(Stage s) noexcept {
+  switch (s) {
+    case Stage::preprocess: return "preprocess";
+    case Stage::encoder: return "encoder";
+    case Stage::adafuse: return "adafuse";
+    case Stage::vision_proj: return "vision_proj";
+    case Stage::conditioning: return "conditioning";
+    case Stage::prefill: return "prefill";
+    case Stage::steps: return "steps";
+    case Stage::future: return "future";
+  }
+  return "unknown";
+}
+
 namespace {
 
 using model::Buf;
@@ -196,6 +210,7 @@ class PolicyImpl final : public Policy {
   void reseed_noise(uint64_t seed) noexcept override { rng_.reseed(seed); }
   void draw_noise(float* out) noexcept override { rng_.fill(out, H_ * A_); }
   const StageTimings& last_timings() const noexcept override { return timings_; }
+  const GpuStageTimings& gpu_stage_timings() noexcept override { return be_->gpu_stage_timings(); }
   size_t arena_bytes() const noexcept override { return be_->memory_bytes(); }
   size_t weight_bytes() const noexcept override { return file_->file_bytes(); }
   std::string backend_name() const override {
@@ -459,6 +474,7 @@ void PolicyImpl::encoder(StageCapture* cap) {
   int64_t fuse_ns = 0;
 
   // patch embedding as a GEMM over the im2col matrix (patch flattened c, ky, kx like the conv weight)
+  be_->begin_stage(Stage::encoder);
   be_->patchify(img, patches);
   lin(patches, Pe, patch_, Epi::store, h);
   be_->add_table(h, Pe, E, pos_);
@@ -467,6 +483,7 @@ void PolicyImpl::encoder(StageCapture* cap) {
   const float scale = 1.0f / std::sqrt(static_cast<float>(dhe_));
   for (size_t l = 0; l < L; ++l) {
     const EncLayer& W = enc_[l];
+    be_->begin_stage(Stage::encoder);
     norm_lin(h, a, Pe, E, Norm{ln_eps, W.ln1_w, W.ln1_b, kNone, kNone, nullptr}, W.qkv, Epi::store, qkv);
     be_->self_attention_linear(qkv, Pe, He_, dhe_, scale, a, W.proj.w, W.proj.b, Epi::add, kNone, h);
     norm_mlp(h, a, Pe, E, Norm{ln_eps, W.ln2_w, W.ln2_b, kNone, kNone, nullptr}, W.fc1, mlp_h, W.fc2, Epi::add, h);
@@ -483,6 +500,7 @@ void PolicyImpl::encoder(StageCapture* cap) {
     // AdaFuse is timed on its own only on a synchronous backend; on a GPU queue it stays in the encoder's time.
     const bool timed = be_->synchronous();
     const auto tf = Clock::now();
+    if (fusion || last) be_->begin_stage(Stage::adafuse);
     if (fusion) {
       be_->fuse_accumulate(feat, acc, Pe, E, fuse_eps, TensorRef{fuse_w_.t, l * E}, l == 0);
       if (last) ln(acc, fused, Pe, E, fuse_eps, fuse_post_w_, fuse_post_b_);
@@ -498,6 +516,7 @@ void PolicyImpl::encoder(StageCapture* cap) {
 void PolicyImpl::update_task(int task) {
   // c_r = SiLU(TimeEmb(row r) + task_embed[task]); the block modulations depend only on (task, row): cache them.
   const size_t rows = steps_ + 1, D = D_;
+  be_->begin_stage(Stage::conditioning);
   be_->cond_embed(whole(Buf::cond, D), rows, D, time_emb_, TensorRef{task_embed_.t, static_cast<size_t>(task) * D});
   for (size_t i = 0; i < depth_; ++i)
     lin(whole(Buf::cond, D), rows, pred_[i].ada, Epi::store, View{Buf::mod, i * rows * 6 * D, 6 * D});
@@ -550,6 +569,7 @@ void PolicyImpl::predictor_block(size_t layer, size_t mod_row, Buf xb, Buf nb, B
 }
 
 void PolicyImpl::prefill() {
+  be_->begin_stage(Stage::prefill);
   for (size_t i = 0; i < depth_; ++i)
     // The last block's vision outputs are never read (only its K/V are), so its attention and FFN are skipped.
     predictor_block(i, 0, Buf::vis_x, Buf::vis_n, Buf::vis_qkv, Buf::vis_attn, Buf::vis_mlp, P_, 0, i + 1 < depth_);
@@ -565,6 +585,7 @@ void PolicyImpl::euler(StageCapture* cap, const ChunkGuidance* guidance) {
   int64_t* part_ns = be_->synchronous() ? timings_.euler_part_ns : nullptr;
   for (size_t k = 0; k < steps_; ++k) {
     const auto t0 = Clock::now();
+    be_->begin_stage(Stage::steps, static_cast<int>(k));
     mlp(xs, H_, aproj1_, mlp4, aproj2_, Epi::store, h);
     if (part_ns) part_ns[static_cast<size_t>(EulerPart::action_in)] += ns_since(t0);
     for (size_t i = 0; i < depth_; ++i)
@@ -607,6 +628,7 @@ InferStatus PolicyImpl::infer(const ImageView& head, const ImageView& left, cons
 
   auto t = Clock::now();
   const View img = whole(Buf::enc_input, S_);
+  be_->begin_stage(Stage::preprocess);
   be_->preprocess(head, left, right, img);
   if (capture && capture->encoder_input) be_->download(capture->encoder_input, img, 3 * S_, S_);
   timings_.preprocess_ns = stage_end(t);
@@ -617,6 +639,7 @@ InferStatus PolicyImpl::infer(const ImageView& head, const ImageView& left, cons
 
   t = Clock::now();
   const View vx = whole(Buf::vis_x, D_), vmlp = whole(Buf::vis_mlp, Hd_);
+  be_->begin_stage(Stage::vision_proj);
   mlp(whole(Buf::fused, E_), P_, vproj1_, vmlp, vproj2_, Epi::store, vx);
   if (capture && capture->vision_tokens) be_->download(capture->vision_tokens, vx, P_, D_);
   timings_.vision_proj_ns = stage_end(t);
@@ -679,6 +702,7 @@ InferStatus PolicyImpl::predict_future(int k, float* out_features) noexcept {
   if (k < 1 || static_cast<size_t>(k) > H_ || !out_features) return InferStatus::bad_offset;
   if (!wm_ready_) return InferStatus::no_world_model;
   const size_t K = static_cast<size_t>(k);
+  be_->begin_stage(Stage::future);
   // act_x shares memory with the grid's buffers (buffer_phase): the chunk comes from the host copy every call
   be_->upload(whole(Buf::act_x, A_), host_x_.data(), H_, A_);
   mlp(whole(Buf::act_x, A_), K, aproj1_, whole(Buf::act_mlp, Hd_), aproj2_, Epi::store, whole(Buf::act_h, D_));

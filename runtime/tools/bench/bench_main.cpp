@@ -232,6 +232,10 @@ struct Samples {
   std::vector<double> pre, enc, fuse, vproj, prefill, step_all, total, cpu, gap, future;
   std::vector<std::vector<double>> per_step;
   std::vector<double> part[lewam::kEulerParts];  // ms per step of each part
+  // The backend's GPU time per stage (Policy::gpu_stage_timings) of the iterations that have one (GLES).
+  std::vector<double> gpu[lewam::kStages], gpu_total;
+  std::vector<std::vector<double>> gpu_step;
+  const char* gpu_method = "";
 };
 
 double cpu_ms_now() {
@@ -257,6 +261,17 @@ void add_timings(const lewam::StageTimings& t, size_t steps, Samples& s) {
   for (size_t k = 0; k < steps && k < 64; ++k) {
     s.per_step[k].push_back(t.step_ns[k] / 1e6);
     s.step_all.push_back(t.step_ns[k] / 1e6);
+  }
+}
+
+void add_gpu_timings(const lewam::GpuStageTimings& g, Samples& s) {
+  if (!g.valid) return;
+  s.gpu_method = g.method;
+  for (size_t q = 0; q < lewam::kStages; ++q) s.gpu[q].push_back(g.stage_ns[q] / 1e6);
+  s.gpu_total.push_back(g.total_ns / 1e6);
+  for (int k = 0; k < g.steps && k < 64; ++k) {
+    if (s.gpu_step.size() <= static_cast<size_t>(k)) s.gpu_step.resize(static_cast<size_t>(k) + 1);
+    s.gpu_step[static_cast<size_t>(k)].push_back(g.step_ns[k] / 1e6);
   }
 }
 
@@ -306,6 +321,7 @@ std::optional<int> run_iterations(lewam::Policy& p, Args& a, Samples& s) {
     if (it < a.warmup) continue;
     s.cpu.push_back(c1 - c0);
     add_timings(p.last_timings(), steps, s);
+    add_gpu_timings(p.gpu_stage_timings(), s);  // after the future pass: its record includes it
   }
   return std::nullopt;
 }
@@ -412,6 +428,15 @@ void print_json(const lewam::Policy& p, const Args& a, const Samples& s, const R
   j["weight_bytes"] = p.weight_bytes();
   j["load_ms"] = r.load_ms;
   if (r.future) j["future_pass"] = {{"offset", a.future_offset}, {"median_ms", median(s.future)}};
+  if (!s.gpu_total.empty()) {
+    nlohmann::json g;
+    g["method"] = s.gpu_method;
+    g["chunks"] = s.gpu_total.size();
+    for (size_t q = 0; q < lewam::kStages; ++q) g["median_ms"][lewam::to_string(static_cast<lewam::Stage>(q))] = median(s.gpu[q]);
+    g["median_ms"]["total"] = median(s.gpu_total);
+    for (const auto& k : s.gpu_step) g["euler_steps_median_ms"].push_back(median(k));
+    j["gpu_stages"] = g;
+  }
   std::cout << j.dump(1) << "\n";
 }
 
@@ -449,6 +474,23 @@ void print_parts(const Report& r, const Samples& s, size_t depth) {
   std::printf("  %-14s %9.3f (a step's time outside the parts)\n", "between parts", median(s.gap));
 }
 
+// The backend's own GPU clock per stage (GLES timer queries), next to the host-clock table above.
+void print_gpu(const Samples& s) {
+  if (s.gpu_total.empty()) return;
+  std::printf("GPU time per stage (%s), median of %zu chunks:\n", s.gpu_method, s.gpu_total.size());
+  for (size_t q = 0; q < lewam::kStages; ++q) {
+    const auto st = static_cast<lewam::Stage>(q);
+    std::printf("  %-13s %10.4f ms%s\n", lewam::to_string(st), median(s.gpu[q]),
+                st == lewam::Stage::preprocess ? "  (CPU preprocessing + upload)"
+                : st == lewam::Stage::future   ? "  (predict_future after each chunk)"
+                                               : "");
+  }
+  std::printf("  %-13s %10.4f ms\n", "total", median(s.gpu_total));
+  std::printf("  euler steps (ms each):");
+  for (const auto& k : s.gpu_step) std::printf(" %.4f", median(k));
+  std::printf("\n");
+}
+
 void print_text(const lewam::Policy& p, const Args& a, const Samples& s, const Report& r) {
   std::printf("lewam-bench: %s (%s weights), backend %s, %d threads, kernels %s, %d iterations after %d warm-up\n",
               a.weights.c_str(), dtype_name(p.config().weight_dtype), p.backend_name().c_str(), a.threads, r.isa,
@@ -471,6 +513,7 @@ void print_text(const lewam::Policy& p, const Args& a, const Samples& s, const R
   for (size_t k = 0; k < r.steps; ++k) std::printf(" %.2f", median(s.per_step[k]));
   std::printf("\npeak RSS %.1f MB, arena %.2f MB, weights %.3f GB, load %.1f ms\n", r.rss_mb,
               static_cast<double>(p.arena_bytes()) / 1048576.0, static_cast<double>(p.weight_bytes()) / 1e9, r.load_ms);
+  print_gpu(s);
 }
 
 }  // namespace

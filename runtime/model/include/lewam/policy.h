@@ -82,6 +82,27 @@ struct StageTimings {
   int64_t total_ns = 0;
 };
 
+// The stages of the graph, in the order they run: preprocess (the camera images to the encoder input), encoder
+// (patch embedding, I-JEPA blocks, final LN), adafuse (each layer's fuse_accumulate, the post-fusion / plain LN),
+// vision_proj, conditioning (the task's conditioning and adaLN modulations, only when the task changes), prefill (the
+// vision tokens' K/V), steps (the Euler steps, each with its index), future (the world model's predict_future pass).
+enum class Stage : uint8_t { preprocess, encoder, adafuse, vision_proj, conditioning, prefill, steps, future };
+inline constexpr size_t kStages = static_cast<size_t>(Stage::future) + 1;  // future stays last
+const char* to_string(Stage s) noexcept;
+
+// The GPU's time per stage, nanoseconds (Policy::gpu_stage_timings). A backend that runs on a GPU queue measures it
+// on the GPU (GLES: timer queries); StageTimings is the host clock around each stage, which on such a backend also
+// holds the submission and the waits. One record covers an infer() and the predict_future() calls after it.
+struct GpuStageTimings {
+  bool valid = false;       // false: the backend does not time the GPU, timing is off, or the results are unusable
+  const char* method = "";  // how they were measured, e.g. "timestamp queries (GL_EXT_disjoint_timer_query)"
+  int64_t stage_ns[kStages] = {};  // per Stage; preprocess runs on the CPU and is host time (preprocess + upload)
+  int64_t step_ns[64] = {};        // per Euler step (they sum to stage_ns[steps])
+  int steps = 0;                   // Euler steps timed
+  int64_t total_ns = 0;            // the sum of stage_ns
+  int64_t at(Stage s) const noexcept { return stage_ns[static_cast<size_t>(s)]; }
+};
+
 // Optional per-stage capture for parity tests (points into caller-owned buffers; null = not captured).
 struct StageCapture {
   float* encoder_layers = nullptr;  // [L][Pe][E]: the 32 captured features (last = after final LN)
@@ -116,6 +137,13 @@ class Policy {
     for (int i = 0, n = horizon() * action_dim(); i < n; ++i) out[i] = 0.0f;
   }
   virtual const StageTimings& last_timings() const noexcept = 0;
+  // The GPU time per stage of the last infer() and the predict_future() calls after it; valid = false on a backend
+  // that does not measure it (the CPU). It waits for the GPU's timing results of that work (already done when
+  // infer() has returned): call it after infer() / predict_future(), from their thread. No heap allocation.
+  virtual const GpuStageTimings& gpu_stage_timings() noexcept {
+    static const GpuStageTimings none{};
+    return none;
+  }
   // Activation memory of the backend's plan (CPU: arena + preprocessing buffers; GLES: GPU buffers).
   virtual size_t arena_bytes() const noexcept = 0;
   // The backend that runs the graph, e.g. "cpu (avx512bf16, 2 threads)"; "none" for policies without one.

@@ -33,35 +33,11 @@ namespace lewam::model {
 
 namespace gles {
 
-const char* stage_name(Stage s) {
-  switch (s) {
-    case Stage::preprocess: return "preprocess";
-    case Stage::encoder: return "encoder";
-    case Stage::adafuse: return "adafuse";
-    case Stage::vision_proj: return "vision_proj";
-    case Stage::conditioning: return "conditioning";
-    case Stage::prefill: return "prefill";
-    case Stage::steps: return "steps";
-    case Stage::count: break;
-  }
-  return "?";
-}
-
-const char* timing_mode_name(TimingMode m) {
-  switch (m) {
-    case TimingMode::off: return "off";
-    case TimingMode::query: return "timer queries (GL_EXT_disjoint_timer_query)";
-    case TimingMode::finish: return "glFinish per stage (host clock)";
-  }
-  return "?";
-}
-
 namespace {
 
 using Clock = std::chrono::steady_clock;
 
 constexpr size_t kAlign = 64;  // floats between logical buffers in `act`
-constexpr int kMaxSegments = 512;
 
 size_t round_up(size_t n, size_t a) { return (n + a - 1) / a * a; }
 
@@ -127,12 +103,13 @@ class GlesBackendImpl final : public GlesBackend {
   void axpy(View x, View v, size_t n, float dt) noexcept override;
   void guided_update(View x, View v, View y, View w, size_t rows, size_t cols, float sigma, float g,
                      float dt) noexcept override;
+  void begin_stage(Stage s, int step) noexcept override;
+  const GpuStageTimings& gpu_stage_timings() noexcept override;
 
   // ---- GlesBackend ----
   const Capabilities& capabilities() const noexcept override { return ctx_->caps(); }
   bool set_timing(TimingMode mode) noexcept override;
-  TimingMode timing() const noexcept override { return timing_; }
-  const StageTimes& collect_timings() noexcept override;
+  TimingMode timing() const noexcept override { return timer_.mode(); }
   void simulate_context_reset() noexcept override { simulated_reset_ = true; }
   Status compile_kernel_for_test(const char* name, const char* source) override;
   Status allocate_buffer_for_test(const char* what, int64_t bytes) override;
@@ -151,11 +128,12 @@ class GlesBackendImpl final : public GlesBackend {
     return hooks_.max_buffer_bytes > 0 ? std::min(dev, hooks_.max_buffer_bytes) : dev;
   }
   Status zero(GLuint buf, size_t floats);
+  Status timing_from_environment();
 
   // ---- op helpers ----
   void fail(const char* fmt, ...) noexcept __attribute__((format(printf, 2, 3)));
-  // Acquires the context for an op of `stage` (and times it); false when the backend has failed.
-  bool begin(Stage s) noexcept;
+  // Acquires the context for an op (a segment of the stage timer paused by a host wait goes on); false when the
+  // backend has failed.
   bool ready() noexcept;
   // Float offset of v's element (0, 0) in `act`, after checking rows × cols with row stride v.ld fit its buffer.
   bool view(View v, size_t rows, size_t cols, const char* op, const char* operand, uint32_t& off) noexcept;
@@ -175,13 +153,6 @@ class GlesBackendImpl final : public GlesBackend {
                  uint32_t sin_off, size_t row0) noexcept;
   // cached_attention (causal = true) and cached_attention_full (false).
   void cached_attention_at(size_t layer, View qkv, size_t T, size_t tok0, View out, bool causal) noexcept;
-
-  // ---- timing ----
-  void enter_stage(Stage s) noexcept;
-  void end_segment() noexcept;
-  void end_marker() noexcept;
-  void checkpoint() noexcept;
-  void resolve_segments() noexcept;
 
   ModelConfig cfg_;
   const format::WeightFile* file_;
@@ -210,25 +181,7 @@ class GlesBackendImpl final : public GlesBackend {
   long reset_after_ = 0, health_checks_ = 0;  // LEWAM_GLES_TEST_RESET_AFTER
   char failure_[768] = {};
 
-  TimingMode timing_ = TimingMode::off;
-  GLuint queries_[kMaxSegments + 1] = {};  // + the end marker of the last segment (timestamps)
-  bool have_queries_ = false;
-  bool timestamps_ = false;  // timer queries as timestamps (GL_QUERY_COUNTER_BITS_EXT > 0), else time elapsed
-  bool overflow_ = false, end_written_ = false, paused_ = false;
-  Stage seg_stage_[kMaxSegments] = {};
-  int16_t seg_step_[kMaxSegments] = {};
-  double seg_ms_[kMaxSegments] = {};  // finish mode: measured on the host
-  int nseg_ = 0;
-  bool query_open_ = false;
-  Stage cur_stage_ = Stage::count;
-  int cur_step_ = -1;
-  int step_counter_ = 0;
-  Clock::time_point seg_start_{};
-  double pre_host_ms_ = 0.0;
-  StageTimes last_{};
-  bool report_ = false;              // LEWAM_GLES_TIMING_REPORT: print the medians when the backend is destroyed
-  std::vector<StageTimes> history_;  // capacity reserved in create()
-  void print_report() noexcept;
+  StageTimer timer_;
 };
 
 // ------------------------------------------------------------------------------------------------------------------
@@ -425,32 +378,8 @@ Status GlesBackendImpl::init() {
     return Status::error(std::string("GLES backend: uploading the weights and zeroing the buffers failed with ") +
                          gl_error_name(err) + (err == GL_OUT_OF_MEMORY ? " (out of GPU memory)" : ""));
 
-  if (caps.timer_query) {
-    gen_queries(kMaxSegments + 1, queries_);
-    have_queries_ = true;
-    timestamps_ = caps.timestamp_bits > 0;
-    timing_ = TimingMode::query;
-  }
-  if (const char* env = std::getenv("LEWAM_GLES_TIMING"); env && *env) {
-    const std::string m = env;
-    if (m == "off")
-      timing_ = TimingMode::off;
-    else if (m == "finish")
-      timing_ = TimingMode::finish;
-    else if (m == "query") {
-      if (!have_queries_)
-        return Status::error("LEWAM_GLES_TIMING=query, but " + caps.gl_renderer +
-                             " has no GL_EXT_disjoint_timer_query");
-      timing_ = TimingMode::query;
-    } else {
-      return Status::error("LEWAM_GLES_TIMING = '" + m + "', expected off, query or finish");
-    }
-  }
-
-  if (const char* env = std::getenv("LEWAM_GLES_TIMING_REPORT"); env && *env && std::string(env) != "0") {
-    report_ = true;
-    history_.reserve(4096);
-  }
+  timer_.init(*ctx_);
+  if (Status s = timing_from_environment(); !s) return s;
   // Test hook: LEWAM_GLES_TEST_RESET_AFTER=N simulates a context reset at the N-th sync()/download(), for tests
   // of what a policy or the control loop does when the GPU is lost (llvmpipe never loses a context).
   if (const char* env = std::getenv("LEWAM_GLES_TEST_RESET_AFTER"); env && *env) {
@@ -471,46 +400,16 @@ Status GlesBackendImpl::init() {
   return Status::ok();
 }
 
-void GlesBackendImpl::print_report() noexcept {
-  if (timing_ != TimingMode::off && !failed_) resolve_segments();
-  const size_t n = history_.size();
-  const char* how = last_.mode != TimingMode::query ? timing_mode_name(last_.mode)
-                    : timestamps_ ? "timestamp queries (GL_EXT_disjoint_timer_query)"
-                                  : "time-elapsed queries (GL_EXT_disjoint_timer_query)";
-  std::fprintf(stderr, "lewam-gles: GPU time per stage, median of %zu inferences, %s, %s\n", n, how,
-               ctx_->caps().gl_renderer.c_str());
-  if (n == 0) return;
-  std::vector<double> v(n);
-  auto median = [&](auto get) {
-    for (size_t i = 0; i < n; ++i) v[i] = get(history_[i]);
-    std::sort(v.begin(), v.end());
-    return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
-  };
-  for (size_t s = 0; s < kStageCount; ++s)
-    std::fprintf(stderr, "lewam-gles:   %-13s %10.4f ms%s\n", stage_name(static_cast<Stage>(s)),
-                 median([&](const StageTimes& t) { return t.ms[s]; }),
-                 s == static_cast<size_t>(Stage::preprocess) ? "  (CPU preprocessing + upload)" : "");
-  std::fprintf(stderr, "lewam-gles:   %-13s %10.4f ms\n", "total", median([](const StageTimes& t) { return t.total_ms; }));
-  std::fprintf(stderr, "lewam-gles:   euler steps (ms each):");
-  for (int k = 0; k < history_.back().steps && k < kMaxTimedSteps; ++k)
-    std::fprintf(stderr, " %.4f", median([&](const StageTimes& t) { return t.step_ms[k]; }));
-  std::fprintf(stderr, "\n");
-}
-
 GlesBackendImpl::~GlesBackendImpl() {
   pool_.reset();
   if (!ctx_ || !ctx_->acquire()) return;  // a context current elsewhere: destroying it frees its objects
-  if (report_) print_report();
   for (auto& p : prog_)
     if (p.id) glDeleteProgram(p.id);
   for (GLuint b : weight_buf_)
     if (b) glDeleteBuffers(1, &b);
   for (GLuint b : {act_, kv_, scores_, params_})
     if (b) glDeleteBuffers(1, &b);
-  if (have_queries_ && ctx_->ext().delete_queries) {
-    if (query_open_) ctx_->ext().end_query(GL_TIME_ELAPSED_EXT);
-    ctx_->ext().delete_queries(kMaxSegments + 1, queries_);
-  }
+  timer_.destroy();
   ctx_->release();
 }
 
@@ -552,12 +451,7 @@ bool GlesBackendImpl::ready() noexcept {
          "on another thread?)");
     return false;
   }
-  return true;
-}
-
-bool GlesBackendImpl::begin(Stage s) noexcept {
-  if (!ready()) return false;
-  if (timing_ != TimingMode::off) enter_stage(s);
+  timer_.op();
   return true;
 }
 
@@ -660,153 +554,42 @@ bool GlesBackendImpl::check_health(const char* where) noexcept {
 }
 
 // ------------------------------------------------------------------------------------------------------------------
-// timing
+// stage timing (gles_timing.h)
 
-// Three ways to time a segment (a run of ops of one stage):
-//   query, timestamps   glQueryCounterEXT(GL_TIMESTAMP_EXT) where each segment starts, and one after the last: a
-//                       segment lasts from its timestamp to the next (GPU timeline time, idle gaps included)
-//   query, elapsed      a GL_TIME_ELAPSED_EXT query around each segment (GPU busy time), where the driver's
-//                       timestamps have no bits (GL_QUERY_COUNTER_BITS_EXT = 0)
-//   finish              glFinish at the end of each segment, host clock
-// Preprocessing runs on the CPU: its time is the host's (CPU preprocessing + upload) in every mode.
-void GlesBackendImpl::end_segment() noexcept {
-  if (nseg_ == 0 || cur_stage_ == Stage::count || overflow_) return;
-  if (timing_ == TimingMode::query && !timestamps_ && query_open_) {
-    ctx_->ext().end_query(GL_TIME_ELAPSED_EXT);
-    query_open_ = false;
-  } else if (timing_ == TimingMode::finish && !paused_) {
-    glFinish();
-    const auto now = Clock::now();
-    seg_ms_[nseg_ - 1] += std::chrono::duration<double, std::milli>(now - seg_start_).count();
-  }
-  paused_ = false;
-}
-
-// At a host wait (sync, download) the work so far is done: the open segment's time is taken up to here, so the
-// idle time until the next op (the next inference, perhaps) is not counted in it.
-void GlesBackendImpl::checkpoint() noexcept {
-  if (timing_ == TimingMode::off || nseg_ == 0 || cur_stage_ == Stage::count || overflow_) return;
-  if (timing_ == TimingMode::query && timestamps_) {
-    ctx_->ext().query_counter(queries_[nseg_], GL_TIMESTAMP_EXT);  // the next segment's start overwrites it
-    end_written_ = true;
-  } else if (timing_ == TimingMode::finish && !paused_) {
-    seg_ms_[nseg_ - 1] += std::chrono::duration<double, std::milli>(Clock::now() - seg_start_).count();
-    paused_ = true;
-  }
-}
-
-void GlesBackendImpl::end_marker() noexcept {
-  if (timing_ == TimingMode::query && timestamps_ && nseg_ > 0 && !end_written_) {
-    ctx_->ext().query_counter(queries_[nseg_], GL_TIMESTAMP_EXT);
-    end_written_ = true;
-  }
-}
-
-void GlesBackendImpl::resolve_segments() noexcept {
-  end_segment();
-  end_marker();
-  StageTimes r;
-  r.mode = timing_;
-  r.valid = nseg_ > 0 && !overflow_;
-  if (timing_ == TimingMode::query && have_queries_ && nseg_ > 0) {
-    if (timestamps_) {
-      GLuint64 prev = 0;
-      ctx_->ext().get_query_objectui64v(queries_[0], GL_QUERY_RESULT_EXT, &prev);  // waits for the result
-      for (int i = 0; i < nseg_; ++i) {
-        GLuint64 next = 0;
-        ctx_->ext().get_query_objectui64v(queries_[i + 1], GL_QUERY_RESULT_EXT, &next);
-        seg_ms_[i] = next >= prev ? static_cast<double>(next - prev) * 1e-6 : 0.0;
-        prev = next;
-      }
-    } else {
-      for (int i = 0; i < nseg_; ++i) {
-        GLuint64 ns = 0;
-        ctx_->ext().get_query_objectui64v(queries_[i], GL_QUERY_RESULT_EXT, &ns);  // waits for the result
-        seg_ms_[i] = static_cast<double>(ns) * 1e-6;
-      }
-    }
-    GLint disjoint = 0;
-    glGetIntegerv(GL_GPU_DISJOINT_EXT, &disjoint);  // a power or clock event: these results are not comparable
-    if (disjoint) r.valid = false;
-  }
-  for (int i = 0; i < nseg_; ++i) {
-    const size_t s = static_cast<size_t>(seg_stage_[i]);
-    if (seg_stage_[i] == Stage::preprocess && timing_ == TimingMode::query) continue;  // host time below
-    r.ms[s] += seg_ms_[i];
-    if (seg_stage_[i] == Stage::steps && seg_step_[i] >= 0 && seg_step_[i] < kMaxTimedSteps) {
-      r.step_ms[seg_step_[i]] += seg_ms_[i];
-      r.steps = std::max(r.steps, seg_step_[i] + 1);
-    }
-  }
-  if (timing_ == TimingMode::query) r.ms[static_cast<size_t>(Stage::preprocess)] = pre_host_ms_;
-  pre_host_ms_ = 0.0;
-  for (double v : r.ms) r.total_ms += v;
-  if (nseg_ > 0) last_ = r;
-  if (report_ && r.valid && history_.size() < history_.capacity()) history_.push_back(r);  // reserved: no allocation
-  nseg_ = 0;
-  overflow_ = false;
-  end_written_ = false;
-  paused_ = false;
-  cur_stage_ = Stage::count;
-  cur_step_ = -1;
-  step_counter_ = 0;
-}
-
-void GlesBackendImpl::enter_stage(Stage s) noexcept {
-  const int step = s == Stage::steps ? step_counter_ : -1;
-  if (s == cur_stage_ && step == cur_step_) {
-    if (paused_) {  // the segment goes on after a host wait
-      seg_start_ = Clock::now();
-      paused_ = false;
-    }
-    return;
-  }
-  const bool late = cur_stage_ == Stage::vision_proj || cur_stage_ == Stage::conditioning ||
-                    cur_stage_ == Stage::prefill || cur_stage_ == Stage::steps;
-  const bool new_inference = (s == Stage::preprocess && cur_stage_ != Stage::preprocess) ||
-                             ((s == Stage::encoder || s == Stage::adafuse) && late);
-  if (new_inference) {
-    if (nseg_ > 0) resolve_segments();
-    step_counter_ = 0;
+// LEWAM_GLES_TIMING=off|query|finish overrides the default mode (query where the driver has the extension): finish
+// for a driver without it, off to leave out even the queries.
+Status GlesBackendImpl::timing_from_environment() {
+  const char* env = std::getenv("LEWAM_GLES_TIMING");
+  if (!env || !*env) return Status::ok();
+  const std::string m = env;
+  if (m == "off") {
+    timer_.set_mode(TimingMode::off);
+  } else if (m == "finish") {
+    timer_.set_mode(TimingMode::finish);
+  } else if (m == "query") {
+    if (!timer_.set_mode(TimingMode::query))
+      return Status::error("LEWAM_GLES_TIMING=query, but " + ctx_->caps().gl_renderer +
+                           " has no GL_EXT_disjoint_timer_query");
   } else {
-    end_segment();
+    return Status::error("LEWAM_GLES_TIMING = '" + m + "', expected off, query or finish");
   }
-  cur_stage_ = s;
-  cur_step_ = step;
-  if (overflow_) return;
-  if (nseg_ >= kMaxSegments) {  // out of segments (an inference needs about 2·layers + steps): stop timing it
-    end_marker();
-    overflow_ = true;
-    return;
-  }
-  seg_stage_[nseg_] = s;
-  seg_step_[nseg_] = static_cast<int16_t>(step);
-  seg_ms_[nseg_] = 0.0;
-  ++nseg_;
-  end_written_ = false;
-  if (timing_ == TimingMode::query) {
-    if (timestamps_) {
-      ctx_->ext().query_counter(queries_[nseg_ - 1], GL_TIMESTAMP_EXT);
-    } else {
-      ctx_->ext().begin_query(GL_TIME_ELAPSED_EXT, queries_[nseg_ - 1]);
-      query_open_ = true;
-    }
-  } else {
-    seg_start_ = Clock::now();
-  }
+  return Status::ok();
+}
+
+void GlesBackendImpl::begin_stage(Stage s, int step) noexcept {
+  if (timer_.mode() != TimingMode::off && ready()) timer_.begin_stage(s, step);
 }
 
 bool GlesBackendImpl::set_timing(TimingMode mode) noexcept {
-  if (mode == TimingMode::query && !have_queries_) return false;
-  if (mode == timing_) return true;
-  if (ready()) resolve_segments();
-  timing_ = mode;
-  return true;
+  if (mode == TimingMode::query && !timer_.has_queries()) return false;
+  if (!ready()) return false;
+  return timer_.set_mode(mode);
 }
 
-const StageTimes& GlesBackendImpl::collect_timings() noexcept {
-  if (timing_ != TimingMode::off && ready()) resolve_segments();
-  return last_;
+const GpuStageTimings& GlesBackendImpl::gpu_stage_timings() noexcept {
+  static const GpuStageTimings none{};
+  if (!ready()) return none;
+  return timer_.collect();
 }
 
 // ------------------------------------------------------------------------------------------------------------------
@@ -845,7 +628,7 @@ bool GlesBackendImpl::download(float* dst, View src, size_t rows, size_t cols) n
       glUnmapBuffer(GL_COPY_READ_BUFFER);
     }
     glBindBuffer(GL_COPY_READ_BUFFER, 0);
-    checkpoint();
+    timer_.host_wait();
     if (!check_health("download")) return false;
     if (!mapped) {
       fail("GLES backend: download: glMapBufferRange of %zu floats of %s failed", span, buf_name(src.buf));
@@ -861,7 +644,7 @@ bool GlesBackendImpl::download(float* dst, View src, size_t rows, size_t cols) n
 bool GlesBackendImpl::sync() noexcept {
   if (!ready()) return false;
   glFinish();
-  checkpoint();
+  timer_.host_wait();
   // The context stays current (the graph syncs after every stage); download() releases it, so the next inference
   // may run on another thread.
   return check_health("sync");
@@ -872,15 +655,15 @@ bool GlesBackendImpl::sync() noexcept {
 
 void GlesBackendImpl::preprocess(const ImageView& head, const ImageView& left, const ImageView& right,
                                  View enc_input) noexcept {
-  if (!begin(Stage::preprocess)) return;
+  if (!ready()) return;
   const auto t0 = Clock::now();
   pre_->run(head, left, right, pre_out_.data(), pool_.get(), opt_.min_parallel_work);
   upload(enc_input, pre_out_.data(), 1, pre_out_.size());
-  if (timing_ == TimingMode::query) pre_host_ms_ += std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+  timer_.add_host_preprocess(Clock::now() - t0);
 }
 
 void GlesBackendImpl::patchify(View img, View patches) noexcept {
-  if (!begin(Stage::encoder)) return;
+  if (!ready()) return;
   const size_t S = cfg_.encoder.image_size, ps = cfg_.encoder.patch_size, ch = cfg_.encoder.channels;
   const size_t grid = S / ps, Pe = grid * grid, Kp = ch * ps * ps;
   uint32_t io = 0, po = 0;
@@ -891,33 +674,8 @@ void GlesBackendImpl::patchify(View img, View patches) noexcept {
   dispatch_1d(Kernel::patchify, u, 7, nullptr, 0, (Pe * Kp + kElemThreads - 1) / kElemThreads);
 }
 
-Stage stage_of(Buf b) {
-  switch (b) {
-    case Buf::enc_input: return Stage::preprocess;
-    case Buf::patches:
-    case Buf::enc_h:
-    case Buf::enc_a:
-    case Buf::enc_qkv:
-    case Buf::enc_mlp: return Stage::encoder;
-    case Buf::fuse_acc:
-    case Buf::fused: return Stage::adafuse;
-    case Buf::vis_x:
-    case Buf::vis_n:
-    case Buf::vis_qkv:
-    case Buf::vis_attn:
-    case Buf::vis_mlp: return Stage::prefill;
-    case Buf::cond:
-    case Buf::mod: return Stage::conditioning;
-    default: break;
-  }
-  return Stage::steps;
-}
-
 void GlesBackendImpl::linear(View x, size_t m, TensorRef w, TensorRef bias, Epi op, View gate, View y) noexcept {
-  // vision_proj: the two GEMMs from `fused` to the vision tokens (the prefill writes vis_x only through residuals)
-  Stage st = stage_of(y.buf);
-  if (x.buf == Buf::fused || (y.buf == Buf::vis_x && op == Epi::store)) st = Stage::vision_proj;
-  if (!begin(st)) return;
+  if (!ready()) return;
   const int wi = tensor_index(w.t);
   if (wi < 0 || weight_buf_[static_cast<size_t>(wi)] == 0) {
     fail("GLES backend: linear: weight '%s' is not a PANEL16 tensor of this weight file", w.t ? w.t->name.c_str() : "(null)");
@@ -944,7 +702,7 @@ void GlesBackendImpl::linear(View x, size_t m, TensorRef w, TensorRef bias, Epi 
 }
 
 void GlesBackendImpl::add_table(View y, size_t rows, size_t n, TensorRef t) noexcept {
-  if (!begin(stage_of(y.buf))) return;
+  if (!ready()) return;
   uint32_t yo = 0, to = 0;
   if (!view(y, rows, n, "add_table", "y", yo) || !param(t, rows * n, "add_table", to)) return;
   if (to == kNone) {
@@ -959,7 +717,7 @@ void GlesBackendImpl::add_table(View y, size_t rows, size_t n, TensorRef t) noex
 
 void GlesBackendImpl::layernorm(View x, View y, size_t rows, size_t n, float eps, TensorRef w, TensorRef b,
                                 View shift, View scale) noexcept {
-  if (!begin(stage_of(y.buf))) return;
+  if (!ready()) return;
   uint32_t xo = 0, yo = 0, wo = kNone, bo = kNone, so = kNone, co = kNone;
   if (!view(x, rows, n, "layernorm", "x", xo) || !view(y, rows, n, "layernorm", "y", yo)) return;
   if (!param(w, n, "layernorm", wo) || !param(b, n, "layernorm", bo)) return;
@@ -976,7 +734,7 @@ void GlesBackendImpl::layernorm(View x, View y, size_t rows, size_t n, float eps
 
 void GlesBackendImpl::fuse_accumulate(View feat, View acc, size_t rows, size_t n, float eps, TensorRef w,
                                       bool first) noexcept {
-  if (!begin(Stage::adafuse)) return;
+  if (!ready()) return;
   uint32_t fo = 0, ao = 0, wo = kNone;
   if (!view(feat, rows, n, "fuse_accumulate", "feat", fo) || !view(acc, rows, n, "fuse_accumulate", "acc", ao) ||
       !param(w, n, "fuse_accumulate", wo))
@@ -995,7 +753,7 @@ void GlesBackendImpl::fuse_accumulate(View feat, View acc, size_t rows, size_t n
 }
 
 void GlesBackendImpl::cond_embed(View cond, size_t rows, size_t n, TensorRef time, TensorRef task) noexcept {
-  if (!begin(Stage::conditioning)) return;
+  if (!ready()) return;
   uint32_t co = 0, to = kNone, ko = kNone;
   if (!view(cond, rows, n, "cond_embed", "cond", co) || !param(time, rows * n, "cond_embed", to) ||
       !param(task, n, "cond_embed", ko))
@@ -1041,7 +799,7 @@ void GlesBackendImpl::attention(size_t heads, size_t tq, size_t tk, size_t dh, u
 }
 
 void GlesBackendImpl::self_attention(View qkv, size_t T, size_t heads, size_t dh, float scale, View out) noexcept {
-  if (!begin(Stage::encoder)) return;
+  if (!ready()) return;
   const size_t E = heads * dh;
   uint32_t qo = 0, oo = 0;
   if (!view(qkv, T, 3 * E, "self_attention", "qkv", qo) || !view(out, T, E, "self_attention", "out", oo)) return;
@@ -1050,7 +808,7 @@ void GlesBackendImpl::self_attention(View qkv, size_t T, size_t heads, size_t dh
 }
 
 void GlesBackendImpl::qk_norm_rope(View qkv, size_t T, float eps, TensorRef qn, TensorRef kn, size_t tok0) noexcept {
-  if (!begin(tok0 == 0 ? Stage::prefill : Stage::steps)) return;
+  if (!ready()) return;
   uint32_t qo = 0, qwo = kNone, kwo = kNone;
   if (!view(qkv, T, 2 * I_, "qk_norm_rope", "qkv", qo) || !param(qn, I_, "qk_norm_rope", qwo) ||
       !param(kn, I_, "qk_norm_rope", kwo))
@@ -1068,7 +826,7 @@ void GlesBackendImpl::qk_norm_rope(View qkv, size_t T, float eps, TensorRef qn, 
 
 void GlesBackendImpl::qk_norm_rope_table(View qkv, size_t T, float eps, TensorRef qn, TensorRef kn, TensorRef cos,
                                          TensorRef sin) noexcept {
-  if (!begin(Stage::steps)) return;
+  if (!ready()) return;
   uint32_t qo = 0, qwo = kNone, kwo = kNone, co = kNone, so = kNone;
   const size_t half = dh_ / 2;
   if (!view(qkv, T, 2 * I_, "qk_norm_rope_table", "qkv", qo) || !param(qn, I_, "qk_norm_rope_table", qwo) ||
@@ -1105,7 +863,7 @@ void GlesBackendImpl::norm_rope(uint32_t qo, size_t ld, size_t T, float eps, uin
 }
 
 void GlesBackendImpl::kv_write(size_t layer, View qkv, size_t T, size_t tok0) noexcept {
-  if (!begin(tok0 == 0 ? Stage::prefill : Stage::steps)) return;
+  if (!ready()) return;
   uint32_t qo = 0;
   if (!view(qkv, T, 3 * I_, "kv_write", "qkv", qo)) return;
   if (layer >= depth_ || tok0 + T > cap_) {
@@ -1131,7 +889,7 @@ void GlesBackendImpl::cached_attention_full(size_t layer, View qkv, size_t T, si
 
 void GlesBackendImpl::cached_attention_at(size_t layer, View qkv, size_t T, size_t tok0, View out,
                                           bool causal) noexcept {
-  if (!begin(tok0 == 0 ? Stage::prefill : Stage::steps)) return;
+  if (!ready()) return;
   uint32_t qo = 0, oo = 0;
   if (!view(qkv, T, I_, "cached_attention", "qkv", qo) || !view(out, T, I_, "cached_attention", "out", oo)) return;
   if (layer >= depth_ || tok0 + T > cap_) {
@@ -1151,19 +909,18 @@ void GlesBackendImpl::cached_attention_at(size_t layer, View qkv, size_t T, size
 }
 
 void GlesBackendImpl::axpy(View x, View v, size_t n, float dt) noexcept {
-  if (!begin(Stage::steps)) return;
+  if (!ready()) return;
   uint32_t xo = 0, vo = 0;
   if (!view(x, 1, n, "axpy", "x", xo) || !view(v, 1, n, "axpy", "v", vo)) return;
   const uint32_t u[3] = {static_cast<uint32_t>(n), xo, vo};
   const float f[1] = {dt};
   bind(kBindAct, act_);
   dispatch_1d(Kernel::axpy, u, 3, f, 1, (n + kElemThreads - 1) / kElemThreads);
-  ++step_counter_;
 }
 
 void GlesBackendImpl::guided_update(View x, View v, View y, View w, size_t rows, size_t cols, float sigma, float g,
                                     float dt) noexcept {
-  if (!begin(Stage::steps)) return;
+  if (!ready()) return;
   uint32_t xo = 0, vo = 0, yo = 0, wo = 0;
   if (!view(x, rows, cols, "guided_update", "x", xo) || !view(v, rows, cols, "guided_update", "v", vo) ||
       !view(y, rows, cols, "guided_update", "y", yo) || !view(w, 1, rows, "guided_update", "w", wo))
@@ -1173,7 +930,6 @@ void GlesBackendImpl::guided_update(View x, View v, View y, View w, size_t rows,
   const float f[3] = {sigma, g, dt};
   bind(kBindAct, act_);
   dispatch_1d(Kernel::guided_update, u, 9, f, 3, (rows * cols + kElemThreads - 1) / kElemThreads);
-  ++step_counter_;
 }
 
 }  // namespace

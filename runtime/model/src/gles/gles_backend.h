@@ -2,13 +2,15 @@
 // (docs/gles.md). create() finds the device, checks its limits, compiles every kernel, uploads every weight once
 // into storage buffers and allocates every activation buffer and the K/V cache; the ops only enqueue dispatches, and
 // download()/sync() are where the host waits. A lost context (GL_KHR_robustness reset) or a GL error makes
-// sync()/download() return false with failure() saying why; the ops after it do nothing.
+// sync()/download() return false with failure() saying why; the ops after it do nothing. The graph's stage
+// announcements (begin_stage) drive the per-stage GPU timer (gles_timing.h) that gpu_stage_timings() reads.
 #pragma once
 
 #include <cstdint>
 #include <memory>
 
 #include "gles_context.h"
+#include "gles_timing.h"
 #include "backend.h"
 
 namespace lewam::model {
@@ -21,31 +23,6 @@ bool gles_hardware_gpu_available() noexcept;
 
 namespace gles {
 
-// Where the GPU time of an inference goes, by the graph stage each op belongs to (read from the buffer it writes):
-// preprocess (CPU image preprocessing + upload, host wall time), encoder (patch embedding + I-JEPA blocks + final
-// LN), adafuse (fuse_accumulate + the post-fusion / plain LN), vision_proj, conditioning (cond_embed + the adaLN
-// modulation GEMMs, only when the task changes), prefill (vision tokens), steps (each Euler step).
-enum class Stage : uint8_t { preprocess, encoder, adafuse, vision_proj, conditioning, prefill, steps, count };
-constexpr size_t kStageCount = static_cast<size_t>(Stage::count);
-const char* stage_name(Stage s);
-constexpr int kMaxTimedSteps = 64;
-
-enum class TimingMode : uint8_t {
-  off,
-  query,   // GL_EXT_disjoint_timer_query: a GL_TIME_ELAPSED query per stage segment, no stall (the default)
-  finish,  // glFinish at every stage change and host clock (a stall per segment; for drivers without the query)
-};
-const char* timing_mode_name(TimingMode m);
-
-struct StageTimes {
-  bool valid = false;            // false: timing off, nothing collected yet, or a disjoint GPU event
-  TimingMode mode = TimingMode::off;
-  double ms[kStageCount] = {};   // per stage, summed over its segments
-  double step_ms[kMaxTimedSteps] = {};
-  int steps = 0;                 // Euler steps timed
-  double total_ms = 0;           // sum of the stages
-};
-
 struct TestHooks {
   // > 0: use min(this, GL_MAX_SHADER_STORAGE_BLOCK_SIZE) as the largest storage buffer (provokes the
   // out-of-GPU-memory refusal with a tiny model).
@@ -55,12 +32,10 @@ struct TestHooks {
 class GlesBackend : public Backend {
  public:
   virtual const Capabilities& capabilities() const noexcept = 0;
-  // false when the mode cannot be used here (query without GL_EXT_disjoint_timer_query).
+  // How gpu_stage_timings() measures (gles_timing.h): false when the mode cannot be used here (query without
+  // GL_EXT_disjoint_timer_query). A new mode starts a new, empty record.
   virtual bool set_timing(TimingMode mode) noexcept = 0;
   virtual TimingMode timing() const noexcept = 0;
-  // The per-stage GPU times of the last inference: completes the open segment, waits for its query results.
-  // Allocation-free; call it after download()/sync().
-  virtual const StageTimes& collect_timings() noexcept = 0;
 
   // ---- test hooks ----
   // The next sync()/download() sees a context reset, as glGetGraphicsResetStatus would report one (llvmpipe
