@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "gles/gles_backend.h"
+#include "gles/gles_shaders.h"
 #include "gles_test_util.h"
 #include "backend.h"
 #include "lewam/policy.h"
@@ -439,6 +440,47 @@ TEST_P(GlesOps, StageTimingsCoverTheStagesRun) {
   gl_->axpy(View{Buf::act_x, 0, A_}, View{Buf::act_v, 0, A_}, H_ * A_, 0.1f);
   ASSERT_TRUE(gl_->sync()) << gl_->failure();
   EXPECT_FALSE(gl_->gpu_stage_timings().valid);
+}
+
+// A kernel's argument list gives both sides: the struct's values land in the slots the shader's #defines name.
+TEST(GlesKernelArgs, OneListGivesTheStructAndTheShaderDefines) {
+  namespace g = lewam::model::gles;
+  g::PackedArgs p;
+  g::GemmArgs{.M = 1, .N = 2, .K = 3, .KP = 4, .X_OFF = 5, .LDX = 6, .Y_OFF = 7, .LDY = 8, .GATE_OFF = 9,
+              .BIAS_OFF = g::kNone, .OP = Epi::gated_add}
+      .pack(p);
+  ASSERT_EQ(p.nu, 11);
+  EXPECT_EQ(p.nf, 0);
+  for (uint32_t i = 0; i < 9; ++i) EXPECT_EQ(p.u[i], i + 1);
+  EXPECT_EQ(p.u[9], g::kNone);
+  EXPECT_EQ(p.u[10], static_cast<uint32_t>(Epi::gated_add));
+  const std::string gemm = g::kernel_arg_defines(g::GemmArgs::names());
+  EXPECT_NE(gemm.find("uniform uint u[16];\n#define M u[0]\n#define N u[1]\n"), std::string::npos) << gemm;
+  EXPECT_NE(gemm.find("#define OP u[10]\n"), std::string::npos) << gemm;
+  EXPECT_EQ(gemm.find("uf"), std::string::npos) << "no float arguments, no float uniforms: " << gemm;
+
+  g::PackedArgs q;
+  g::GuidedArgs{.ROWS = 7, .COLS = 1, .X_OFF = 2, .LDX = 3, .V_OFF = 4, .LDV = 5, .Y_OFF = 6, .LDY = 7, .W_OFF = 0,
+                .SIGMA = 0.5f, .G = 2.0f, .DT = -0.1f}
+      .pack(q);
+  ASSERT_EQ(q.nu, 9);
+  ASSERT_EQ(q.nf, 3);
+  EXPECT_EQ(q.u[0], 7u);
+  EXPECT_EQ(q.u[8], 0u);
+  EXPECT_EQ(q.f[0], 0.5f);
+  EXPECT_EQ(q.f[1], 2.0f);
+  EXPECT_EQ(q.f[2], -0.1f);
+  const std::string guided = g::kernel_arg_defines(g::GuidedArgs::names());
+  EXPECT_NE(guided.find("#define W_OFF u[8]\nuniform float uf[4];\n#define SIGMA uf[0]\n#define G uf[1]\n"
+                        "#define DT uf[2]\n"),
+            std::string::npos)
+      << guided;
+
+  // every kernel names its argument list, and the GEMM variants share one
+  for (size_t k = 0; k < g::kKernelCount; ++k)
+    EXPECT_NE(g::kernel_source(static_cast<g::Kernel>(k)).args, nullptr)
+        << g::kernel_source(static_cast<g::Kernel>(k)).name;
+  EXPECT_EQ(g::kernel_source(g::Kernel::gemm_bf16_m16).args, g::kernel_source(g::Kernel::gemm_f32_m64).args);
 }
 
 INSTANTIATE_TEST_SUITE_P(Files, GlesOps,

@@ -121,7 +121,8 @@ class GlesBackendImpl final : public GlesBackend {
   };
 
   // ---- create() helpers ----
-  Status compile(const char* name, const char* defines, const char* body, Program& out);
+  // The program of one kernel: version, variant defines, the shared preamble, argument defines, body.
+  Status compile(const char* name, const char* defines, const char* arg_defines, const char* body, Program& out);
   Status make_buffer(const char* what, size_t bytes, const void* data, GLenum usage, GLuint& out);
   int64_t max_buffer_bytes() const {
     const int64_t dev = ctx_->caps().max_ssbo_bytes;
@@ -141,9 +142,21 @@ class GlesBackendImpl final : public GlesBackend {
   bool param(TensorRef t, size_t floats, const char* op, uint32_t& off) noexcept;
   int tensor_index(const format::TensorView* t) const noexcept;
   void bind(unsigned slot, GLuint buf) noexcept;
-  void dispatch(Kernel k, const uint32_t* u, int nu, const float* f, int nf, GLuint gx, GLuint gy,
-                GLuint gz) noexcept;
-  void dispatch_1d(Kernel k, const uint32_t* u, int nu, const float* f, int nf, size_t groups) noexcept;
+  // Sets kernel k's arguments (its own argument struct, gles_kernel_args.h) and dispatches it.
+  template <class Args>
+  void dispatch(Kernel k, const Args& a, GLuint gx, GLuint gy, GLuint gz) noexcept {
+    PackedArgs p;
+    a.pack(p);
+    dispatch_packed(k, &Args::names, p, gx, gy, gz);
+  }
+  // `groups` work groups of a 1-D kernel, as a 2-D grid where they exceed the 65535 of one dimension.
+  template <class Args>
+  void dispatch_1d(Kernel k, const Args& a, size_t groups) noexcept {
+    if (groups == 0) return;
+    const size_t gx = std::min<size_t>(groups, 65535);
+    dispatch(k, a, static_cast<GLuint>(gx), static_cast<GLuint>((groups + gx - 1) / gx), 1);
+  }
+  void dispatch_packed(Kernel k, ArgNamesFn args, const PackedArgs& p, GLuint gx, GLuint gy, GLuint gz) noexcept;
   void attention(size_t heads, size_t tq, size_t tk, size_t dh, uint32_t q_off, size_t ldq, GLuint kv_buf,
                  uint32_t k_off, size_t ldk, size_t kh, uint32_t v_off, size_t ldv, size_t vh, uint32_t o_off,
                  size_t ldo, size_t vb, size_t vs, float scale) noexcept;
@@ -187,14 +200,15 @@ class GlesBackendImpl final : public GlesBackend {
 // ------------------------------------------------------------------------------------------------------------------
 // create
 
-Status GlesBackendImpl::compile(const char* name, const char* defines, const char* body, Program& out) {
+Status GlesBackendImpl::compile(const char* name, const char* defines, const char* arg_defines, const char* body,
+                                Program& out) {
   const auto& caps = ctx_->caps();
   // GLSL ES 3.20 allows barrier() in uniform control flow (the GEMM K loop); 3.10 compilers accept it in practice.
   const char* version = (caps.gles_major > 3 || caps.gles_minor >= 2) ? "#version 320 es\n" : "#version 310 es\n";
-  const char* parts[4] = {version, defines, kernel_common(), body};
+  const char* parts[5] = {version, defines, kernel_preamble(), arg_defines, body};
   GLuint sh = create_shader(GL_COMPUTE_SHADER);
   if (!sh) return Status::error(std::string("GLES backend: glCreateShader failed for kernel '") + name + "'");
-  glShaderSource(sh, 4, parts, nullptr);
+  glShaderSource(sh, 5, parts, nullptr);
   glCompileShader(sh);
   GLint ok = 0;
   glGetShaderiv(sh, GL_COMPILE_STATUS, &ok);
@@ -268,10 +282,8 @@ Status GlesBackendImpl::make_buffer(const char* what, size_t bytes, const void* 
 
 Status GlesBackendImpl::zero(GLuint buf, size_t floats) {
   if (floats == 0) return Status::ok();
-  const uint32_t u[2] = {static_cast<uint32_t>(floats), 0};
-  const float f[1] = {0.0f};
   bind(kBindAct, buf);
-  dispatch_1d(Kernel::fill, u, 2, f, 1, (floats + kElemThreads - 1) / kElemThreads);
+  dispatch_1d(Kernel::fill, FillArgs{.N = floats, .OFF = 0, .VALUE = 0.0f}, (floats + kElemThreads - 1) / kElemThreads);
   return Status::ok();
 }
 
@@ -302,7 +314,8 @@ Status GlesBackendImpl::init() {
   // kernels
   for (size_t k = 0; k < kKernelCount; ++k) {
     const KernelSource& src = kernel_source(static_cast<Kernel>(k));
-    if (Status s = compile(src.name, src.defines, src.body, prog_[k]); !s) return s;
+    const std::string arg_defines = kernel_arg_defines(src.args());
+    if (Status s = compile(src.name, src.defines, arg_defines.c_str(), src.body, prog_[k]); !s) return s;
   }
 
   // activations: every logical buffer in one storage buffer
@@ -416,7 +429,7 @@ GlesBackendImpl::~GlesBackendImpl() {
 Status GlesBackendImpl::compile_kernel_for_test(const char* name, const char* source) {
   if (!ctx_->acquire()) return Status::error("GLES backend: cannot make the context current");
   Program p;
-  Status s = compile(name, "", source, p);
+  Status s = compile(name, "", "", source, p);
   if (p.id) glDeleteProgram(p.id);
   ctx_->release();
   return s;
@@ -509,26 +522,23 @@ void GlesBackendImpl::bind(unsigned slot, GLuint buf) noexcept {
   bound_[slot] = buf;
 }
 
-void GlesBackendImpl::dispatch(Kernel k, const uint32_t* u, int nu, const float* f, int nf, GLuint gx, GLuint gy,
-                               GLuint gz) noexcept {
-  if (gx == 0 || gy == 0 || gz == 0) return;
-  const Program& p = prog_[static_cast<size_t>(k)];
-  if (cur_prog_ != p.id) {
-    glUseProgram(p.id);
-    cur_prog_ = p.id;
+void GlesBackendImpl::dispatch_packed(Kernel k, ArgNamesFn args, const PackedArgs& p, GLuint gx, GLuint gy,
+                                      GLuint gz) noexcept {
+  const KernelSource& src = kernel_source(k);
+  if (src.args != args) {
+    fail("GLES backend: kernel '%s' dispatched with the arguments of another kernel", src.name);
+    return;
   }
-  if (nu) glUniform1uiv(p.loc_u, nu, u);
-  if (nf) glUniform1fv(p.loc_f, nf, f);
+  if (gx == 0 || gy == 0 || gz == 0) return;
+  const Program& prog = prog_[static_cast<size_t>(k)];
+  if (cur_prog_ != prog.id) {
+    glUseProgram(prog.id);
+    cur_prog_ = prog.id;
+  }
+  if (p.nu) glUniform1uiv(prog.loc_u, p.nu, p.u);
+  if (p.nf) glUniform1fv(prog.loc_f, p.nf, p.f);
   glDispatchCompute(gx, gy, gz);
   glMemoryBarrier(GL_SHADER_STORAGE_BARRIER_BIT);
-}
-
-void GlesBackendImpl::dispatch_1d(Kernel k, const uint32_t* u, int nu, const float* f, int nf,
-                                  size_t groups) noexcept {
-  if (groups == 0) return;
-  const size_t gx = std::min<size_t>(groups, 65535);
-  const size_t gy = (groups + gx - 1) / gx;
-  dispatch(k, u, nu, f, nf, static_cast<GLuint>(gx), static_cast<GLuint>(gy), 1);
 }
 
 bool GlesBackendImpl::check_health(const char* where) noexcept {
@@ -668,10 +678,9 @@ void GlesBackendImpl::patchify(View img, View patches) noexcept {
   const size_t grid = S / ps, Pe = grid * grid, Kp = ch * ps * ps;
   uint32_t io = 0, po = 0;
   if (!view(img, 1, ch * S * S, "patchify", "img", io) || !view(patches, Pe, Kp, "patchify", "patches", po)) return;
-  const uint32_t u[7] = {static_cast<uint32_t>(S), static_cast<uint32_t>(ps), static_cast<uint32_t>(grid), io, po,
-                         static_cast<uint32_t>(patches.ld), static_cast<uint32_t>(ch)};
+  const PatchifyArgs a{.S = S, .PS = ps, .GRID = grid, .IMG_OFF = io, .P_OFF = po, .LDP = patches.ld, .CH = ch};
   bind(kBindAct, act_);
-  dispatch_1d(Kernel::patchify, u, 7, nullptr, 0, (Pe * Kp + kElemThreads - 1) / kElemThreads);
+  dispatch_1d(Kernel::patchify, a, (Pe * Kp + kElemThreads - 1) / kElemThreads);
 }
 
 void GlesBackendImpl::linear(View x, size_t m, TensorRef w, TensorRef bias, Epi op, View gate, View y) noexcept {
@@ -691,14 +700,12 @@ void GlesBackendImpl::linear(View x, size_t m, TensorRef w, TensorRef bias, Epi 
   const Kernel kern = bf16 ? (small ? Kernel::gemm_bf16_m16 : Kernel::gemm_bf16_m64)
                            : (small ? Kernel::gemm_f32_m16 : Kernel::gemm_f32_m64);
   const size_t tm = small ? 16 : 64;
-  const uint32_t u[11] = {static_cast<uint32_t>(m), static_cast<uint32_t>(n), static_cast<uint32_t>(k),
-                          static_cast<uint32_t>(kp), xo, static_cast<uint32_t>(x.ld), yo,
-                          static_cast<uint32_t>(y.ld), go, bo, static_cast<uint32_t>(op)};
+  const GemmArgs a{.M = m, .N = n, .K = k, .KP = kp, .X_OFF = xo, .LDX = x.ld, .Y_OFF = yo, .LDY = y.ld,
+                   .GATE_OFF = go, .BIAS_OFF = bo, .OP = op};
   bind(kBindAct, act_);
   bind(kBindSrc, weight_buf_[static_cast<size_t>(wi)]);
   bind(kBindParams, params_);
-  dispatch(kern, u, 11, nullptr, 0, static_cast<GLuint>((n + kGemmTn - 1) / kGemmTn),
-           static_cast<GLuint>((m + tm - 1) / tm), 1);
+  dispatch(kern, a, static_cast<GLuint>((n + kGemmTn - 1) / kGemmTn), static_cast<GLuint>((m + tm - 1) / tm), 1);
 }
 
 void GlesBackendImpl::add_table(View y, size_t rows, size_t n, TensorRef t) noexcept {
@@ -709,10 +716,10 @@ void GlesBackendImpl::add_table(View y, size_t rows, size_t n, TensorRef t) noex
     fail("GLES backend: add_table: no table");
     return;
   }
-  const uint32_t u[5] = {static_cast<uint32_t>(rows), static_cast<uint32_t>(n), yo, static_cast<uint32_t>(y.ld), to};
   bind(kBindAct, act_);
   bind(kBindParams, params_);
-  dispatch_1d(Kernel::add_table, u, 5, nullptr, 0, (rows * n + kElemThreads - 1) / kElemThreads);
+  dispatch_1d(Kernel::add_table, AddTableArgs{.ROWS = rows, .N = n, .Y_OFF = yo, .LDY = y.ld, .T_OFF = to},
+              (rows * n + kElemThreads - 1) / kElemThreads);
 }
 
 void GlesBackendImpl::layernorm(View x, View y, size_t rows, size_t n, float eps, TensorRef w, TensorRef b,
@@ -724,12 +731,11 @@ void GlesBackendImpl::layernorm(View x, View y, size_t rows, size_t n, float eps
   if (shift.present() && !view(shift, 1, n, "layernorm", "shift", so)) return;
   if (scale.present() && !view(scale, 1, n, "layernorm", "scale", co)) return;
   if (rows == 0 || n == 0) return;
-  const uint32_t u[10] = {static_cast<uint32_t>(rows), static_cast<uint32_t>(n), xo, static_cast<uint32_t>(x.ld),
-                          yo, static_cast<uint32_t>(y.ld), wo, bo, so, co};
-  const float f[1] = {eps};
+  const LayernormArgs a{.ROWS = rows, .N = n, .X_OFF = xo, .LDX = x.ld, .Y_OFF = yo, .LDY = y.ld, .W_OFF = wo,
+                        .B_OFF = bo, .SHIFT_OFF = so, .SCALE_OFF = co, .EPS = eps};
   bind(kBindAct, act_);
   bind(kBindParams, params_);
-  dispatch_1d(Kernel::layernorm, u, 10, f, 1, std::min<size_t>(rows, 65535));
+  dispatch_1d(Kernel::layernorm, a, std::min<size_t>(rows, 65535));
 }
 
 void GlesBackendImpl::fuse_accumulate(View feat, View acc, size_t rows, size_t n, float eps, TensorRef w,
@@ -744,12 +750,11 @@ void GlesBackendImpl::fuse_accumulate(View feat, View acc, size_t rows, size_t n
     return;
   }
   if (rows == 0 || n == 0) return;
-  const uint32_t u[8] = {static_cast<uint32_t>(rows), static_cast<uint32_t>(n), fo, static_cast<uint32_t>(feat.ld),
-                         ao, static_cast<uint32_t>(acc.ld), wo, first ? 1u : 0u};
-  const float f[1] = {eps};
+  const FuseArgs a{.ROWS = rows, .N = n, .F_OFF = fo, .LDF = feat.ld, .A_OFF = ao, .LDA = acc.ld, .W_OFF = wo,
+                   .FIRST = first, .EPS = eps};
   bind(kBindAct, act_);
   bind(kBindParams, params_);
-  dispatch_1d(Kernel::fuse_accumulate, u, 8, f, 1, std::min<size_t>(rows, 65535));
+  dispatch_1d(Kernel::fuse_accumulate, a, std::min<size_t>(rows, 65535));
 }
 
 void GlesBackendImpl::cond_embed(View cond, size_t rows, size_t n, TensorRef time, TensorRef task) noexcept {
@@ -762,11 +767,10 @@ void GlesBackendImpl::cond_embed(View cond, size_t rows, size_t n, TensorRef tim
     fail("GLES backend: cond_embed: missing time or task table");
     return;
   }
-  const uint32_t u[6] = {static_cast<uint32_t>(rows), static_cast<uint32_t>(n), co, static_cast<uint32_t>(cond.ld),
-                         to, ko};
+  const CondEmbedArgs a{.ROWS = rows, .N = n, .C_OFF = co, .LDC = cond.ld, .T_OFF = to, .K_OFF = ko};
   bind(kBindAct, act_);
   bind(kBindParams, params_);
-  dispatch_1d(Kernel::cond_embed, u, 6, nullptr, 0, (rows * n + kElemThreads - 1) / kElemThreads);
+  dispatch_1d(Kernel::cond_embed, a, (rows * n + kElemThreads - 1) / kElemThreads);
 }
 
 void GlesBackendImpl::attention(size_t heads, size_t tq, size_t tk, size_t dh, uint32_t q_off, size_t ldq,
@@ -782,19 +786,16 @@ void GlesBackendImpl::attention(size_t heads, size_t tq, size_t tk, size_t dh, u
   bind(kBindAct, act_);
   bind(kBindSrc, kv_buf);
   bind(kBindAux, scores_);
-  const uint32_t us[11] = {static_cast<uint32_t>(tq), static_cast<uint32_t>(tk), static_cast<uint32_t>(dh), q_off,
-                           static_cast<uint32_t>(ldq), static_cast<uint32_t>(dh), k_off, static_cast<uint32_t>(ldk),
-                           static_cast<uint32_t>(kh), s_ld, s_h};
-  dispatch(Kernel::attn_scores, us, 11, nullptr, 0, static_cast<GLuint>((tk + kAttnTile - 1) / kAttnTile),
+  const AttnScoresArgs sa{.TQ = tq, .TK = tk, .DH = dh, .Q_OFF = q_off, .LDQ = ldq, .QH = dh, .K_OFF = k_off,
+                          .LDK = ldk, .KH = kh, .S_LD = s_ld, .S_H = s_h};
+  dispatch(Kernel::attn_scores, sa, static_cast<GLuint>((tk + kAttnTile - 1) / kAttnTile),
            static_cast<GLuint>((tq + kAttnTile - 1) / kAttnTile), static_cast<GLuint>(heads));
-  const uint32_t um[7] = {static_cast<uint32_t>(heads * tq), static_cast<uint32_t>(tq), static_cast<uint32_t>(tk),
-                          s_ld, s_h, static_cast<uint32_t>(vb), static_cast<uint32_t>(vs)};
-  const float f[1] = {scale};
-  dispatch_1d(Kernel::softmax, um, 7, f, 1, std::min<size_t>(heads * tq, 65535));
-  const uint32_t up[13] = {static_cast<uint32_t>(tq), static_cast<uint32_t>(tk), static_cast<uint32_t>(dh), o_off,
-                           static_cast<uint32_t>(ldo), static_cast<uint32_t>(dh), v_off, static_cast<uint32_t>(ldv),
-                           static_cast<uint32_t>(vh), s_ld, s_h, static_cast<uint32_t>(vb), static_cast<uint32_t>(vs)};
-  dispatch(Kernel::attn_pv, up, 13, nullptr, 0, static_cast<GLuint>((dh + kAttnTile - 1) / kAttnTile),
+  const SoftmaxArgs ma{.ROWS = heads * tq, .TQ = tq, .TK = tk, .S_LD = s_ld, .S_H = s_h, .VB = vb, .VS = vs,
+                       .SCALE = scale};
+  dispatch_1d(Kernel::softmax, ma, std::min<size_t>(heads * tq, 65535));
+  const AttnPvArgs pa{.TQ = tq, .TK = tk, .DH = dh, .O_OFF = o_off, .LDO = ldo, .OH = dh, .V_OFF = v_off,
+                      .LDV = ldv, .VH = vh, .S_LD = s_ld, .S_H = s_h, .VB = vb, .VS = vs};
+  dispatch(Kernel::attn_pv, pa, static_cast<GLuint>((dh + kAttnTile - 1) / kAttnTile),
            static_cast<GLuint>((tq + kAttnTile - 1) / kAttnTile), static_cast<GLuint>(heads));
 }
 
@@ -849,16 +850,15 @@ void GlesBackendImpl::norm_rope(uint32_t qo, size_t ld, size_t T, float eps, uin
                                 uint32_t cos_off, uint32_t sin_off, size_t row0) noexcept {
   if (T == 0) return;
   const auto& pc = cfg_.predictor;
-  const float f[1] = {eps};
   bind(kBindAct, act_);
   bind(kBindParams, params_);
   for (size_t r0 = 0; r0 < T; r0 += 65535) {  // one work group per (token, q|k)
     const size_t rows = std::min<size_t>(T - r0, 65535);
-    const uint32_t u[15] = {static_cast<uint32_t>(rows), static_cast<uint32_t>(I_), static_cast<uint32_t>(heads_),
-                            static_cast<uint32_t>(dh_), qo + static_cast<uint32_t>(r0 * ld), static_cast<uint32_t>(ld),
-                            qwo, kwo, cos_off, sin_off, static_cast<uint32_t>(row0 + r0), pc.rope_dt, pc.rope_dh,
-                            pc.rope_dw, rope_ld_};
-    dispatch(Kernel::qk_norm_rope, u, 15, f, 1, static_cast<GLuint>(rows), 2, 1);
+    const QkNormRopeArgs a{.T = rows, .I = I_, .HEADS = heads_, .DH = dh_, .QKV_OFF = qo + static_cast<uint32_t>(r0 * ld),
+                           .LD = ld, .QW_OFF = qwo, .KW_OFF = kwo, .COS_OFF = cos_off, .SIN_OFF = sin_off,
+                           .TOK0 = row0 + r0, .RDT = pc.rope_dt, .RDH = pc.rope_dh, .RDW = pc.rope_dw,
+                           .TAB_LD = rope_ld_, .EPS = eps};
+    dispatch(Kernel::qk_norm_rope, a, static_cast<GLuint>(rows), 2, 1);
   }
 }
 
@@ -871,12 +871,11 @@ void GlesBackendImpl::kv_write(size_t layer, View qkv, size_t T, size_t tok0) no
          tok0, tok0 + T, depth_, cap_);
     return;
   }
-  const uint32_t u[9] = {static_cast<uint32_t>(T), static_cast<uint32_t>(I_), static_cast<uint32_t>(dh_), qo,
-                         static_cast<uint32_t>(qkv.ld), static_cast<uint32_t>(layer * 2 * heads_ * cap_ * dh_),
-                         static_cast<uint32_t>(cap_), static_cast<uint32_t>(tok0), static_cast<uint32_t>(heads_)};
+  const KvWriteArgs a{.T = T, .I = I_, .DH = dh_, .QKV_OFF = qo, .LD = qkv.ld, .LAYER_OFF = layer * 2 * heads_ * cap_ * dh_,
+                      .CAP = cap_, .TOK0 = tok0, .HEADS = heads_};
   bind(kBindAct, act_);
   bind(kBindAux, kv_);
-  dispatch_1d(Kernel::kv_write, u, 9, nullptr, 0, (2 * T * I_ + kElemThreads - 1) / kElemThreads);
+  dispatch_1d(Kernel::kv_write, a, (2 * T * I_ + kElemThreads - 1) / kElemThreads);
 }
 
 void GlesBackendImpl::cached_attention(size_t layer, View qkv, size_t T, size_t tok0, View out) noexcept {
@@ -912,10 +911,8 @@ void GlesBackendImpl::axpy(View x, View v, size_t n, float dt) noexcept {
   if (!ready()) return;
   uint32_t xo = 0, vo = 0;
   if (!view(x, 1, n, "axpy", "x", xo) || !view(v, 1, n, "axpy", "v", vo)) return;
-  const uint32_t u[3] = {static_cast<uint32_t>(n), xo, vo};
-  const float f[1] = {dt};
   bind(kBindAct, act_);
-  dispatch_1d(Kernel::axpy, u, 3, f, 1, (n + kElemThreads - 1) / kElemThreads);
+  dispatch_1d(Kernel::axpy, AxpyArgs{.N = n, .X_OFF = xo, .V_OFF = vo, .DT = dt}, (n + kElemThreads - 1) / kElemThreads);
 }
 
 void GlesBackendImpl::guided_update(View x, View v, View y, View w, size_t rows, size_t cols, float sigma, float g,
@@ -925,11 +922,10 @@ void GlesBackendImpl::guided_update(View x, View v, View y, View w, size_t rows,
   if (!view(x, rows, cols, "guided_update", "x", xo) || !view(v, rows, cols, "guided_update", "v", vo) ||
       !view(y, rows, cols, "guided_update", "y", yo) || !view(w, 1, rows, "guided_update", "w", wo))
     return;
-  const uint32_t u[9] = {static_cast<uint32_t>(rows), static_cast<uint32_t>(cols), xo, static_cast<uint32_t>(x.ld),
-                         vo, static_cast<uint32_t>(v.ld), yo, static_cast<uint32_t>(y.ld), wo};
-  const float f[3] = {sigma, g, dt};
+  const GuidedArgs a{.ROWS = rows, .COLS = cols, .X_OFF = xo, .LDX = x.ld, .V_OFF = vo, .LDV = v.ld, .Y_OFF = yo,
+                     .LDY = y.ld, .W_OFF = wo, .SIGMA = sigma, .G = g, .DT = dt};
   bind(kBindAct, act_);
-  dispatch_1d(Kernel::guided_update, u, 9, f, 3, (rows * cols + kElemThreads - 1) / kElemThreads);
+  dispatch_1d(Kernel::guided_update, a, (rows * cols + kElemThreads - 1) / kElemThreads);
 }
 
 }  // namespace

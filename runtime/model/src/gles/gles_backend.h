@@ -41,8 +41,8 @@ class GlesBackend : public Backend {
   // The next sync()/download() sees a context reset, as glGetGraphicsResetStatus would report one (llvmpipe
   // never resets).
   virtual void simulate_context_reset() noexcept = 0;
-  // Compiles and links `source` (a compute shader body after the common prelude) exactly as create() compiles its
-  // kernels; the error carries the driver's info log.
+  // Compiles and links `source` (a compute shader body after the shared preamble, without argument defines) as
+  // create() compiles its kernels; the error carries the driver's info log.
   virtual Status compile_kernel_for_test(const char* name, const char* source) = 0;
   // Creates (and deletes again) a storage buffer of `bytes` through create()'s allocation path (limits,
   // GL_OUT_OF_MEMORY).

@@ -6,7 +6,8 @@ namespace lewam::model::gles {
 
 namespace {
 
-// Helpers shared by every kernel.
+// The preamble shared by every kernel (after the version line and the variant's defines, before the argument
+// defines and the body).
 //
 // Every barrier() is preceded by memoryBarrierShared(): in GLSL ES, barrier() orders execution, and the shared
 // memory writes before it are guaranteed visible after it only with the memory barrier (Mesa's llvmpipe really does
@@ -29,6 +30,10 @@ precision highp float;
 precision highp int;
 
 #define NONE 0xffffffffu
+#define BIND_ACT )GLSL" LEWAM_GLES_STR(LEWAM_GLES_BIND_ACT) R"GLSL(
+#define BIND_SRC )GLSL" LEWAM_GLES_STR(LEWAM_GLES_BIND_SRC) R"GLSL(
+#define BIND_PARAMS )GLSL" LEWAM_GLES_STR(LEWAM_GLES_BIND_PARAMS) R"GLSL(
+#define BIND_AUX )GLSL" LEWAM_GLES_STR(LEWAM_GLES_BIND_AUX) R"GLSL(
 
 uint group_index() { return gl_WorkGroupID.y * gl_NumWorkGroups.x + gl_WorkGroupID.x; }
 
@@ -90,25 +95,13 @@ float neg_inf() { return uintBitsToFloat(0xff800000u); }
 // order read as little-endian uints. For bf16 weights x is rounded to bf16 as it is staged (kernels::to_bf16_rows).
 const char* const kGemm = R"GLSL(
 layout(local_size_x = 16, local_size_y = 16, local_size_z = 1) in;
-layout(std430, binding = 0) buffer Act { float act[]; };
+layout(std430, binding = BIND_ACT) buffer Act { float act[]; };
 #if BF16
-layout(std430, binding = 1) readonly buffer Wt { uint wt[]; };
+layout(std430, binding = BIND_SRC) readonly buffer Wt { uint wt[]; };
 #else
-layout(std430, binding = 1) readonly buffer Wt { float wt[]; };
+layout(std430, binding = BIND_SRC) readonly buffer Wt { float wt[]; };
 #endif
-layout(std430, binding = 2) readonly buffer Par { float par[]; };
-uniform uint u[16];
-#define M u[0]
-#define N u[1]
-#define K u[2]
-#define KP u[3]
-#define X_OFF u[4]
-#define LDX u[5]
-#define Y_OFF u[6]
-#define LDY u[7]
-#define GATE_OFF u[8]
-#define BIAS_OFF u[9]
-#define OP u[10]
+layout(std430, binding = BIND_PARAMS) readonly buffer Par { float par[]; };
 #define TN 64
 #define TK 16
 #define RM (TM / 16)
@@ -230,21 +223,8 @@ void main() {
 // (each thread writes only the elements it alone read after the statistics' barriers).
 const char* const kLayernorm = R"GLSL(
 layout(local_size_x = 128) in;
-layout(std430, binding = 0) buffer Act { float act[]; };
-layout(std430, binding = 2) readonly buffer Par { float par[]; };
-uniform uint u[16];
-uniform float uf[4];
-#define ROWS u[0]
-#define N u[1]
-#define X_OFF u[2]
-#define LDX u[3]
-#define Y_OFF u[4]
-#define LDY u[5]
-#define W_OFF u[6]
-#define B_OFF u[7]
-#define SHIFT_OFF u[8]
-#define SCALE_OFF u[9]
-#define EPS uf[0]
+layout(std430, binding = BIND_ACT) buffer Act { float act[]; };
+layout(std430, binding = BIND_PARAMS) readonly buffer Par { float par[]; };
 )GLSL" LEWAM_GLES_BLOCK_SUM LEWAM_GLES_ROW_MOMENTS R"GLSL(
 void main() {
   uint t = gl_LocalInvocationID.x;
@@ -268,19 +248,8 @@ void main() {
 // AdaFuse, one layer: acc[r] = (FIRST ? 0 : acc[r]) + LN_eps(feat[r]) ⊙ w (plain LN, no affine).
 const char* const kFuse = R"GLSL(
 layout(local_size_x = 128) in;
-layout(std430, binding = 0) buffer Act { float act[]; };
-layout(std430, binding = 2) readonly buffer Par { float par[]; };
-uniform uint u[16];
-uniform float uf[4];
-#define ROWS u[0]
-#define N u[1]
-#define F_OFF u[2]
-#define LDF u[3]
-#define A_OFF u[4]
-#define LDA u[5]
-#define W_OFF u[6]
-#define FIRST u[7]
-#define EPS uf[0]
+layout(std430, binding = BIND_ACT) buffer Act { float act[]; };
+layout(std430, binding = BIND_PARAMS) readonly buffer Par { float par[]; };
 )GLSL" LEWAM_GLES_BLOCK_SUM LEWAM_GLES_ROW_MOMENTS R"GLSL(
 void main() {
   uint t = gl_LocalInvocationID.x;
@@ -300,15 +269,8 @@ void main() {
 // cond[r][j] = SiLU(time[r·N + j] + task[j]), SiLU(v) = v / (1 + exp(−v)).
 const char* const kCondEmbed = R"GLSL(
 layout(local_size_x = 256) in;
-layout(std430, binding = 0) buffer Act { float act[]; };
-layout(std430, binding = 2) readonly buffer Par { float par[]; };
-uniform uint u[16];
-#define ROWS u[0]
-#define N u[1]
-#define C_OFF u[2]
-#define LDC u[3]
-#define T_OFF u[4]
-#define K_OFF u[5]
+layout(std430, binding = BIND_ACT) buffer Act { float act[]; };
+layout(std430, binding = BIND_PARAMS) readonly buffer Par { float par[]; };
 void main() {
   uint e = group_index() * 256u + gl_LocalInvocationID.x;
   if (e >= ROWS * N) return;
@@ -321,14 +283,8 @@ void main() {
 // y[r][c] += t[r·N + c].
 const char* const kAddTable = R"GLSL(
 layout(local_size_x = 256) in;
-layout(std430, binding = 0) buffer Act { float act[]; };
-layout(std430, binding = 2) readonly buffer Par { float par[]; };
-uniform uint u[16];
-#define ROWS u[0]
-#define N u[1]
-#define Y_OFF u[2]
-#define LDY u[3]
-#define T_OFF u[4]
+layout(std430, binding = BIND_ACT) buffer Act { float act[]; };
+layout(std430, binding = BIND_PARAMS) readonly buffer Par { float par[]; };
 void main() {
   uint e = group_index() * 256u + gl_LocalInvocationID.x;
   if (e >= ROWS * N) return;
@@ -341,15 +297,7 @@ void main() {
 // im2col: [3][S][S] → [Pe][3·ps·ps], patch p = (py, px) row-major, flattened (c, ky, kx) like the conv weight.
 const char* const kPatchify = R"GLSL(
 layout(local_size_x = 256) in;
-layout(std430, binding = 0) buffer Act { float act[]; };
-uniform uint u[16];
-#define S u[0]
-#define PS u[1]
-#define GRID u[2]
-#define IMG_OFF u[3]
-#define P_OFF u[4]
-#define LDP u[5]
-#define CH u[6]
+layout(std430, binding = BIND_ACT) buffer Act { float act[]; };
 void main() {
   uint kp = CH * PS * PS;
   uint e = group_index() * 256u + gl_LocalInvocationID.x;
@@ -366,21 +314,9 @@ void main() {
 // K_OFF + z·KH + j·LDK + c. 32×32 tile per work group, 2×2 per thread, dh in chunks of 16.
 const char* const kAttnScores = R"GLSL(
 layout(local_size_x = 16, local_size_y = 16, local_size_z = 1) in;
-layout(std430, binding = 0) readonly buffer Act { float act[]; };
-layout(std430, binding = 1) readonly buffer Src { float src[]; };
-layout(std430, binding = 3) writeonly buffer Sc { float sc[]; };
-uniform uint u[16];
-#define TQ u[0]
-#define TK u[1]
-#define DH u[2]
-#define Q_OFF u[3]
-#define LDQ u[4]
-#define QH u[5]
-#define K_OFF u[6]
-#define LDK u[7]
-#define KH u[8]
-#define S_LD u[9]
-#define S_H u[10]
+layout(std430, binding = BIND_ACT) readonly buffer Act { float act[]; };
+layout(std430, binding = BIND_SRC) readonly buffer Src { float src[]; };
+layout(std430, binding = BIND_AUX) writeonly buffer Sc { float sc[]; };
 shared float qs[16 * 32];
 shared float ks[16 * 32];
 void main() {
@@ -418,17 +354,7 @@ void main() {
 // One work group per (head, query row).
 const char* const kSoftmax = R"GLSL(
 layout(local_size_x = 128) in;
-layout(std430, binding = 3) buffer Sc { float sc[]; };
-uniform uint u[16];
-uniform float uf[4];
-#define ROWS u[0]
-#define TQ u[1]
-#define TK u[2]
-#define S_LD u[3]
-#define S_H u[4]
-#define VB u[5]
-#define VS u[6]
-#define SCALE uf[0]
+layout(std430, binding = BIND_AUX) buffer Sc { float sc[]; };
 )GLSL" LEWAM_GLES_BLOCK_SUM R"GLSL(
 void main() {
   uint t = gl_LocalInvocationID.x;
@@ -452,23 +378,9 @@ void main() {
 // columns), keys in chunks of 16; keys past the tile's last valid one (causal rows) are skipped (their P is 0).
 const char* const kAttnPv = R"GLSL(
 layout(local_size_x = 16, local_size_y = 16, local_size_z = 1) in;
-layout(std430, binding = 0) buffer Act { float act[]; };
-layout(std430, binding = 1) readonly buffer Src { float src[]; };
-layout(std430, binding = 3) readonly buffer Sc { float sc[]; };
-uniform uint u[16];
-#define TQ u[0]
-#define TK u[1]
-#define DH u[2]
-#define O_OFF u[3]
-#define LDO u[4]
-#define OH u[5]
-#define V_OFF u[6]
-#define LDV u[7]
-#define VH u[8]
-#define S_LD u[9]
-#define S_H u[10]
-#define VB u[11]
-#define VS u[12]
+layout(std430, binding = BIND_ACT) buffer Act { float act[]; };
+layout(std430, binding = BIND_SRC) readonly buffer Src { float src[]; };
+layout(std430, binding = BIND_AUX) readonly buffer Sc { float sc[]; };
 shared float ps[16 * 32];
 shared float vs[16 * 32];
 void main() {
@@ -510,26 +422,8 @@ void main() {
 // the 3-axis rotate-half RoPE of every head with table row TOK0 + token (kernels::rmsnorm + kernels::rope).
 const char* const kQkNormRope = R"GLSL(
 layout(local_size_x = 128) in;
-layout(std430, binding = 0) buffer Act { float act[]; };
-layout(std430, binding = 2) readonly buffer Par { float par[]; };
-uniform uint u[16];
-uniform float uf[4];
-#define T u[0]
-#define I u[1]
-#define HEADS u[2]
-#define DH u[3]
-#define QKV_OFF u[4]
-#define LD u[5]
-#define QW_OFF u[6]
-#define KW_OFF u[7]
-#define COS_OFF u[8]
-#define SIN_OFF u[9]
-#define TOK0 u[10]
-#define RDT u[11]
-#define RDH u[12]
-#define RDW u[13]
-#define TAB_LD u[14]
-#define EPS uf[0]
+layout(std430, binding = BIND_ACT) buffer Act { float act[]; };
+layout(std430, binding = BIND_PARAMS) readonly buffer Par { float par[]; };
 )GLSL" LEWAM_GLES_BLOCK_SUM R"GLSL(
 void main() {
   uint row = gl_WorkGroupID.x;
@@ -570,18 +464,8 @@ void main() {
 // layout per layer: K [heads][cap][dh], then V [heads][cap][dh].
 const char* const kKvWrite = R"GLSL(
 layout(local_size_x = 256) in;
-layout(std430, binding = 0) readonly buffer Act { float act[]; };
-layout(std430, binding = 3) buffer Kv { float kv[]; };
-uniform uint u[16];
-#define T u[0]
-#define I u[1]
-#define DH u[2]
-#define QKV_OFF u[3]
-#define LD u[4]
-#define LAYER_OFF u[5]
-#define CAP u[6]
-#define TOK0 u[7]
-#define HEADS u[8]
+layout(std430, binding = BIND_ACT) readonly buffer Act { float act[]; };
+layout(std430, binding = BIND_AUX) buffer Kv { float kv[]; };
 void main() {
   uint e = group_index() * 256u + gl_LocalInvocationID.x;
   if (e >= 2u * T * I) return;
@@ -596,13 +480,7 @@ void main() {
 // x += dt · v over n floats.
 const char* const kAxpy = R"GLSL(
 layout(local_size_x = 256) in;
-layout(std430, binding = 0) buffer Act { float act[]; };
-uniform uint u[16];
-uniform float uf[4];
-#define N u[0]
-#define X_OFF u[1]
-#define V_OFF u[2]
-#define DT uf[0]
+layout(std430, binding = BIND_ACT) buffer Act { float act[]; };
 void main() {
   uint e = group_index() * 256u + gl_LocalInvocationID.x;
   if (e >= N) return;
@@ -613,21 +491,7 @@ void main() {
 // RTC guided step: w[r] == 0 → x += dt·v; else x̂ = x − σ·v, v' = v − g·w[r]·(y − x̂), x += dt·v'.
 const char* const kGuided = R"GLSL(
 layout(local_size_x = 256) in;
-layout(std430, binding = 0) buffer Act { float act[]; };
-uniform uint u[16];
-uniform float uf[4];
-#define ROWS u[0]
-#define COLS u[1]
-#define X_OFF u[2]
-#define LDX u[3]
-#define V_OFF u[4]
-#define LDV u[5]
-#define Y_OFF u[6]
-#define LDY u[7]
-#define W_OFF u[8]
-#define SIGMA uf[0]
-#define G uf[1]
-#define DT uf[2]
+layout(std430, binding = BIND_ACT) buffer Act { float act[]; };
 void main() {
   uint e = group_index() * 256u + gl_LocalInvocationID.x;
   if (e >= ROWS * COLS) return;
@@ -649,41 +513,45 @@ void main() {
 // buf[OFF + i] = VALUE for i < N (zeroing the activations and the K/V cache in create()).
 const char* const kFill = R"GLSL(
 layout(local_size_x = 256) in;
-layout(std430, binding = 0) buffer Act { float act[]; };
-uniform uint u[16];
-uniform float uf[4];
-#define N u[0]
-#define OFF u[1]
+layout(std430, binding = BIND_ACT) buffer Act { float act[]; };
 void main() {
   uint e = group_index() * 256u + gl_LocalInvocationID.x;
   if (e >= N) return;
-  act[OFF + e] = uf[0];
+  act[OFF + e] = VALUE;
 }
 )GLSL";
 
 const KernelSource kSources[kKernelCount] = {
-    {"gemm_f32_m64", "#define BF16 0\n#define TM 64\n", kGemm},
-    {"gemm_f32_m16", "#define BF16 0\n#define TM 16\n", kGemm},
-    {"gemm_bf16_m64", "#define BF16 1\n#define TM 64\n", kGemm},
-    {"gemm_bf16_m16", "#define BF16 1\n#define TM 16\n", kGemm},
-    {"layernorm", "", kLayernorm},
-    {"fuse_accumulate", "", kFuse},
-    {"cond_embed", "", kCondEmbed},
-    {"add_table", "", kAddTable},
-    {"patchify", "", kPatchify},
-    {"attn_scores", "", kAttnScores},
-    {"softmax", "", kSoftmax},
-    {"attn_pv", "", kAttnPv},
-    {"qk_norm_rope", "", kQkNormRope},
-    {"kv_write", "", kKvWrite},
-    {"axpy", "", kAxpy},
-    {"guided_update", "", kGuided},
-    {"fill", "", kFill},
+    {"gemm_f32_m64", "#define BF16 0\n#define TM 64\n", &GemmArgs::names, kGemm},
+    {"gemm_f32_m16", "#define BF16 0\n#define TM 16\n", &GemmArgs::names, kGemm},
+    {"gemm_bf16_m64", "#define BF16 1\n#define TM 64\n", &GemmArgs::names, kGemm},
+    {"gemm_bf16_m16", "#define BF16 1\n#define TM 16\n", &GemmArgs::names, kGemm},
+    {"layernorm", "", &LayernormArgs::names, kLayernorm},
+    {"fuse_accumulate", "", &FuseArgs::names, kFuse},
+    {"cond_embed", "", &CondEmbedArgs::names, kCondEmbed},
+    {"add_table", "", &AddTableArgs::names, kAddTable},
+    {"patchify", "", &PatchifyArgs::names, kPatchify},
+    {"attn_scores", "", &AttnScoresArgs::names, kAttnScores},
+    {"softmax", "", &SoftmaxArgs::names, kSoftmax},
+    {"attn_pv", "", &AttnPvArgs::names, kAttnPv},
+    {"qk_norm_rope", "", &QkNormRopeArgs::names, kQkNormRope},
+    {"kv_write", "", &KvWriteArgs::names, kKvWrite},
+    {"axpy", "", &AxpyArgs::names, kAxpy},
+    {"guided_update", "", &GuidedArgs::names, kGuided},
+    {"fill", "", &FillArgs::names, kFill},
 };
 
 }  // namespace
 
 const KernelSource& kernel_source(Kernel k) { return kSources[static_cast<size_t>(k)]; }
-const char* kernel_common() { return kCommon; }
+const char* kernel_preamble() { return kCommon; }
+
+std::string kernel_arg_defines(const KernelArgNames& args) {
+  std::string out = "uniform uint u[" + std::to_string(kMaxUintArgs) + "];\n";
+  for (int i = 0; i < args.nu; ++i) out += std::string("#define ") + args.u[i] + " u[" + std::to_string(i) + "]\n";
+  if (args.nf > 0) out += "uniform float uf[" + std::to_string(kMaxFloatArgs) + "];\n";
+  for (int i = 0; i < args.nf; ++i) out += std::string("#define ") + args.f[i] + " uf[" + std::to_string(i) + "]\n";
+  return out;
+}
 
 }  // namespace lewam::model::gles

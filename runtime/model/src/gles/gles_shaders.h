@@ -3,11 +3,19 @@
 // uniform slots). docs/gles.md describes each kernel.
 //
 // Every kernel reads its scalar parameters from `uniform uint u[16]` and `uniform float uf[4]` (one glUniform*v call
-// each per dispatch); the slot of each parameter is the #define list at the top of its source.
+// each per dispatch) through #defines by name; both the names' slots and the C++ struct a dispatch fills come from
+// the kernel's one argument list (gles_kernel_args.h).
+//
+// A kernel's program is: the version line, its variant #defines, the shared preamble (kernel_preamble: precision,
+// NONE, the binding points BIND_*, the helpers every kernel may use), its argument #defines (kernel_arg_defines),
+// its body.
 #pragma once
 
 #include <cstddef>
 #include <cstdint>
+#include <string>
+
+#include "gles_kernel_args.h"
 
 namespace lewam::model::gles {
 
@@ -35,18 +43,29 @@ constexpr size_t kKernelCount = static_cast<size_t>(Kernel::count);
 
 struct KernelSource {
   const char* name;
-  const char* defines;  // "#define ..." lines placed after the version line
+  const char* defines;  // the variant's "#define ..." lines, placed after the version line
+  ArgNamesFn args;      // its argument struct's names()
   const char* body;
 };
 const KernelSource& kernel_source(Kernel k);
-// Shared helpers (bf16 rounding, 1 + erf, linear work group index) placed before every body.
-const char* kernel_common();
+// The preamble shared by every kernel (precision, NONE, BIND_*, bf16 rounding, 1 + erf, the linear work group
+// index).
+const char* kernel_preamble();
+// The uniform arrays and one "#define NAME u[slot]" / "#define NAME uf[slot]" line per argument.
+std::string kernel_arg_defines(const KernelArgNames& args);
 
 // ---- binding points ----
-constexpr unsigned kBindAct = 0;     // activations (all logical buffers), read-write
-constexpr unsigned kBindSrc = 1;     // GEMM weights; attention K / V source (activations or the K/V cache)
-constexpr unsigned kBindParams = 2;  // the f32 row-major tensors of the weight file (biases, norms, tables)
-constexpr unsigned kBindAux = 3;     // the K/V cache (kv_write) or the attention scores
+// Macros so the shared preamble gets the same numbers (#define BIND_ACT … for the kernels' layout qualifiers).
+#define LEWAM_GLES_BIND_ACT 0
+#define LEWAM_GLES_BIND_SRC 1
+#define LEWAM_GLES_BIND_PARAMS 2
+#define LEWAM_GLES_BIND_AUX 3
+#define LEWAM_GLES_STR2(x) #x
+#define LEWAM_GLES_STR(x) LEWAM_GLES_STR2(x)
+constexpr unsigned kBindAct = LEWAM_GLES_BIND_ACT;        // activations (all logical buffers), read-write
+constexpr unsigned kBindSrc = LEWAM_GLES_BIND_SRC;        // GEMM weights; attention K / V (activations or K/V cache)
+constexpr unsigned kBindParams = LEWAM_GLES_BIND_PARAMS;  // the f32 row-major tensors (biases, norms, tables)
+constexpr unsigned kBindAux = LEWAM_GLES_BIND_AUX;        // the K/V cache (kv_write) or the attention scores
 constexpr unsigned kBindings = 4;
 constexpr int kMaxBlocksPerKernel = 3;  // storage blocks one kernel uses (the GLES 3.1 minimum is 4)
 
