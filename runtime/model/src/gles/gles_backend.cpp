@@ -130,6 +130,8 @@ class GlesBackendImpl final : public GlesBackend {
   }
   Status zero(GLuint buf, size_t floats);
   Status timing_from_environment();
+  Status plan_activations();
+  Status upload_weights();
 
   // ---- op helpers ----
   void fail(const char* fmt, ...) noexcept __attribute__((format(printf, 2, 3)));
@@ -287,37 +289,9 @@ Status GlesBackendImpl::zero(GLuint buf, size_t floats) {
   return Status::ok();
 }
 
-Status GlesBackendImpl::init() {
-  auto c = GlesContext::create();
-  if (!c) return c.status();
-  ctx_ = std::move(c.value());
-  if (!ctx_->acquire()) return Status::error("GLES backend: cannot make the new context current");
-  const auto& caps = ctx_->caps();
-  Requirements req;
-  req.shared_bytes = static_cast<int64_t>(kMaxSharedBytes);
-  req.invocations = static_cast<int>(kElemThreads);
-  req.group_x = static_cast<int>(kElemThreads);
-  req.group_y = 16;
-  req.ssbo_blocks = kMaxBlocksPerKernel;
-  if (Status s = ctx_->check_requirements(req); !s) return s;
-  if (opt_.threads < 1 || opt_.threads > kMaxThreads)
-    return Status::error("threads = " + std::to_string(opt_.threads) + ", expected 1.." + std::to_string(kMaxThreads));
-
-  const auto& pc = cfg_.predictor;
-  heads_ = pc.heads;
-  dh_ = pc.dim_head;
-  I_ = heads_ * dh_;
-  // the world model's query grid takes P more slots after the actions (backend.h BackendOptions::world_model)
-  cap_ = size_t{pc.context_length} + pc.horizon + (opt_.world_model ? pc.context_length : 0);
-  depth_ = pc.depth;
-
-  // kernels
-  for (size_t k = 0; k < kKernelCount; ++k) {
-    const KernelSource& src = kernel_source(static_cast<Kernel>(k));
-    const std::string arg_defines = kernel_arg_defines(src.args());
-    if (Status s = compile(src.name, src.defines, arg_defines.c_str(), src.body, prog_[k]); !s) return s;
-  }
-
+// The activation buffer (every logical buffer at its offset), the K/V cache and the attention scores of the
+// largest attention.
+Status GlesBackendImpl::plan_activations() {
   // activations: every logical buffer in one storage buffer
   size_t off = 0;
   for (size_t b = 0; b < kBufCount; ++b) {
@@ -329,6 +303,7 @@ Status GlesBackendImpl::init() {
   // K/V cache and the attention scores of the largest attention (encoder self-attention, vision prefill, actions)
   kv_floats_ = depth_ * 2 * heads_ * cap_ * dh_;
   const size_t S = cfg_.encoder.image_size, ps = cfg_.encoder.patch_size, grid = ps ? S / ps : 0;
+  const auto& pc = cfg_.predictor;
   const size_t Pe = grid * grid, He = cfg_.encoder.heads, P = pc.context_length, H = pc.horizon;
   scores_floats_ = std::max({He * Pe * Pe, heads_ * P * (opt_.world_model ? cap_ : P), heads_ * H * cap_});
   if (Status s = make_buffer("the activation buffer", act_floats_ * 4, nullptr, GL_DYNAMIC_COPY, act_); !s) return s;
@@ -337,7 +312,11 @@ Status GlesBackendImpl::init() {
     return s;
   if (act_floats_ >= kNone || kv_floats_ >= kNone || scores_floats_ >= kNone)
     return Status::error("GLES backend: out of GPU memory: a buffer exceeds 2^32 floats");
+  return Status::ok();
+}
 
+// Every tensor of the file: PANEL16 weights one buffer each, the row-major f32 tensors packed into `params`.
+Status GlesBackendImpl::upload_weights() {
   // weights: PANEL16 tensors one buffer each; row-major f32 tensors packed into `params`
   const auto& tensors = file_->tensors();
   weight_buf_.assign(tensors.size(), 0);
@@ -381,6 +360,42 @@ Status GlesBackendImpl::init() {
   rope_sin_ = param_off_[static_cast<size_t>(tensor_index(rs))];
   rope_ld_ = static_cast<uint32_t>(rc->shape[1]);
   rope_rows_ = static_cast<size_t>(rc->shape[0]);
+  return Status::ok();
+}
+
+Status GlesBackendImpl::init() {
+  auto c = GlesContext::create();
+  if (!c) return c.status();
+  ctx_ = std::move(c.value());
+  if (!ctx_->acquire()) return Status::error("GLES backend: cannot make the new context current");
+  const auto& caps = ctx_->caps();
+  Requirements req;
+  req.shared_bytes = static_cast<int64_t>(kMaxSharedBytes);
+  req.invocations = static_cast<int>(kElemThreads);
+  req.group_x = static_cast<int>(kElemThreads);
+  req.group_y = 16;
+  req.ssbo_blocks = kMaxBlocksPerKernel;
+  if (Status s = ctx_->check_requirements(req); !s) return s;
+  if (opt_.threads < 1 || opt_.threads > kMaxThreads)
+    return Status::error("threads = " + std::to_string(opt_.threads) + ", expected 1.." + std::to_string(kMaxThreads));
+
+  const auto& pc = cfg_.predictor;
+  heads_ = pc.heads;
+  dh_ = pc.dim_head;
+  I_ = heads_ * dh_;
+  // the world model's query grid takes P more slots after the actions (backend.h BackendOptions::world_model)
+  cap_ = size_t{pc.context_length} + pc.horizon + (opt_.world_model ? pc.context_length : 0);
+  depth_ = pc.depth;
+
+  // kernels
+  for (size_t k = 0; k < kKernelCount; ++k) {
+    const KernelSource& src = kernel_source(static_cast<Kernel>(k));
+    const std::string arg_defines = kernel_arg_defines(src.args());
+    if (Status s = compile(src.name, src.defines, arg_defines.c_str(), src.body, prog_[k]); !s) return s;
+  }
+
+  if (Status s = plan_activations(); !s) return s;
+  if (Status s = upload_weights(); !s) return s;
 
   // zero the activations and the cache (as the CPU arena), then check that everything landed
   if (Status s = zero(act_, act_floats_); !s) return s;
