@@ -137,9 +137,11 @@ class Policy {
     for (int i = 0, n = horizon() * action_dim(); i < n; ++i) out[i] = 0.0f;
   }
   virtual const StageTimings& last_timings() const noexcept = 0;
-  // The GPU time per stage of the last infer() and the predict_future() calls after it; valid = false on a backend
-  // that does not measure it (the CPU). It waits for the GPU's timing results of that work (already done when
-  // infer() has returned): call it after infer() / predict_future(), from their thread. No heap allocation.
+  // The GPU time per stage of the last infer() that ran (one refused before it computes, as bad_image, bad_task or
+  // bad_guidance, keeps the previous record) and the predict_future() calls after it; valid = false on a backend
+  // that does not measure it (the CPU) or after backend_failed. It waits for the GPU's timing results of that work
+  // (already done when infer() has returned): call it after infer() / predict_future(), from their thread. No heap
+  // allocation.
   virtual const GpuStageTimings& gpu_stage_timings() noexcept {
     static const GpuStageTimings none{};
     return none;
