@@ -5,9 +5,11 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <random>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "gles/gles_backend.h"
@@ -440,6 +442,29 @@ TEST_P(GlesOps, StageTimingsCoverTheStagesRun) {
   gl_->axpy(View{Buf::act_x, 0, A_}, View{Buf::act_v, 0, A_}, H_ * A_, 0.1f);
   ASSERT_TRUE(gl_->sync()) << gl_->failure();
   EXPECT_FALSE(gl_->gpu_stage_timings().valid);
+}
+
+// A segment's time ends at the host wait that completed it: the host's idle time before the next stage is not
+// counted in it (with timestamps: the segment's own end marker, not the next segment's start).
+TEST_P(GlesOps, StageTimesLeaveOutTheIdleTimeAfterAWait) {
+  using lewam::Stage;
+  using lewam::model::gles::TimingMode;
+  if (gl_->timing() == TimingMode::off) GTEST_SKIP() << "no timer queries on this driver";
+  for (auto mode : {TimingMode::query, TimingMode::finish}) {
+    ASSERT_TRUE(gl_->set_timing(mode));
+    gl_->begin_stage(Stage::preprocess);
+    gl_->begin_stage(Stage::encoder);
+    gl_->axpy(View{Buf::act_x, 0, A_}, View{Buf::act_v, 0, A_}, H_ * A_, 0.1f);
+    ASSERT_TRUE(gl_->sync()) << gl_->failure();
+    std::this_thread::sleep_for(std::chrono::milliseconds(200));
+    gl_->begin_stage(Stage::steps, 0);
+    gl_->axpy(View{Buf::act_x, 0, A_}, View{Buf::act_v, 0, A_}, H_ * A_, 0.1f);
+    ASSERT_TRUE(gl_->sync()) << gl_->failure();
+    const lewam::GpuStageTimings st = gl_->gpu_stage_timings();
+    ASSERT_TRUE(st.valid) << st.method;
+    EXPECT_GT(st.at(Stage::encoder), 0);
+    EXPECT_LT(st.at(Stage::encoder), 100'000'000) << st.method << ": the 200 ms sleep after the wait was counted";
+  }
 }
 
 // A kernel's argument list gives both sides: the struct's values land in the slots the shader's #defines name.

@@ -135,8 +135,9 @@ class GlesBackendImpl final : public GlesBackend {
 
   // ---- op helpers ----
   void fail(const char* fmt, ...) noexcept __attribute__((format(printf, 2, 3)));
-  // Acquires the context for an op (a segment of the stage timer paused by a host wait goes on); false when the
-  // backend has failed.
+  // Acquires the context; false when the backend has failed.
+  bool current() noexcept;
+  // current() for an op that queues GPU work: a segment of the stage timer paused by a host wait goes on.
   bool ready() noexcept;
   // Float offset of v's element (0, 0) in `act`, after checking rows × cols with row stride v.ld fit its buffer.
   bool view(View v, size_t rows, size_t cols, const char* op, const char* operand, uint32_t& off) noexcept;
@@ -472,13 +473,18 @@ void GlesBackendImpl::fail(const char* fmt, ...) noexcept {
   va_end(ap);
 }
 
-bool GlesBackendImpl::ready() noexcept {
+bool GlesBackendImpl::current() noexcept {
   if (failed_) return false;
   if (!ctx_->acquire()) {
     fail("GLES backend: cannot make the GLES context current on this thread (eglMakeCurrent failed; is it current "
          "on another thread?)");
     return false;
   }
+  return true;
+}
+
+bool GlesBackendImpl::ready() noexcept {
+  if (!current()) return false;
   timer_.op();
   return true;
 }
@@ -602,18 +608,18 @@ Status GlesBackendImpl::timing_from_environment() {
 }
 
 void GlesBackendImpl::begin_stage(Stage s, int step) noexcept {
-  if (timer_.mode() != TimingMode::off && ready()) timer_.begin_stage(s, step);
+  if (timer_.mode() != TimingMode::off && current()) timer_.begin_stage(s, step);
 }
 
 bool GlesBackendImpl::set_timing(TimingMode mode) noexcept {
   if (mode == TimingMode::query && !timer_.has_queries()) return false;
-  if (!ready()) return false;
+  if (!current()) return false;
   return timer_.set_mode(mode);
 }
 
 const GpuStageTimings& GlesBackendImpl::gpu_stage_timings() noexcept {
   static const GpuStageTimings none{};
-  if (!ready()) return none;
+  if (!current()) return none;
   return timer_.collect();
 }
 
@@ -638,7 +644,7 @@ void GlesBackendImpl::upload(View dst, const float* src, size_t rows, size_t col
 }
 
 bool GlesBackendImpl::download(float* dst, View src, size_t rows, size_t cols) noexcept {
-  if (!ready()) return false;
+  if (!current()) return false;  // reads only: a paused segment stays paused
   uint32_t off = 0;
   if (!view(src, rows, cols, "download", "src", off)) return false;
   if (rows > 0 && cols > 0) {
@@ -667,7 +673,7 @@ bool GlesBackendImpl::download(float* dst, View src, size_t rows, size_t cols) n
 }
 
 bool GlesBackendImpl::sync() noexcept {
-  if (!ready()) return false;
+  if (!current()) return false;
   glFinish();
   timer_.host_wait();
   // The context stays current (the graph syncs after every stage); download() releases it, so the next inference

@@ -107,7 +107,10 @@ void StageTimer::host_wait() noexcept {
   if (mode_ == TimingMode::off || !open_ || paused_) return;
   const int i = nseg_ - 1;
   if (mode_ == TimingMode::query && timestamps_) {
-    ext_->query_counter(queries_[2 * i + 1], GL_TIMESTAMP_EXT);  // rewritten when the segment goes on
+    // Flushed now, so that a driver holding commands until the next submission does not record the idle time
+    // after this wait into the segment. Rewritten when the segment goes on.
+    ext_->query_counter(queries_[2 * i + 1], GL_TIMESTAMP_EXT);
+    glFlush();
   } else if (mode_ == TimingMode::finish) {
     seg_ns_[i] += std::chrono::duration_cast<std::chrono::nanoseconds>(Clock::now() - seg_start_).count();
   }

@@ -52,7 +52,8 @@ class StageTimer {
   // The ops from here on belong to stage s (step: the Euler step's index, -1 for the other stages). A preprocess
   // announcement starts a new record.
   void begin_stage(Stage s, int step) noexcept;
-  // Every op calls it: the segment a host wait paused goes on.
+  // Every op that queues GPU work calls it: the segment a host wait paused goes on (a download, which only reads,
+  // does not).
   void op() noexcept {
     if (paused_) resume();
   }
