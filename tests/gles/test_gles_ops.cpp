@@ -5,12 +5,15 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <random>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "gles/gles_backend.h"
+#include "gles/gles_shaders.h"
 #include "gles_test_util.h"
 #include "backend.h"
 #include "lewam/policy.h"
@@ -390,29 +393,119 @@ TEST_P(GlesOps, OutOfBoundsViewsFailCleanly) {
   EXPECT_NE(gl_->failure().find("linear: operand x reaches float"), std::string::npos) << gl_->failure();
 }
 
+// The ops between two stage announcements are timed as the first one's stage; a preprocess announcement starts
+// a new record, and collecting twice gives the same record.
 TEST_P(GlesOps, StageTimingsCoverTheStagesRun) {
-  if (gl_->timing() == lewam::model::gles::TimingMode::off) GTEST_SKIP() << "no timer queries on this driver";
-  for (auto mode : {lewam::model::gles::TimingMode::query, lewam::model::gles::TimingMode::finish}) {
+  using lewam::Stage;
+  using lewam::model::gles::TimingMode;
+  if (gl_->timing() == TimingMode::off) GTEST_SKIP() << "no timer queries on this driver";
+  for (auto mode : {TimingMode::query, TimingMode::finish}) {
     ASSERT_TRUE(gl_->set_timing(mode));
-    gl_->patchify(View{Buf::enc_input, 0, S_}, View{Buf::patches, 0, 3 * cfg_.encoder.patch_size * cfg_.encoder.patch_size});
-    gl_->layernorm(View{Buf::enc_h, 0, E_}, View{Buf::fused, 0, E_}, Pe_, E_, 1e-5f, TensorRef{}, TensorRef{}, View{},
-                   View{});
-    gl_->linear(View{Buf::act_x, 0, A_}, H_, ref("aproj.fc1.w"), ref("aproj.fc1.b"), Epi::gelu, View{},
-                View{Buf::act_mlp, 0, 4 * D_});
-    gl_->axpy(View{Buf::act_x, 0, A_}, View{Buf::act_v, 0, A_}, H_ * A_, 0.1f);
+    for (int record = 0; record < 2; ++record) {
+      gl_->begin_stage(Stage::preprocess);
+      gl_->begin_stage(Stage::encoder);
+      gl_->patchify(View{Buf::enc_input, 0, S_},
+                    View{Buf::patches, 0, 3 * cfg_.encoder.patch_size * cfg_.encoder.patch_size});
+      gl_->begin_stage(Stage::adafuse);
+      gl_->layernorm(View{Buf::enc_h, 0, E_}, View{Buf::fused, 0, E_}, Pe_, E_, 1e-5f, TensorRef{}, TensorRef{},
+                     View{}, View{});
+      for (int k = 0; k < 2; ++k) {
+        gl_->begin_stage(Stage::steps, k);
+        gl_->linear(View{Buf::act_x, 0, A_}, H_, ref("aproj.fc1.w"), ref("aproj.fc1.b"), Epi::gelu, View{},
+                    View{Buf::act_mlp, 0, 4 * D_});
+        gl_->axpy(View{Buf::act_x, 0, A_}, View{Buf::act_v, 0, A_}, H_ * A_, 0.1f);
+        ASSERT_TRUE(gl_->sync()) << gl_->failure();
+      }
+      const lewam::GpuStageTimings st = gl_->gpu_stage_timings();
+      EXPECT_TRUE(st.valid);
+      EXPECT_NE(std::string(st.method).find(mode == TimingMode::query ? "queries" : "glFinish"), std::string::npos)
+          << st.method;
+      EXPECT_EQ(st.steps, 2);
+      EXPECT_GT(st.at(Stage::encoder), 0);
+      EXPECT_GT(st.at(Stage::adafuse), 0);
+      EXPECT_GT(st.at(Stage::steps), 0);
+      EXPECT_GT(st.step_ns[0], 0);
+      EXPECT_GT(st.step_ns[1], 0);
+      EXPECT_EQ(st.at(Stage::prefill), 0);
+      EXPECT_EQ(st.at(Stage::future), 0);
+      EXPECT_EQ(st.step_ns[0] + st.step_ns[1], st.at(Stage::steps));
+      int64_t sum = 0;
+      for (int64_t v : st.stage_ns) sum += v;
+      EXPECT_EQ(st.total_ns, sum);
+      const lewam::GpuStageTimings again = gl_->gpu_stage_timings();
+      EXPECT_EQ(again.total_ns, st.total_ns) << "collecting again recomputes the same record";
+      EXPECT_EQ(again.steps, 2);
+    }
+  }
+  ASSERT_TRUE(gl_->set_timing(TimingMode::off));
+  gl_->begin_stage(Stage::preprocess);
+  gl_->axpy(View{Buf::act_x, 0, A_}, View{Buf::act_v, 0, A_}, H_ * A_, 0.1f);
+  ASSERT_TRUE(gl_->sync()) << gl_->failure();
+  EXPECT_FALSE(gl_->gpu_stage_timings().valid);
+}
+
+// A segment's time ends at the host wait that completed it: the host's idle time before the next stage is not
+// counted in it (with timestamps: the segment's own end marker, not the next segment's start).
+TEST_P(GlesOps, StageTimesLeaveOutTheIdleTimeAfterAWait) {
+  using lewam::Stage;
+  using lewam::model::gles::TimingMode;
+  if (gl_->timing() == TimingMode::off) GTEST_SKIP() << "no timer queries on this driver";
+  for (auto mode : {TimingMode::query, TimingMode::finish}) {
+    ASSERT_TRUE(gl_->set_timing(mode));
+    gl_->begin_stage(Stage::preprocess);
+    gl_->begin_stage(Stage::encoder);
     gl_->axpy(View{Buf::act_x, 0, A_}, View{Buf::act_v, 0, A_}, H_ * A_, 0.1f);
     ASSERT_TRUE(gl_->sync()) << gl_->failure();
-    const auto& st = gl_->collect_timings();
-    EXPECT_TRUE(st.valid);
-    EXPECT_EQ(st.mode, mode);
-    EXPECT_EQ(st.steps, 2);
-    using lewam::model::gles::Stage;
-    EXPECT_GT(st.ms[static_cast<size_t>(Stage::encoder)], 0.0);
-    EXPECT_GT(st.ms[static_cast<size_t>(Stage::adafuse)], 0.0);
-    EXPECT_GT(st.ms[static_cast<size_t>(Stage::steps)], 0.0);
-    EXPECT_EQ(st.ms[static_cast<size_t>(Stage::prefill)], 0.0);
-    EXPECT_NEAR(st.step_ms[0] + st.step_ms[1], st.ms[static_cast<size_t>(Stage::steps)], 1e-9);
+    std::this_thread::sleep_for(std::chrono::milliseconds(200));
+    gl_->begin_stage(Stage::steps, 0);
+    gl_->axpy(View{Buf::act_x, 0, A_}, View{Buf::act_v, 0, A_}, H_ * A_, 0.1f);
+    ASSERT_TRUE(gl_->sync()) << gl_->failure();
+    const lewam::GpuStageTimings st = gl_->gpu_stage_timings();
+    ASSERT_TRUE(st.valid) << st.method;
+    EXPECT_GT(st.at(Stage::encoder), 0);
+    EXPECT_LT(st.at(Stage::encoder), 100'000'000) << st.method << ": the 200 ms sleep after the wait was counted";
   }
+}
+
+// A kernel's argument list gives both sides: the struct's values land in the slots the shader's #defines name.
+TEST(GlesKernelArgs, OneListGivesTheStructAndTheShaderDefines) {
+  namespace g = lewam::model::gles;
+  g::PackedArgs p;
+  g::GemmArgs{.M = 1, .N = 2, .K = 3, .KP = 4, .X_OFF = 5, .LDX = 6, .Y_OFF = 7, .LDY = 8, .GATE_OFF = 9,
+              .BIAS_OFF = g::kNone, .OP = Epi::gated_add}
+      .pack(p);
+  ASSERT_EQ(p.nu, 11);
+  EXPECT_EQ(p.nf, 0);
+  for (uint32_t i = 0; i < 9; ++i) EXPECT_EQ(p.u[i], i + 1);
+  EXPECT_EQ(p.u[9], g::kNone);
+  EXPECT_EQ(p.u[10], static_cast<uint32_t>(Epi::gated_add));
+  const std::string gemm = g::kernel_arg_defines(g::GemmArgs::names());
+  EXPECT_NE(gemm.find("uniform uint u[16];\n#define M u[0]\n#define N u[1]\n"), std::string::npos) << gemm;
+  EXPECT_NE(gemm.find("#define OP u[10]\n"), std::string::npos) << gemm;
+  EXPECT_EQ(gemm.find("uf"), std::string::npos) << "no float arguments, no float uniforms: " << gemm;
+
+  g::PackedArgs q;
+  g::GuidedArgs{.ROWS = 7, .COLS = 1, .X_OFF = 2, .LDX = 3, .V_OFF = 4, .LDV = 5, .Y_OFF = 6, .LDY = 7, .W_OFF = 0,
+                .SIGMA = 0.5f, .G = 2.0f, .DT = -0.1f}
+      .pack(q);
+  ASSERT_EQ(q.nu, 9);
+  ASSERT_EQ(q.nf, 3);
+  EXPECT_EQ(q.u[0], 7u);
+  EXPECT_EQ(q.u[8], 0u);
+  EXPECT_EQ(q.f[0], 0.5f);
+  EXPECT_EQ(q.f[1], 2.0f);
+  EXPECT_EQ(q.f[2], -0.1f);
+  const std::string guided = g::kernel_arg_defines(g::GuidedArgs::names());
+  EXPECT_NE(guided.find("#define W_OFF u[8]\nuniform float uf[4];\n#define SIGMA uf[0]\n#define G uf[1]\n"
+                        "#define DT uf[2]\n"),
+            std::string::npos)
+      << guided;
+
+  // every kernel names its argument list, and the GEMM variants share one
+  for (size_t k = 0; k < g::kKernelCount; ++k)
+    EXPECT_NE(g::kernel_source(static_cast<g::Kernel>(k)).args, nullptr)
+        << g::kernel_source(static_cast<g::Kernel>(k)).name;
+  EXPECT_EQ(g::kernel_source(g::Kernel::gemm_bf16_m16).args, g::kernel_source(g::Kernel::gemm_f32_m64).args);
 }
 
 INSTANTIATE_TEST_SUITE_P(Files, GlesOps,

@@ -33,35 +33,11 @@ namespace lewam::model {
 
 namespace gles {
 
-const char* stage_name(Stage s) {
-  switch (s) {
-    case Stage::preprocess: return "preprocess";
-    case Stage::encoder: return "encoder";
-    case Stage::adafuse: return "adafuse";
-    case Stage::vision_proj: return "vision_proj";
-    case Stage::conditioning: return "conditioning";
-    case Stage::prefill: return "prefill";
-    case Stage::steps: return "steps";
-    case Stage::count: break;
-  }
-  return "?";
-}
-
-const char* timing_mode_name(TimingMode m) {
-  switch (m) {
-    case TimingMode::off: return "off";
-    case TimingMode::query: return "timer queries (GL_EXT_disjoint_timer_query)";
-    case TimingMode::finish: return "glFinish per stage (host clock)";
-  }
-  return "?";
-}
-
 namespace {
 
 using Clock = std::chrono::steady_clock;
 
 constexpr size_t kAlign = 64;  // floats between logical buffers in `act`
-constexpr int kMaxSegments = 512;
 
 size_t round_up(size_t n, size_t a) { return (n + a - 1) / a * a; }
 
@@ -127,12 +103,13 @@ class GlesBackendImpl final : public GlesBackend {
   void axpy(View x, View v, size_t n, float dt) noexcept override;
   void guided_update(View x, View v, View y, View w, size_t rows, size_t cols, float sigma, float g,
                      float dt) noexcept override;
+  void begin_stage(Stage s, int step) noexcept override;
+  const GpuStageTimings& gpu_stage_timings() noexcept override;
 
   // ---- GlesBackend ----
   const Capabilities& capabilities() const noexcept override { return ctx_->caps(); }
   bool set_timing(TimingMode mode) noexcept override;
-  TimingMode timing() const noexcept override { return timing_; }
-  const StageTimes& collect_timings() noexcept override;
+  TimingMode timing() const noexcept override { return timer_.mode(); }
   void simulate_context_reset() noexcept override { simulated_reset_ = true; }
   Status compile_kernel_for_test(const char* name, const char* source) override;
   Status allocate_buffer_for_test(const char* what, int64_t bytes) override;
@@ -144,18 +121,23 @@ class GlesBackendImpl final : public GlesBackend {
   };
 
   // ---- create() helpers ----
-  Status compile(const char* name, const char* defines, const char* body, Program& out);
+  // The program of one kernel: version, variant defines, the shared preamble, argument defines, body.
+  Status compile(const char* name, const char* defines, const char* arg_defines, const char* body, Program& out);
   Status make_buffer(const char* what, size_t bytes, const void* data, GLenum usage, GLuint& out);
   int64_t max_buffer_bytes() const {
     const int64_t dev = ctx_->caps().max_ssbo_bytes;
     return hooks_.max_buffer_bytes > 0 ? std::min(dev, hooks_.max_buffer_bytes) : dev;
   }
   Status zero(GLuint buf, size_t floats);
+  Status timing_from_environment();
+  Status plan_activations();
+  Status upload_weights();
 
   // ---- op helpers ----
   void fail(const char* fmt, ...) noexcept __attribute__((format(printf, 2, 3)));
-  // Acquires the context for an op of `stage` (and times it); false when the backend has failed.
-  bool begin(Stage s) noexcept;
+  // Acquires the context; false when the backend has failed.
+  bool current() noexcept;
+  // current() for an op that queues GPU work: a segment of the stage timer paused by a host wait goes on.
   bool ready() noexcept;
   // Float offset of v's element (0, 0) in `act`, after checking rows × cols with row stride v.ld fit its buffer.
   bool view(View v, size_t rows, size_t cols, const char* op, const char* operand, uint32_t& off) noexcept;
@@ -163,9 +145,21 @@ class GlesBackendImpl final : public GlesBackend {
   bool param(TensorRef t, size_t floats, const char* op, uint32_t& off) noexcept;
   int tensor_index(const format::TensorView* t) const noexcept;
   void bind(unsigned slot, GLuint buf) noexcept;
-  void dispatch(Kernel k, const uint32_t* u, int nu, const float* f, int nf, GLuint gx, GLuint gy,
-                GLuint gz) noexcept;
-  void dispatch_1d(Kernel k, const uint32_t* u, int nu, const float* f, int nf, size_t groups) noexcept;
+  // Sets kernel k's arguments (its own argument struct, gles_kernel_args.h) and dispatches it.
+  template <class Args>
+  void dispatch(Kernel k, const Args& a, GLuint gx, GLuint gy, GLuint gz) noexcept {
+    PackedArgs p;
+    a.pack(p);
+    dispatch_packed(k, &Args::names, p, gx, gy, gz);
+  }
+  // `groups` work groups of a 1-D kernel, as a 2-D grid where they exceed the 65535 of one dimension.
+  template <class Args>
+  void dispatch_1d(Kernel k, const Args& a, size_t groups) noexcept {
+    if (groups == 0) return;
+    const size_t gx = std::min<size_t>(groups, 65535);
+    dispatch(k, a, static_cast<GLuint>(gx), static_cast<GLuint>((groups + gx - 1) / gx), 1);
+  }
+  void dispatch_packed(Kernel k, ArgNamesFn args, const PackedArgs& p, GLuint gx, GLuint gy, GLuint gz) noexcept;
   void attention(size_t heads, size_t tq, size_t tk, size_t dh, uint32_t q_off, size_t ldq, GLuint kv_buf,
                  uint32_t k_off, size_t ldk, size_t kh, uint32_t v_off, size_t ldv, size_t vh, uint32_t o_off,
                  size_t ldo, size_t vb, size_t vs, float scale) noexcept;
@@ -175,13 +169,6 @@ class GlesBackendImpl final : public GlesBackend {
                  uint32_t sin_off, size_t row0) noexcept;
   // cached_attention (causal = true) and cached_attention_full (false).
   void cached_attention_at(size_t layer, View qkv, size_t T, size_t tok0, View out, bool causal) noexcept;
-
-  // ---- timing ----
-  void enter_stage(Stage s) noexcept;
-  void end_segment() noexcept;
-  void end_marker() noexcept;
-  void checkpoint() noexcept;
-  void resolve_segments() noexcept;
 
   ModelConfig cfg_;
   const format::WeightFile* file_;
@@ -210,38 +197,21 @@ class GlesBackendImpl final : public GlesBackend {
   long reset_after_ = 0, health_checks_ = 0;  // LEWAM_GLES_TEST_RESET_AFTER
   char failure_[768] = {};
 
-  TimingMode timing_ = TimingMode::off;
-  GLuint queries_[kMaxSegments + 1] = {};  // + the end marker of the last segment (timestamps)
-  bool have_queries_ = false;
-  bool timestamps_ = false;  // timer queries as timestamps (GL_QUERY_COUNTER_BITS_EXT > 0), else time elapsed
-  bool overflow_ = false, end_written_ = false, paused_ = false;
-  Stage seg_stage_[kMaxSegments] = {};
-  int16_t seg_step_[kMaxSegments] = {};
-  double seg_ms_[kMaxSegments] = {};  // finish mode: measured on the host
-  int nseg_ = 0;
-  bool query_open_ = false;
-  Stage cur_stage_ = Stage::count;
-  int cur_step_ = -1;
-  int step_counter_ = 0;
-  Clock::time_point seg_start_{};
-  double pre_host_ms_ = 0.0;
-  StageTimes last_{};
-  bool report_ = false;              // LEWAM_GLES_TIMING_REPORT: print the medians when the backend is destroyed
-  std::vector<StageTimes> history_;  // capacity reserved in create()
-  void print_report() noexcept;
+  StageTimer timer_;
 };
 
 // ------------------------------------------------------------------------------------------------------------------
 // create
 
-Status GlesBackendImpl::compile(const char* name, const char* defines, const char* body, Program& out) {
+Status GlesBackendImpl::compile(const char* name, const char* defines, const char* arg_defines, const char* body,
+                                Program& out) {
   const auto& caps = ctx_->caps();
   // GLSL ES 3.20 allows barrier() in uniform control flow (the GEMM K loop); 3.10 compilers accept it in practice.
   const char* version = (caps.gles_major > 3 || caps.gles_minor >= 2) ? "#version 320 es\n" : "#version 310 es\n";
-  const char* parts[4] = {version, defines, kernel_common(), body};
+  const char* parts[5] = {version, defines, kernel_preamble(), arg_defines, body};
   GLuint sh = create_shader(GL_COMPUTE_SHADER);
   if (!sh) return Status::error(std::string("GLES backend: glCreateShader failed for kernel '") + name + "'");
-  glShaderSource(sh, 4, parts, nullptr);
+  glShaderSource(sh, 5, parts, nullptr);
   glCompileShader(sh);
   GLint ok = 0;
   glGetShaderiv(sh, GL_COMPILE_STATUS, &ok);
@@ -315,43 +285,14 @@ Status GlesBackendImpl::make_buffer(const char* what, size_t bytes, const void* 
 
 Status GlesBackendImpl::zero(GLuint buf, size_t floats) {
   if (floats == 0) return Status::ok();
-  const uint32_t u[2] = {static_cast<uint32_t>(floats), 0};
-  const float f[1] = {0.0f};
   bind(kBindAct, buf);
-  dispatch_1d(Kernel::fill, u, 2, f, 1, (floats + kElemThreads - 1) / kElemThreads);
+  dispatch_1d(Kernel::fill, FillArgs{.N = floats, .OFF = 0, .VALUE = 0.0f}, (floats + kElemThreads - 1) / kElemThreads);
   return Status::ok();
 }
 
-Status GlesBackendImpl::init() {
-  auto c = GlesContext::create();
-  if (!c) return c.status();
-  ctx_ = std::move(c.value());
-  if (!ctx_->acquire()) return Status::error("GLES backend: cannot make the new context current");
-  const auto& caps = ctx_->caps();
-  Requirements req;
-  req.shared_bytes = static_cast<int64_t>(kMaxSharedBytes);
-  req.invocations = static_cast<int>(kElemThreads);
-  req.group_x = static_cast<int>(kElemThreads);
-  req.group_y = 16;
-  req.ssbo_blocks = kMaxBlocksPerKernel;
-  if (Status s = ctx_->check_requirements(req); !s) return s;
-  if (opt_.threads < 1 || opt_.threads > kMaxThreads)
-    return Status::error("threads = " + std::to_string(opt_.threads) + ", expected 1.." + std::to_string(kMaxThreads));
-
-  const auto& pc = cfg_.predictor;
-  heads_ = pc.heads;
-  dh_ = pc.dim_head;
-  I_ = heads_ * dh_;
-  // the world model's query grid takes P more slots after the actions (backend.h BackendOptions::world_model)
-  cap_ = size_t{pc.context_length} + pc.horizon + (opt_.world_model ? pc.context_length : 0);
-  depth_ = pc.depth;
-
-  // kernels
-  for (size_t k = 0; k < kKernelCount; ++k) {
-    const KernelSource& src = kernel_source(static_cast<Kernel>(k));
-    if (Status s = compile(src.name, src.defines, src.body, prog_[k]); !s) return s;
-  }
-
+// The activation buffer (every logical buffer at its offset), the K/V cache and the attention scores of the
+// largest attention.
+Status GlesBackendImpl::plan_activations() {
   // activations: every logical buffer in one storage buffer
   size_t off = 0;
   for (size_t b = 0; b < kBufCount; ++b) {
@@ -363,6 +304,7 @@ Status GlesBackendImpl::init() {
   // K/V cache and the attention scores of the largest attention (encoder self-attention, vision prefill, actions)
   kv_floats_ = depth_ * 2 * heads_ * cap_ * dh_;
   const size_t S = cfg_.encoder.image_size, ps = cfg_.encoder.patch_size, grid = ps ? S / ps : 0;
+  const auto& pc = cfg_.predictor;
   const size_t Pe = grid * grid, He = cfg_.encoder.heads, P = pc.context_length, H = pc.horizon;
   scores_floats_ = std::max({He * Pe * Pe, heads_ * P * (opt_.world_model ? cap_ : P), heads_ * H * cap_});
   if (Status s = make_buffer("the activation buffer", act_floats_ * 4, nullptr, GL_DYNAMIC_COPY, act_); !s) return s;
@@ -371,7 +313,11 @@ Status GlesBackendImpl::init() {
     return s;
   if (act_floats_ >= kNone || kv_floats_ >= kNone || scores_floats_ >= kNone)
     return Status::error("GLES backend: out of GPU memory: a buffer exceeds 2^32 floats");
+  return Status::ok();
+}
 
+// Every tensor of the file: PANEL16 weights one buffer each, the row-major f32 tensors packed into `params`.
+Status GlesBackendImpl::upload_weights() {
   // weights: PANEL16 tensors one buffer each; row-major f32 tensors packed into `params`
   const auto& tensors = file_->tensors();
   weight_buf_.assign(tensors.size(), 0);
@@ -415,6 +361,42 @@ Status GlesBackendImpl::init() {
   rope_sin_ = param_off_[static_cast<size_t>(tensor_index(rs))];
   rope_ld_ = static_cast<uint32_t>(rc->shape[1]);
   rope_rows_ = static_cast<size_t>(rc->shape[0]);
+  return Status::ok();
+}
+
+Status GlesBackendImpl::init() {
+  auto c = GlesContext::create();
+  if (!c) return c.status();
+  ctx_ = std::move(c.value());
+  if (!ctx_->acquire()) return Status::error("GLES backend: cannot make the new context current");
+  const auto& caps = ctx_->caps();
+  Requirements req;
+  req.shared_bytes = static_cast<int64_t>(kMaxSharedBytes);
+  req.invocations = static_cast<int>(kElemThreads);
+  req.group_x = static_cast<int>(kElemThreads);
+  req.group_y = 16;
+  req.ssbo_blocks = kMaxBlocksPerKernel;
+  if (Status s = ctx_->check_requirements(req); !s) return s;
+  if (opt_.threads < 1 || opt_.threads > kMaxThreads)
+    return Status::error("threads = " + std::to_string(opt_.threads) + ", expected 1.." + std::to_string(kMaxThreads));
+
+  const auto& pc = cfg_.predictor;
+  heads_ = pc.heads;
+  dh_ = pc.dim_head;
+  I_ = heads_ * dh_;
+  // the world model's query grid takes P more slots after the actions (backend.h BackendOptions::world_model)
+  cap_ = size_t{pc.context_length} + pc.horizon + (opt_.world_model ? pc.context_length : 0);
+  depth_ = pc.depth;
+
+  // kernels
+  for (size_t k = 0; k < kKernelCount; ++k) {
+    const KernelSource& src = kernel_source(static_cast<Kernel>(k));
+    const std::string arg_defines = kernel_arg_defines(src.args());
+    if (Status s = compile(src.name, src.defines, arg_defines.c_str(), src.body, prog_[k]); !s) return s;
+  }
+
+  if (Status s = plan_activations(); !s) return s;
+  if (Status s = upload_weights(); !s) return s;
 
   // zero the activations and the cache (as the CPU arena), then check that everything landed
   if (Status s = zero(act_, act_floats_); !s) return s;
@@ -425,32 +407,8 @@ Status GlesBackendImpl::init() {
     return Status::error(std::string("GLES backend: uploading the weights and zeroing the buffers failed with ") +
                          gl_error_name(err) + (err == GL_OUT_OF_MEMORY ? " (out of GPU memory)" : ""));
 
-  if (caps.timer_query) {
-    gen_queries(kMaxSegments + 1, queries_);
-    have_queries_ = true;
-    timestamps_ = caps.timestamp_bits > 0;
-    timing_ = TimingMode::query;
-  }
-  if (const char* env = std::getenv("LEWAM_GLES_TIMING"); env && *env) {
-    const std::string m = env;
-    if (m == "off")
-      timing_ = TimingMode::off;
-    else if (m == "finish")
-      timing_ = TimingMode::finish;
-    else if (m == "query") {
-      if (!have_queries_)
-        return Status::error("LEWAM_GLES_TIMING=query, but " + caps.gl_renderer +
-                             " has no GL_EXT_disjoint_timer_query");
-      timing_ = TimingMode::query;
-    } else {
-      return Status::error("LEWAM_GLES_TIMING = '" + m + "', expected off, query or finish");
-    }
-  }
-
-  if (const char* env = std::getenv("LEWAM_GLES_TIMING_REPORT"); env && *env && std::string(env) != "0") {
-    report_ = true;
-    history_.reserve(4096);
-  }
+  timer_.init(*ctx_);
+  if (Status s = timing_from_environment(); !s) return s;
   // Test hook: LEWAM_GLES_TEST_RESET_AFTER=N simulates a context reset at the N-th sync()/download(), for tests
   // of what a policy or the control loop does when the GPU is lost (llvmpipe never loses a context).
   if (const char* env = std::getenv("LEWAM_GLES_TEST_RESET_AFTER"); env && *env) {
@@ -471,53 +429,23 @@ Status GlesBackendImpl::init() {
   return Status::ok();
 }
 
-void GlesBackendImpl::print_report() noexcept {
-  if (timing_ != TimingMode::off && !failed_) resolve_segments();
-  const size_t n = history_.size();
-  const char* how = last_.mode != TimingMode::query ? timing_mode_name(last_.mode)
-                    : timestamps_ ? "timestamp queries (GL_EXT_disjoint_timer_query)"
-                                  : "time-elapsed queries (GL_EXT_disjoint_timer_query)";
-  std::fprintf(stderr, "lewam-gles: GPU time per stage, median of %zu inferences, %s, %s\n", n, how,
-               ctx_->caps().gl_renderer.c_str());
-  if (n == 0) return;
-  std::vector<double> v(n);
-  auto median = [&](auto get) {
-    for (size_t i = 0; i < n; ++i) v[i] = get(history_[i]);
-    std::sort(v.begin(), v.end());
-    return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
-  };
-  for (size_t s = 0; s < kStageCount; ++s)
-    std::fprintf(stderr, "lewam-gles:   %-13s %10.4f ms%s\n", stage_name(static_cast<Stage>(s)),
-                 median([&](const StageTimes& t) { return t.ms[s]; }),
-                 s == static_cast<size_t>(Stage::preprocess) ? "  (CPU preprocessing + upload)" : "");
-  std::fprintf(stderr, "lewam-gles:   %-13s %10.4f ms\n", "total", median([](const StageTimes& t) { return t.total_ms; }));
-  std::fprintf(stderr, "lewam-gles:   euler steps (ms each):");
-  for (int k = 0; k < history_.back().steps && k < kMaxTimedSteps; ++k)
-    std::fprintf(stderr, " %.4f", median([&](const StageTimes& t) { return t.step_ms[k]; }));
-  std::fprintf(stderr, "\n");
-}
-
 GlesBackendImpl::~GlesBackendImpl() {
   pool_.reset();
   if (!ctx_ || !ctx_->acquire()) return;  // a context current elsewhere: destroying it frees its objects
-  if (report_) print_report();
   for (auto& p : prog_)
     if (p.id) glDeleteProgram(p.id);
   for (GLuint b : weight_buf_)
     if (b) glDeleteBuffers(1, &b);
   for (GLuint b : {act_, kv_, scores_, params_})
     if (b) glDeleteBuffers(1, &b);
-  if (have_queries_ && ctx_->ext().delete_queries) {
-    if (query_open_) ctx_->ext().end_query(GL_TIME_ELAPSED_EXT);
-    ctx_->ext().delete_queries(kMaxSegments + 1, queries_);
-  }
+  timer_.destroy();
   ctx_->release();
 }
 
 Status GlesBackendImpl::compile_kernel_for_test(const char* name, const char* source) {
   if (!ctx_->acquire()) return Status::error("GLES backend: cannot make the context current");
   Program p;
-  Status s = compile(name, "", source, p);
+  Status s = compile(name, "", "", source, p);
   if (p.id) glDeleteProgram(p.id);
   ctx_->release();
   return s;
@@ -545,7 +473,7 @@ void GlesBackendImpl::fail(const char* fmt, ...) noexcept {
   va_end(ap);
 }
 
-bool GlesBackendImpl::ready() noexcept {
+bool GlesBackendImpl::current() noexcept {
   if (failed_) return false;
   if (!ctx_->acquire()) {
     fail("GLES backend: cannot make the GLES context current on this thread (eglMakeCurrent failed; is it current "
@@ -555,9 +483,9 @@ bool GlesBackendImpl::ready() noexcept {
   return true;
 }
 
-bool GlesBackendImpl::begin(Stage s) noexcept {
-  if (!ready()) return false;
-  if (timing_ != TimingMode::off) enter_stage(s);
+bool GlesBackendImpl::ready() noexcept {
+  if (!current()) return false;
+  timer_.op();
   return true;
 }
 
@@ -615,26 +543,23 @@ void GlesBackendImpl::bind(unsigned slot, GLuint buf) noexcept {
   bound_[slot] = buf;
 }
 
-void GlesBackendImpl::dispatch(Kernel k, const uint32_t* u, int nu, const float* f, int nf, GLuint gx, GLuint gy,
-                               GLuint gz) noexcept {
-  if (gx == 0 || gy == 0 || gz == 0) return;
-  const Program& p = prog_[static_cast<size_t>(k)];
-  if (cur_prog_ != p.id) {
-    glUseProgram(p.id);
-    cur_prog_ = p.id;
+void GlesBackendImpl::dispatch_packed(Kernel k, ArgNamesFn args, const PackedArgs& p, GLuint gx, GLuint gy,
+                                      GLuint gz) noexcept {
+  const KernelSource& src = kernel_source(k);
+  if (src.args != args) {
+    fail("GLES backend: kernel '%s' dispatched with the arguments of another kernel", src.name);
+    return;
   }
-  if (nu) glUniform1uiv(p.loc_u, nu, u);
-  if (nf) glUniform1fv(p.loc_f, nf, f);
+  if (gx == 0 || gy == 0 || gz == 0) return;
+  const Program& prog = prog_[static_cast<size_t>(k)];
+  if (cur_prog_ != prog.id) {
+    glUseProgram(prog.id);
+    cur_prog_ = prog.id;
+  }
+  if (p.nu) glUniform1uiv(prog.loc_u, p.nu, p.u);
+  if (p.nf) glUniform1fv(prog.loc_f, p.nf, p.f);
   glDispatchCompute(gx, gy, gz);
   glMemoryBarrier(GL_SHADER_STORAGE_BARRIER_BIT);
-}
-
-void GlesBackendImpl::dispatch_1d(Kernel k, const uint32_t* u, int nu, const float* f, int nf,
-                                  size_t groups) noexcept {
-  if (groups == 0) return;
-  const size_t gx = std::min<size_t>(groups, 65535);
-  const size_t gy = (groups + gx - 1) / gx;
-  dispatch(k, u, nu, f, nf, static_cast<GLuint>(gx), static_cast<GLuint>(gy), 1);
 }
 
 bool GlesBackendImpl::check_health(const char* where) noexcept {
@@ -660,153 +585,42 @@ bool GlesBackendImpl::check_health(const char* where) noexcept {
 }
 
 // ------------------------------------------------------------------------------------------------------------------
-// timing
+// stage timing (gles_timing.h)
 
-// Three ways to time a segment (a run of ops of one stage):
-//   query, timestamps   glQueryCounterEXT(GL_TIMESTAMP_EXT) where each segment starts, and one after the last: a
-//                       segment lasts from its timestamp to the next (GPU timeline time, idle gaps included)
-//   query, elapsed      a GL_TIME_ELAPSED_EXT query around each segment (GPU busy time), where the driver's
-//                       timestamps have no bits (GL_QUERY_COUNTER_BITS_EXT = 0)
-//   finish              glFinish at the end of each segment, host clock
-// Preprocessing runs on the CPU: its time is the host's (CPU preprocessing + upload) in every mode.
-void GlesBackendImpl::end_segment() noexcept {
-  if (nseg_ == 0 || cur_stage_ == Stage::count || overflow_) return;
-  if (timing_ == TimingMode::query && !timestamps_ && query_open_) {
-    ctx_->ext().end_query(GL_TIME_ELAPSED_EXT);
-    query_open_ = false;
-  } else if (timing_ == TimingMode::finish && !paused_) {
-    glFinish();
-    const auto now = Clock::now();
-    seg_ms_[nseg_ - 1] += std::chrono::duration<double, std::milli>(now - seg_start_).count();
-  }
-  paused_ = false;
-}
-
-// At a host wait (sync, download) the work so far is done: the open segment's time is taken up to here, so the
-// idle time until the next op (the next inference, perhaps) is not counted in it.
-void GlesBackendImpl::checkpoint() noexcept {
-  if (timing_ == TimingMode::off || nseg_ == 0 || cur_stage_ == Stage::count || overflow_) return;
-  if (timing_ == TimingMode::query && timestamps_) {
-    ctx_->ext().query_counter(queries_[nseg_], GL_TIMESTAMP_EXT);  // the next segment's start overwrites it
-    end_written_ = true;
-  } else if (timing_ == TimingMode::finish && !paused_) {
-    seg_ms_[nseg_ - 1] += std::chrono::duration<double, std::milli>(Clock::now() - seg_start_).count();
-    paused_ = true;
-  }
-}
-
-void GlesBackendImpl::end_marker() noexcept {
-  if (timing_ == TimingMode::query && timestamps_ && nseg_ > 0 && !end_written_) {
-    ctx_->ext().query_counter(queries_[nseg_], GL_TIMESTAMP_EXT);
-    end_written_ = true;
-  }
-}
-
-void GlesBackendImpl::resolve_segments() noexcept {
-  end_segment();
-  end_marker();
-  StageTimes r;
-  r.mode = timing_;
-  r.valid = nseg_ > 0 && !overflow_;
-  if (timing_ == TimingMode::query && have_queries_ && nseg_ > 0) {
-    if (timestamps_) {
-      GLuint64 prev = 0;
-      ctx_->ext().get_query_objectui64v(queries_[0], GL_QUERY_RESULT_EXT, &prev);  // waits for the result
-      for (int i = 0; i < nseg_; ++i) {
-        GLuint64 next = 0;
-        ctx_->ext().get_query_objectui64v(queries_[i + 1], GL_QUERY_RESULT_EXT, &next);
-        seg_ms_[i] = next >= prev ? static_cast<double>(next - prev) * 1e-6 : 0.0;
-        prev = next;
-      }
-    } else {
-      for (int i = 0; i < nseg_; ++i) {
-        GLuint64 ns = 0;
-        ctx_->ext().get_query_objectui64v(queries_[i], GL_QUERY_RESULT_EXT, &ns);  // waits for the result
-        seg_ms_[i] = static_cast<double>(ns) * 1e-6;
-      }
-    }
-    GLint disjoint = 0;
-    glGetIntegerv(GL_GPU_DISJOINT_EXT, &disjoint);  // a power or clock event: these results are not comparable
-    if (disjoint) r.valid = false;
-  }
-  for (int i = 0; i < nseg_; ++i) {
-    const size_t s = static_cast<size_t>(seg_stage_[i]);
-    if (seg_stage_[i] == Stage::preprocess && timing_ == TimingMode::query) continue;  // host time below
-    r.ms[s] += seg_ms_[i];
-    if (seg_stage_[i] == Stage::steps && seg_step_[i] >= 0 && seg_step_[i] < kMaxTimedSteps) {
-      r.step_ms[seg_step_[i]] += seg_ms_[i];
-      r.steps = std::max(r.steps, seg_step_[i] + 1);
-    }
-  }
-  if (timing_ == TimingMode::query) r.ms[static_cast<size_t>(Stage::preprocess)] = pre_host_ms_;
-  pre_host_ms_ = 0.0;
-  for (double v : r.ms) r.total_ms += v;
-  if (nseg_ > 0) last_ = r;
-  if (report_ && r.valid && history_.size() < history_.capacity()) history_.push_back(r);  // reserved: no allocation
-  nseg_ = 0;
-  overflow_ = false;
-  end_written_ = false;
-  paused_ = false;
-  cur_stage_ = Stage::count;
-  cur_step_ = -1;
-  step_counter_ = 0;
-}
-
-void GlesBackendImpl::enter_stage(Stage s) noexcept {
-  const int step = s == Stage::steps ? step_counter_ : -1;
-  if (s == cur_stage_ && step == cur_step_) {
-    if (paused_) {  // the segment goes on after a host wait
-      seg_start_ = Clock::now();
-      paused_ = false;
-    }
-    return;
-  }
-  const bool late = cur_stage_ == Stage::vision_proj || cur_stage_ == Stage::conditioning ||
-                    cur_stage_ == Stage::prefill || cur_stage_ == Stage::steps;
-  const bool new_inference = (s == Stage::preprocess && cur_stage_ != Stage::preprocess) ||
-                             ((s == Stage::encoder || s == Stage::adafuse) && late);
-  if (new_inference) {
-    if (nseg_ > 0) resolve_segments();
-    step_counter_ = 0;
+// LEWAM_GLES_TIMING=off|query|finish overrides the default mode (query where the driver has the extension): finish
+// for a driver without it, off to leave out even the queries.
+Status GlesBackendImpl::timing_from_environment() {
+  const char* env = std::getenv("LEWAM_GLES_TIMING");
+  if (!env || !*env) return Status::ok();
+  const std::string m = env;
+  if (m == "off") {
+    timer_.set_mode(TimingMode::off);
+  } else if (m == "finish") {
+    timer_.set_mode(TimingMode::finish);
+  } else if (m == "query") {
+    if (!timer_.set_mode(TimingMode::query))
+      return Status::error("LEWAM_GLES_TIMING=query, but " + ctx_->caps().gl_renderer +
+                           " has no GL_EXT_disjoint_timer_query");
   } else {
-    end_segment();
+    return Status::error("LEWAM_GLES_TIMING = '" + m + "', expected off, query or finish");
   }
-  cur_stage_ = s;
-  cur_step_ = step;
-  if (overflow_) return;
-  if (nseg_ >= kMaxSegments) {  // out of segments (an inference needs about 2·layers + steps): stop timing it
-    end_marker();
-    overflow_ = true;
-    return;
-  }
-  seg_stage_[nseg_] = s;
-  seg_step_[nseg_] = static_cast<int16_t>(step);
-  seg_ms_[nseg_] = 0.0;
-  ++nseg_;
-  end_written_ = false;
-  if (timing_ == TimingMode::query) {
-    if (timestamps_) {
-      ctx_->ext().query_counter(queries_[nseg_ - 1], GL_TIMESTAMP_EXT);
-    } else {
-      ctx_->ext().begin_query(GL_TIME_ELAPSED_EXT, queries_[nseg_ - 1]);
-      query_open_ = true;
-    }
-  } else {
-    seg_start_ = Clock::now();
-  }
+  return Status::ok();
+}
+
+void GlesBackendImpl::begin_stage(Stage s, int step) noexcept {
+  if (timer_.mode() != TimingMode::off && current()) timer_.begin_stage(s, step);
 }
 
 bool GlesBackendImpl::set_timing(TimingMode mode) noexcept {
-  if (mode == TimingMode::query && !have_queries_) return false;
-  if (mode == timing_) return true;
-  if (ready()) resolve_segments();
-  timing_ = mode;
-  return true;
+  if (mode == TimingMode::query && !timer_.has_queries()) return false;
+  if (!current()) return false;
+  return timer_.set_mode(mode);
 }
 
-const StageTimes& GlesBackendImpl::collect_timings() noexcept {
-  if (timing_ != TimingMode::off && ready()) resolve_segments();
-  return last_;
+const GpuStageTimings& GlesBackendImpl::gpu_stage_timings() noexcept {
+  static const GpuStageTimings none{};
+  if (!current()) return none;
+  return timer_.collect();
 }
 
 // ------------------------------------------------------------------------------------------------------------------
@@ -830,7 +644,7 @@ void GlesBackendImpl::upload(View dst, const float* src, size_t rows, size_t col
 }
 
 bool GlesBackendImpl::download(float* dst, View src, size_t rows, size_t cols) noexcept {
-  if (!ready()) return false;
+  if (!current()) return false;  // reads only: a paused segment stays paused
   uint32_t off = 0;
   if (!view(src, rows, cols, "download", "src", off)) return false;
   if (rows > 0 && cols > 0) {
@@ -845,7 +659,7 @@ bool GlesBackendImpl::download(float* dst, View src, size_t rows, size_t cols) n
       glUnmapBuffer(GL_COPY_READ_BUFFER);
     }
     glBindBuffer(GL_COPY_READ_BUFFER, 0);
-    checkpoint();
+    timer_.host_wait();
     if (!check_health("download")) return false;
     if (!mapped) {
       fail("GLES backend: download: glMapBufferRange of %zu floats of %s failed", span, buf_name(src.buf));
@@ -859,9 +673,9 @@ bool GlesBackendImpl::download(float* dst, View src, size_t rows, size_t cols) n
 }
 
 bool GlesBackendImpl::sync() noexcept {
-  if (!ready()) return false;
+  if (!current()) return false;
   glFinish();
-  checkpoint();
+  timer_.host_wait();
   // The context stays current (the graph syncs after every stage); download() releases it, so the next inference
   // may run on another thread.
   return check_health("sync");
@@ -872,52 +686,26 @@ bool GlesBackendImpl::sync() noexcept {
 
 void GlesBackendImpl::preprocess(const ImageView& head, const ImageView& left, const ImageView& right,
                                  View enc_input) noexcept {
-  if (!begin(Stage::preprocess)) return;
+  if (!ready()) return;
   const auto t0 = Clock::now();
   pre_->run(head, left, right, pre_out_.data(), pool_.get(), opt_.min_parallel_work);
   upload(enc_input, pre_out_.data(), 1, pre_out_.size());
-  if (timing_ == TimingMode::query) pre_host_ms_ += std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+  timer_.add_host_preprocess(Clock::now() - t0);
 }
 
 void GlesBackendImpl::patchify(View img, View patches) noexcept {
-  if (!begin(Stage::encoder)) return;
+  if (!ready()) return;
   const size_t S = cfg_.encoder.image_size, ps = cfg_.encoder.patch_size, ch = cfg_.encoder.channels;
   const size_t grid = S / ps, Pe = grid * grid, Kp = ch * ps * ps;
   uint32_t io = 0, po = 0;
   if (!view(img, 1, ch * S * S, "patchify", "img", io) || !view(patches, Pe, Kp, "patchify", "patches", po)) return;
-  const uint32_t u[7] = {static_cast<uint32_t>(S), static_cast<uint32_t>(ps), static_cast<uint32_t>(grid), io, po,
-                         static_cast<uint32_t>(patches.ld), static_cast<uint32_t>(ch)};
+  const PatchifyArgs a{.S = S, .PS = ps, .GRID = grid, .IMG_OFF = io, .P_OFF = po, .LDP = patches.ld, .CH = ch};
   bind(kBindAct, act_);
-  dispatch_1d(Kernel::patchify, u, 7, nullptr, 0, (Pe * Kp + kElemThreads - 1) / kElemThreads);
-}
-
-Stage stage_of(Buf b) {
-  switch (b) {
-    case Buf::enc_input: return Stage::preprocess;
-    case Buf::patches:
-    case Buf::enc_h:
-    case Buf::enc_a:
-    case Buf::enc_qkv:
-    case Buf::enc_mlp: return Stage::encoder;
-    case Buf::fuse_acc:
-    case Buf::fused: return Stage::adafuse;
-    case Buf::vis_x:
-    case Buf::vis_n:
-    case Buf::vis_qkv:
-    case Buf::vis_attn:
-    case Buf::vis_mlp: return Stage::prefill;
-    case Buf::cond:
-    case Buf::mod: return Stage::conditioning;
-    default: break;
-  }
-  return Stage::steps;
+  dispatch_1d(Kernel::patchify, a, (Pe * Kp + kElemThreads - 1) / kElemThreads);
 }
 
 void GlesBackendImpl::linear(View x, size_t m, TensorRef w, TensorRef bias, Epi op, View gate, View y) noexcept {
-  // vision_proj: the two GEMMs from `fused` to the vision tokens (the prefill writes vis_x only through residuals)
-  Stage st = stage_of(y.buf);
-  if (x.buf == Buf::fused || (y.buf == Buf::vis_x && op == Epi::store)) st = Stage::vision_proj;
-  if (!begin(st)) return;
+  if (!ready()) return;
   const int wi = tensor_index(w.t);
   if (wi < 0 || weight_buf_[static_cast<size_t>(wi)] == 0) {
     fail("GLES backend: linear: weight '%s' is not a PANEL16 tensor of this weight file", w.t ? w.t->name.c_str() : "(null)");
@@ -933,50 +721,47 @@ void GlesBackendImpl::linear(View x, size_t m, TensorRef w, TensorRef bias, Epi 
   const Kernel kern = bf16 ? (small ? Kernel::gemm_bf16_m16 : Kernel::gemm_bf16_m64)
                            : (small ? Kernel::gemm_f32_m16 : Kernel::gemm_f32_m64);
   const size_t tm = small ? 16 : 64;
-  const uint32_t u[11] = {static_cast<uint32_t>(m), static_cast<uint32_t>(n), static_cast<uint32_t>(k),
-                          static_cast<uint32_t>(kp), xo, static_cast<uint32_t>(x.ld), yo,
-                          static_cast<uint32_t>(y.ld), go, bo, static_cast<uint32_t>(op)};
+  const GemmArgs a{.M = m, .N = n, .K = k, .KP = kp, .X_OFF = xo, .LDX = x.ld, .Y_OFF = yo, .LDY = y.ld,
+                   .GATE_OFF = go, .BIAS_OFF = bo, .OP = op};
   bind(kBindAct, act_);
   bind(kBindSrc, weight_buf_[static_cast<size_t>(wi)]);
   bind(kBindParams, params_);
-  dispatch(kern, u, 11, nullptr, 0, static_cast<GLuint>((n + kGemmTn - 1) / kGemmTn),
-           static_cast<GLuint>((m + tm - 1) / tm), 1);
+  dispatch(kern, a, static_cast<GLuint>((n + kGemmTn - 1) / kGemmTn), static_cast<GLuint>((m + tm - 1) / tm), 1);
 }
 
 void GlesBackendImpl::add_table(View y, size_t rows, size_t n, TensorRef t) noexcept {
-  if (!begin(stage_of(y.buf))) return;
+  if (!ready()) return;
   uint32_t yo = 0, to = 0;
   if (!view(y, rows, n, "add_table", "y", yo) || !param(t, rows * n, "add_table", to)) return;
   if (to == kNone) {
     fail("GLES backend: add_table: no table");
     return;
   }
-  const uint32_t u[5] = {static_cast<uint32_t>(rows), static_cast<uint32_t>(n), yo, static_cast<uint32_t>(y.ld), to};
   bind(kBindAct, act_);
   bind(kBindParams, params_);
-  dispatch_1d(Kernel::add_table, u, 5, nullptr, 0, (rows * n + kElemThreads - 1) / kElemThreads);
+  dispatch_1d(Kernel::add_table, AddTableArgs{.ROWS = rows, .N = n, .Y_OFF = yo, .LDY = y.ld, .T_OFF = to},
+              (rows * n + kElemThreads - 1) / kElemThreads);
 }
 
 void GlesBackendImpl::layernorm(View x, View y, size_t rows, size_t n, float eps, TensorRef w, TensorRef b,
                                 View shift, View scale) noexcept {
-  if (!begin(stage_of(y.buf))) return;
+  if (!ready()) return;
   uint32_t xo = 0, yo = 0, wo = kNone, bo = kNone, so = kNone, co = kNone;
   if (!view(x, rows, n, "layernorm", "x", xo) || !view(y, rows, n, "layernorm", "y", yo)) return;
   if (!param(w, n, "layernorm", wo) || !param(b, n, "layernorm", bo)) return;
   if (shift.present() && !view(shift, 1, n, "layernorm", "shift", so)) return;
   if (scale.present() && !view(scale, 1, n, "layernorm", "scale", co)) return;
   if (rows == 0 || n == 0) return;
-  const uint32_t u[10] = {static_cast<uint32_t>(rows), static_cast<uint32_t>(n), xo, static_cast<uint32_t>(x.ld),
-                          yo, static_cast<uint32_t>(y.ld), wo, bo, so, co};
-  const float f[1] = {eps};
+  const LayernormArgs a{.ROWS = rows, .N = n, .X_OFF = xo, .LDX = x.ld, .Y_OFF = yo, .LDY = y.ld, .W_OFF = wo,
+                        .B_OFF = bo, .SHIFT_OFF = so, .SCALE_OFF = co, .EPS = eps};
   bind(kBindAct, act_);
   bind(kBindParams, params_);
-  dispatch_1d(Kernel::layernorm, u, 10, f, 1, std::min<size_t>(rows, 65535));
+  dispatch_1d(Kernel::layernorm, a, std::min<size_t>(rows, 65535));
 }
 
 void GlesBackendImpl::fuse_accumulate(View feat, View acc, size_t rows, size_t n, float eps, TensorRef w,
                                       bool first) noexcept {
-  if (!begin(Stage::adafuse)) return;
+  if (!ready()) return;
   uint32_t fo = 0, ao = 0, wo = kNone;
   if (!view(feat, rows, n, "fuse_accumulate", "feat", fo) || !view(acc, rows, n, "fuse_accumulate", "acc", ao) ||
       !param(w, n, "fuse_accumulate", wo))
@@ -986,16 +771,15 @@ void GlesBackendImpl::fuse_accumulate(View feat, View acc, size_t rows, size_t n
     return;
   }
   if (rows == 0 || n == 0) return;
-  const uint32_t u[8] = {static_cast<uint32_t>(rows), static_cast<uint32_t>(n), fo, static_cast<uint32_t>(feat.ld),
-                         ao, static_cast<uint32_t>(acc.ld), wo, first ? 1u : 0u};
-  const float f[1] = {eps};
+  const FuseArgs a{.ROWS = rows, .N = n, .F_OFF = fo, .LDF = feat.ld, .A_OFF = ao, .LDA = acc.ld, .W_OFF = wo,
+                   .FIRST = first, .EPS = eps};
   bind(kBindAct, act_);
   bind(kBindParams, params_);
-  dispatch_1d(Kernel::fuse_accumulate, u, 8, f, 1, std::min<size_t>(rows, 65535));
+  dispatch_1d(Kernel::fuse_accumulate, a, std::min<size_t>(rows, 65535));
 }
 
 void GlesBackendImpl::cond_embed(View cond, size_t rows, size_t n, TensorRef time, TensorRef task) noexcept {
-  if (!begin(Stage::conditioning)) return;
+  if (!ready()) return;
   uint32_t co = 0, to = kNone, ko = kNone;
   if (!view(cond, rows, n, "cond_embed", "cond", co) || !param(time, rows * n, "cond_embed", to) ||
       !param(task, n, "cond_embed", ko))
@@ -1004,11 +788,10 @@ void GlesBackendImpl::cond_embed(View cond, size_t rows, size_t n, TensorRef tim
     fail("GLES backend: cond_embed: missing time or task table");
     return;
   }
-  const uint32_t u[6] = {static_cast<uint32_t>(rows), static_cast<uint32_t>(n), co, static_cast<uint32_t>(cond.ld),
-                         to, ko};
+  const CondEmbedArgs a{.ROWS = rows, .N = n, .C_OFF = co, .LDC = cond.ld, .T_OFF = to, .K_OFF = ko};
   bind(kBindAct, act_);
   bind(kBindParams, params_);
-  dispatch_1d(Kernel::cond_embed, u, 6, nullptr, 0, (rows * n + kElemThreads - 1) / kElemThreads);
+  dispatch_1d(Kernel::cond_embed, a, (rows * n + kElemThreads - 1) / kElemThreads);
 }
 
 void GlesBackendImpl::attention(size_t heads, size_t tq, size_t tk, size_t dh, uint32_t q_off, size_t ldq,
@@ -1024,24 +807,21 @@ void GlesBackendImpl::attention(size_t heads, size_t tq, size_t tk, size_t dh, u
   bind(kBindAct, act_);
   bind(kBindSrc, kv_buf);
   bind(kBindAux, scores_);
-  const uint32_t us[11] = {static_cast<uint32_t>(tq), static_cast<uint32_t>(tk), static_cast<uint32_t>(dh), q_off,
-                           static_cast<uint32_t>(ldq), static_cast<uint32_t>(dh), k_off, static_cast<uint32_t>(ldk),
-                           static_cast<uint32_t>(kh), s_ld, s_h};
-  dispatch(Kernel::attn_scores, us, 11, nullptr, 0, static_cast<GLuint>((tk + kAttnTile - 1) / kAttnTile),
+  const AttnScoresArgs sa{.TQ = tq, .TK = tk, .DH = dh, .Q_OFF = q_off, .LDQ = ldq, .QH = dh, .K_OFF = k_off,
+                          .LDK = ldk, .KH = kh, .S_LD = s_ld, .S_H = s_h};
+  dispatch(Kernel::attn_scores, sa, static_cast<GLuint>((tk + kAttnTile - 1) / kAttnTile),
            static_cast<GLuint>((tq + kAttnTile - 1) / kAttnTile), static_cast<GLuint>(heads));
-  const uint32_t um[7] = {static_cast<uint32_t>(heads * tq), static_cast<uint32_t>(tq), static_cast<uint32_t>(tk),
-                          s_ld, s_h, static_cast<uint32_t>(vb), static_cast<uint32_t>(vs)};
-  const float f[1] = {scale};
-  dispatch_1d(Kernel::softmax, um, 7, f, 1, std::min<size_t>(heads * tq, 65535));
-  const uint32_t up[13] = {static_cast<uint32_t>(tq), static_cast<uint32_t>(tk), static_cast<uint32_t>(dh), o_off,
-                           static_cast<uint32_t>(ldo), static_cast<uint32_t>(dh), v_off, static_cast<uint32_t>(ldv),
-                           static_cast<uint32_t>(vh), s_ld, s_h, static_cast<uint32_t>(vb), static_cast<uint32_t>(vs)};
-  dispatch(Kernel::attn_pv, up, 13, nullptr, 0, static_cast<GLuint>((dh + kAttnTile - 1) / kAttnTile),
+  const SoftmaxArgs ma{.ROWS = heads * tq, .TQ = tq, .TK = tk, .S_LD = s_ld, .S_H = s_h, .VB = vb, .VS = vs,
+                       .SCALE = scale};
+  dispatch_1d(Kernel::softmax, ma, std::min<size_t>(heads * tq, 65535));
+  const AttnPvArgs pa{.TQ = tq, .TK = tk, .DH = dh, .O_OFF = o_off, .LDO = ldo, .OH = dh, .V_OFF = v_off,
+                      .LDV = ldv, .VH = vh, .S_LD = s_ld, .S_H = s_h, .VB = vb, .VS = vs};
+  dispatch(Kernel::attn_pv, pa, static_cast<GLuint>((dh + kAttnTile - 1) / kAttnTile),
            static_cast<GLuint>((tq + kAttnTile - 1) / kAttnTile), static_cast<GLuint>(heads));
 }
 
 void GlesBackendImpl::self_attention(View qkv, size_t T, size_t heads, size_t dh, float scale, View out) noexcept {
-  if (!begin(Stage::encoder)) return;
+  if (!ready()) return;
   const size_t E = heads * dh;
   uint32_t qo = 0, oo = 0;
   if (!view(qkv, T, 3 * E, "self_attention", "qkv", qo) || !view(out, T, E, "self_attention", "out", oo)) return;
@@ -1050,7 +830,7 @@ void GlesBackendImpl::self_attention(View qkv, size_t T, size_t heads, size_t dh
 }
 
 void GlesBackendImpl::qk_norm_rope(View qkv, size_t T, float eps, TensorRef qn, TensorRef kn, size_t tok0) noexcept {
-  if (!begin(tok0 == 0 ? Stage::prefill : Stage::steps)) return;
+  if (!ready()) return;
   uint32_t qo = 0, qwo = kNone, kwo = kNone;
   if (!view(qkv, T, 2 * I_, "qk_norm_rope", "qkv", qo) || !param(qn, I_, "qk_norm_rope", qwo) ||
       !param(kn, I_, "qk_norm_rope", kwo))
@@ -1068,7 +848,7 @@ void GlesBackendImpl::qk_norm_rope(View qkv, size_t T, float eps, TensorRef qn, 
 
 void GlesBackendImpl::qk_norm_rope_table(View qkv, size_t T, float eps, TensorRef qn, TensorRef kn, TensorRef cos,
                                          TensorRef sin) noexcept {
-  if (!begin(Stage::steps)) return;
+  if (!ready()) return;
   uint32_t qo = 0, qwo = kNone, kwo = kNone, co = kNone, so = kNone;
   const size_t half = dh_ / 2;
   if (!view(qkv, T, 2 * I_, "qk_norm_rope_table", "qkv", qo) || !param(qn, I_, "qk_norm_rope_table", qwo) ||
@@ -1091,21 +871,20 @@ void GlesBackendImpl::norm_rope(uint32_t qo, size_t ld, size_t T, float eps, uin
                                 uint32_t cos_off, uint32_t sin_off, size_t row0) noexcept {
   if (T == 0) return;
   const auto& pc = cfg_.predictor;
-  const float f[1] = {eps};
   bind(kBindAct, act_);
   bind(kBindParams, params_);
   for (size_t r0 = 0; r0 < T; r0 += 65535) {  // one work group per (token, q|k)
     const size_t rows = std::min<size_t>(T - r0, 65535);
-    const uint32_t u[15] = {static_cast<uint32_t>(rows), static_cast<uint32_t>(I_), static_cast<uint32_t>(heads_),
-                            static_cast<uint32_t>(dh_), qo + static_cast<uint32_t>(r0 * ld), static_cast<uint32_t>(ld),
-                            qwo, kwo, cos_off, sin_off, static_cast<uint32_t>(row0 + r0), pc.rope_dt, pc.rope_dh,
-                            pc.rope_dw, rope_ld_};
-    dispatch(Kernel::qk_norm_rope, u, 15, f, 1, static_cast<GLuint>(rows), 2, 1);
+    const QkNormRopeArgs a{.T = rows, .I = I_, .HEADS = heads_, .DH = dh_, .QKV_OFF = qo + static_cast<uint32_t>(r0 * ld),
+                           .LD = ld, .QW_OFF = qwo, .KW_OFF = kwo, .COS_OFF = cos_off, .SIN_OFF = sin_off,
+                           .TOK0 = row0 + r0, .RDT = pc.rope_dt, .RDH = pc.rope_dh, .RDW = pc.rope_dw,
+                           .TAB_LD = rope_ld_, .EPS = eps};
+    dispatch(Kernel::qk_norm_rope, a, static_cast<GLuint>(rows), 2, 1);
   }
 }
 
 void GlesBackendImpl::kv_write(size_t layer, View qkv, size_t T, size_t tok0) noexcept {
-  if (!begin(tok0 == 0 ? Stage::prefill : Stage::steps)) return;
+  if (!ready()) return;
   uint32_t qo = 0;
   if (!view(qkv, T, 3 * I_, "kv_write", "qkv", qo)) return;
   if (layer >= depth_ || tok0 + T > cap_) {
@@ -1113,12 +892,11 @@ void GlesBackendImpl::kv_write(size_t layer, View qkv, size_t T, size_t tok0) no
          tok0, tok0 + T, depth_, cap_);
     return;
   }
-  const uint32_t u[9] = {static_cast<uint32_t>(T), static_cast<uint32_t>(I_), static_cast<uint32_t>(dh_), qo,
-                         static_cast<uint32_t>(qkv.ld), static_cast<uint32_t>(layer * 2 * heads_ * cap_ * dh_),
-                         static_cast<uint32_t>(cap_), static_cast<uint32_t>(tok0), static_cast<uint32_t>(heads_)};
+  const KvWriteArgs a{.T = T, .I = I_, .DH = dh_, .QKV_OFF = qo, .LD = qkv.ld, .LAYER_OFF = layer * 2 * heads_ * cap_ * dh_,
+                      .CAP = cap_, .TOK0 = tok0, .HEADS = heads_};
   bind(kBindAct, act_);
   bind(kBindAux, kv_);
-  dispatch_1d(Kernel::kv_write, u, 9, nullptr, 0, (2 * T * I_ + kElemThreads - 1) / kElemThreads);
+  dispatch_1d(Kernel::kv_write, a, (2 * T * I_ + kElemThreads - 1) / kElemThreads);
 }
 
 void GlesBackendImpl::cached_attention(size_t layer, View qkv, size_t T, size_t tok0, View out) noexcept {
@@ -1131,7 +909,7 @@ void GlesBackendImpl::cached_attention_full(size_t layer, View qkv, size_t T, si
 
 void GlesBackendImpl::cached_attention_at(size_t layer, View qkv, size_t T, size_t tok0, View out,
                                           bool causal) noexcept {
-  if (!begin(tok0 == 0 ? Stage::prefill : Stage::steps)) return;
+  if (!ready()) return;
   uint32_t qo = 0, oo = 0;
   if (!view(qkv, T, I_, "cached_attention", "qkv", qo) || !view(out, T, I_, "cached_attention", "out", oo)) return;
   if (layer >= depth_ || tok0 + T > cap_) {
@@ -1151,29 +929,24 @@ void GlesBackendImpl::cached_attention_at(size_t layer, View qkv, size_t T, size
 }
 
 void GlesBackendImpl::axpy(View x, View v, size_t n, float dt) noexcept {
-  if (!begin(Stage::steps)) return;
+  if (!ready()) return;
   uint32_t xo = 0, vo = 0;
   if (!view(x, 1, n, "axpy", "x", xo) || !view(v, 1, n, "axpy", "v", vo)) return;
-  const uint32_t u[3] = {static_cast<uint32_t>(n), xo, vo};
-  const float f[1] = {dt};
   bind(kBindAct, act_);
-  dispatch_1d(Kernel::axpy, u, 3, f, 1, (n + kElemThreads - 1) / kElemThreads);
-  ++step_counter_;
+  dispatch_1d(Kernel::axpy, AxpyArgs{.N = n, .X_OFF = xo, .V_OFF = vo, .DT = dt}, (n + kElemThreads - 1) / kElemThreads);
 }
 
 void GlesBackendImpl::guided_update(View x, View v, View y, View w, size_t rows, size_t cols, float sigma, float g,
                                     float dt) noexcept {
-  if (!begin(Stage::steps)) return;
+  if (!ready()) return;
   uint32_t xo = 0, vo = 0, yo = 0, wo = 0;
   if (!view(x, rows, cols, "guided_update", "x", xo) || !view(v, rows, cols, "guided_update", "v", vo) ||
       !view(y, rows, cols, "guided_update", "y", yo) || !view(w, 1, rows, "guided_update", "w", wo))
     return;
-  const uint32_t u[9] = {static_cast<uint32_t>(rows), static_cast<uint32_t>(cols), xo, static_cast<uint32_t>(x.ld),
-                         vo, static_cast<uint32_t>(v.ld), yo, static_cast<uint32_t>(y.ld), wo};
-  const float f[3] = {sigma, g, dt};
+  const GuidedArgs a{.ROWS = rows, .COLS = cols, .X_OFF = xo, .LDX = x.ld, .V_OFF = vo, .LDV = v.ld, .Y_OFF = yo,
+                     .LDY = y.ld, .W_OFF = wo, .SIGMA = sigma, .G = g, .DT = dt};
   bind(kBindAct, act_);
-  dispatch_1d(Kernel::guided_update, u, 9, f, 3, (rows * cols + kElemThreads - 1) / kElemThreads);
-  ++step_counter_;
+  dispatch_1d(Kernel::guided_update, a, (rows * cols + kElemThreads - 1) / kElemThreads);
 }
 
 }  // namespace
