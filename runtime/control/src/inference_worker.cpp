@@ -246,7 +246,10 @@ void InferenceWorker::run_policy(Inference& q, Chunk& c, const RequestInfo& info
   rec.t_start_ns = c.t_infer_start_ns;
   rec.t_ready_ns = c.t_ready_ns;
   rec.infer_status = static_cast<uint8_t>(q.status);
-  note_latency(c.t_ready_ns - c.t_infer_start_ns);
+  // The schedule plans with what the loop waits, request → ready: a future pass still running when the request came
+  // delays the chunk as much as a slower inference would (the telemetry's latency stays the inference's own).
+  const int64_t asked = rec.t_request_ns > 0 ? std::min(rec.t_request_ns, c.t_infer_start_ns) : c.t_infer_start_ns;
+  note_latency(c.t_ready_ns - asked);
 }
 
 void InferenceWorker::publish(Inference& q, Chunk& c, const RequestInfo& info) noexcept {

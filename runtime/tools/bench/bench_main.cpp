@@ -495,8 +495,10 @@ void print_text(const lewam::Policy& p, const Args& a, const Samples& s, const R
   std::printf("lewam-bench: %s (%s weights), backend %s, %d threads, kernels %s, %d iterations after %d warm-up\n",
               a.weights.c_str(), dtype_name(p.config().weight_dtype), p.backend_name().c_str(), a.threads, r.isa,
               a.iterations, a.warmup);
-  std::printf("roofline probe (%d threads): %s peak %.1f GFLOP/s, streaming read %.1f GB/s; an Euler step streams "
-              "%.3f GB of weights\n", a.threads, r.isa, r.peak, r.read_gbs, r.step_bytes / 1e9);
+  const bool int8 = p.config().weight_dtype == lewam::WeightDtype::int8;
+  std::printf("roofline probe (%d threads): %s %s peak %.1f %s, streaming read %.1f GB/s; an Euler step streams "
+              "%.3f GB of weights\n", a.threads, r.isa, int8 ? "int8 dot-product" : "GEMM instruction", r.peak,
+              int8 ? "GOP/s" : "GFLOP/s", r.read_gbs, r.step_bytes / 1e9);
   std::printf("euler step bounds: read %.2f ms (%.1f%% reached), compute %.2f ms (%.1f%% reached): %s-bound\n",
               r.step_read_ms, r.step_ms > 0 ? 100.0 * r.step_read_ms / r.step_ms : 0.0, r.step_compute_ms,
               r.step_ms > 0 ? 100.0 * r.step_compute_ms / r.step_ms : 0.0, r.step_read_bound ? "read" : "compute");

@@ -35,7 +35,7 @@ struct ChunkChannel {
   Doorbell bell;
   std::atomic<uint32_t> declined{0};
   std::atomic<int64_t> request_time_ns{0};
-  std::atomic<int64_t> latency_p90_ns{0};  // 0 until measured
+  std::atomic<int64_t> latency_p90_ns{0};  // request → chunk ready, over the worker's window; 0 until measured
   std::atomic<int64_t> latency_max_ns{0};  // largest of the same window: the RTC delay estimate (0 until measured)
   std::atomic<uint32_t> latency_samples{0};  // inferences measured so far (the p90 changes only when this does)
   RequestInfo info;                          // see RequestInfo
