@@ -298,33 +298,32 @@ void ControlLoop::evaluate_watchdogs(RunState& s) noexcept {
 // The worker's monitor scores above the threshold and refused chunks become events (the loop is the events ring's
 // producer); a latched monitor reaction becomes a watchdog input (hold, or stop through the watchdog's stop path).
 void ControlLoop::monitor_inputs(RunState& s) noexcept {
-  const uint32_t over = channel_.monitor_over.load(std::memory_order_acquire);
-  if (over != s.monitor_seen) {
-    s.res.monitor_over += over - s.monitor_seen;
-    s.monitor_seen = over;
-    if (telemetry_) {
-      WatchdogEvent ev{};
-      ev.kind = WatchdogEventKind::monitor_over;
-      ev.t_ns = s.wake;
-      ev.reference_ns = channel_.monitor_over_ns.load(std::memory_order_relaxed);
-      ev.score = channel_.monitor_over_score.load(std::memory_order_relaxed);
-      ev.threshold = channel_.monitor_threshold.load(std::memory_order_relaxed);
-      telemetry_->push_event(ev);
-    }
+  // How many the worker added to a counter since the loop last looked (taken as seen), and the event for them.
+  auto take_new = [](const std::atomic<uint32_t>& counter, uint32_t& seen) noexcept {
+    const uint32_t now = counter.load(std::memory_order_acquire), n = now - seen;
+    seen = now;
+    return n;
+  };
+  auto event = [&](WatchdogEventKind kind, const std::atomic<int64_t>& cause_ns) noexcept {
+    WatchdogEvent ev{};
+    ev.kind = kind;
+    ev.t_ns = s.wake;
+    ev.reference_ns = cause_ns.load(std::memory_order_relaxed);
+    return ev;
+  };
+  if (const uint32_t n = take_new(channel_.monitor_over, s.monitor_seen)) {
+    s.res.monitor_over += n;
+    WatchdogEvent ev = event(WatchdogEventKind::monitor_over, channel_.monitor_over_ns);
+    ev.score = channel_.monitor_over_score.load(std::memory_order_relaxed);
+    ev.threshold = channel_.monitor_threshold.load(std::memory_order_relaxed);
+    if (telemetry_) telemetry_->push_event(ev);
   }
-  const uint32_t screened = channel_.screened.load(std::memory_order_acquire);
-  if (screened != s.screened_seen) {
-    s.res.chunks_screened += screened - s.screened_seen;
-    s.screened_seen = screened;
-    if (telemetry_) {
-      WatchdogEvent ev{};
-      ev.kind = WatchdogEventKind::chunk_screened;
-      ev.t_ns = s.wake;
-      ev.reference_ns = channel_.screened_ns.load(std::memory_order_relaxed);
-      ev.arm = channel_.screened_arm.load(std::memory_order_relaxed);
-      ev.target_row = static_cast<int16_t>(channel_.screened_row.load(std::memory_order_relaxed));
-      telemetry_->push_event(ev);
-    }
+  if (const uint32_t n = take_new(channel_.screened, s.screened_seen)) {
+    s.res.chunks_screened += n;
+    WatchdogEvent ev = event(WatchdogEventKind::chunk_screened, channel_.screened_ns);
+    ev.arm = channel_.screened_arm.load(std::memory_order_relaxed);
+    ev.target_row = static_cast<int16_t>(channel_.screened_row.load(std::memory_order_relaxed));
+    if (telemetry_) telemetry_->push_event(ev);
   }
   const uint8_t reaction = channel_.monitor_reaction.load(std::memory_order_acquire);
   s.in.monitor_ns = channel_.monitor_over_ns.load(std::memory_order_relaxed);
