@@ -345,8 +345,8 @@ int InferenceWorker::screen(const Chunk& c, uint8_t& arm) const noexcept {
 
 // The prediction made after the previous chunk, scored against this inference's encoder output (monitor.h). Its
 // offset is measured from that chunk's action 0: its observation (async), or the newest frame at its arrival tick,
-// which the loop reports in RequestInfo (sync). A chunk the loop did not execute (replaced, skipped) predicted for actions never taken: not
-// comparable.
+// which the loop reports in RequestInfo (sync). A chunk the loop did not execute (replaced, skipped) predicted for
+// actions never taken: not comparable.
 void InferenceWorker::score_previous(const Chunk& c, const RequestInfo& info, ChunkRecord& rec) noexcept {
   if (!monitor_on_ || !pending_.valid) return;
   pending_.valid = false;
@@ -408,8 +408,7 @@ void InferenceWorker::predict_next(const Chunk& c, const RequestInfo& info, uint
   in.settle_ns = settle_measured_ ? settle_estimate_ns_ : cfg_.period_ns;
   const OffsetChoice choice = choose_offset(in);
   std::array<int, kMaxMonitorCandidates> ks{};
-  const int wanted = info.sync ? candidate_offsets(choice.k, c.horizon, cfg_.monitor.sync_candidates, ks.data()) : 1;
-  if (!info.sync) ks[0] = choice.k;
+  const int wanted = candidate_offsets(choice.k, c.horizon, info.sync ? cfg_.monitor.sync_candidates : 1, ks.data());
   const size_t n = static_cast<size_t>(patches_) * static_cast<size_t>(feature_dim_);
   const int64_t budget_end = c.t_ready_ns + static_cast<int64_t>(c.execute_steps) * cfg_.period_ns / 2;
   int done = 0;
