@@ -166,6 +166,15 @@ Status read_task_names(const std::string& path, std::vector<std::string>& names)
   return Status::ok();
 }
 
+Status replace_stats(Checkpoint& ck, const std::string& path) {
+  auto j = read_json(path);
+  if (!j) return j.status();
+  if (!j->is_object()) return Status::error(path + ": expected a JSON object at top level");
+  ck.stats = std::move(*j);
+  ck.stats_path = path;
+  return Status::ok();
+}
+
 Result<Checkpoint> load_checkpoint_dir(const std::string& dir_in, const CheckpointOptions& opt) {
   using R = Result<Checkpoint>;
   std::string dir = dir_in;

@@ -22,14 +22,16 @@ void usage(FILE* f) {
       "                    [--action-mode absolute|delta] [--execute-steps N] [--smooth] [--no-world-model]\n"
       "                    [--stats DATASET_STATS.json] [--encoder IJEPA_DIR] [--tasks TASK_NAME_TO_ID.json]\n"
       "       lewam-export --synthetic full|tiny [--seed N] [--synthetic-outliers GAIN] [--dtype f32|bf16|int8]\n"
-      "                    [--steps N] [--shift S] -o MODEL.lwm\n"
+      "                    [--steps N] [--shift S] [--stats DATASET_STATS.json] -o MODEL.lwm\n"
       "CHECKPOINT_DIR is the upstream diffusers layout: model_index.json, predictor/{config.json,\n"
       "diffusion_pytorch_model.safetensors}, vision_encoder/{config.json,model.safetensors},\n"
       "scheduler/scheduler_config.json, stats/dataset_stats.json. A component's safetensors may be sharded\n"
       "(NAME.safetensors.index.json and its shards). --stats replaces stats/dataset_stats.json, --encoder\n"
       "vision_encoder/ (a transformers I-JEPA folder); --tasks stores the task names of a task_name_to_id.json\n"
       "in the file, so the tools and Python accept --task NAME as well as --task ID.\n"
-      "--no-world-model: leave out the future.* tensors (for runtimes that predate the world model).\n",
+      "--no-world-model: leave out the future.* tensors (for runtimes that predate the world model).\n"
+      "With --synthetic, --stats gives the random weights a robot's action statistics (weights/\n"
+      "piper-sim-stats.json: actions near the simulated arms' start pose), in place of random ones.\n",
       f);
 }
 
@@ -149,8 +151,8 @@ std::optional<int> parse(int argc, char** argv, Args& r) {
     usage(stderr);
     return 2;
   }
-  if (!r.synthetic.empty() && (!r.copt.stats.empty() || !r.copt.encoder.empty())) {
-    std::fprintf(stderr, "lewam-export: --stats and --encoder apply to CHECKPOINT_DIR only\n");
+  if (!r.synthetic.empty() && !r.copt.encoder.empty()) {
+    std::fprintf(stderr, "lewam-export: --encoder applies to CHECKPOINT_DIR only\n");
     return 2;
   }
   if (r.opt.smooth && r.opt.dtype != lewam::WeightDtype::int8) {
@@ -169,6 +171,8 @@ lewam::Result<lewam::exporter::Checkpoint> load(const Args& r) {
                                             static_cast<float>(r.outliers));
   if (!r.copt.tasks.empty())
     if (lewam::Status s = read_task_names(r.copt.tasks, ck.task_names); !s) return R(s);
+  if (!r.copt.stats.empty())
+    if (lewam::Status s = replace_stats(ck, r.copt.stats); !s) return R(s);
   return R(std::move(ck));
 }
 

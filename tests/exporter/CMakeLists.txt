@@ -11,13 +11,25 @@ add_test(NAME exporter.cli_missing_dir COMMAND lewam-export /nonexistent/ckpt -o
 set_tests_properties(exporter.cli_usage_error exporter.cli_missing_dir PROPERTIES WILL_FAIL TRUE)
 set_tests_properties(exporter.cli_missing_dir PROPERTIES PASS_REGULAR_EXPRESSION "/nonexistent/ckpt: not a directory"
   WILL_FAIL FALSE)
-# --stats / --encoder replace parts of a checkpoint folder: with --synthetic they are a usage error (exit 2).
-add_test(NAME exporter.cli_stats_needs_a_checkpoint
-  COMMAND lewam-export --synthetic tiny --stats s.json -o ${CMAKE_CURRENT_BINARY_DIR}/z.lwm)
-set_tests_properties(exporter.cli_stats_needs_a_checkpoint PROPERTIES
-  PASS_REGULAR_EXPRESSION "--stats and --encoder apply to CHECKPOINT_DIR only")
+# --encoder replaces a part of a checkpoint folder: with --synthetic it is a usage error (exit 2). --stats works with
+# both (a synthetic model with a robot's action statistics); a missing stats file is named.
+add_test(NAME exporter.cli_encoder_needs_a_checkpoint
+  COMMAND lewam-export --synthetic tiny --encoder enc -o ${CMAKE_CURRENT_BINARY_DIR}/z.lwm)
+set_tests_properties(exporter.cli_encoder_needs_a_checkpoint PROPERTIES
+  PASS_REGULAR_EXPRESSION "--encoder applies to CHECKPOINT_DIR only")
+add_test(NAME exporter.cli_synthetic_stats_missing
+  COMMAND lewam-export --synthetic tiny --stats ${CMAKE_CURRENT_BINARY_DIR}/no-such-stats.json
+          -o ${CMAKE_CURRENT_BINARY_DIR}/z.lwm)
+set_tests_properties(exporter.cli_synthetic_stats_missing PROPERTIES
+  PASS_REGULAR_EXPRESSION "no-such-stats.json: cannot open")
+# The shipped statistics of the simulated platform export.
+add_test(NAME exporter.cli_synthetic_sim_stats
+  COMMAND lewam-export --synthetic tiny --stats ${PROJECT_SOURCE_DIR}/weights/piper-sim-stats.json --quiet
+          -o ${CMAKE_CURRENT_BINARY_DIR}/sim_stats.lwm)
 set_tests_properties(exporter.cli_synthetic_tiny exporter.cli_usage_error exporter.cli_missing_dir
-  exporter.cli_stats_needs_a_checkpoint PROPERTIES LABELS "exporter;sanitize;arm64")
+  exporter.cli_encoder_needs_a_checkpoint exporter.cli_synthetic_stats_missing exporter.cli_synthetic_sim_stats
+  PROPERTIES
+  LABELS "exporter;sanitize;arm64")
 
 # lewam-export as a program (strict numbers, signals): runs the host binary, so not under qemu.
 if(NOT CMAKE_CROSSCOMPILING)

@@ -705,5 +705,44 @@ TEST(Synthetic, TinyExportsAndFullHasTheReleasedArchitecture) {
   EXPECT_EQ(enc, 630762240u);   // docs/model.md §1.4
 }
 
+// --stats with --synthetic: the file's action statistics replace the random ones; a bad file is named.
+TEST(Synthetic, AStatsFileReplacesTheRandomActionStatistics) {
+  const std::string dir = test::temp_dir("synth_stats");
+  const std::string stats = dir + "/stats.json", out = dir + "/tiny.lwm";
+  nlohmann::json j;
+  j["action"]["default"]["global_mean"] = nlohmann::json::array();
+  j["action"]["default"]["global_std"] = nlohmann::json::array();
+  for (int i = 0; i < 14; ++i) {
+    j["action"]["default"]["global_mean"].push_back(0.25 * i - 1.0);
+    j["action"]["default"]["global_std"].push_back(0.01 * (i + 1));
+  }
+  { std::ofstream(stats) << j.dump(); }
+  Checkpoint ck = exporter::make_synthetic_checkpoint(exporter::SyntheticKind::tiny, 1);
+  ASSERT_TRUE(exporter::replace_stats(ck, stats).is_ok());
+  EXPECT_EQ(ck.stats_path, stats);
+  ASSERT_TRUE(exporter::export_model(ck, out, ExportOptions{}).is_ok());
+  auto f = WeightFile::open(out);
+  ASSERT_TRUE(f.is_ok()) << f.message();
+  const auto mean = logical(*(*f)->find("action.mean")), stdv = logical(*(*f)->find("action.std"));
+  for (int i = 0; i < 14; ++i) {
+    EXPECT_EQ(mean[static_cast<size_t>(i)], static_cast<float>(0.25 * i - 1.0)) << i;
+    EXPECT_EQ(stdv[static_cast<size_t>(i)], static_cast<float>(0.01 * (i + 1))) << i;
+  }
+  // Not an object; too few entries (the export's own check names the file and the key).
+  { std::ofstream(stats) << "[1, 2]"; }
+  Checkpoint ck2 = exporter::make_synthetic_checkpoint(exporter::SyntheticKind::tiny, 1);
+  const Status bad = exporter::replace_stats(ck2, stats);
+  ASSERT_FALSE(bad.is_ok());
+  EXPECT_NE(bad.message().find(stats + ": expected a JSON object"), std::string::npos) << bad.message();
+  j["action"]["default"]["global_std"] = nlohmann::json::array({0.1, 0.2});
+  { std::ofstream(stats) << j.dump(); }
+  Checkpoint ck3 = exporter::make_synthetic_checkpoint(exporter::SyntheticKind::tiny, 1);
+  ASSERT_TRUE(exporter::replace_stats(ck3, stats).is_ok());
+  auto rep = exporter::export_model(ck3, out + ".3", ExportOptions{});
+  ASSERT_FALSE(rep.is_ok());
+  EXPECT_NE(rep.message().find(stats), std::string::npos) << rep.message();
+  test::remove_tree(dir);
+}
+
 }  // namespace
 }  // namespace lewam

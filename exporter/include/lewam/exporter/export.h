@@ -68,6 +68,9 @@ enum class SyntheticKind { full, tiny };
 Checkpoint make_synthetic_checkpoint(SyntheticKind kind, uint64_t seed, float outlier_gain = 1.0f);
 // The upstream-layout JSON configs of a synthetic model (what make_synthetic_checkpoint uses).
 void synthetic_configs(SyntheticKind kind, uint64_t seed, Checkpoint& out);
+// Replaces a checkpoint's dataset statistics with a dataset_stats.json (lewam-export --stats, also for --synthetic:
+// random weights with a real robot's action mean and spread). The export validates its content; errors name the file.
+Status replace_stats(Checkpoint& ck, const std::string& path);
 
 struct ExportOptions {
   WeightDtype dtype = WeightDtype::f32;
