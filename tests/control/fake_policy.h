@@ -39,6 +39,7 @@ struct FakePolicyConfig {
   int grid = 4, feature_dim = 8;  // the world model's patch grid (grid × grid) and feature width
   float predicted_value = 0.0f, observed_value = 1.0f;
   float predicted_per_k = 0.0f;  // predict_future(k) writes predicted_value + k · predicted_per_k (which k was scored)
+  int64_t future_latency_ns = 0;  // how long predict_future takes (sleeps)
   // >= 0: from this call on, row `bad_row` of every chunk gets bad_row_target (absolute joints) instead (screening)
   int64_t bad_row_after = -1;
   int64_t bad_row_until = -1;  // > bad_row_after: the bad rows stop at this call (exclusive); -1: never
@@ -148,6 +149,7 @@ class FakePolicy final : public Policy {
   InferStatus predict_future(int k, float* out) noexcept override {
     if (!c_.world_model || calls_.load() == 0) return InferStatus::no_world_model;
     if (k < 1 || k > c_.horizon || !out) return InferStatus::bad_offset;
+    if (c_.future_latency_ns > 0) control::sleep_until_ns(control::mono_ns() + c_.future_latency_ns);
     const float v = c_.predicted_value + static_cast<float>(k) * c_.predicted_per_k;
     for (int i = 0, n = c_.grid * c_.grid * c_.feature_dim; i < n; ++i) out[i] = v;
     last_k_.store(k);

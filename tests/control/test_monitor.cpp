@@ -506,6 +506,37 @@ TEST(MonitorRollout, LogScoresEveryChunkAndMostAreComparable) {
   EXPECT_TRUE(scored_row);
 }
 
+// Async with E = 10 (333 ms chunks) and a 100 ms inference: the next request is due about 50 ms after a chunk is
+// ready (its end less p90 + 50 ms), so a 300 ms future pass cannot end before it. It is skipped and counted, and the
+// arms never wait: running it would delay every request by ~250 ms and hold the arms ~170 ms per chunk.
+TEST(MonitorRollout, AsyncSkipsAFuturePassThatWouldDelayTheNextRequest) {
+  FakePolicyConfig pc = world_model_policy();
+  pc.latency_ns = 100 * MS;
+  pc.future_latency_ns = 300 * MS;
+  FakePolicy policy(pc);
+  FakeArmSystem arm(arm_at(FakePolicyConfig{}.base));
+  ASSERT_TRUE(arm.start().is_ok());
+  auto cams = synthetic_cameras();
+  ASSERT_TRUE(cams);
+  RolloutConfig cfg = short_config(3.0);
+  cfg.loop.schedule = ScheduleMode::async;
+  cfg.execute_steps = 10;
+  cfg.inference.monitor.mode = MonitorMode::log;
+  Rollout r(policy, arm, *cams, cfg);
+  auto rep = run_with(r);
+  ASSERT_TRUE(rep.is_ok()) << rep.message();
+  const Summary& s = rep->summary;
+  std::printf("%s", s.to_text().c_str());
+  EXPECT_EQ(s.stop_reason, StopReason::duration_elapsed);
+  EXPECT_GE(s.chunks_published, 10u);
+  EXPECT_GE(s.monitor_skipped + 1, s.chunks_published);  // every one (the warm-up's pass measured the duration)
+  EXPECT_EQ(s.monitor_scored, 0u);
+  EXPECT_EQ(policy.futures(), 1u);  // the warm-up's only
+  EXPECT_LT(s.hold_ticks, 10u);  // the wait for the first chunk only (of 90 ticks)
+  EXPECT_EQ(s.chunks_skipped, 0u);
+  EXPECT_NE(s.to_text().find("future passes skipped"), std::string::npos);
+}
+
 TEST(MonitorRollout, SyncOffsetsFollowTheMeasuredSettle) {
   FakePolicy policy(world_model_policy());
   FakeArmSystem arm(arm_at(FakePolicyConfig{}.base));

@@ -41,21 +41,69 @@ TEST(Schedule, AsyncBudgetIsDerivedFromTheChunkLength) {
 }
 
 TEST(Schedule, AutoSwitchesWithHysteresis) {
+  using Sw = AutoSchedule::Switch;
   AutoSchedule a;
   a.hysteresis = 0.8;
   const int64_t budget = 100 * MS;
-  EXPECT_FALSE(a.update(0, budget));         // not measured: no decision
-  EXPECT_FALSE(a.update(90 * MS, budget));   // below the budget: async
-  EXPECT_FALSE(a.update(100 * MS, budget));  // at the budget: still async
-  EXPECT_TRUE(a.update(101 * MS, budget));
+  EXPECT_EQ(a.update(0, budget), Sw::none);         // not measured: no decision
+  EXPECT_EQ(a.update(90 * MS, budget), Sw::none);   // below the budget: async
+  EXPECT_EQ(a.update(100 * MS, budget), Sw::none);  // at the budget: still async
+  EXPECT_EQ(a.update(101 * MS, budget), Sw::to_sync);
   EXPECT_EQ(a.current, ScheduleMode::sync);
   // Inside the band (80..100 ms) nothing changes, in either direction.
-  for (int64_t l : {99, 85, 81, 80, 95}) EXPECT_FALSE(a.update(l * MS, budget)) << l;
+  for (int64_t l : {99, 85, 81, 80, 95}) EXPECT_EQ(a.update(l * MS, budget), Sw::none) << l;
   EXPECT_EQ(a.current, ScheduleMode::sync);
-  EXPECT_TRUE(a.update(79 * MS, budget));
+  EXPECT_EQ(a.update(79 * MS, budget), Sw::to_async);
   EXPECT_EQ(a.current, ScheduleMode::async);
-  for (int64_t l : {81, 99, 100}) EXPECT_FALSE(a.update(l * MS, budget)) << l;
+  for (int64_t l : {81, 99, 100}) EXPECT_EQ(a.update(l * MS, budget), Sw::none) << l;
   EXPECT_EQ(a.return_threshold_ns(budget), 80 * MS);
+  EXPECT_FALSE(a.tail);  // no tail budget given: never
+}
+
+TEST(Schedule, TailBudgetIsWhereAsyncWithTheTailMovesAsMuchAsSync) {
+  // H = 32, E = 24 at 30 Hz: x² + 17·P·x − 800·P² = 0 → x = 701.1 ms, L = x − P = 667.8 ms.
+  const int64_t l = tail_latency_budget_ns(32, 24, P);
+  EXPECT_NEAR(static_cast<double>(l) * 1e-6, 667.8, 0.1);
+  // There the two motion shares are equal (52 %); below it the tail's is larger, above it sync's.
+  auto tail_duty = [](double lat) { return (32.0 * P - lat - P) / (lat + P); };
+  auto sync_duty = [](double lat) { return 24.0 * P / (24.0 * P + P + lat + P); };
+  EXPECT_NEAR(tail_duty(static_cast<double>(l)), sync_duty(static_cast<double>(l)), 1e-6);
+  EXPECT_NEAR(tail_duty(static_cast<double>(l)), 0.52, 0.01);
+  EXPECT_GT(tail_duty(500e6), sync_duty(500e6));
+  EXPECT_NEAR(tail_duty(500e6), 1.0, 0.01);   // (whole ticks per cycle make it 15 of 16 on the machine)
+  EXPECT_NEAR(sync_duty(500e6), 0.586, 0.01);
+  EXPECT_LT(tail_duty(800e6), sync_duty(800e6));
+  EXPECT_GT(l, async_latency_budget_ns(24, P, 50 * MS));
+  // No tail to use: E = H, or E > H, or no E.
+  EXPECT_EQ(tail_latency_budget_ns(32, 32, P), 0);
+  EXPECT_EQ(tail_latency_budget_ns(24, 32, P), 0);
+  EXPECT_EQ(tail_latency_budget_ns(32, 0, P), 0);
+}
+
+TEST(Schedule, AutoUsesTheHorizonsTailBetweenTheTwoBudgets) {
+  using Sw = AutoSchedule::Switch;
+  AutoSchedule a;
+  a.hysteresis = 0.8;
+  const int64_t budget = 100 * MS, tail = 200 * MS;  // return thresholds 80 and 160 ms
+  EXPECT_EQ(a.update(150 * MS, budget, tail), Sw::to_tail);
+  EXPECT_TRUE(a.tail);
+  EXPECT_EQ(a.current, ScheduleMode::async);
+  for (int64_t l : {200, 110, 81}) EXPECT_EQ(a.update(l * MS, budget, tail), Sw::none) << l;
+  EXPECT_EQ(a.update(201 * MS, budget, tail), Sw::to_sync);
+  EXPECT_FALSE(a.tail);
+  EXPECT_EQ(a.current, ScheduleMode::sync);
+  for (int64_t l : {199, 160}) EXPECT_EQ(a.update(l * MS, budget, tail), Sw::none) << l;
+  EXPECT_EQ(a.update(159 * MS, budget, tail), Sw::to_tail);  // below the tail's return threshold
+  EXPECT_EQ(a.update(79 * MS, budget, tail), Sw::to_async);  // below the plain budget's
+  EXPECT_FALSE(a.tail);
+  // From async straight to sync when the latency is past the tail budget too.
+  EXPECT_EQ(a.update(250 * MS, budget, tail), Sw::to_sync);
+  // From sync straight to plain async when fast enough for it.
+  EXPECT_EQ(a.update(50 * MS, budget, tail), Sw::to_async);
+  // A tail budget not above the plain one (E = H, or the operator's E): plain async ⇄ sync.
+  AutoSchedule b;
+  EXPECT_EQ(b.update(150 * MS, budget, 90 * MS), Sw::to_sync);
+  EXPECT_EQ(b.update(70 * MS, budget, 90 * MS), Sw::to_async);
 }
 
 TEST(Schedule, TicksStartMidwayInTheLargestGapBetweenCameraFrames) {

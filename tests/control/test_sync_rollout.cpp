@@ -300,7 +300,8 @@ TEST(Sync, FeedbackSilenceWhileSettlingHoldsAndStops) {
 // ---- auto ----
 
 TEST(Auto, StartsSyncWhenTheWarmUpLatencyIsAlreadyTooSlow) {
-  FakePolicy policy(FakePolicyConfig{.latency_ns = 500 * MS});  // > the 358 ms budget of E = 24
+  // > the 358 ms budget of E = 24 and the 668 ms budget of the horizon's tail (H = 32: past it sync moves more)
+  FakePolicy policy(FakePolicyConfig{.latency_ns = 800 * MS});
   FakeArmSystem arm(arm_at_base());
   ASSERT_TRUE(arm.start().is_ok());
   auto cams = synthetic_cameras();
@@ -317,12 +318,64 @@ TEST(Auto, StartsSyncWhenTheWarmUpLatencyIsAlreadyTooSlow) {
   const WatchdogEvent* e = find_event(s, WatchdogEventKind::schedule_sync);
   ASSERT_NE(e, nullptr);
   EXPECT_LT(e->t_ns - s.start_ns, kTick);  // decided at the first tick, from the warm-up
-  EXPECT_GE(e->value_ns, 500 * MS);
-  EXPECT_NEAR(static_cast<double>(e->limit_ns) * 1e-6, 358.3, 0.1);
+  EXPECT_GE(e->value_ns, 800 * MS);
+  EXPECT_NEAR(static_cast<double>(e->limit_ns) * 1e-6, 667.8, 0.1);  // the tail's budget: past it, sync
   EXPECT_LT(s.async_s, 0.05);
   EXPECT_EQ(s.actions_skipped, 0u);
   EXPECT_GE(s.chunks_used, 2u);
   EXPECT_NE(s.to_text().find("schedule_sync  inference p90"), std::string::npos);
+}
+
+// Between the two budgets auto stays async and executes the horizon's tail: with E = 24 a 420 ms inference leaves
+// the arms holding about 30 % of every cycle; with the 32 rows, about none.
+TEST(Auto, ExecutesTheHorizonsTailWhenTheFilesStepsCannotSustainAsync) {
+  FakePolicy policy(FakePolicyConfig{.latency_ns = 420 * MS});
+  FakeArmSystem arm(arm_at_base());
+  ASSERT_TRUE(arm.start().is_ok());
+  auto cams = synthetic_cameras();
+  ASSERT_TRUE(cams);
+  Rollout r(policy, arm, *cams, short_config(6.0));  // default schedule: auto; E from the file (24 of 32)
+  auto rep = run_with(r);
+  ASSERT_TRUE(rep.is_ok()) << rep.message();
+  const Summary& s = rep->summary;
+  std::printf("%s", s.to_text().c_str());
+  EXPECT_EQ(s.stop_reason, StopReason::duration_elapsed);
+  EXPECT_EQ(s.final_mode, "async_tail");
+  EXPECT_EQ(s.mode_switches, 1u);
+  const WatchdogEvent* e = find_event(s, WatchdogEventKind::schedule_tail);
+  ASSERT_NE(e, nullptr);
+  EXPECT_LT(e->t_ns - s.start_ns, kTick);  // decided at the first tick, from the warm-up
+  EXPECT_NEAR(static_cast<double>(e->limit_ns) * 1e-6, 358.3, 0.1);  // the plain async budget it exceeded
+  EXPECT_EQ(find_event(s, WatchdogEventKind::schedule_sync), nullptr);
+  EXPECT_NEAR(s.tail_s, s.async_s, 0.05);
+  EXPECT_LT(s.sync_s, 0.05);
+  EXPECT_EQ(s.chunks_skipped, 0u);
+  EXPECT_GE(s.chunks_used, 8u);
+  // Only the wait for the first chunk (13 ticks of 180) and at most a tick per cycle hold; E = 24 would hold ~30 %.
+  EXPECT_GT(s.duty_cycle_pct, 85.0);
+  EXPECT_NE(s.to_text().find("s of it with the horizon's tail"), std::string::npos);
+  EXPECT_NE(s.to_text().find("schedule_tail  inference p90"), std::string::npos);
+}
+
+// An E the operator chose (--execute-steps) is kept: the same latency goes sync.
+TEST(Auto, KeepsTheOperatorsExecuteStepsAndGoesSync) {
+  FakePolicy policy(FakePolicyConfig{.latency_ns = 420 * MS});
+  FakeArmSystem arm(arm_at_base());
+  ASSERT_TRUE(arm.start().is_ok());
+  auto cams = synthetic_cameras();
+  ASSERT_TRUE(cams);
+  RolloutConfig cfg = short_config(2.0);
+  cfg.execute_steps = 24;
+  Rollout r(policy, arm, *cams, cfg);
+  auto rep = run_with(r);
+  ASSERT_TRUE(rep.is_ok()) << rep.message();
+  const Summary& s = rep->summary;
+  EXPECT_EQ(s.final_mode, "sync");
+  const WatchdogEvent* e = find_event(s, WatchdogEventKind::schedule_sync);
+  ASSERT_NE(e, nullptr);
+  EXPECT_NEAR(static_cast<double>(e->limit_ns) * 1e-6, 358.3, 0.1);
+  EXPECT_EQ(find_event(s, WatchdogEventKind::schedule_tail), nullptr);
+  EXPECT_EQ(s.tail_s, 0.0);
 }
 
 TEST(Auto, SwitchesToSyncAndBackWithHysteresis) {

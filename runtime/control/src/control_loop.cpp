@@ -105,6 +105,7 @@ LoopResult ControlLoop::run() noexcept {
     if (s.wd.verdict == Verdict::stop) {
       s.res.stop_ns = mono_ns();
       s.res.final_mode = s.mode;
+      s.res.final_tail = s.mode == ScheduleMode::async && s.autos.tail;
       return s.res;
     }
     s.t_sched = s.t_tick + s.period;
@@ -211,26 +212,42 @@ void ControlLoop::switch_to(RunState& s, const Chunk& c, int64_t t0, int64_t k0)
   ++s.res.chunks_used;
 }
 
-// 3. Auto schedule: re-decide whenever a new latency was measured (the warm-up's counts: tick 0 decides).
+// 3. Auto schedule: re-decide whenever a new latency was measured (the warm-up's counts: tick 0 decides). Each
+//    switch is an event carrying the p90 and the threshold it crossed (value > limit: a budget; else a return).
 void ControlLoop::update_auto_schedule(RunState& s) noexcept {
   const uint32_t samples = channel_.latency_samples.load(std::memory_order_acquire);  // before the p90 it covers
   s.p90 = channel_.latency_p90_ns.load(std::memory_order_relaxed);
   if (cfg_.schedule != ScheduleMode::automatic || samples == s.seen_samples) return;
   s.seen_samples = samples;
   const int e = cfg_.execute_steps > 0 ? cfg_.execute_steps : active_.execute_steps;
+  if (e <= 0) return;
   const int64_t budget = async_latency_budget_ns(e, s.period, cfg_.lead_margin_ns);
-  if (e <= 0 || !s.autos.update(s.p90, budget)) return;
+  const int64_t tail = tail_latency_budget_ns(cfg_.tail_steps, e, s.period);
+  const bool was_sync = s.autos.current == ScheduleMode::sync;
+  const AutoSchedule::Switch sw = s.autos.update(s.p90, budget, tail);
+  if (sw == AutoSchedule::Switch::none) return;
   s.mode = s.autos.current;
   ++s.res.mode_switches;
-  if (telemetry_) {
-    WatchdogEvent ev{};
-    ev.kind = s.mode == ScheduleMode::sync ? WatchdogEventKind::schedule_sync : WatchdogEventKind::schedule_async;
-    ev.t_ns = s.wake;
-    ev.reference_ns = s.wake;
-    ev.value_ns = s.p90;
-    ev.limit_ns = s.mode == ScheduleMode::sync ? budget : s.autos.return_threshold_ns(budget);
-    telemetry_->push_event(ev);
+  if (!telemetry_) return;
+  WatchdogEvent ev{};
+  ev.t_ns = s.wake;
+  ev.reference_ns = s.wake;
+  ev.value_ns = s.p90;
+  switch (sw) {
+    case AutoSchedule::Switch::to_sync:
+      ev.kind = WatchdogEventKind::schedule_sync;
+      ev.limit_ns = tail > budget ? tail : budget;  // with a tail, sync means past its budget
+      break;
+    case AutoSchedule::Switch::to_tail:
+      ev.kind = WatchdogEventKind::schedule_tail;
+      ev.limit_ns = was_sync ? s.autos.return_threshold_ns(tail) : budget;
+      break;
+    default:
+      ev.kind = WatchdogEventKind::schedule_async;
+      ev.limit_ns = s.autos.return_threshold_ns(budget);
+      break;
   }
+  telemetry_->push_event(ev);
 }
 
 // 4. This tick's action.
@@ -374,6 +391,7 @@ void ControlLoop::act(RunState& s) noexcept {
     ++s.res.sync_ticks;
   } else {
     ++s.res.async_ticks;
+    if (s.autos.tail) ++s.res.tail_ticks;
   }
   if (s.wd.verdict != Verdict::stop) {
     s.consecutive_refusals = (s.flags & kSafetyHalRefused) ? s.consecutive_refusals + 1 : 0;
@@ -433,6 +451,7 @@ void ControlLoop::request_next_chunk(RunState& s) noexcept {
   info.active_id = active_.id;
   info.active_t0_ns = active_t0_;
   info.held = safety_.last_target();
+  info.execute_steps = s.mode == ScheduleMode::async && s.autos.tail ? cfg_.tail_steps : 0;
   s.screened_at_request = channel_.screened.load(std::memory_order_acquire);
   s.requested = channel_.request(s.wake);
   s.sync_outstanding = info.sync;
@@ -452,7 +471,9 @@ void ControlLoop::push_telemetry(RunState& s) noexcept {
   rec.action_index = static_cast<int16_t>(s.have_action ? s.k : -1);
   rec.queue_depth = static_cast<int16_t>(s.have_action ? active_.execute_steps - s.k - 1 : 0);
   rec.safety_flags = s.flags;
-  rec.mode = static_cast<uint8_t>(s.mode);
+  rec.mode = s.mode == ScheduleMode::sync ? TickRecord::kModeSync
+             : s.autos.tail                ? TickRecord::kModeAsyncTail
+                                           : TickRecord::kModeAsync;
   rec.work_us = static_cast<int32_t>(std::min<int64_t>((s.work_end - s.wake) / 1000, INT32_MAX));
   const hal::DualVector& cmd = safety_.last_target();
   const hal::DualVector meas = s.state.measured();

@@ -83,6 +83,12 @@ Result<int64_t> InferenceWorker::warm_up() {
     return Status::error("warm-up inference failed: " + why);
   }
   note_latency(dt);
+  if (monitor_on_) {  // the future pass's duration, for the async fit test (predict_next), and its memory warm
+    const int64_t t1 = mono_ns();
+    if (policy_.predict_future(std::min(execute_steps_, policy_.horizon()), predicted_.data()) == InferStatus::ok) {
+      pass_ns_ = mono_ns() - t1;
+    }
+  }
   return dt;
 }
 
@@ -174,7 +180,7 @@ void InferenceWorker::handle(uint32_t request) noexcept {
   const RequestInfo info = channel_.info;
   if (decline_stale_cameras(q)) return;
   Chunk& c = channel_.mailbox.write_buffer();
-  observe(q, c);
+  observe(q, c, info);
   run_policy(q, c, info);
   // A delta chunk needs the state at the observation; without it the chunk is unusable.
   if (q.status != InferStatus::ok || (c.mode == ActionMode::delta_joints && !q.have_state)) {
@@ -201,8 +207,9 @@ bool InferenceWorker::decline_stale_cameras(Inference& q) noexcept {
   return true;
 }
 
-// The newest frames and joint state, and the chunk's header (its observation time is the oldest frame's).
-void InferenceWorker::observe(Inference& q, Chunk& c) noexcept {
+// The newest frames and joint state, and the chunk's header (its observation time is the oldest frame's; its E the
+// loop's, when the auto schedule executes the horizon's tail).
+void InferenceWorker::observe(Inference& q, Chunk& c, const RequestInfo& info) noexcept {
   cameras_.take_latest(q.views, q.stamps);
   hal::DualArmState st{};
   q.have_state = arm_.read_state(st);
@@ -212,7 +219,7 @@ void InferenceWorker::observe(Inference& q, Chunk& c) noexcept {
   c.t_request_ns = q.rec.t_request_ns;
   c.request = q.request;
   c.horizon = policy_.horizon();
-  c.execute_steps = execute_steps_;
+  c.execute_steps = info.execute_steps > 0 ? std::min(info.execute_steps, c.horizon) : execute_steps_;
   c.mode = policy_.config().action_mode;
   c.guidance = Chunk::Guidance::none;
   c.guide_rows = c.guide_delay = 0;
@@ -410,11 +417,19 @@ void InferenceWorker::predict_next(const Chunk& c, const RequestInfo& info, uint
   std::array<int, kMaxMonitorCandidates> ks{};
   const int wanted = candidate_offsets(choice.k, c.horizon, info.sync ? cfg_.monitor.sync_candidates : 1, ks.data());
   const size_t n = static_cast<size_t>(patches_) * static_cast<size_t>(feature_dim_);
-  const int64_t budget_end = c.t_ready_ns + static_cast<int64_t>(c.execute_steps) * cfg_.period_ns / 2;
+  // sync: the arms execute the chunk meanwhile, half of it is the budget; async: done before the next request is due.
+  const int64_t budget_end =
+      info.sync ? c.t_ready_ns + static_cast<int64_t>(c.execute_steps) * cfg_.period_ns / 2
+                : std::max(chunk_end_ns(c, cfg_.period_ns) - in.lead_ns, c.t_ready_ns + cfg_.period_ns);
   int done = 0;
-  for (int64_t pass_ns = 0; done < wanted; ++done) {
+  for (; done < wanted; ++done) {
     const int64_t t = mono_ns();
-    if (done > 0 && (t + pass_ns > budget_end || channel_.bell.value() != request ||
+    const bool first_fits = info.sync || pass_ns_ <= 0 || t + pass_ns_ <= budget_end;
+    if (done == 0 && !first_fits) {
+      monitor_skipped_.fetch_add(1, std::memory_order_relaxed);
+      break;
+    }
+    if (done > 0 && (t + pass_ns_ > budget_end || channel_.bell.value() != request ||
                      !running_.load(std::memory_order_acquire))) {
       break;
     }
@@ -422,9 +437,12 @@ void InferenceWorker::predict_next(const Chunk& c, const RequestInfo& info, uint
         InferStatus::ok) {
       break;
     }
-    pass_ns = mono_ns() - t;
+    pass_ns_ = mono_ns() - t;
   }
-  if (done == 0) return;
+  if (done == 0) {
+    pending_.valid = false;  // nothing predicted for this chunk: the next inference scores nothing
+    return;
+  }
   pending_.valid = true;
   pending_.sync = info.sync;
   pending_.chunk_id = c.id;

@@ -82,6 +82,8 @@ Result<RolloutReport> Rollout::run() {
   LoopConfig lcfg = cfg_.loop;
   lcfg.rt.lock_memory = false;  // done above
   lcfg.execute_steps = worker_->execute_steps();
+  // The horizon's tail is auto's to use only with the file's E; an --execute-steps the operator chose stays.
+  lcfg.tail_steps = cfg_.execute_steps > 0 ? 0 : policy_.horizon();
   const int64_t stamps[3] = {cameras_.newest_stamp_ns(0), cameras_.newest_stamp_ns(1), cameras_.newest_stamp_ns(2)};
   lcfg.start_ns = camera_aligned_start_ns(mono_ns() + 2 * period, stamps, 3, period);  // ticks midway between frames
   if (Status s = telemetry.start(lcfg.start_ns); !s) return s;
@@ -150,14 +152,16 @@ void Rollout::summarize(RolloutReport& rep, const Telemetry& telemetry, const Sa
   s.monitor_over = telemetry.monitor_over();
   s.surprise = percentiles(telemetry.surprise());
   s.monitor_held = rep.loop.monitor_held;
+  s.monitor_skipped = worker_->monitor_skipped();
   s.telemetry_dropped = telemetry.dropped();
   s.schedule = to_string(cfg_.loop.schedule);
-  s.final_mode = to_string(rep.loop.final_mode);
+  s.final_mode = rep.loop.final_tail ? "async_tail" : to_string(rep.loop.final_mode);
   s.rtc = cfg_.inference.rtc;
   s.guided_chunks = telemetry.guided_chunks();
   s.late_chunks = rep.loop.chunks_late;
   s.async_s = static_cast<double>(rep.loop.async_ticks) * static_cast<double>(period) * 1e-9;
   s.sync_s = static_cast<double>(rep.loop.sync_ticks) * static_cast<double>(period) * 1e-9;
+  s.tail_s = static_cast<double>(rep.loop.tail_ticks) * static_cast<double>(period) * 1e-9;
   s.mode_switches = rep.loop.mode_switches;
   s.settle_ticks = rep.loop.settle_ticks;
   s.sync_wait_ticks = rep.loop.sync_wait_ticks;

@@ -45,14 +45,20 @@ const char* to_string(TickState s) noexcept {
 
 namespace {
 
+bool is_schedule_event(WatchdogEventKind k) {
+  return k == WatchdogEventKind::schedule_sync || k == WatchdogEventKind::schedule_async ||
+         k == WatchdogEventKind::schedule_tail;
+}
+
 // The summary's schedule, motion, boundary and RTC lines (1 and 4 decimals).
 void summary_motion(std::ostream& out, const Summary& s) {
   std::ostringstream m;
   m.setf(std::ios::fixed);
   m.precision(1);
   m << "  schedule            " << s.schedule << (s.schedule == "auto" ? ", at the end " + s.final_mode : std::string())
-    << "; time per mode: async " << s.async_s << " s, sync " << s.sync_s << " s; mode switches " << s.mode_switches
-    << "\n";
+    << "; time per mode: async " << s.async_s << " s";
+  if (s.tail_s > 0) m << " (" << s.tail_s << " s of it with the horizon's tail)";
+  m << ", sync " << s.sync_s << " s; mode switches " << s.mode_switches << "\n";
   m << "  motion              duty cycle " << s.duty_cycle_pct << " % (ticks executing a chunk action), settle ticks "
     << s.settle_ticks << ", sync-wait ticks " << s.sync_wait_ticks << "\n";
   m.precision(4);
@@ -82,6 +88,10 @@ void summary_monitor(std::ostream& out, const Summary& s) {
     if (s.surprise.n > 0) {
       m << "; surprise p50 " << s.surprise.p50 << ", p90 " << s.surprise.p90 << ", max " << s.surprise.max;
     }
+    if (s.monitor_skipped > 0) {
+      m << "; " << s.monitor_skipped << " future passes skipped (async: the next request was due before one could "
+        << "end)";
+    }
     if (s.monitor_held) m << "; arms held by the monitor";
   }
   out << m.str() << "\n";
@@ -90,10 +100,10 @@ void summary_monitor(std::ostream& out, const Summary& s) {
 // One watchdog event: its time from the start, kind and what it carries (o: fixed, 3 decimals).
 void summary_event(std::ostream& o, const WatchdogEvent& e, int64_t start_ns) {
   o << "    " << (static_cast<double>(e.t_ns - start_ns) * 1e-9) << " s  " << to_string(e.kind);
-  if (e.kind == WatchdogEventKind::schedule_sync || e.kind == WatchdogEventKind::schedule_async) {
+  if (is_schedule_event(e.kind)) {
     o << "  inference p90 " << static_cast<double>(e.value_ns) * 1e-6 << " ms "
-      << (e.kind == WatchdogEventKind::schedule_sync ? "> async budget " : "< return threshold ")
-      << static_cast<double>(e.limit_ns) * 1e-6 << " ms\n";
+      << (e.value_ns > e.limit_ns ? "> budget " : "< return threshold ") << static_cast<double>(e.limit_ns) * 1e-6
+      << " ms\n";
     return;
   }
   if (e.kind == WatchdogEventKind::stop) o << " (" << to_string(e.reason) << ")";
@@ -304,7 +314,9 @@ void Telemetry::drain_ticks() noexcept {
             r.fault[1], r.feedback_age_us, r.work_us);
     for (float v : r.commanded) f.print(",%.6f", static_cast<double>(v));
     for (float v : r.measured) f.print(",%.6f", static_cast<double>(v));
-    f.print(",%s,", r.mode == 1 ? "sync" : "async");
+    f.print(",%s,", r.mode == TickRecord::kModeSync       ? "sync"
+                    : r.mode == TickRecord::kModeAsyncTail ? "async_tail"
+                                                           : "async");
     if (r.boundary_jump >= 0) f.print("%.6f", static_cast<double>(r.boundary_jump));
     f.print(",");
     if (r.boundary_deviation >= 0) f.print("%.6f", static_cast<double>(r.boundary_deviation));
@@ -381,13 +393,16 @@ void Telemetry::drain_events() noexcept {
       if (e.target_row >= 0) event_csv_.print("%d", e.target_row);
       event_csv_.print("\n");
     }
-    if (opt_.echo_schedule &&
-        (e.kind == WatchdogEventKind::schedule_sync || e.kind == WatchdogEventKind::schedule_async)) {
-      const bool to_sync = e.kind == WatchdogEventKind::schedule_sync;
-      std::fprintf(stderr, "lewam: %.3f s: schedule -> %s: inference p90 %.1f ms %s %.1f ms\n", sec(e.t_ns),
-                   to_sync ? "sync" : "async", static_cast<double>(e.value_ns) * 1e-6,
-                   to_sync ? "> async budget (E*P - P - margin)/2 =" : "< return threshold (hysteresis x budget) =",
-                   static_cast<double>(e.limit_ns) * 1e-6);
+    if (opt_.echo_schedule && is_schedule_event(e.kind)) {
+      const char* to = e.kind == WatchdogEventKind::schedule_sync    ? "sync"
+                       : e.kind == WatchdogEventKind::schedule_async ? "async"
+                                                                     : "async with the horizon's tail";
+      const char* why = e.value_ns <= e.limit_ns ? "< return threshold (hysteresis x budget) ="
+                        : e.kind == WatchdogEventKind::schedule_tail ? "> async budget (E*P - P - margin)/2 ="
+                        : e.limit_ns == opt_.async_budget_ns         ? "> async budget (E*P - P - margin)/2 ="
+                                                                     : "> tail budget (async with the tail moves less than sync) =";
+      std::fprintf(stderr, "lewam: %.3f s: schedule -> %s: inference p90 %.1f ms %s %.1f ms\n", sec(e.t_ns), to,
+                   static_cast<double>(e.value_ns) * 1e-6, why, static_cast<double>(e.limit_ns) * 1e-6);
     }
   }
 }

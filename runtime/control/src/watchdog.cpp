@@ -40,6 +40,7 @@ const char* to_string(WatchdogEventKind k) noexcept {
     case WatchdogEventKind::monitor_over: return "monitor_over";
     case WatchdogEventKind::monitor_hold: return "monitor_hold";
     case WatchdogEventKind::chunk_screened: return "chunk_screened";
+    case WatchdogEventKind::schedule_tail: return "schedule_tail";
   }
   return "unknown";
 }

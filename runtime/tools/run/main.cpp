@@ -113,13 +113,16 @@ Timing and watchdogs
   --duration S           planned rollout length, s (default 10; 0 = until the cap or a stop; at most the cap's range)
   --rollout-cap S        hard cap, s (default 180; 1..180 with --robot can, where it cannot be raised; up to 3600
                          with simulated arms): ends the rollout with the stop sequence
-  --execute-steps N      actions executed per chunk (default: the file's, 24 of 32)
+  --execute-steps N      actions executed per chunk (default: the file's, 24 of 32; auto may use all 32, see
+                         --schedule)
   --lead-margin MS       request the next chunk when the current one runs out within p90 latency + MS (default 50)
   --inference-timeout S  queue empty this long -> stop (default 1.0; the arms hold meanwhile)
   --schedule M           when inference runs: async (ahead of the chunk's end, delay-compensated), sync (after the
                          chunk's actions: hold, settle, infer, execute the new chunk from its arrival) or auto
-                         (default: async while the p90 latency <= (E*P - P - lead margin)/2, else sync, back below
-                         0.8 x that). A sync wait longer than max(--inference-timeout, 2 x p90) stops the rollout
+                         (default: async while the p90 latency <= (E*P - P - lead margin)/2; past that, unless
+                         --execute-steps was given, async executing each chunk to its horizon H while that moves the
+                         arms more than sync would (p90 <= 668 ms for E = 24, H = 32); else sync; back below 0.8 x
+                         each threshold). A sync wait longer than max(--inference-timeout, 2 x p90) stops the rollout
   --settle-speed R       sync: the arms count as settled when every joint moves slower than R rad/s (default 0.05)
   --settle-max S         sync: ask for the next chunk after S s of holding even if not settled (default 0.3)
   --rtc on|off           Real-Time Chunking: guide each new chunk toward the actions already committed (the rest

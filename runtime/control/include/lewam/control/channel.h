@@ -28,6 +28,7 @@ struct RequestInfo {
   uint32_t active_id = 0;        // chunk the loop executes now (0 = none)
   int64_t active_t0_ns = 0;      // time of that chunk's action 0 (t_obs for async chunks, the arrival tick for sync)
   hal::DualVector held{};        // the last commanded target (SI)
+  int execute_steps = 0;         // actions the loop will execute from the new chunk (0: the worker's own E)
 };
 
 struct ChunkChannel {

@@ -36,6 +36,10 @@ struct LoopConfig {
   ScheduleMode schedule = ScheduleMode::automatic;
   int execute_steps = 0;               // E of the chunks (Rollout fills it): the auto schedule's budget
   double auto_hysteresis = 0.8;        // auto: back to async when p90 < hysteresis × async budget
+  // auto: when the p90 is past the async budget of E, execute chunks up to this many actions (the horizon) in async
+  // while that moves the arms more than sync would (schedule.h tail_latency_budget_ns), before going sync.
+  // 0: never (Rollout fills it with the horizon unless the operator chose --execute-steps).
+  int tail_steps = 0;
   double settle_speed_rad_s = 0.05;    // sync: settled when the fastest joint moves slower (grippers excluded)
   int64_t settle_max_ns = 300'000'000; // sync: request anyway after this long holding
   // RTC: a guided chunk whose first executable row lies past its guided delay (an inference slower than the delay
@@ -66,6 +70,7 @@ struct LoopResult {
   // Schedule and motion (hold_ticks includes the sync ticks below).
   uint64_t settle_ticks = 0, sync_wait_ticks = 0;  // sync: holding until settled / waiting for the requested chunk
   uint64_t async_ticks = 0, sync_ticks = 0;        // ticks spent in each mode
+  uint64_t tail_ticks = 0;                          // of the async ones, with the horizon's tail
   uint64_t mode_switches = 0;
   uint64_t boundaries = 0;                          // executed chunk-to-chunk switches
   double max_jump_rad = 0;                          // largest joint jump at a boundary (before the safety layer)
@@ -75,6 +80,7 @@ struct LoopResult {
   bool monitor_held = false;      // --monitor hold latched
   uint64_t chunks_screened = 0;   // chunks refused whole by the worker's screening (events)
   ScheduleMode final_mode = ScheduleMode::async;
+  bool final_tail = false;  // final_mode async, executing the horizon's tail
   RtReport rt;
 };
 

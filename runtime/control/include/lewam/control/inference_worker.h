@@ -21,6 +21,10 @@
 // inference's own encoder output (Policy::observed_features), hands the score to the telemetry, the recorder and the
 // loop (channel.h), then runs the future pass for the chunk just published (Policy::predict_future at the offset k
 // of the frame the next inference is expected to encode). Both after the publish: the chunk never waits for them.
+// In async the future pass runs only when it ends before the loop's next request is due (the chunk's end less the
+// request lead; its duration is the last pass measured, the first in warm_up()), so it never delays a chunk: with
+// back-to-back requests (inference near the async budget) the monitor scores nothing, and says so (future passes
+// skipped). Sync passes fit while the arms execute the chunk.
 #pragma once
 
 #include <array>
@@ -92,6 +96,8 @@ class InferenceWorker {
   bool busy() const noexcept { return in_infer_.load(std::memory_order_acquire); }
   // Whether the future pass runs (a mode other than off, and a policy with a world model).
   bool monitor_active() const noexcept { return monitor_on_; }
+  // Future passes not run because the next request was due before one could end (async), since start().
+  uint64_t monitor_skipped() const noexcept { return monitor_skipped_.load(std::memory_order_relaxed); }
   // Off for the rest of the rollout after the policy refused a guidance (InferStatus::bad_guidance).
   bool rtc_active() const noexcept { return cfg_.rtc && !rtc_disabled_.load(std::memory_order_relaxed); }
   const RtReport& rt_report() const noexcept { return rt_; }
@@ -116,7 +122,7 @@ class InferenceWorker {
   };
   // The steps of handle(), in order (inference_worker.cpp).
   bool decline_stale_cameras(Inference& q) noexcept;
-  void observe(Inference& q, Chunk& c) noexcept;
+  void observe(Inference& q, Chunk& c, const RequestInfo& info) noexcept;
   void run_policy(Inference& q, Chunk& c, const RequestInfo& info) noexcept;
   void publish(Inference& q, Chunk& c, const RequestInfo& info) noexcept;
   void record(const Inference& q, const float* actions) noexcept;
@@ -157,6 +163,8 @@ class InferenceWorker {
   bool settle_measured_ = false;
   int64_t settle_estimate_ns_ = 0;
   uint32_t published_count_ = 0;
+  int64_t pass_ns_ = 0;  // the last future pass's duration (0: none measured)
+  std::atomic<uint64_t> monitor_skipped_{0};
   std::atomic<bool> rtc_disabled_{false};
   std::atomic<bool> running_{false}, in_infer_{false}, exited_{true};
   std::thread thread_;

@@ -7,9 +7,12 @@
 //          take the observation and infer while holding, execute the new chunk from action 0 timed from its
 //          arrival.
 //   auto   async while the measured latency can sustain it, sync otherwise, with hysteresis:
-//          serial inference keeps an async queue full only if  2·L + P + m <= E·P  (see async_latency_budget_ns).
+//          serial inference keeps an async queue full only if  2·L + P + m <= E·P  (see async_latency_budget_ns);
+//          past that, async executing the horizon's tail while that moves the arms more than sync would
+//          (tail_latency_budget_ns), then sync.
 #pragma once
 
+#include <cmath>
 #include <cstdint>
 #include <string_view>
 
@@ -41,25 +44,68 @@ inline int64_t async_latency_budget_ns(int execute_steps, int64_t period_ns, int
 // the choice is harmless. No camera stamp: earliest_ns.
 int64_t camera_aligned_start_ns(int64_t earliest_ns, const int64_t* stamps_ns, int n, int64_t period_ns) noexcept;
 
-// Hysteresis of the auto schedule: async → sync when p90 > budget; sync → async when p90 < hysteresis·budget.
+// Largest p90 latency at which async with the horizon's tail (each chunk executed to its last row, H of them) still
+// moves the arms at least as much as sync could. Past async_latency_budget_ns the requests go out back to back: one
+// at the tick that sees the previous chunk, so a cycle lasts about x = L + P, and a chunk is about x old when the loop
+// takes it (its frames are ~P/2 old at the request, and the ready chunk waits ~P/2 for the next tick). It runs until
+// t_obs + H·P, so the arms move for H·P − x of every x. Sync at best (settled in one tick) moves E·P of every
+// E·P + P + x. Equal where
+//     (H·P − x) / x  =  E·P / (E·P + P + x)   ⇔   x² + (2E + 1 − H)·P·x − H·(E + 1)·P² = 0,
+// and async with the tail moves more below it. H = 32, E = 24, P = 33.3 ms: L = 667.8 ms (52 % either way); at 0.5 s
+// the tail can move all the time (a cycle rounded up to whole ticks: 15 of 16), sync at most 59 %. Returns <= 0 when
+// no latency gives the tail the edge (H <= E).
+inline int64_t tail_latency_budget_ns(int horizon, int execute_steps, int64_t period_ns) noexcept {
+  if (horizon <= execute_steps || execute_steps <= 0 || period_ns <= 0) return 0;
+  const double p = static_cast<double>(period_ns), h = horizon, e = execute_steps;
+  const double b = (2.0 * e + 1.0 - h) * p, c = h * (e + 1.0) * p * p;
+  const double x = (-b + std::sqrt(b * b + 4.0 * c)) / 2.0;
+  return static_cast<int64_t>(x - p);
+}
+
+// The auto schedule's state machine, with hysteresis on every way back:
+//   async (the file's E)  → async with the horizon's tail  when p90 > budget (E) and p90 <= tail budget;
+//                         → sync                           when p90 > budget and above the tail budget too;
+//   async with the tail   → sync                           when p90 > tail budget;
+//                         → async                          when p90 < hysteresis · budget;
+//   sync                  → async                          when p90 < hysteresis · budget;
+//                         → async with the tail            when p90 < hysteresis · tail budget.
+// tail budget <= 0: no tail (an --execute-steps the operator chose, or E = H): async ⇄ sync as before.
 struct AutoSchedule {
   double hysteresis = 0.8;                 // (0, 1]: the return threshold as a share of the budget
   ScheduleMode current = ScheduleMode::async;
-  // Feeds the newest p90 (0 = not measured: no change). Returns true when `current` switched.
-  bool update(int64_t p90_ns, int64_t budget_ns) noexcept {
-    if (p90_ns <= 0) return false;
-    if (current == ScheduleMode::async && p90_ns > budget_ns) {
-      current = ScheduleMode::sync;
-      return true;
+  bool tail = false;                       // async with the horizon's tail (current == async)
+  enum class Switch : uint8_t { none, to_sync, to_async, to_tail };
+  // Feeds the newest p90 (0 = not measured: no change). Returns the switch made, if any.
+  Switch update(int64_t p90_ns, int64_t budget_ns, int64_t tail_budget_ns = 0) noexcept {
+    if (p90_ns <= 0) return Switch::none;
+    const bool tail_ok = tail_budget_ns > budget_ns;
+    if (current == ScheduleMode::async && !tail && p90_ns > budget_ns) {
+      if (tail_ok && p90_ns <= tail_budget_ns) return go(ScheduleMode::async, true);
+      return go(ScheduleMode::sync, false);
     }
-    if (current == ScheduleMode::sync && static_cast<double>(p90_ns) < hysteresis * static_cast<double>(budget_ns)) {
-      current = ScheduleMode::async;
-      return true;
+    if (current == ScheduleMode::async && tail) {
+      if (p90_ns > tail_budget_ns) return go(ScheduleMode::sync, false);
+      if (below(p90_ns, budget_ns)) return go(ScheduleMode::async, false);
+      return Switch::none;
     }
-    return false;
+    if (current == ScheduleMode::sync) {
+      if (below(p90_ns, budget_ns)) return go(ScheduleMode::async, false);
+      if (tail_ok && below(p90_ns, tail_budget_ns)) return go(ScheduleMode::async, true);
+    }
+    return Switch::none;
   }
   int64_t return_threshold_ns(int64_t budget_ns) const noexcept {
     return static_cast<int64_t>(hysteresis * static_cast<double>(budget_ns));
+  }
+
+ private:
+  bool below(int64_t p90_ns, int64_t budget_ns) const noexcept {
+    return static_cast<double>(p90_ns) < hysteresis * static_cast<double>(budget_ns);
+  }
+  Switch go(ScheduleMode m, bool t) noexcept {
+    current = m;
+    tail = t;
+    return m == ScheduleMode::sync ? Switch::to_sync : t ? Switch::to_tail : Switch::to_async;
   }
 };
 

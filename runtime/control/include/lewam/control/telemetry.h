@@ -5,7 +5,7 @@
 //
 // ticks.csv columns: t_s (since start), lateness_us, missed, queue_depth, chunk_id, action_index,
 //   state (run/hold/stop/settle/sync_wait), safety_flags, fault_left, fault_right, feedback_age_us, work_us,
-//   cmd_0..cmd_13, meas_0..meas_13 (SI: rad, gripper m), mode (async/sync), boundary_jump_rad,
+//   cmd_0..cmd_13, meas_0..meas_13 (SI: rad, gripper m), mode (async/async_tail/sync), boundary_jump_rad,
 //   boundary_deviation_rad (both empty: no boundary)
 // chunks.csv columns: chunk_id, t_obs_s, t_request_s, t_start_s, t_ready_s, latency_ms, status (ok / policy_error /
 //   camera_stale / screened), guidance (none / async_prefix / sync_hold), guide_rows, guide_delay, then the
@@ -50,7 +50,8 @@ struct TickRecord {
   uint8_t fault[2] = {0, 0};
   int32_t work_us = 0;          // time spent in the tick (wake-up to end of the HAL command); the budget is 1 period
   int32_t feedback_age_us = -1; // age of the older of the two arms' newest joint feedback at this tick
-  uint8_t mode = 0;             // ScheduleMode in force (async 0 / sync 1)
+  static constexpr uint8_t kModeAsync = 0, kModeSync = 1, kModeAsyncTail = 2;
+  uint8_t mode = kModeAsync;    // in force: async, sync, or async executing the horizon's tail (ticks.csv async_tail)
   float boundary_jump = -1.0f;  // >= 0: first action of a new chunk; largest joint change from the previous action (rad)
   float boundary_deviation = -1.0f;  // ... and from the old chunk's action for this tick (what RTC makes small)
   float commanded[14] = {};
@@ -97,6 +98,7 @@ struct Summary {
   std::string monitor = "off";   // off / log / hold / stop
   double monitor_threshold = -1; // < 0: none
   uint64_t monitor_scored = 0, monitor_not_comparable = 0, monitor_over = 0;
+  uint64_t monitor_skipped = 0;  // async future passes skipped: the next request was due before one could end
   Percentiles surprise;          // of the comparable scores
   bool monitor_held = false;
   uint64_t telemetry_dropped = 0;
@@ -107,6 +109,7 @@ struct Summary {
   uint64_t guided_chunks = 0;
   uint64_t late_chunks = 0;           // guided chunks dropped for arriving past their guided prefix (re-requested)
   double async_s = 0, sync_s = 0;     // time per mode
+  double tail_s = 0;                  // of async_s, executing the horizon's tail (auto)
   uint64_t mode_switches = 0;
   uint64_t settle_ticks = 0, sync_wait_ticks = 0;
   double duty_cycle_pct = 0;          // share of ticks that executed a chunk action

@@ -56,11 +56,13 @@ enum class WatchdogEventKind : uint8_t {
   camera_fresh,
   stop,                // any stop (reason in the event)
   geometry,            // a target failed the safety geometry check (arm, link, other_link, distance_m)
-  schedule_sync,       // the auto schedule went sync (value = p90 latency, limit = async budget)
-  schedule_async,      // the auto schedule went back to async (value = p90, limit = return threshold)
+  schedule_sync,       // the auto schedule went sync (value = p90 latency, limit = the async or tail budget)
+  schedule_async,      // the auto schedule went back to plain async (value = p90, limit = return threshold)
   monitor_over,        // a comparable world-model surprise above the threshold (score, threshold)
   monitor_hold,        // --monitor hold latched: the arms hold from here on
   chunk_screened,      // a chunk refused whole before its first action (a future target failed the screening)
+  schedule_tail,       // the auto schedule went async with the horizon's tail (value = p90; limit = the async
+                       // budget it exceeded, or the tail budget's return threshold it fell below, coming from sync)
 };
 const char* to_string(WatchdogEventKind k) noexcept;
 
