@@ -20,13 +20,15 @@ sysroot="${LEWAM_ARM64_SYSROOT:-/opt/lewam/sysroot-arm64}"
 host_pkgs=(crossbuild-essential-arm64 qemu-user mmdebstrap dpkg-dev file binutils-aarch64-linux-gnu)
 # arm64 packages unpacked into the sysroot (their dependencies come along). OpenCV: only the four modules the
 # project uses; libopencv-dev itself (CMake config) would drag in every module (1.1 GB instead of 0.66 GB, +50 s),
-# so toolchain/cmake/arm64-opencv/OpenCVConfig.cmake describes the four modules instead.
+# so toolchain/cmake/arm64-opencv/OpenCVConfig.cmake describes the four modules instead. Python: the headers and
+# pybind11 for the arm64 lewam module, the arm64 interpreter with NumPy and pytest for its tests under qemu.
 sysroot_pkgs=(
   libc6-dev libstdc++-12-dev
   libeigen3-dev nlohmann-json3-dev
   libgtest-dev libgmock-dev libbenchmark-dev
   libegl-dev libgles-dev
   libopencv-core-dev libopencv-imgproc-dev libopencv-imgcodecs-dev libopencv-videoio-dev
+  libpython3.11-dev pybind11-dev python3.11 python3-numpy python3-pytest
 )
 # qemu-user-binfmt is deliberately NOT installed: binfmt_misc registrations are machine-wide (not per container),
 # and every arm64 program we run goes through CMAKE_CROSSCOMPILING_EMULATOR explicitly.
@@ -80,8 +82,13 @@ else
   for lib in blas/libblas.so.3 lapack/liblapack.so.3; do
     if [[ -e "$multi/$lib" && ! -e "$multi/$(basename "$lib")" ]]; then ln -s "$lib" "$multi/$(basename "$lib")"; fi
   done
+  # 3. py3compile (python3's maintainer script) would have byte-compiled the arm64 Python packages; without it every
+  #    interpreter start under qemu compiles NumPy and pytest again (5 s). The host's Python 3.11 writes the same
+  #    bytecode (the .pyc depends on the version, not the machine).
+  python3.11 -m compileall -q -j 0 "$tmp/usr/lib/python3.11" "$tmp/usr/lib/python3/dist-packages" >/dev/null || true
   # Prove it is usable before we swap it in: the dynamic loader and libstdc++ must be there.
-  for f in lib/ld-linux-aarch64.so.1 usr/lib/aarch64-linux-gnu/libstdc++.so.6 usr/include/opencv4/opencv2/core.hpp; do
+  for f in lib/ld-linux-aarch64.so.1 usr/lib/aarch64-linux-gnu/libstdc++.so.6 usr/include/opencv4/opencv2/core.hpp \
+           usr/include/python3.11/Python.h usr/bin/python3.11; do
     [[ -e "$tmp/$f" ]] || { echo "install-cross: sysroot incomplete, $f missing" >&2; exit 1; }
   done
   echo "$want" > "$tmp/.lewam-sysroot"

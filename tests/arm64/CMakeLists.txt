@@ -8,8 +8,8 @@
 #   arm64.infer_arm64_weights  arm64 lewam-infer, arm64-exported demo.lwm  vs host actions (exporter + runtime)
 #   arm64.bench                arm64 lewam-bench on the tiny demo model: runs, prints its (emulated) figures,
 #                              and, once lewam-bench has --actions-out, matches the host's actions
-#   arm64.package_deb          the arm64 .deb (cmake --build --target package first): metadata, files (CLIs,
-#                              libraries, headers, CMake package), ELF machine, DT_NEEDED vs Depends
+#   arm64.package_deb          the arm64 .deb (cmake --build --target package first): metadata, files (CLIs, the
+#                              Python package, libraries, headers, CMake package), ELF machine, DT_NEEDED vs Depends
 # The host reference folder is LEWAM_HOST_REFERENCE_DIR (default: the release preset's build/release/arm64-ref);
 # without it the arm64 tests FAIL (they do not skip). Emulated timings are not performance numbers.
 find_program(LEWAM_HOST_PYTHON NAMES python3 PATHS /usr/bin NO_DEFAULT_PATH NO_CMAKE_FIND_ROOT_PATH
@@ -52,5 +52,6 @@ set_tests_properties(arm64.bench PROPERTIES LABELS "arm64" TIMEOUT 300)
 # libraries, the headers and the CMake package config must be in it (LewamPackaging.cmake, LewamInstall.cmake).
 add_test(NAME arm64.package_deb
          COMMAND ${LEWAM_HOST_PYTHON} ${check} deb --dir ${CMAKE_BINARY_DIR}/package --arch arm64
-                 --bins ${LEWAM_CLI_TARGETS} --files ${LEWAM_PACKAGE_FILES})
+                 --bins ${LEWAM_CLI_TARGETS} --files ${LEWAM_PACKAGE_FILES}
+                 --python-module $<$<TARGET_EXISTS:_lewam>:$<TARGET_FILE_NAME:_lewam>>)
 set_tests_properties(arm64.package_deb PROPERTIES LABELS "arm64" TIMEOUT 60)

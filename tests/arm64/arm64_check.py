@@ -282,8 +282,16 @@ def cmd_deb(a):
         if re.search(r"^\[Install\]", unit, re.M):
             fail("lewam-run.service has an [Install] section: it must not be enabled to start at boot")
         machine = {"arm64": "AArch64", "amd64": "X86-64"}[a.arch]
-        for b in a.bins:
-            path = os.path.join(tmp, "usr/bin", b)
+        elves = [(b, os.path.join(tmp, "usr/bin", b)) for b in a.bins]
+        if a.python_module:
+            pkg = "usr/lib/python3/dist-packages/lewam"
+            for f in ("__init__.py", "robotwin.py", a.python_module):
+                if not os.path.isfile(os.path.join(tmp, pkg, f)):
+                    fail(f"the Python package lacks /{pkg}/{f}")
+            if "python3-numpy" not in fields.get("Recommends", ""):
+                fail(f"Recommends lacks python3-numpy: {fields.get('Recommends')}")
+            elves.append((a.python_module, os.path.join(tmp, pkg, a.python_module)))
+        for b, path in elves:
             hdr = subprocess.run(["readelf", "-h", path], stdout=subprocess.PIPE, text=True, check=True).stdout
             if machine not in hdr:
                 fail(f"{b}: not an {machine} ELF:\n{hdr}")
@@ -327,6 +335,8 @@ def main():
     p.add_argument("--arch", required=True)
     p.add_argument("--bins", nargs="*", default=[])
     p.add_argument("--files", nargs="*", default=[], help="more paths the package must hold, relative to /usr")
+    p.add_argument("--python-module", default="",
+                   help="file name of the lewam native module the package must hold in dist-packages/lewam")
     a = ap.parse_args()
     {"host-reference": cmd_host_reference, "infer": cmd_infer, "bench": cmd_bench, "deb": cmd_deb}[a.cmd](a)
 

@@ -1,8 +1,10 @@
 """Shared fixtures of the lewam Python tests. ctest (tests/python/CMakeLists.txt) sets LEWAM_BUILD_DIR to the build
 tree whose python/ folder holds the package, whose bin/ holds lewam-infer / lewam-export and whose
-share/lewam/demo.lwm is the demo model."""
+share/lewam/demo.lwm is the demo model. In a cross build the tests run on the target's interpreter under qemu, and
+LEWAM_TOOL_EMULATOR (the emulator command line) is put in front of every tool from that bin/ folder."""
 import os
 from pathlib import Path
+import shlex
 import subprocess
 
 import numpy as np
@@ -32,8 +34,14 @@ def tool():
     return path
 
 
+EMULATOR = shlex.split(os.environ.get("LEWAM_TOOL_EMULATOR", ""))
+
+
 def run(cmd, **kw):
-    return subprocess.run([str(c) for c in cmd], capture_output=True, text=True, check=False, **kw)
+    cmd = [str(c) for c in cmd]
+    if EMULATOR and cmd and cmd[0].startswith(str(BUILD / "bin") + os.sep):
+        cmd = EMULATOR + cmd
+    return subprocess.run(cmd, capture_output=True, text=True, check=False, **kw)
 
 
 def images(seed, width=128, height=96):

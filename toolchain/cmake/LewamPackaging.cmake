@@ -11,7 +11,7 @@
 #   /usr/share/lewam/lewam-run.default             copied to /etc/default/lewam-run by postinst if absent
 #   /usr/share/lewam/lewam.limits.conf             copied to /etc/security/limits.d/lewam.conf by postinst if absent
 #   /usr/share/doc/lewam/*.md, README.md
-#   /usr/lib/python3/dist-packages/lewam/          the lewam Python package (runtime/python; not in cross builds)
+#   /usr/lib/python3/dist-packages/lewam/          the lewam Python package (runtime/python)
 set(LEWAM_CLI_TARGETS lewam-run lewam-infer lewam-export lewam-bench lewam-replay lewam-piper lewam-fake-piper)
 set(_lewam_pkg_dir ${PROJECT_SOURCE_DIR}/toolchain/packaging)
 
@@ -145,7 +145,7 @@ set(CPACK_DEBIAN_PACKAGE_DEPENDS "${LEWAM_DEB_DEPENDS}")
 # The -dev packages are what find_package(lewam) needs to build a program against the installed CMake package.
 set(CPACK_DEBIAN_PACKAGE_SUGGESTS "can-utils, v4l-utils, cmake, g++, pkg-config, libeigen3-dev, nlohmann-json3-dev, ")
 string(APPEND CPACK_DEBIAN_PACKAGE_SUGGESTS "libopencv-dev, libegl-dev, libgles-dev")
-# The lewam Python package (/usr/lib/python3/dist-packages/lewam, host builds only) runs on Debian's python3 and
+# The lewam Python package (/usr/lib/python3/dist-packages/lewam) runs on Debian's python3 and
 # NumPy; the robot program itself needs neither, so they are recommended, not required.
 if(TARGET _lewam)
   set(CPACK_DEBIAN_PACKAGE_RECOMMENDS "python3 (>= 3.11), python3 (<< 3.12), python3-numpy")
