@@ -156,3 +156,38 @@ TEST(Telemetry, RolloutReportsEveryFileItCouldNotWrite) {
   EXPECT_NE(text.find("summary.txt"), std::string::npos) << text;
   EXPECT_GT(slurp(dir + "/ticks.csv").size(), 1000u);
 }
+
+namespace lewam::control {
+namespace {
+
+// Holds of at most two ticks (async with the horizon's tail holds one per cycle) are counted in the summary, not
+// listed; a longer hold and its resume are listed.
+TEST(Telemetry, SummaryCountsBriefHoldsAndListsLongOnes) {
+  constexpr int64_t S = 1'000'000'000;
+  Summary s;
+  s.start_ns = 10 * S;
+  s.period_ns = 33'333'333;
+  auto ev = [](WatchdogEventKind k, int64_t t, int64_t ref) {
+    WatchdogEvent e{};
+    e.kind = k;
+    e.t_ns = t;
+    e.reference_ns = ref;
+    return e;
+  };
+  s.events = {ev(WatchdogEventKind::inference_hold, 11 * S, 11 * S),
+              ev(WatchdogEventKind::inference_resumed, 11 * S + 33'400'000, 11 * S),   // one tick
+              ev(WatchdogEventKind::inference_hold, 12 * S, 12 * S),
+              ev(WatchdogEventKind::inference_resumed, 12 * S + 66'600'000, 12 * S),   // two ticks
+              ev(WatchdogEventKind::inference_hold, 13 * S, 13 * S),
+              ev(WatchdogEventKind::inference_resumed, 13 * S + 500'000'000, 13 * S)};  // 15 ticks: listed
+  const std::string text = s.to_text();
+  EXPECT_NE(text.find("watchdog events     6 (2 inference holds of at most two ticks and their resumes not listed"),
+            std::string::npos) << text;
+  EXPECT_EQ(text.find("1.000 s  inference_hold"), std::string::npos) << text;
+  EXPECT_EQ(text.find("2.000 s  inference_hold"), std::string::npos) << text;
+  EXPECT_NE(text.find("3.000 s  inference_hold"), std::string::npos) << text;
+  EXPECT_NE(text.find("3.500 s  inference_resumed"), std::string::npos) << text;
+}
+
+}  // namespace
+}  // namespace lewam::control

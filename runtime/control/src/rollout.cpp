@@ -162,6 +162,7 @@ void Rollout::summarize(RolloutReport& rep, const Telemetry& telemetry, const Sa
   s.async_s = static_cast<double>(rep.loop.async_ticks) * static_cast<double>(period) * 1e-9;
   s.sync_s = static_cast<double>(rep.loop.sync_ticks) * static_cast<double>(period) * 1e-9;
   s.tail_s = static_cast<double>(rep.loop.tail_ticks) * static_cast<double>(period) * 1e-9;
+  s.period_ns = period;
   s.mode_switches = rep.loop.mode_switches;
   s.settle_ticks = rep.loop.settle_ticks;
   s.sync_wait_ticks = rep.loop.sync_wait_ticks;

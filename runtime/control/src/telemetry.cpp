@@ -152,8 +152,27 @@ std::string Summary::to_text() const {
   summary_monitor(o, *this);
   if (telemetry_dropped) o << "  telemetry dropped   " << telemetry_dropped << " records\n";
   if (!telemetry_error.empty()) o << "  telemetry           FAILED: " << telemetry_error << "\n";
-  o << "  watchdog events     " << events.size() << "\n";
-  for (const auto& e : events) summary_event(o, e, start_ns);
+  // A hold of at most two ticks and its resume (async with the horizon's tail holds a tick per cycle by design) are
+  // counted, not listed; events.csv has every event.
+  std::vector<int64_t> brief;  // reference_ns (the hold's start) of the brief holds
+  for (const auto& e : events) {
+    if (e.kind == WatchdogEventKind::inference_resumed && e.t_ns - e.reference_ns <= 2 * period_ns) {
+      brief.push_back(e.reference_ns);
+    }
+  }
+  auto is_brief = [&](const WatchdogEvent& e) {
+    return (e.kind == WatchdogEventKind::inference_hold || e.kind == WatchdogEventKind::inference_resumed) &&
+           std::binary_search(brief.begin(), brief.end(), e.reference_ns);
+  };
+  o << "  watchdog events     " << events.size();
+  if (!brief.empty()) {
+    o << " (" << brief.size() << " inference holds of at most two ticks and their resumes not listed; events.csv "
+      << "has them)";
+  }
+  o << "\n";
+  for (const auto& e : events) {
+    if (!is_brief(e)) summary_event(o, e, start_ns);
+  }
   if (!rt_report.empty()) o << rt_report;
   return o.str();
 }

@@ -110,6 +110,7 @@ struct Summary {
   uint64_t late_chunks = 0;           // guided chunks dropped for arriving past their guided prefix (re-requested)
   double async_s = 0, sync_s = 0;     // time per mode
   double tail_s = 0;                  // of async_s, executing the horizon's tail (auto)
+  int64_t period_ns = 33'333'333;     // the loop's (to_text lists holds longer than two periods)
   uint64_t mode_switches = 0;
   uint64_t settle_ticks = 0, sync_wait_ticks = 0;
   double duty_cycle_pct = 0;          // share of ticks that executed a chunk action
