@@ -531,7 +531,7 @@ TEST(MonitorRollout, AsyncSkipsAFuturePassThatWouldDelayTheNextRequest) {
   EXPECT_GE(s.chunks_published, 10u);
   EXPECT_GE(s.monitor_skipped + 1, s.chunks_published);  // every one (the warm-up's pass measured the duration)
   EXPECT_EQ(s.monitor_scored, 0u);
-  EXPECT_EQ(policy.futures(), 1u);  // the warm-up's only
+  EXPECT_EQ(policy.futures(), 2u);  // the warm-up's two only
   EXPECT_LT(s.hold_ticks, 10u);  // the wait for the first chunk only (of 90 ticks)
   EXPECT_EQ(s.chunks_skipped, 0u);
   EXPECT_NE(s.to_text().find("future passes skipped"), std::string::npos);

@@ -83,11 +83,11 @@ Result<int64_t> InferenceWorker::warm_up() {
     return Status::error("warm-up inference failed: " + why);
   }
   note_latency(dt);
-  if (monitor_on_) {  // the future pass's duration, for the async fit test (predict_next), and its memory warm
+  // The future pass's duration, for the async fit test (predict_next): twice, as the first touches cold memory.
+  for (int i = 0; monitor_on_ && i < 2; ++i) {
     const int64_t t1 = mono_ns();
-    if (policy_.predict_future(std::min(execute_steps_, policy_.horizon()), predicted_.data()) == InferStatus::ok) {
-      pass_ns_ = mono_ns() - t1;
-    }
+    if (policy_.predict_future(std::min(execute_steps_, policy_.horizon()), predicted_.data()) != InferStatus::ok) break;
+    note_pass(mono_ns() - t1);
   }
   return dt;
 }
@@ -393,6 +393,23 @@ void InferenceWorker::score_previous(const Chunk& c, const RequestInfo& info, Ch
   channel_.monitor_over.fetch_add(1, std::memory_order_release);
 }
 
+void InferenceWorker::note_pass(int64_t ns) noexcept {
+  pass_ns_[pass_next_] = ns;
+  pass_next_ = (pass_next_ + 1) % pass_ns_.size();
+}
+
+int64_t InferenceWorker::pass_estimate_ns() const noexcept {
+  std::array<int64_t, 5> v{};
+  size_t n = 0;
+  for (int64_t p : pass_ns_) {  // insertion into sorted v[0, n)
+    if (p <= 0) continue;
+    size_t i = n++;
+    for (; i > 0 && v[i - 1] > p; --i) v[i] = v[i - 1];
+    v[i] = p;
+  }
+  return n == 0 ? 0 : v[(n - 1) / 2];  // the lower median: of the warm-up's two, the warm one
+}
+
 // The future pass for the chunk just published, at the offset of the frame the next inference is expected to
 // encode (monitor.h choose_offset), every monitor.every-th chunk. sync: more candidates around it (monitor.h
 // candidate_offsets) while the arms execute, each only when the time since the chunk was ready plus one more pass
@@ -424,12 +441,13 @@ void InferenceWorker::predict_next(const Chunk& c, const RequestInfo& info, uint
   int done = 0;
   for (; done < wanted; ++done) {
     const int64_t t = mono_ns();
-    const bool first_fits = info.sync || pass_ns_ <= 0 || t + pass_ns_ <= budget_end;
+    const int64_t pass_ns = pass_estimate_ns();
+    const bool first_fits = info.sync || pass_ns <= 0 || t + pass_ns <= budget_end;
     if (done == 0 && !first_fits) {
       monitor_skipped_.fetch_add(1, std::memory_order_relaxed);
       break;
     }
-    if (done > 0 && (t + pass_ns_ > budget_end || channel_.bell.value() != request ||
+    if (done > 0 && (t + pass_ns > budget_end || channel_.bell.value() != request ||
                      !running_.load(std::memory_order_acquire))) {
       break;
     }
@@ -437,7 +455,7 @@ void InferenceWorker::predict_next(const Chunk& c, const RequestInfo& info, uint
         InferStatus::ok) {
       break;
     }
-    pass_ns_ = mono_ns() - t;
+    note_pass(mono_ns() - t);
   }
   if (done == 0) {
     pending_.valid = false;  // nothing predicted for this chunk: the next inference scores nothing

@@ -22,9 +22,9 @@
 // loop (channel.h), then runs the future pass for the chunk just published (Policy::predict_future at the offset k
 // of the frame the next inference is expected to encode). Both after the publish: the chunk never waits for them.
 // In async the future pass runs only when it ends before the loop's next request is due (the chunk's end less the
-// request lead; its duration is the last pass measured, the first in warm_up()), so it never delays a chunk: with
-// back-to-back requests (inference near the async budget) the monitor scores nothing, and says so (future passes
-// skipped). Sync passes fit while the arms execute the chunk.
+// request lead; its duration the median of the last passes measured, the first in warm_up()), so it never delays a
+// chunk: with back-to-back requests (inference near the async budget) the monitor scores nothing, and says so
+// (future passes skipped). Sync passes fit while the arms execute the chunk.
 #pragma once
 
 #include <array>
@@ -163,7 +163,12 @@ class InferenceWorker {
   bool settle_measured_ = false;
   int64_t settle_estimate_ns_ = 0;
   uint32_t published_count_ = 0;
-  int64_t pass_ns_ = 0;  // the last future pass's duration (0: none measured)
+  // The last future passes' durations (0: none yet); the async fit test takes their median, so one slow pass does
+  // not keep the monitor from ever trying again.
+  std::array<int64_t, 5> pass_ns_{};
+  size_t pass_next_ = 0;
+  void note_pass(int64_t ns) noexcept;
+  int64_t pass_estimate_ns() const noexcept;
   std::atomic<uint64_t> monitor_skipped_{0};
   std::atomic<bool> rtc_disabled_{false};
   std::atomic<bool> running_{false}, in_infer_{false}, exited_{true};
