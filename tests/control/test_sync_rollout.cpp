@@ -327,7 +327,7 @@ TEST(Auto, StartsSyncWhenTheWarmUpLatencyIsAlreadyTooSlow) {
 }
 
 // Between the two budgets auto stays async and executes the horizon's tail: with E = 24 a 420 ms inference leaves
-// the arms holding about 30 % of every cycle; with the 32 rows, about none.
+// the arms holding about a quarter of every cycle; with the 32 rows, about none.
 TEST(Auto, ExecutesTheHorizonsTailWhenTheFilesStepsCannotSustainAsync) {
   FakePolicy policy(FakePolicyConfig{.latency_ns = 420 * MS});
   FakeArmSystem arm(arm_at_base());
@@ -351,7 +351,7 @@ TEST(Auto, ExecutesTheHorizonsTailWhenTheFilesStepsCannotSustainAsync) {
   EXPECT_LT(s.sync_s, 0.05);
   EXPECT_EQ(s.chunks_skipped, 0u);
   EXPECT_GE(s.chunks_used, 8u);
-  // Only the wait for the first chunk (13 ticks of 180) and at most a tick per cycle hold; E = 24 would hold ~30 %.
+  // Only the wait for the first chunk (13 ticks of 180) and at most a tick per cycle hold; E = 24 would hold ~23 %.
   EXPECT_GT(s.duty_cycle_pct, 85.0);
   EXPECT_NE(s.to_text().find("s of it with the horizon's tail"), std::string::npos);
   EXPECT_NE(s.to_text().find("schedule_tail  inference p90"), std::string::npos);
