@@ -608,7 +608,12 @@ void PolicyImpl::euler(StageCapture* cap, const ChunkGuidance* guidance) {
       be_->guided_update(xs, v, whole(Buf::guide_target, A_), whole(Buf::guide_weight, 1), H_, A_, sigma, g, dt);
     }
     const int64_t ns = stage_end(t0);
-    if (part_ns) part_ns[static_cast<size_t>(EulerPart::action_out)] += ns_since(t_out);
+    // action_out ends where the step does (one clock read for both): a read of its own, after the step's, let the
+    // parts add up to more than the steps (seen under ASan, 16 µs over 7 ms).
+    if (part_ns) {
+      part_ns[static_cast<size_t>(EulerPart::action_out)] +=
+          ns - std::chrono::duration_cast<std::chrono::nanoseconds>(t_out - t0).count();
+    }
     if (k < 64) timings_.step_ns[k] = ns;
     timings_.steps_ns += ns;
   }
