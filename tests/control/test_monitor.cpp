@@ -23,6 +23,7 @@
 #include "lewam/format/weight_file.h"
 #include "lewam/geometry/arm_geometry.h"
 #include "rollout_fixture.h"
+#include "../common/temp_files.h"
 
 using namespace lewam;
 using namespace lewam::control;
@@ -39,6 +40,7 @@ std::string fresh_dir(const std::string& name) {
   const std::string d = ::testing::TempDir() + "lewam_mon_" + name + "_" + std::to_string(::getpid());
   fs::remove_all(d);
   fs::create_directories(d);
+  lewam::test::remove_at_exit(d, true);
   return d;
 }
 

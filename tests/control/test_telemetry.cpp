@@ -19,6 +19,7 @@
 #include "lewam/control/telemetry.h"
 #include "lewam/control/timing_plot.h"
 #include "rollout_fixture.h"
+#include "../common/temp_files.h"
 
 using namespace lewam;
 using namespace lewam::control;
@@ -33,6 +34,7 @@ std::string folder(const std::string& name, std::initializer_list<const char*> f
   const std::string dir = ::testing::TempDir() + "lewam_telemetry_" + std::to_string(::getpid()) + "_" + name;
   std::filesystem::remove_all(dir);
   std::filesystem::create_directories(dir);
+  remove_at_exit(dir, true);
   for (const char* f : full) std::filesystem::create_symlink("/dev/full", dir + "/" + f);
   return dir;
 }

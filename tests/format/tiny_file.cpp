@@ -8,6 +8,7 @@
 #include <stdexcept>
 
 #include "lewam/format/panel16.h"
+#include "temp_files.h"
 
 namespace lewam::format::test {
 
@@ -80,9 +81,11 @@ std::map<std::string, std::vector<uint8_t>> write_tiny_file(const std::string& p
 
 std::string temp_path(const std::string& stem) {
   static int counter = 0;
-  return (std::filesystem::temp_directory_path() /
-          ("lewam_" + stem + "_" + std::to_string(getpid()) + "_" + std::to_string(counter++) + ".lwm"))
-      .string();
+  std::string p = (std::filesystem::temp_directory_path() /
+                   ("lewam_" + stem + "_" + std::to_string(getpid()) + "_" + std::to_string(counter++) + ".lwm"))
+                      .string();
+  lewam::test::remove_at_exit(p);
+  return p;
 }
 
 std::vector<uint8_t> read_bytes(const std::string& path) {

@@ -18,6 +18,7 @@ lewam_gtest(lewam_world_model_test "model." "sanitize;tsan")
 # Hostile weight files (NaN/Inf that pass the checksums, bad action stats) and a file changing under a policy.
 add_executable(lewam_hostile_weights_test test_hostile_weights.cpp ${PROJECT_SOURCE_DIR}/tests/format/tiny_file.cpp)
 target_link_libraries(lewam_hostile_weights_test PRIVATE lewam_model lewam_exporter GTest::gtest_main)
+target_include_directories(lewam_hostile_weights_test PRIVATE ${PROJECT_SOURCE_DIR}/tests/common)  # temp_files.h
 lewam_target_defaults(lewam_hostile_weights_test)
 lewam_gtest(lewam_hostile_weights_test "model." "sanitize")
 

@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "alloc_counter.h"
+#include "temp_files.h"
 #include "without_head.h"
 #include "lewam/exporter/export.h"
 #include "lewam/policy.h"
@@ -34,6 +35,7 @@ std::string tiny_model(lewam::WeightDtype dtype, bool head) {
                                                                                    : "f32") +
                                   (head ? "_head.lwm" : "_nohead.lwm"));
   if (::access(p.c_str(), R_OK) == 0) return p;
+  lewam::test::remove_at_exit(p);
   auto ck = lewam::exporter::make_synthetic_checkpoint(lewam::exporter::SyntheticKind::tiny, 7);
   if (!head) ck.tensors = std::make_unique<WithoutHead>(std::move(ck.tensors));
   lewam::exporter::ExportOptions opt;
