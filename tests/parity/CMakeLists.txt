@@ -143,3 +143,16 @@ foreach(cfg IN LISTS LEWAM_PARITY_CONFIGS)
                          LABELS "parity" TIMEOUT 300)
   endif()
 endforeach()
+
+# Parity at the real model's sizes (not in ctest: ~15 GB of disk, ~10 GB of memory, 30-60 minutes on two cores):
+# `cmake --build build/release --target parity-full` writes the full-size case (configs/full_size.json) into
+# ${CMAKE_BINARY_DIR}/parity-full once and compares f32, bf16 and int8 on every kernel path and GLES, the world
+# model's offsets included (full_size.py).
+if(NOT CMAKE_CROSSCOMPILING)
+  add_custom_target(parity-full
+    COMMAND ${py} ${CMAKE_CURRENT_SOURCE_DIR}/full_size.py --case ${CMAKE_BINARY_DIR}/parity-full
+            --export $<TARGET_FILE:lewam-export> --infer $<TARGET_FILE:lewam-infer>
+    DEPENDS lewam-export lewam-infer
+    USES_TERMINAL
+    COMMENT "parity at full size: oracle vs runtime on a 1.03 B-parameter random checkpoint")
+endif()

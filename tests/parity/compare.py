@@ -49,6 +49,13 @@ FLIP_BULK, FLIP_FRACTION, FLIP_MAX = 1e-4, 0.9, 5e-2
 # (measured: a 3e-6 relative nudge of Z0 moves the oracle's own b_uneven_3x3 future_k3 by 6.8e-3 of its scale). Such a
 # stage still passes when it is within FLIP_MAX and more than half of the case's future stages meet the int8 bound
 # (or the flip rule): the graph wiring they share is then the oracle's, and only one stage's roundings landed apart.
+# A case deep enough that flips cascade (the full-size one: thousands per encoder pass, each spread by the attention
+# to every token) also has <expected>_int8_alt/: the same oracle with its fp32 products summed in another order
+# (make_case.py, lewam_ref.FAST_FLOAT). There each int8 stage's bound is max(the int8 bound, SPREAD_X x how far that
+# second oracle lands from the first): the runtime's order is one more valid order, so it may land as far (measured:
+# at most 1.15x). This only shows that nothing grows beyond flip noise; the exactness check at that size is
+# int8_blocks.py, block by block from the runtime's own inputs.
+SPREAD_X = 2.0
 
 
 def within_fraction(got, exp, tol):
@@ -65,6 +72,18 @@ def verdict(got, exp, mode, bound, err, scale, bad):
         if frac >= FLIP_FRACTION:
             return True, f"  [one-LSB flip: {100 * frac:.1f} % of the elements within {FLIP_BULK:g}]"
     return False, ""
+
+
+def stage_bound(args, int8_suffix, stage, exp, bound):
+    """(bound, note): the mode's bound, or for int8 where the case has <expected>_int8_alt/ the spread rule above."""
+    if args.mode != "int8":
+        return bound, ""
+    p = os.path.join(args.case_dir, args.expected + int8_suffix + "_alt", stage + ".f32")
+    if not os.path.exists(p):
+        return bound, ""
+    e2, sc2, _, _ = stats(read_f32(p), exp)
+    spread = e2 / sc2
+    return max(bound, SPREAD_X * spread), f"  [second oracle {spread:.2e}]"
 
 
 def read_f32(path):
@@ -151,7 +170,9 @@ def main():
             first_bad = first_bad or s
             continue
         err, scale, wi, bad = stats(got, exp)
-        ok, flip = verdict(got, exp, args.mode, bound, err, scale, bad)
+        sbound, spread_note = stage_bound(args, int8_suffix, s, exp, bound)
+        ok, flip = verdict(got, exp, args.mode, sbound, err, scale, bad)
+        flip += spread_note
         where = f"{unravel(wi, shape)} got {got[wi]:.6g} want {exp[wi]:.6g}" if wi >= 0 else ""
         extra = ""
         if args.mode == "bf16":
@@ -193,7 +214,9 @@ def main():
             flat = array.array("f", [float(v) for r in acts for v in r])
             exp = read_f32(os.path.join(args.case_dir, args.expected + int8_suffix, "actions.f32"))
             err, scale, wi, bad = stats(flat, exp)
-            ok, flip = verdict(flat, exp, args.mode, bound, err, scale, bad)
+            sbound, spread_note = stage_bound(args, int8_suffix, "actions", exp, bound)
+            ok, flip = verdict(flat, exp, args.mode, sbound, err, scale, bad)
+            flip += spread_note
             print(f"  {'ok  ' if ok else 'FAIL'} {'ACTIONS.json':18s} {str([H, A]):>14s} {err:10.3e} {scale:8.3f} "
                   f"{err / scale:10.3e}{flip}")
             if not ok:

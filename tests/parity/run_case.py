@@ -11,6 +11,7 @@ usage: run_case.py --case CASE_DIR --export LEWAM_EXPORT --infer LEWAM_INFER --d
                    [--backend NAME] (lewam-infer --backend cpu|gles|auto; default cpu)
                    [--future]       (also the world model: lewam-infer --dump-future with the case's offsets,
                                      compare.py --future; plain runs only, not with --extra / --guided)
+                   [--timeout S]    (per program run, default 300 s; the full-size case's portable path needs more)
 
 --model skips the export and uses an existing .lwm (e.g. one exported on the host, for a cross-built lewam-infer).
 Standard library only.
@@ -25,15 +26,18 @@ import sys
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
+TIMEOUT_S = 300
+
+
 def run(cmd, what):
     print("+ " + " ".join(shlex.quote(c) for c in cmd), flush=True)
     try:
-        p = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, timeout=300)
+        p = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, timeout=TIMEOUT_S)
     except OSError as e:
         print(f"{what}: cannot run: {e}")
         return False
     except subprocess.TimeoutExpired:
-        print(f"{what}: timed out after 300 s")
+        print(f"{what}: timed out after {TIMEOUT_S} s")
         return False
     out = p.stdout.decode("utf-8", "replace")
     if out.strip():
@@ -61,7 +65,10 @@ def main():
     ap.add_argument("--isa", default=None, help="portable|avx2|avx512f|avx512bf16|neon|neonbf16, or all")
     ap.add_argument("--backend", default="cpu", help="cpu|gles|auto")
     ap.add_argument("--future", action="store_true", help="also compare the world model's outputs")
+    ap.add_argument("--timeout", type=float, default=300, help="seconds per program run (default 300)")
     args = ap.parse_args()
+    global TIMEOUT_S
+    TIMEOUT_S = args.timeout
     if args.future and (args.extra or args.guided):
         print("run_case: --future goes with plain runs only")
         return 2

@@ -136,8 +136,61 @@ def silu(x: torch.Tensor) -> torch.Tensor:
     return x * torch.sigmoid(x)
 
 
+# ----------------------------------------------------------------------------------------------------------------
+# Matrix products. Debian's torch 1.13 (and numpy) multiply through the reference BLAS, about 4 GFLOP/s on the
+# development machine: enough for the tiny parity cases, hours for a full-size one. FAST_MATMUL = True (the full-size
+# case, tests/reference/configs/full_size.json) sends every product through the oneDNN bundled in torch
+# (torch._C._nn.mkldnn_linear, 40x faster): fp32 products in oneDNN's summation order, the same rounding class as
+# the default path (selftest.py checks the two against each other); the integer products of the int8 fake
+# quantization (mm_t_int) in fp32 over K ranges of at most 1024, where every partial sum is an integer of magnitude
+# at most 127 * 127 * 1024 < 2^24 and so exact, the ranges summed in fp64: the same exact sum as the default path.
+# ----------------------------------------------------------------------------------------------------------------
+FAST_MATMUL = False
+# With FAST_MATMUL, FAST_FLOAT = False leaves the fp32 products on the reference BLAS (the integer ones stay on
+# oneDNN): make_case.py's second int8 oracle of the full-size case, which differs from the first only in the order
+# fp32 sums are taken, and so measures how far two valid orders land apart once int8 roundings flip.
+FAST_FLOAT = True
+_EXACT_K = 1024   # 127 * 127 * 1024 = 16516096 < 2^24
+
+
+def _onednn_mm_t(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    if b.dim() > 2:   # batched (attention heads): one product per leading index
+        return torch.stack([_onednn_mm_t(a[i], b[i]) for i in range(a.shape[0])])
+    shape = a.shape
+    y = torch._C._nn.mkldnn_linear(a.reshape(-1, shape[-1]).contiguous().to_mkldnn(),
+                                   b.contiguous().to_mkldnn(), None).to_dense()
+    return y.reshape(*shape[:-1], b.shape[0])
+
+
+def mm_t(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """a @ b^T over the last dimension of both, a [..., K], b [N, K] (or, batched, b [..., N, K] with a's batch)."""
+    if not (FAST_MATMUL and FAST_FLOAT) or a.dtype != torch.float32:
+        return a @ b.transpose(-1, -2)
+    return _onednn_mm_t(a, b)
+
+
+def mm_t_int(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """a @ b^T of integer-valued operands (int8 values), summed exactly, rounded once to fp32."""
+    if not FAST_MATMUL:
+        return (a.to(torch.float64) @ b.to(torch.float64).transpose(-1, -2)).to(torch.float32)
+    a, b = a.to(torch.float32), b.to(torch.float32)
+    acc = None
+    for k0 in range(0, a.shape[-1], _EXACT_K):
+        part = _onednn_mm_t(a[..., k0:k0 + _EXACT_K], b[..., k0:k0 + _EXACT_K]).to(torch.float64)
+        acc = part if acc is None else acc + part
+    return acc.to(torch.float32)
+
+
+def mm_t_bf16(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """a @ b^T of bf16-rounded operands: the products are exact in fp32; their sum in fp64 (reference BLAS), or with
+    FAST_MATMUL and FAST_FLOAT in fp32 (oneDNN), as the runtime's bf16 dot products sum them."""
+    if not (FAST_MATMUL and FAST_FLOAT):
+        return (a.to(torch.float64) @ b.to(torch.float64).transpose(-1, -2)).to(torch.float32)
+    return _onednn_mm_t(a.to(torch.float32), b.to(torch.float32))
+
+
 def linear(x: torch.Tensor, w: torch.Tensor, b: Optional[torch.Tensor] = None) -> torch.Tensor:
-    y = x @ w.t()
+    y = mm_t(x, w)
     return y + b if b is not None else y
 
 
@@ -210,7 +263,7 @@ def qlinear(x: torch.Tensor, w: torch.Tensor, b: Optional[torch.Tensor] = None) 
     shape = x.shape
     x2 = x.reshape(-1, shape[-1])
     qx, sx = quantize_rows_i8(x2)
-    acc = (qx.to(torch.float64) @ qw.to(torch.float64).t()).to(torch.float32)
+    acc = mm_t_int(qx, qw)
     y = acc * (sx[:, None] * sw[None, :])
     if b is not None:
         y = y + b
@@ -227,7 +280,7 @@ def alinear(x: torch.Tensor, w: torch.Tensor, b: Optional[torch.Tensor] = None) 
         return torch.from_numpy(round_bf16(t.detach().to(torch.float32).contiguous().numpy()))
     if not BF16_ATTENTION:
         return linear(x, rb(w), b)
-    y = (rb(x).to(torch.float64) @ rb(w).to(torch.float64).t()).to(torch.float32)
+    y = mm_t_bf16(rb(x), rb(w))
     return y + b if b is not None else y
 
 
@@ -237,12 +290,12 @@ def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor,
     scale = 1.0 / math.sqrt(q.shape[-1])
     if INT8 and BF16_ATTENTION:
         return _attention_bf16(q, k, v, mask, scale)
-    s = (q @ k.transpose(-1, -2)) * scale
+    s = mm_t(q, k) * scale
     if mask is not None:
         s = s.masked_fill(~mask, float("-inf"))
     s = s - s.amax(dim=-1, keepdim=True)
     e = torch.exp(s)
-    return (e / e.sum(dim=-1, keepdim=True)) @ v
+    return mm_t(e / e.sum(dim=-1, keepdim=True), v.transpose(-1, -2))
 
 
 def _attention_bf16(q, k, v, mask, scale):
@@ -250,13 +303,13 @@ def _attention_bf16(q, k, v, mask, scale):
     exact products summed in fp32, the fp32 softmax's probabilities rounded to bf16, then P.V the same way."""
     def rb(t):
         return torch.from_numpy(round_bf16(t.detach().to(torch.float32).contiguous().numpy())).to(torch.float64)
-    s = (rb(q) @ rb(k).transpose(-1, -2)).to(torch.float32) * scale
+    s = mm_t_bf16(rb(q), rb(k)) * scale
     if mask is not None:
         s = s.masked_fill(~mask, float("-inf"))
     s = s - s.amax(dim=-1, keepdim=True)
     e = torch.exp(s)
     p = e / e.sum(dim=-1, keepdim=True)
-    return (rb(p) @ rb(v)).to(torch.float32)
+    return mm_t_bf16(rb(p), rb(v).transpose(-1, -2))
 
 
 def modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
@@ -515,8 +568,11 @@ def preprocess(canvas: torch.Tensor, image_size: int) -> torch.Tensor:
     return resize_aa(x, image_size, image_size)
 
 
-def ijepa_encoder(ck: Checkpoint, pix: torch.Tensor, dtype) -> Tuple[List[torch.Tensor], torch.Tensor]:
-    """HF IJepaModel forward; returns (captured layer list with the last replaced by last_hidden_state, last_hidden)."""
+def ijepa_encoder(ck: Checkpoint, pix: torch.Tensor, dtype,
+                  forced: Optional[torch.Tensor] = None) -> Tuple[List[torch.Tensor], torch.Tensor]:
+    """HF IJepaModel forward; returns (captured layer list with the last replaced by last_hidden_state, last_hidden).
+    forced [L][Pe][E] (another run's captured layers): block i > 0 starts from forced[i - 1] instead of this run's
+    own block i - 1, so each block is checked alone (tests/parity/int8_blocks.py)."""
     p = _t(ck.enc, dtype)
     eps = ck.enc_eps
     x = F.conv2d(pix[None].to(dtype), p["embeddings.patch_embeddings.projection.weight"],
@@ -528,6 +584,8 @@ def ijepa_encoder(ck: Checkpoint, pix: torch.Tensor, dtype) -> Tuple[List[torch.
     captured = []
     for i in range(ck.L):
         pre = f"encoder.layer.{i}."
+        if forced is not None and i > 0:
+            h = forced[i - 1].to(dtype)
         a = layer_norm(h, eps, p[pre + "layernorm_before.weight"], p[pre + "layernorm_before.bias"])
         q = qlinear(a, p[pre + "attention.attention.query.weight"], p[pre + "attention.attention.query.bias"])
         k = qlinear(a, p[pre + "attention.attention.key.weight"], p[pre + "attention.attention.key.bias"])

@@ -234,9 +234,10 @@ def main() -> int:
 
     out = args.outdir
     ck = os.path.join(out, "ckpt")
+    smooth_sets = ("../expected_int8_alt",) if cfg.get("full_size") else (
+        "../expected_smooth", "../expected_smooth_int8", "../expected_smooth_int8_bf16attn")
     for sub in ("predictor", "vision_encoder", "scheduler", "stats", "../expected", "../expected_bf16w",
-                "../expected_int8", "../expected_int8_bf16attn", "../expected_smooth", "../expected_smooth_int8",
-                "../expected_smooth_int8_bf16attn", "../run"):
+                "../expected_int8", "../expected_int8_bf16attn", "../run") + smooth_sets:
         os.makedirs(os.path.normpath(os.path.join(ck, sub)), exist_ok=True)
 
     enc_t = encoder_tensors(r, enc)
@@ -307,10 +308,18 @@ def main() -> int:
         f.write(f"{task}\n")
 
     # --- oracle, run from the files just written (the same bytes the exporter reads) ---
+    # "full_size": the real model's sizes (configs/full_size.json, the parity-full target): the products go through
+    # oneDNN on two threads (lewam_ref.FAST_MATMUL), and only the expected sets the full-size tests compare are
+    # written (expected, expected_bf16w, expected_int8, expected_int8_bf16attn); the oracle's self-checks (cached vs
+    # full sequence, smoothing, the world model's mask and offset moves) are the tiny configs' business.
+    full_size = bool(cfg.get("full_size"))
+    if full_size:
+        ref.FAST_MATMUL = True
+        torch.set_num_threads(int(cfg.get("threads", 2)))
     ckpt = ref.load_checkpoint(ck)
     imgs = [ref.load_png(os.path.join(out, n + ".png")) for n in ("head", "left", "right")]
     st = ref.run_pipeline(ckpt, *imgs, task, noise, path="cached", world_model=True)
-    full = ref.run_pipeline(ckpt, *imgs, task, noise, path="full")
+    full = None if full_size else ref.run_pipeline(ckpt, *imgs, task, noise, path="full")
     write_expected(os.path.join(out, "expected"), st, futures=True)
 
     bf = ref.load_checkpoint(ck)
@@ -323,10 +332,13 @@ def main() -> int:
     # attention of the paths that multiply bf16 natively, expected_int8_bf16attn/; exported with --smooth, the oracle
     # smoothing the checkpoint as the exporter does, expected_smooth_int8{,_bf16attn}/ (expected_smooth/ is the fp32
     # oracle, which smoothing does not change beyond rounding)
-    sm = ref.load_checkpoint(ck)
-    ref.smooth_checkpoint(sm)
-    write_expected(os.path.join(out, "expected_smooth"), st)
-    for name, model in (("expected_int8", ckpt), ("expected_smooth_int8", sm)):
+    int8_sets = [("expected_int8", ckpt)]
+    if not full_size:
+        sm = ref.load_checkpoint(ck)
+        ref.smooth_checkpoint(sm)
+        write_expected(os.path.join(out, "expected_smooth"), st)
+        int8_sets.append(("expected_smooth_int8", sm))
+    for name, model in int8_sets:
         for suffix, bf16_attention in (("", False), ("_bf16attn", True)):
             ref.INT8, ref.BF16_ATTENTION = True, bf16_attention
             try:
@@ -334,6 +346,17 @@ def main() -> int:
             finally:
                 ref.INT8, ref.BF16_ATTENTION = False, False
             write_expected(os.path.join(out, name + suffix), st_q, futures=model is ckpt)
+
+    # Full size: a second int8 oracle whose fp32 products take another summation order (the reference BLAS instead of
+    # oneDNN; its integer products are the same exact sums), expected_int8_alt/: how far two valid orders land apart
+    # once int8 roundings flip and the flips cascade (compare.py's spread rule, tests/parity/int8_blocks.py).
+    if full_size:
+        ref.INT8, ref.FAST_FLOAT = True, False
+        try:
+            st_alt = ref.run_pipeline(ckpt, *imgs, task, noise, path="cached", world_model=True)
+        finally:
+            ref.INT8, ref.FAST_FLOAT = False, True
+        write_expected(os.path.join(out, "expected_int8_alt"), st_alt, futures=True)
 
     # Extra expected sets for exporter overrides (lewam-export --steps N --shift S): expected_<name>/
     extras = {"smooth": {"export_args": ["--smooth"]}}  # int8 only (parity.C.int8_smooth)
@@ -407,7 +430,7 @@ def main() -> int:
     print(f"  E={E} D={D} heads={pr['heads']}x{pr['dim_head']} split={ckpt.split} depth={pr['depth']} "
           f"P={P} grid={pr['grid_h']}x{pr['grid_w']} H={H} A={A} steps={ckpt.steps} fusion={pr['fusion']} "
           f"enc_eps={ckpt.enc_eps:g}")
-    for s in ("first_velocity", "normalized_actions", "actions"):
+    for s in ("first_velocity", "normalized_actions", "actions") if full is not None else ():
         e = rel(full[s], st[s])
         print(f"  cached vs full-sequence {s:20s} rel err {e:.2e}")
         ok &= e <= 1e-5
@@ -430,7 +453,7 @@ def main() -> int:
     # grid's RoPE offset or its clean-action window off by one must fail parity (>= 10x the f32 bound).
     pred = ref.Predictor(ckpt)
     z0, xs = st["vision_tokens"], st["normalized_actions"]
-    for k in ref.future_offsets(H):
+    for k in ref.future_offsets(H) if not full_size else ():
         base = pred.predict_future(z0, xs, task, k)
         ok &= rel(base, st[f"future_k{k}"]) == 0.0
         msg = []

@@ -183,6 +183,30 @@ def pieces() -> None:
     check("guided step moves the clean estimate by dtau*g*W*(Y - A1)",
           maxabs(a1_after - a1_before, dtau * gw * ww[:, None] * (y - a1_before)), 1e-6)
 
+    print("fast products (FAST_MATMUL: oneDNN, for the full-size case) vs the reference BLAS")
+    g = torch.Generator().manual_seed(5)
+    a = torch.randn(37, 300, generator=g)
+    b = torch.randn(70, 300, generator=g)
+    qa = torch.randint(-127, 128, (33, 5120), generator=g).to(torch.float32)
+    qb = torch.randint(-127, 128, (40, 5120), generator=g).to(torch.float32)
+    qa[0], qb[0] = 127.0, 127.0          # the largest sum an int8 product can reach: 127 * 127 * K
+    qa[1], qb[1] = -127.0, 127.0
+    # same-sign rows of unstructured values: sums far beyond 2^24 that fp32 rounds (off by 4 with K ranges of 2048)
+    qa[2:6] = torch.randint(100, 128, (4, 5120), generator=g).to(torch.float32)
+    qb[2:5] = torch.randint(100, 128, (3, 5120), generator=g).to(torch.float32)
+    ha, hb = torch.randn(2, 9, 80, generator=g), torch.randn(2, 11, 80, generator=g)
+    want_f32, want_i8, want_h = a @ b.t(), (qa.double() @ qb.double().t()).float(), ha @ hb.transpose(-1, -2)
+    ref.FAST_MATMUL = True
+    try:
+        got_f32, got_i8, got_h = ref.mm_t(a, b), ref.mm_t_int(qa, qb), ref.mm_t(ha, hb)
+    finally:
+        ref.FAST_MATMUL = False
+    check("fp32 product, oneDNN vs reference BLAS (rel)", maxabs(got_f32, want_f32) / float(want_f32.abs().max()), 1e-6)
+    check("batched fp32 product (attention heads), oneDNN (rel)", maxabs(got_h, want_h) / float(want_h.abs().max()),
+          1e-6)
+    check("int8 product over K = 5120, oneDNN in K ranges vs fp64: exact", maxabs(got_i8, want_i8), 0)
+    check("int8 product: the all-127 row reaches 127 * 127 * 5120", abs(float(got_i8[0, 0]) - 127 * 127 * 5120), 0)
+
     print("safetensors writer/reader and bf16 rounding")
     vals = np.array([1.0, 1.00390625, 1.01171875, -2.5, 3.14159265, 65504.0], dtype=np.float32)
     check("bf16 round-to-nearest-even (ties to even, carry into exponent)",
@@ -217,6 +241,15 @@ def case(dir_: str) -> None:
     for s in ref.STAGES:
         scale = max(1.0, float(d64[s].abs().max()))
         check(f"oracle fp32 vs fp64 {s} (noise floor)", float((a[s].double() - d64[s]).abs().max()) / scale, 1e-5)
+    ref.FAST_MATMUL = True   # the products of the full-size case: oneDNN's fp32, the same rounding class
+    try:
+        fast = ref.run_pipeline(ck, *imgs, c["task"], noise, path="cached")
+    finally:
+        ref.FAST_MATMUL = False
+    for s in ref.STAGES:
+        scale = max(1.0, float(a[s].abs().max()))
+        check(f"oracle fp32 with oneDNN products vs reference BLAS {s}", float((a[s] - fast[s]).abs().max()) / scale,
+              1e-5)
     for s in ref.STAGES:  # the files on disk are this run
         exp = np.fromfile(os.path.join(dir_, "expected", s + ".f32"), dtype="<f4")
         check(f"expected/{s}.f32 reproduces", maxabs(exp, a[s].numpy().ravel()), 0)
