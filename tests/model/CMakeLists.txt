@@ -32,6 +32,11 @@ if(LEWAM_BUILD_BENCH)
            "--benchmark_filter=BM_Gemm/M:32/N:1280/K:5120/bf16:1|BM_GemmCold/M:32/N:1280/K:5120/threads")
   set_tests_properties(model.kernel_bench_smoke PROPERTIES TIMEOUT 120
     PASS_REGULAR_EXPRESSION "BM_GemmCold/M:32/N:1280/K:5120/threads:2/real_time .*% peak")
+  # the int8 GEMM, cold, 1 and 2 threads (GOP/s; "% peak" only where the int8 path has a probe)
+  add_test(NAME model.kernel_bench_i8_smoke COMMAND lewam-kernel-bench --benchmark_min_time=0.01
+           "--benchmark_filter=BM_GemmI8Cold/M:32/N:1280/K:5120/threads")
+  set_tests_properties(model.kernel_bench_i8_smoke PROPERTIES TIMEOUT 120
+    PASS_REGULAR_EXPRESSION "BM_GemmI8Cold/M:32/N:1280/K:5120/threads:2/real_time .*GOP/s")
 endif()
 # Strict numbers: std::stoi took "2.7" as 2; the --isa list in the usage names what works.
 add_test(NAME model.lewam_bench_strict_iterations COMMAND lewam-bench --iterations 2.7)

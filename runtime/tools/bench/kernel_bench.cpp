@@ -4,7 +4,8 @@
 // instruction) and the streaming read bandwidth; each GEMM reports "% peak" against the probe for its weight type.
 // BM_Gemm reuses one weight matrix, so its weights sit in cache; BM_GemmCold cycles through copies totalling 256 MB,
 // so every call streams its weights from DRAM as in the full model (2 GB), on 1 or 2 threads of a ThreadPool split
-// over column panels as the CPU backend splits a linear, against the probed peak of that many threads.
+// over column panels as the CPU backend splits a linear, against the probed peak of that many threads. BM_GemmI8 and
+// BM_GemmI8Cold do the same for int8 weights (W8A8) against the int8 dot-product peak.
 #include <benchmark/benchmark.h>
 
 #include <atomic>
@@ -27,6 +28,7 @@ namespace {
 double g_peak_f32 = 0, g_peak_bf16 = 0;  // GFLOP/s, one thread, probed in main()
 double g_peak_i8 = 0;                     // GOP/s of the int8 path's dot product, one thread, probed in main()
 double g_peak_bf16_threads[3] = {};       // bf16 peak on 1 and 2 threads, probed when BM_GemmCold first runs
+double g_peak_i8_threads[3] = {};         // int8 peak on 1 and 2 threads, probed when BM_GemmI8Cold first runs
 
 // The label of a GEMM benchmark: the kernel path, and a warning when the GEMM ran faster than the probed peak of
 // its instruction (by more than the probes' run-to-run spread), which means the probe reads low and every "% peak"
@@ -192,6 +194,68 @@ BENCHMARK(BM_GemmCold)
     ->ArgNames({"M", "N", "K", "threads"})
     ->ArgsProduct({{256}, {1280, 5120}, {1280}, {1, 2}})
     ->Args({256, 1280, 5120, 1})
+    ->Args({256, 1280, 5120, 2})
+    ->ArgsProduct({{32}, {1280, 3840, 5120}, {1280}, {1, 2}})  // Euler step: out, qkv, MLP up
+    ->Args({32, 1280, 5120, 1})                                // Euler step: MLP down
+    ->Args({32, 1280, 5120, 2})
+    ->UseRealTime()
+    ->Unit(benchmark::kMillisecond);
+
+// BM_GemmCold for int8 weights (W8A8): copies of the packed int8 matrix totalling 256 MB, so every call streams its
+// weights from DRAM as the 1.09 GB int8 model does, on 1 or 2 threads split as the CPU backend splits a linear,
+// against the int8 dot-product peak of that many threads. The activations are quantized once, outside the loop.
+void BM_GemmI8Cold(benchmark::State& st) {
+  const size_t m = static_cast<size_t>(st.range(0)), n = static_cast<size_t>(st.range(1)),
+               k = static_cast<size_t>(st.range(2));
+  const int threads = static_cast<int>(st.range(3));
+  const size_t bytes = lk::packed_bytes(n, k, 1), copies = ((size_t{256} << 20) + bytes - 1) / bytes;
+  std::vector<int8_t> q(bytes);
+  std::vector<float> scale(n);
+  std::vector<int32_t> colsum(n);
+  lk::quantize_panel16_i8(randn(n * k, 1).data(), n, k, q.data(), scale.data());
+  lk::i8_column_sums(q.data(), n, k, colsum.data());
+  std::vector<std::vector<int8_t>> w(copies, q);  // distinct pages: every call misses the caches
+  const auto x = randn(m * k, 2);
+  const size_t ld8 = lk::i8_stride(k);
+  std::vector<uint8_t> x8(m * ld8);
+  std::vector<float> xs(m);
+  lk::quantize_rows(x.data(), k, k, x8.data(), ld8, xs.data(), 0, m);
+  std::vector<float> y(m * n);
+  if (g_peak_i8_threads[threads] == 0)  // before the pool exists, as in BM_GemmCold
+    g_peak_i8_threads[threads] = lk::probe_peak_gflops(lk::active_isa(), lk::WType::i8, threads);
+  lk::ThreadPool pool(threads);
+  size_t c = 0;
+  const auto t0 = std::chrono::steady_clock::now();
+  for (auto _ : st) {
+    auto p = lk::weight_panels(w[c].data(), lk::WType::i8, n, k);
+    p.scale = scale.data();
+    p.colsum = colsum.data();
+    c = (c + 1) % copies;
+    auto job = [&](int, int piece, int pieces) {
+      size_t c0, c1;
+      lk::ThreadPool::split(n, piece, pieces, 32, c0, c1);
+      lk::gemm_i8(x8.data(), ld8, xs.data(), m, p, {}, y.data(), n, c0, c1);
+    };
+    pool.run_chunks(job, static_cast<int>(lk::gemm_pieces(m, (n + 31) / 32, static_cast<size_t>(threads))));
+    benchmark::DoNotOptimize(y.data());
+  }
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  const double ops = 2.0 * static_cast<double>(m * n * k);
+  st.counters["GOP/s"] =
+      benchmark::Counter(ops, benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
+  if (g_peak_i8_threads[threads] > 0)
+    st.counters["% peak"] = benchmark::Counter(ops * 100.0 / (g_peak_i8_threads[threads] * 1e9),
+                                               benchmark::Counter::kIsIterationInvariantRate);
+  st.SetLabel(std::string(lk::i8_path_name()) +
+              (g_peak_i8_threads[threads] > 0 &&
+                       ops * static_cast<double>(st.iterations()) / seconds * 1e-9 > 1.03 * g_peak_i8_threads[threads]
+                   ? " WARNING: above the probed peak, the probe reads low"
+                   : ""));
+}
+BENCHMARK(BM_GemmI8Cold)
+    ->ArgNames({"M", "N", "K", "threads"})
+    ->ArgsProduct({{256}, {3840, 1280, 5120}, {1280}, {1, 2}})  // encoder: qkv, out, fc1
+    ->Args({256, 1280, 5120, 1})                                // encoder: fc2
     ->Args({256, 1280, 5120, 2})
     ->ArgsProduct({{32}, {1280, 3840, 5120}, {1280}, {1, 2}})  // Euler step: out, qkv, MLP up
     ->Args({32, 1280, 5120, 1})                                // Euler step: MLP down
