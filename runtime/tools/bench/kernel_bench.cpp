@@ -50,6 +50,20 @@ std::vector<float> randn(size_t n, uint32_t seed) {
   return v;
 }
 
+// A GEMM benchmark's rate counter (`unit`: GFLOP/s or GOP/s, 2 per multiply-add) and its % of `peak` (omitted at 0).
+void rate_counters(benchmark::State& st, const char* unit, double ops, double peak) {
+  st.counters[unit] = benchmark::Counter(ops, benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
+  if (peak > 0)
+    st.counters["% peak"] =
+        benchmark::Counter(ops * 100.0 / (peak * 1e9), benchmark::Counter::kIsIterationInvariantRate);
+}
+
+// The label of an int8 GEMM benchmark: its int8 path, and the probe warning of gemm_label.
+std::string i8_label(double ops, int64_t iters, double seconds, double peak) {
+  const bool above = peak > 0 && seconds > 0 && ops * static_cast<double>(iters) / seconds * 1e-9 > 1.03 * peak;
+  return std::string(lk::i8_path_name()) + (above ? " WARNING: above the probed peak, the probe reads low" : "");
+}
+
 void BM_Gemm(benchmark::State& st) {
   const size_t m = static_cast<size_t>(st.range(0)), n = static_cast<size_t>(st.range(1)),
                k = static_cast<size_t>(st.range(2));
@@ -129,15 +143,8 @@ void BM_GemmI8(benchmark::State& st) {
   }
   const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const double ops = 2.0 * static_cast<double>(m * n * k);
-  st.counters["GOP/s"] =
-      benchmark::Counter(ops, benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
-  if (g_peak_i8 > 0)
-    st.counters["% peak"] =
-        benchmark::Counter(ops * 100.0 / (g_peak_i8 * 1e9), benchmark::Counter::kIsIterationInvariantRate);
-  st.SetLabel(std::string(lk::i8_path_name()) + (g_peak_i8 > 0 && ops * static_cast<double>(st.iterations()) /
-                                                                          seconds * 1e-9 > 1.03 * g_peak_i8
-                                                     ? " WARNING: above the probed peak, the probe reads low"
-                                                     : ""));
+  rate_counters(st, "GOP/s", ops, g_peak_i8);
+  st.SetLabel(i8_label(ops, st.iterations(), seconds, g_peak_i8));
 }
 BENCHMARK(BM_GemmI8)
     ->ArgNames({"M", "N", "K"})
@@ -150,6 +157,27 @@ BENCHMARK(BM_GemmI8)
     ->Args({32, 1280, 5120})
     ->UseRealTime()
     ->Unit(benchmark::kMillisecond);
+
+// The timed loop of the cold GEMM benchmarks: gemm(copy, c0, c1) runs columns [c0, c1) of one GEMM on weight copy
+// `copy` (the next one each call), split over a pool of `threads` as the CPU backend splits a linear. Seconds taken.
+template <class Gemm>
+double cold_loop(benchmark::State& st, int threads, size_t m, size_t n, size_t copies, Gemm gemm) {
+  lk::ThreadPool pool(threads);
+  const int pieces = static_cast<int>(lk::gemm_pieces(m, (n + 31) / 32, static_cast<size_t>(threads)));
+  size_t c = 0;
+  const auto t0 = std::chrono::steady_clock::now();
+  for (auto _ : st) {
+    const size_t copy = c;
+    c = (c + 1) % copies;
+    auto job = [&](int, int piece, int npieces) {
+      size_t c0, c1;
+      lk::ThreadPool::split(n, piece, npieces, 32, c0, c1);
+      gemm(copy, c0, c1);
+    };
+    pool.run_chunks(job, pieces);
+  }
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
 
 void BM_GemmCold(benchmark::State& st) {
   const size_t m = static_cast<size_t>(st.range(0)), n = static_cast<size_t>(st.range(1)),
@@ -167,39 +195,24 @@ void BM_GemmCold(benchmark::State& st) {
   // probed before the pool exists, so that no worker of ours shares the cores with the probe's threads
   if (g_peak_bf16_threads[threads] == 0)
     g_peak_bf16_threads[threads] = lk::probe_peak_gflops(lk::active_isa(), lk::WType::bf16, threads);
-  lk::ThreadPool pool(threads);
-  size_t c = 0;
-  const auto t0 = std::chrono::steady_clock::now();
-  for (auto _ : st) {
+  const double seconds = cold_loop(st, threads, m, n, copies, [&](size_t c, size_t c0, size_t c1) {
     const auto p = lk::weight_panels(w[c].data(), lk::WType::bf16, n, k);
-    c = (c + 1) % copies;
-    auto job = [&](int, int piece, int pieces) {
-      size_t c0, c1;
-      lk::ThreadPool::split(n, piece, pieces, 32, c0, c1);
-      lk::gemm(nullptr, 0, x16.data(), ld16, m, p, {}, y.data(), n, c0, c1);
-    };
-    pool.run_chunks(job, static_cast<int>(lk::gemm_pieces(m, (n + 31) / 32, static_cast<size_t>(threads))));
-    benchmark::DoNotOptimize(y.data());
-  }
-  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    lk::gemm(nullptr, 0, x16.data(), ld16, m, p, {}, y.data(), n, c0, c1);
+  });
+  benchmark::DoNotOptimize(y.data());
   const double flop = 2.0 * static_cast<double>(m * n * k);
-  st.counters["GFLOP/s"] =
-      benchmark::Counter(flop, benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
-  if (g_peak_bf16_threads[threads] > 0)
-    st.counters["% peak"] = benchmark::Counter(flop * 100.0 / (g_peak_bf16_threads[threads] * 1e9),
-                                               benchmark::Counter::kIsIterationInvariantRate);
+  rate_counters(st, "GFLOP/s", flop, g_peak_bf16_threads[threads]);
   st.SetLabel(gemm_label(flop, st.iterations(), seconds, g_peak_bf16_threads[threads]));
 }
-BENCHMARK(BM_GemmCold)
-    ->ArgNames({"M", "N", "K", "threads"})
-    ->ArgsProduct({{256}, {1280, 5120}, {1280}, {1, 2}})
-    ->Args({256, 1280, 5120, 1})
-    ->Args({256, 1280, 5120, 2})
-    ->ArgsProduct({{32}, {1280, 3840, 5120}, {1280}, {1, 2}})  // Euler step: out, qkv, MLP up
-    ->Args({32, 1280, 5120, 1})                                // Euler step: MLP down
-    ->Args({32, 1280, 5120, 2})
-    ->UseRealTime()
-    ->Unit(benchmark::kMillisecond);
+// The cold benchmarks' shapes, on 1 and 2 threads: the encoder's and prefill's 256 rows, the Euler step's 32.
+void cold_shapes(benchmark::internal::Benchmark* b) {
+  b->ArgNames({"M", "N", "K", "threads"})
+      ->ArgsProduct({{256, 32}, {3840, 1280, 5120}, {1280}, {1, 2}})  // qkv, attention out, MLP up
+      ->ArgsProduct({{256, 32}, {1280}, {5120}, {1, 2}})              // MLP down
+      ->UseRealTime()
+      ->Unit(benchmark::kMillisecond);
+}
+BENCHMARK(BM_GemmCold)->Apply(cold_shapes);
 
 // BM_GemmCold for int8 weights (W8A8): copies of the packed int8 matrix totalling 256 MB, so every call streams its
 // weights from DRAM as the 1.09 GB int8 model does, on 1 or 2 threads split as the CPU backend splits a linear,
@@ -223,45 +236,18 @@ void BM_GemmI8Cold(benchmark::State& st) {
   std::vector<float> y(m * n);
   if (g_peak_i8_threads[threads] == 0)  // before the pool exists, as in BM_GemmCold
     g_peak_i8_threads[threads] = lk::probe_peak_gflops(lk::active_isa(), lk::WType::i8, threads);
-  lk::ThreadPool pool(threads);
-  size_t c = 0;
-  const auto t0 = std::chrono::steady_clock::now();
-  for (auto _ : st) {
+  const double seconds = cold_loop(st, threads, m, n, copies, [&](size_t c, size_t c0, size_t c1) {
     auto p = lk::weight_panels(w[c].data(), lk::WType::i8, n, k);
     p.scale = scale.data();
     p.colsum = colsum.data();
-    c = (c + 1) % copies;
-    auto job = [&](int, int piece, int pieces) {
-      size_t c0, c1;
-      lk::ThreadPool::split(n, piece, pieces, 32, c0, c1);
-      lk::gemm_i8(x8.data(), ld8, xs.data(), m, p, {}, y.data(), n, c0, c1);
-    };
-    pool.run_chunks(job, static_cast<int>(lk::gemm_pieces(m, (n + 31) / 32, static_cast<size_t>(threads))));
-    benchmark::DoNotOptimize(y.data());
-  }
-  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    lk::gemm_i8(x8.data(), ld8, xs.data(), m, p, {}, y.data(), n, c0, c1);
+  });
+  benchmark::DoNotOptimize(y.data());
   const double ops = 2.0 * static_cast<double>(m * n * k);
-  st.counters["GOP/s"] =
-      benchmark::Counter(ops, benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1000);
-  if (g_peak_i8_threads[threads] > 0)
-    st.counters["% peak"] = benchmark::Counter(ops * 100.0 / (g_peak_i8_threads[threads] * 1e9),
-                                               benchmark::Counter::kIsIterationInvariantRate);
-  st.SetLabel(std::string(lk::i8_path_name()) +
-              (g_peak_i8_threads[threads] > 0 &&
-                       ops * static_cast<double>(st.iterations()) / seconds * 1e-9 > 1.03 * g_peak_i8_threads[threads]
-                   ? " WARNING: above the probed peak, the probe reads low"
-                   : ""));
+  rate_counters(st, "GOP/s", ops, g_peak_i8_threads[threads]);
+  st.SetLabel(i8_label(ops, st.iterations(), seconds, g_peak_i8_threads[threads]));
 }
-BENCHMARK(BM_GemmI8Cold)
-    ->ArgNames({"M", "N", "K", "threads"})
-    ->ArgsProduct({{256}, {3840, 1280, 5120}, {1280}, {1, 2}})  // encoder: qkv, out, fc1
-    ->Args({256, 1280, 5120, 1})                                // encoder: fc2
-    ->Args({256, 1280, 5120, 2})
-    ->ArgsProduct({{32}, {1280, 3840, 5120}, {1280}, {1, 2}})  // Euler step: out, qkv, MLP up
-    ->Args({32, 1280, 5120, 1})                                // Euler step: MLP down
-    ->Args({32, 1280, 5120, 2})
-    ->UseRealTime()
-    ->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_GemmI8Cold)->Apply(cold_shapes);
 
 void BM_Attention(benchmark::State& st) {
   const size_t tq = static_cast<size_t>(st.range(0)), tk = static_cast<size_t>(st.range(1)), dh = 80, heads = 16;
