@@ -234,10 +234,15 @@ def main() -> int:
 
     out = args.outdir
     ck = os.path.join(out, "ckpt")
-    smooth_sets = ("../expected_int8_alt",) if cfg.get("full_size") else (
+    # "full_size": the real model's sizes (configs/full_size.json, the parity-full target): the products go through
+    # oneDNN on two threads (lewam_ref.FAST_MATMUL), and only the expected sets the full-size tests compare are
+    # written (expected, expected_bf16w, expected_int8, expected_int8_bf16attn, expected_int8_alt); the oracle's
+    # self-checks (cached vs full sequence, smoothing, the world model's mask and offset moves) are the tiny configs'.
+    full_size = bool(cfg.get("full_size"))
+    extra_sets = ("../expected_int8_alt",) if full_size else (
         "../expected_smooth", "../expected_smooth_int8", "../expected_smooth_int8_bf16attn")
     for sub in ("predictor", "vision_encoder", "scheduler", "stats", "../expected", "../expected_bf16w",
-                "../expected_int8", "../expected_int8_bf16attn", "../run") + smooth_sets:
+                "../expected_int8", "../expected_int8_bf16attn", "../run") + extra_sets:
         os.makedirs(os.path.normpath(os.path.join(ck, sub)), exist_ok=True)
 
     enc_t = encoder_tensors(r, enc)
@@ -308,11 +313,6 @@ def main() -> int:
         f.write(f"{task}\n")
 
     # --- oracle, run from the files just written (the same bytes the exporter reads) ---
-    # "full_size": the real model's sizes (configs/full_size.json, the parity-full target): the products go through
-    # oneDNN on two threads (lewam_ref.FAST_MATMUL), and only the expected sets the full-size tests compare are
-    # written (expected, expected_bf16w, expected_int8, expected_int8_bf16attn); the oracle's self-checks (cached vs
-    # full sequence, smoothing, the world model's mask and offset moves) are the tiny configs' business.
-    full_size = bool(cfg.get("full_size"))
     if full_size:
         ref.FAST_MATMUL = True
         torch.set_num_threads(int(cfg.get("threads", 2)))
