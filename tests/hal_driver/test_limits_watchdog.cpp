@@ -179,6 +179,32 @@ TEST(Seqlock, ConcurrentReadersSeeConsistentSnapshots) {
   EXPECT_GT(reads, 0);
 }
 
+// A writer that loses its core half-way through a store must not make readers fail or wait: they keep copying the
+// last published snapshot. (A one-slot seqlock fails every load here, after max_tries.)
+TEST(Seqlock, AHalfDoneWriteLeavesReadersTheLastPublishedSnapshot) {
+  struct P {
+    uint64_t a, b;
+  };
+  Seqlock<P> s;
+  s.store(P{1, 2});
+  const uint64_t v = s.version();
+  s.stage(P{3, 4});  // the writer stops here
+  P p{};
+  ASSERT_TRUE(s.load(p, 1));
+  EXPECT_EQ(p.a, 1u);
+  EXPECT_EQ(p.b, 2u);
+  EXPECT_EQ(s.version(), v);
+  s.publish();
+  ASSERT_TRUE(s.load(p, 1));
+  EXPECT_EQ(p.a, 3u);
+  EXPECT_EQ(p.b, 4u);
+  EXPECT_EQ(s.version(), v + 1);
+  // And the slot written next is the other one: the snapshot just published stays readable while it is staged.
+  s.stage(P{5, 6});
+  ASSERT_TRUE(s.load(p, 1));
+  EXPECT_EQ(p.a, 3u);
+}
+
 TEST(FaultCause, NamesAreDistinct) {
   EXPECT_STREQ(to_string(FaultCause::other_arm), "other_arm");
   EXPECT_STREQ(to_string(FaultCause::feedback_stale), "feedback_stale");
