@@ -55,11 +55,11 @@ add_test(NAME model.cli_backend_bench_cpu COMMAND lewam-bench --weights ${LEWAM_
                                                   --backend cpu)
 set_tests_properties(model.cli_backend_bench_cpu PROPERTIES LABELS "sanitize" TIMEOUT 120
   PASS_REGULAR_EXPRESSION "backend cpu \\((portable|avx2|avx512f|avx512bf16|neon|neonbf16), 2 threads\\)")
-# The Euler step by part (CPU: a synchronous backend, so each part is timed), with its % of the compute bound.
+# The encoder and the Euler step by part (CPU: a synchronous backend, so each part is timed), with % of the bound.
 add_test(NAME model.lewam_bench_euler_parts COMMAND lewam-bench --weights ${LEWAM_SHARE_DIR}/demo.lwm --iterations 1
                                                     --backend cpu)
 set_tests_properties(model.lewam_bench_euler_parts PROPERTIES TIMEOUT 120
-  PASS_REGULAR_EXPRESSION "euler step by part .*  attention_out +[0-9.]+ +[0-9.]+ +[0-9.]+ +[0-9.]+% compute.*  between parts")
+  PASS_REGULAR_EXPRESSION "encoder by part .*  norm_mlp +[0-9.]+ +[0-9.]+ +[0-9.]+ +[0-9.]+% compute.*euler step by part .*  attention_out +[0-9.]+ +[0-9.]+ +[0-9.]+ +[0-9.]+% compute.*  between parts")
 add_test(NAME model.lewam_bench_usage_isa COMMAND lewam-bench --help)
 set_tests_properties(model.lewam_bench_usage_isa PROPERTIES LABELS "sanitize"
   PASS_REGULAR_EXPRESSION "--isa portable\\|avx2\\|avx512f\\|avx512bf16\\|neon")

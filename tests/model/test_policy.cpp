@@ -114,9 +114,9 @@ TEST(Policy, InferAllocatesNothing) {
   }
 }
 
-// On the CPU (a synchronous backend) every part of an Euler step is timed, each is counted once: together they
-// cover the steps' time (the gaps between them are a few clock reads per block) and never exceed it. A second call
-// starts from zero (the parts are the last call's, not a running sum).
+// On the CPU (a synchronous backend) every part of an Euler step and of the encoder is timed, each is counted once:
+// together they cover the steps' (the encoder's) time (the gaps between them are a few clock reads per block) and
+// never exceed it. A second call starts from zero (the parts are the last call's, not a running sum).
 TEST(Policy, EulerStepPartsCoverTheSteps) {
   for (auto dt : {lewam::WeightDtype::f32, lewam::WeightDtype::bf16, lewam::WeightDtype::int8}) {
     auto p = make_policy(dt, 2, 0);
@@ -136,10 +136,21 @@ TEST(Policy, EulerStepPartsCoverTheSteps) {
       EXPECT_LE(sum, t.steps_ns) << "a part counted twice or outside the steps (call " << call << ")";
       EXPECT_GE(static_cast<double>(sum), 0.8 * static_cast<double>(t.steps_ns))
           << "the parts leave much of the steps untimed (call " << call << ")";
+      int64_t enc_sum = 0;
+      for (size_t q = 0; q < lewam::kEncoderParts; ++q) {
+        const auto part = static_cast<lewam::EncoderPart>(q);
+        EXPECT_GT(t.encoder_part_ns[q], 0) << lewam::to_string(part) << " was not timed (call " << call << ")";
+        enc_sum += t.encoder_part_ns[q];
+      }
+      EXPECT_LE(enc_sum, t.encoder_ns) << "an encoder part counted twice or outside the encoder (call " << call << ")";
+      EXPECT_GE(static_cast<double>(enc_sum), 0.8 * static_cast<double>(t.encoder_ns))
+          << "the parts leave much of the encoder untimed (call " << call << ")";
     }
   }
   EXPECT_STREQ(lewam::to_string(lewam::EulerPart::attention_out), "attention_out");
   EXPECT_STREQ(lewam::to_string(static_cast<lewam::EulerPart>(lewam::kEulerParts)), "unknown");
+  EXPECT_STREQ(lewam::to_string(lewam::EncoderPart::norm_mlp), "norm_mlp");
+  EXPECT_STREQ(lewam::to_string(static_cast<lewam::EncoderPart>(lewam::kEncoderParts)), "unknown");
 }
 
 TEST(Policy, BadInputsAreRefused) {

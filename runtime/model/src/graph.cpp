@@ -55,6 +55,17 @@ const char* to_string(EulerPart p) noexcept {
   return "unknown";
 }
 
+const char* to_string(EncoderPart p) noexcept {
+  switch (p) {
+    case EncoderPart::patch_embed: return "patch_embed";
+    case EncoderPart::norm_qkv: return "norm_qkv";
+    case EncoderPart::attention_out: return "attention_out";
+    case EncoderPart::norm_mlp: return "norm_mlp";
+    case EncoderPart::final_norm: return "final_norm";
+  }
+  return "unknown";
+}
+
 const char* to_string(Stage s) noexcept {
   switch (s) {
     case Stage::preprocess: return "preprocess";
@@ -472,21 +483,35 @@ void PolicyImpl::encoder(StageCapture* cap) {
   const View h = whole(Buf::enc_h, E), a = whole(Buf::enc_a, E), qkv = whole(Buf::enc_qkv, 3 * E);
   const View mlp_h = whole(Buf::enc_mlp, Fe_), acc = whole(Buf::fuse_acc, E), fused = whole(Buf::fused, E);
   int64_t fuse_ns = 0;
+  // The parts are timed between the calls, which on a synchronous backend return when their work is done.
+  int64_t* part_ns = be_->synchronous() ? timings_.encoder_part_ns : nullptr;
+  Clock::time_point t = part_ns ? Clock::now() : Clock::time_point{};
+  auto part_end = [&](EncoderPart part) {
+    if (!part_ns) return;
+    const Clock::time_point now = Clock::now();
+    part_ns[static_cast<size_t>(part)] += std::chrono::duration_cast<std::chrono::nanoseconds>(now - t).count();
+    t = now;
+  };
 
   // patch embedding as a GEMM over the im2col matrix (patch flattened c, ky, kx like the conv weight)
   be_->begin_stage(Stage::encoder);
   be_->patchify(img, patches);
   lin(patches, Pe, patch_, Epi::store, h);
   be_->add_table(h, Pe, E, pos_);
+  part_end(EncoderPart::patch_embed);
 
   const size_t L = enc_.size();
   const float scale = 1.0f / std::sqrt(static_cast<float>(dhe_));
   for (size_t l = 0; l < L; ++l) {
     const EncLayer& W = enc_[l];
     be_->begin_stage(Stage::encoder);
+    if (part_ns) t = Clock::now();  // AdaFuse and any capture ran since the last part
     norm_lin(h, a, Pe, E, Norm{ln_eps, W.ln1_w, W.ln1_b, kNone, kNone, nullptr}, W.qkv, Epi::store, qkv);
+    part_end(EncoderPart::norm_qkv);
     be_->self_attention_linear(qkv, Pe, He_, dhe_, scale, a, W.proj.w, W.proj.b, Epi::add, kNone, h);
+    part_end(EncoderPart::attention_out);
     norm_mlp(h, a, Pe, E, Norm{ln_eps, W.ln2_w, W.ln2_b, kNone, kNone, nullptr}, W.fc1, mlp_h, W.fc2, Epi::add, h);
+    part_end(EncoderPart::norm_mlp);
 
     // capture: block outputs, the last one replaced by the final LN (docs/model.md §4.4)
     const bool last = l + 1 == L;
@@ -495,6 +520,7 @@ void PolicyImpl::encoder(StageCapture* cap) {
       // with the world model the final LN goes where it survives the vision prefill (observed_features)
       feat = wm_ ? whole(Buf::observed, E) : a;
       ln(h, feat, Pe, E, ln_eps, enc_ln_w_, enc_ln_b_);
+      part_end(EncoderPart::final_norm);
     }
     if (cap && cap->encoder_layers) be_->download(cap->encoder_layers + l * Pe * E, feat, Pe, E);
     // AdaFuse is timed on its own only on a synchronous backend; on a GPU queue it stays in the encoder's time.

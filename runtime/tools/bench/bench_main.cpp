@@ -78,15 +78,24 @@ std::array<double, lewam::kEulerParts> euler_part_flops(const lewam::ModelConfig
   return f;
 }
 
-Flops count_flops(const lewam::ModelConfig& c) {
+// The FLOPs of each lewam::EncoderPart (the final LayerNorm counts none). They sum to Flops::encoder.
+std::array<double, lewam::kEncoderParts> encoder_part_flops(const lewam::ModelConfig& c) {
   const auto& e = c.encoder;
+  const double S = e.image_size, ps = e.patch_size, g = S / ps, Pe = g * g, E = e.hidden, Fe = e.mlp, L = e.layers;
+  std::array<double, lewam::kEncoderParts> f{};
+  f[size_t(lewam::EncoderPart::patch_embed)] = 2 * Pe * E * (3 * ps * ps);
+  f[size_t(lewam::EncoderPart::norm_qkv)] = L * 2 * Pe * E * 3 * E;
+  f[size_t(lewam::EncoderPart::attention_out)] = L * (4 * Pe * Pe * E + 2 * Pe * E * E);
+  f[size_t(lewam::EncoderPart::norm_mlp)] = L * 4 * Pe * E * Fe;
+  return f;
+}
+
+Flops count_flops(const lewam::ModelConfig& c) {
   const auto& p = c.predictor;
-  const double S = e.image_size, ps = e.patch_size, g = S / ps, Pe = g * g, E = e.hidden, Fe = e.mlp;
-  const double D = p.token_dim, I = double(p.heads) * p.dim_head, F = p.mlp;
+  const double E = c.encoder.hidden, D = p.token_dim, I = double(p.heads) * p.dim_head, F = p.mlp;
   const double P = p.context_length, depth = p.depth;
   Flops f;
-  f.encoder = 2 * Pe * E * (3 * ps * ps) +
-              e.layers * (2 * Pe * E * 3 * E + 4 * Pe * Pe * E + 2 * Pe * E * E + 4 * Pe * E * Fe);
+  for (double part : encoder_part_flops(c)) f.encoder += part;
   f.vision_proj = 2 * P * (E * 4 * D + 4 * D * D);
   const double pre_layer = 2 * P * D * 3 * I + 4 * P * P * I + 2 * P * I * D + 4 * P * D * F;
   f.prefill = (depth - 1) * pre_layer + 2 * P * D * 3 * I;  // last block: K/V only
@@ -232,6 +241,7 @@ struct Samples {
   std::vector<double> pre, enc, fuse, vproj, prefill, step_all, total, cpu, gap, future;
   std::vector<std::vector<double>> per_step;
   std::vector<double> part[lewam::kEulerParts];  // ms per step of each part
+  std::vector<double> enc_part[lewam::kEncoderParts], enc_gap;  // ms per chunk of each encoder part, and the rest
   // The backend's GPU time per stage (Policy::gpu_stage_timings) of the iterations that have one (GLES).
   std::vector<double> gpu[lewam::kStages], gpu_total;
   std::vector<std::vector<double>> gpu_step;
@@ -258,6 +268,12 @@ void add_timings(const lewam::StageTimings& t, size_t steps, Samples& s) {
     gap_ns -= t.euler_part_ns[q];
   }
   s.gap.push_back(steps ? gap_ns / 1e6 / static_cast<double>(steps) : 0.0);
+  int64_t enc_gap_ns = t.encoder_ns;
+  for (size_t q = 0; q < lewam::kEncoderParts; ++q) {
+    s.enc_part[q].push_back(t.encoder_part_ns[q] / 1e6);
+    enc_gap_ns -= t.encoder_part_ns[q];
+  }
+  s.enc_gap.push_back(enc_gap_ns / 1e6);
   for (size_t k = 0; k < steps && k < 64; ++k) {
     s.per_step[k].push_back(t.step_ns[k] / 1e6);
     s.step_all.push_back(t.step_ns[k] / 1e6);
@@ -341,6 +357,8 @@ struct Report {
   double peak = 0, read_gbs = 0, step_bytes = 0, step_ms = 0, step_read_ms = 0, step_compute_ms = 0;
   std::vector<Row> rows;
   std::array<double, lewam::kEulerParts> part_fl{}, part_med{};
+  std::array<double, lewam::kEncoderParts> enc_part_fl{}, enc_part_med{};
+  bool enc_parts_timed = false;
   size_t steps = 0;
 
   double bound_pct(const Row& r) const {
@@ -349,10 +367,11 @@ struct Report {
     if (r.flops <= 0 || peak <= 0 || std::string(r.name) == "total") return 0;
     return 100.0 * gflops(r.flops, r.ms) / peak;
   }
-  double part_pct(size_t q) const {
-    return cpu_backend && peak > 0 && part_fl[q] > 0 && part_med[q] > 0 ? 100.0 * gflops(part_fl[q], part_med[q]) / peak
-                                                                        : 0.0;
+  double pct(double flops, double ms) const {
+    return cpu_backend && peak > 0 && flops > 0 && ms > 0 ? 100.0 * gflops(flops, ms) / peak : 0.0;
   }
+  double part_pct(size_t q) const { return pct(part_fl[q], part_med[q]); }
+  double enc_part_pct(size_t q) const { return pct(enc_part_fl[q], enc_part_med[q]); }
 };
 
 Report analyse(const lewam::Policy& p, const Args& a, const Samples& s, double load_ms) {
@@ -395,6 +414,10 @@ Report analyse(const lewam::Policy& p, const Args& a, const Samples& s, double l
   double part_sum = 0;
   for (size_t q = 0; q < lewam::kEulerParts; ++q) part_sum += (r.part_med[q] = median(s.part[q]));
   r.parts_timed = part_sum > 0;
+  r.enc_part_fl = encoder_part_flops(cfg);
+  double enc_sum = 0;
+  for (size_t q = 0; q < lewam::kEncoderParts; ++q) enc_sum += (r.enc_part_med[q] = median(s.enc_part[q]));
+  r.enc_parts_timed = enc_sum > 0;
   return r;
 }
 
@@ -420,6 +443,12 @@ void print_json(const lewam::Policy& p, const Args& a, const Samples& s, const R
       j["euler_step_parts"][lewam::to_string(static_cast<lewam::EulerPart>(q))] = {
           {"median_ms_per_step", r.part_med[q]}, {"gflop", r.part_fl[q] / 1e9}, {"pct_of_compute_bound", r.part_pct(q)}};
     j["euler_step_between_parts_ms"] = median(s.gap);
+  }
+  if (r.enc_parts_timed) {
+    for (size_t q = 0; q < lewam::kEncoderParts; ++q)
+      j["encoder_parts"][lewam::to_string(static_cast<lewam::EncoderPart>(q))] = {
+          {"median_ms", r.enc_part_med[q]}, {"gflop", r.enc_part_fl[q] / 1e9}, {"pct_of_compute_bound", r.enc_part_pct(q)}};
+    j["encoder_between_parts_ms"] = median(s.enc_gap);
   }
   j["cpu_ms_per_chunk"] = median(s.cpu);
   j["load_average_1min"] = r.load1;
@@ -456,21 +485,30 @@ void print_stage_table(const Report& r) {
   }
 }
 
-void print_parts(const Report& r, const Samples& s, size_t depth) {
+// One line of a by-part table: ms, GFLOP, GFLOP/s and % of the compute bound where the part has FLOPs.
+void print_part(const Report& r, const char* name, double ms, double flops) {
+  const double pct = r.pct(flops, ms);
+  if (flops > 0 && pct > 0)
+    std::printf("  %-14s %9.3f %10.2f %10.1f %7.1f%% compute\n", name, ms, flops / 1e9, gflops(flops, ms), pct);
+  else if (flops > 0)
+    std::printf("  %-14s %9.3f %10.2f %10.1f %8s\n", name, ms, flops / 1e9, gflops(flops, ms), "-");
+  else
+    std::printf("  %-14s %9.3f %10s %10s %8s\n", name, ms, "-", "-", "-");
+}
+
+void print_parts(const Report& r, const Samples& s, size_t depth, size_t enc_layers) {
+  if (r.enc_parts_timed) {
+    std::printf("encoder by part (median over the iterations of ms per chunk, each part's blocks summed; %zu blocks):\n",
+                enc_layers);
+    for (size_t q = 0; q < lewam::kEncoderParts; ++q)
+      print_part(r, lewam::to_string(static_cast<lewam::EncoderPart>(q)), r.enc_part_med[q], r.enc_part_fl[q]);
+    std::printf("  %-14s %9.3f (the encoder's time outside the parts)\n", "between parts", median(s.enc_gap));
+  }
   if (!r.parts_timed) return;
   std::printf("euler step by part (median over the iterations of ms per step, each part's blocks summed; %zu blocks):\n",
               depth);
-  for (size_t q = 0; q < lewam::kEulerParts; ++q) {
-    const char* name = lewam::to_string(static_cast<lewam::EulerPart>(q));
-    if (r.part_fl[q] > 0 && r.part_pct(q) > 0)
-      std::printf("  %-14s %9.3f %10.2f %10.1f %7.1f%% compute\n", name, r.part_med[q], r.part_fl[q] / 1e9,
-                  gflops(r.part_fl[q], r.part_med[q]), r.part_pct(q));
-    else if (r.part_fl[q] > 0)
-      std::printf("  %-14s %9.3f %10.2f %10.1f %8s\n", name, r.part_med[q], r.part_fl[q] / 1e9,
-                  gflops(r.part_fl[q], r.part_med[q]), "-");
-    else
-      std::printf("  %-14s %9.3f %10s %10s %8s\n", name, r.part_med[q], "-", "-", "-");
-  }
+  for (size_t q = 0; q < lewam::kEulerParts; ++q)
+    print_part(r, lewam::to_string(static_cast<lewam::EulerPart>(q)), r.part_med[q], r.part_fl[q]);
   std::printf("  %-14s %9.3f (a step's time outside the parts)\n", "between parts", median(s.gap));
 }
 
@@ -505,7 +543,7 @@ void print_text(const lewam::Policy& p, const Args& a, const Samples& s, const R
   if (!r.cpu_backend)
     std::printf("(backend %s: the probes measure the CPU, so no %% of bound is printed)\n", p.backend_name().c_str());
   print_stage_table(r);
-  print_parts(r, s, p.config().predictor.depth);
+  print_parts(r, s, p.config().predictor.depth, p.config().encoder.layers);
   std::printf("process CPU time per chunk %.1f ms (%.1f GFLOP per CPU-second); 1-min load average %.2f\n",
               median(s.cpu), median(s.cpu) > 0 ? r.total_flops / (median(s.cpu) * 1e6) : 0.0, r.load1);
   if (r.future)

@@ -70,6 +70,13 @@ enum class EulerPart : uint8_t { action_in, norm_qkv, qk_norm_kv, attention_out,
 inline constexpr size_t kEulerParts = static_cast<size_t>(EulerPart::action_out) + 1;  // action_out stays last
 const char* to_string(EulerPart p) noexcept;
 
+// The parts of the encoder, in the order they run (StageTimings::encoder_part_ns): the patch embedding (im2col, its
+// GEMM, the position table), then per block LayerNorm + qkv, the attention fused with its output projection, and
+// LayerNorm + MLP (summed over the blocks), and the final LayerNorm.
+enum class EncoderPart : uint8_t { patch_embed, norm_qkv, attention_out, norm_mlp, final_norm };
+inline constexpr size_t kEncoderParts = static_cast<size_t>(EncoderPart::final_norm) + 1;  // final_norm stays last
+const char* to_string(EncoderPart p) noexcept;
+
 // Median-free raw timings of the last infer() call, nanoseconds.
 struct StageTimings {
   // adafuse_ns is 0 on an asynchronous backend (GLES): AdaFuse is then inside encoder_ns.
@@ -79,6 +86,8 @@ struct StageTimings {
   // Each EulerPart summed over all steps. Only on a synchronous backend (the CPU): on a GPU queue a call returns
   // before its work is done, so these stay 0 there. action_out includes the host's state update.
   int64_t euler_part_ns[kEulerParts] = {};
+  // Each EncoderPart of the encoder, on a synchronous backend only (as euler_part_ns); inside encoder_ns.
+  int64_t encoder_part_ns[kEncoderParts] = {};
   int64_t total_ns = 0;
 };
 
