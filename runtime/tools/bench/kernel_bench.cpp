@@ -369,6 +369,19 @@ void BM_Gelu(benchmark::State& st) {
 }
 BENCHMARK(BM_Gelu)->Unit(benchmark::kMicrosecond);
 
+// The per-row int8 quantization of the encoder's fc2 operand (256 rows of 5120 GELU outputs), 1 thread.
+void BM_QuantizeRows(benchmark::State& st) {
+  const size_t m = 256, k = 5120, k8 = lk::i8_stride(k);
+  const auto x = randn(m * k, 8);
+  std::vector<uint8_t> x8(m * k8);
+  std::vector<float> scale(m);
+  for (auto _ : st) {
+    lk::quantize_rows(x.data(), k, k, x8.data(), k8, scale.data(), 0, m);
+    benchmark::DoNotOptimize(x8.data());
+  }
+}
+BENCHMARK(BM_QuantizeRows)->Unit(benchmark::kMicrosecond);
+
 void BM_LayerNorm(benchmark::State& st) {
   auto x = randn(256 * 1280, 6);
   auto w = randn(1280, 7);
