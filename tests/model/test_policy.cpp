@@ -117,7 +117,19 @@ TEST(Policy, InferAllocatesNothing) {
 // On the CPU (a synchronous backend) every part of an Euler step and of the encoder is timed, each is counted once:
 // together they cover the steps' (the encoder's) time (the gaps between them are a few clock reads per block) and
 // never exceed it. A second call starts from zero (the parts are the last call's, not a running sum).
-TEST(Policy, EulerStepPartsCoverTheSteps) {
+template <class Part>
+void expect_parts_cover(const int64_t* part_ns, size_t parts, int64_t whole_ns, const char* whole, int call) {
+  int64_t sum = 0;
+  for (size_t q = 0; q < parts; ++q) {
+    EXPECT_GT(part_ns[q], 0) << lewam::to_string(static_cast<Part>(q)) << " was not timed (call " << call << ")";
+    sum += part_ns[q];
+  }
+  EXPECT_LE(sum, whole_ns) << "a part counted twice or outside the " << whole << " (call " << call << ")";
+  EXPECT_GE(static_cast<double>(sum), 0.8 * static_cast<double>(whole_ns))
+      << "the parts leave much of the " << whole << " untimed (call " << call << ")";
+}
+
+TEST(Policy, EulerStepAndEncoderPartsCoverTheirStages) {
   for (auto dt : {lewam::WeightDtype::f32, lewam::WeightDtype::bf16, lewam::WeightDtype::int8}) {
     auto p = make_policy(dt, 2, 0);
     ASSERT_TRUE(p);
@@ -127,24 +139,8 @@ TEST(Policy, EulerStepPartsCoverTheSteps) {
       ASSERT_EQ(p->infer(im.view(im.head), im.view(im.left), im.view(im.right), 0, nullptr, out.data()),
                 lewam::InferStatus::ok);
       const lewam::StageTimings& t = p->last_timings();
-      int64_t sum = 0;
-      for (size_t q = 0; q < lewam::kEulerParts; ++q) {
-        const auto part = static_cast<lewam::EulerPart>(q);
-        EXPECT_GT(t.euler_part_ns[q], 0) << lewam::to_string(part) << " was not timed (call " << call << ")";
-        sum += t.euler_part_ns[q];
-      }
-      EXPECT_LE(sum, t.steps_ns) << "a part counted twice or outside the steps (call " << call << ")";
-      EXPECT_GE(static_cast<double>(sum), 0.8 * static_cast<double>(t.steps_ns))
-          << "the parts leave much of the steps untimed (call " << call << ")";
-      int64_t enc_sum = 0;
-      for (size_t q = 0; q < lewam::kEncoderParts; ++q) {
-        const auto part = static_cast<lewam::EncoderPart>(q);
-        EXPECT_GT(t.encoder_part_ns[q], 0) << lewam::to_string(part) << " was not timed (call " << call << ")";
-        enc_sum += t.encoder_part_ns[q];
-      }
-      EXPECT_LE(enc_sum, t.encoder_ns) << "an encoder part counted twice or outside the encoder (call " << call << ")";
-      EXPECT_GE(static_cast<double>(enc_sum), 0.8 * static_cast<double>(t.encoder_ns))
-          << "the parts leave much of the encoder untimed (call " << call << ")";
+      expect_parts_cover<lewam::EulerPart>(t.euler_part_ns, lewam::kEulerParts, t.steps_ns, "steps", call);
+      expect_parts_cover<lewam::EncoderPart>(t.encoder_part_ns, lewam::kEncoderParts, t.encoder_ns, "encoder", call);
     }
   }
   EXPECT_STREQ(lewam::to_string(lewam::EulerPart::attention_out), "attention_out");

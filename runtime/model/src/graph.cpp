@@ -93,6 +93,27 @@ int64_t ns_since(Clock::time_point t0) {
   return std::chrono::duration_cast<std::chrono::nanoseconds>(Clock::now() - t0).count();
 }
 
+// Adds the time since the last mark to ns[part] at each end(part), one clock read per part; does nothing without ns
+// (an asynchronous backend, whose calls return before their work is done).
+class PartTimer {
+ public:
+  explicit PartTimer(int64_t* ns) : ns_(ns), t_(ns ? Clock::now() : Clock::time_point{}) {}
+  void restart() {
+    if (ns_) t_ = Clock::now();
+  }
+  template <class Part>
+  void end(Part part) {
+    if (!ns_) return;
+    const Clock::time_point now = Clock::now();
+    ns_[static_cast<size_t>(part)] += std::chrono::duration_cast<std::chrono::nanoseconds>(now - t_).count();
+    t_ = now;
+  }
+
+ private:
+  int64_t* ns_;
+  Clock::time_point t_;
+};
+
 // ---- Real-Time Chunking guidance (Black, Galliker, Levine 2025, arXiv 2506.07339, §4; identity-Jacobian variant) ----
 
 // A structurally valid ChunkGuidance for a horizon × action_dim model: delay >= 0, execution_horizon >= delay,
@@ -484,34 +505,27 @@ void PolicyImpl::encoder(StageCapture* cap) {
   const View mlp_h = whole(Buf::enc_mlp, Fe_), acc = whole(Buf::fuse_acc, E), fused = whole(Buf::fused, E);
   int64_t fuse_ns = 0;
   // The parts are timed between the calls, which on a synchronous backend return when their work is done.
-  int64_t* part_ns = be_->synchronous() ? timings_.encoder_part_ns : nullptr;
-  Clock::time_point t = part_ns ? Clock::now() : Clock::time_point{};
-  auto part_end = [&](EncoderPart part) {
-    if (!part_ns) return;
-    const Clock::time_point now = Clock::now();
-    part_ns[static_cast<size_t>(part)] += std::chrono::duration_cast<std::chrono::nanoseconds>(now - t).count();
-    t = now;
-  };
+  PartTimer parts(be_->synchronous() ? timings_.encoder_part_ns : nullptr);
 
   // patch embedding as a GEMM over the im2col matrix (patch flattened c, ky, kx like the conv weight)
   be_->begin_stage(Stage::encoder);
   be_->patchify(img, patches);
   lin(patches, Pe, patch_, Epi::store, h);
   be_->add_table(h, Pe, E, pos_);
-  part_end(EncoderPart::patch_embed);
+  parts.end(EncoderPart::patch_embed);
 
   const size_t L = enc_.size();
   const float scale = 1.0f / std::sqrt(static_cast<float>(dhe_));
   for (size_t l = 0; l < L; ++l) {
     const EncLayer& W = enc_[l];
     be_->begin_stage(Stage::encoder);
-    if (part_ns) t = Clock::now();  // AdaFuse and any capture ran since the last part
+    parts.restart();  // AdaFuse and any capture ran since the last part
     norm_lin(h, a, Pe, E, Norm{ln_eps, W.ln1_w, W.ln1_b, kNone, kNone, nullptr}, W.qkv, Epi::store, qkv);
-    part_end(EncoderPart::norm_qkv);
+    parts.end(EncoderPart::norm_qkv);
     be_->self_attention_linear(qkv, Pe, He_, dhe_, scale, a, W.proj.w, W.proj.b, Epi::add, kNone, h);
-    part_end(EncoderPart::attention_out);
+    parts.end(EncoderPart::attention_out);
     norm_mlp(h, a, Pe, E, Norm{ln_eps, W.ln2_w, W.ln2_b, kNone, kNone, nullptr}, W.fc1, mlp_h, W.fc2, Epi::add, h);
-    part_end(EncoderPart::norm_mlp);
+    parts.end(EncoderPart::norm_mlp);
 
     // capture: block outputs, the last one replaced by the final LN (docs/model.md §4.4)
     const bool last = l + 1 == L;
@@ -520,7 +534,7 @@ void PolicyImpl::encoder(StageCapture* cap) {
       // with the world model the final LN goes where it survives the vision prefill (observed_features)
       feat = wm_ ? whole(Buf::observed, E) : a;
       ln(h, feat, Pe, E, ln_eps, enc_ln_w_, enc_ln_b_);
-      part_end(EncoderPart::final_norm);
+      parts.end(EncoderPart::final_norm);
     }
     if (cap && cap->encoder_layers) be_->download(cap->encoder_layers + l * Pe * E, feat, Pe, E);
     // AdaFuse is timed on its own only on a synchronous backend; on a GPU queue it stays in the encoder's time.
@@ -564,17 +578,11 @@ void PolicyImpl::predictor_block(size_t layer, size_t mod_row, Buf xb, Buf nb, B
   const View shift_mlp = m.at(3 * D), scale_mlp = m.at(4 * D), gate_mlp = m.at(5 * D);
   const View x = whole(xb, D), n = whole(nb, D), qkv = whole(qkvb, 3 * I), attn = whole(attnb, I);
   const View mlp_h = whole(mlpb, F_);
-  Clock::time_point t = part_ns ? Clock::now() : Clock::time_point{};
-  auto part_end = [&](EulerPart part) {
-    if (!part_ns) return;
-    const Clock::time_point now = Clock::now();
-    part_ns[static_cast<size_t>(part)] += std::chrono::duration_cast<std::chrono::nanoseconds>(now - t).count();
-    t = now;
-  };
+  PartTimer parts(part_ns);
   const Norm modulate{pc.norm_eps, {}, {}, shift_msa, scale_msa, nullptr};
   norm_lin(x, n, T, D, Norm{pc.attn_ln_eps, W.attn_ln_w, W.attn_ln_b, kNone, kNone, &modulate}, W.qkv, Epi::store,
            qkv);
-  part_end(EulerPart::norm_qkv);
+  parts.end(EulerPart::norm_qkv);
   if (grid_rope) {
     be_->qk_norm_rope_table(qkv, T, pc.qk_norm_eps, W.q_norm, W.k_norm, TensorRef{frope_cos_.t, grid_rope->offset},
                             TensorRef{frope_sin_.t, grid_rope->offset});
@@ -582,16 +590,16 @@ void PolicyImpl::predictor_block(size_t layer, size_t mod_row, Buf xb, Buf nb, B
   } else {
     be_->qk_norm_rope_kv_write(layer, qkv, T, pc.qk_norm_eps, W.q_norm, W.k_norm, tok0);
   }
-  part_end(EulerPart::qk_norm_kv);
+  parts.end(EulerPart::qk_norm_kv);
   if (!need_residual) return;
   if (grid_rope)
     be_->cached_attention_full_linear(layer, qkv, T, tok0, attn, W.out.w, W.out.b, Epi::gated_add, gate_msa, x);
   else
     be_->cached_attention_linear(layer, qkv, T, tok0, attn, W.out.w, W.out.b, Epi::gated_add, gate_msa, x);
-  part_end(EulerPart::attention_out);
+  parts.end(EulerPart::attention_out);
   const Norm modulate_mlp{pc.norm_eps, {}, {}, shift_mlp, scale_mlp, nullptr};
   norm_mlp(x, n, T, D, modulate_mlp, W.fc1, mlp_h, W.fc2, Epi::gated_add, x, gate_mlp);
-  part_end(EulerPart::norm_ffn);
+  parts.end(EulerPart::norm_ffn);
 }
 
 void PolicyImpl::prefill() {
