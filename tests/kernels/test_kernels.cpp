@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <atomic>
+#include <bit>
 #include <chrono>
 #include <thread>
 #include <cmath>
@@ -340,6 +341,33 @@ TEST(Softmax, Bf16OutputIsTheRoundedSoftmax) {
   }
 }
 
+
+// The AVX512 softmaxes take a block of rows' maxima, then their exponentials: over more rows than one block (70:
+// two whole blocks and a part), with rows that see no key (base 0), a call over all rows gives the bits of one call
+// per row, on every path and both outputs.
+TEST(Softmax, BlocksOfRowsGiveTheBitsOfOneRowAtATime) {
+  const size_t rows = 70, n = 77, ld16 = 78;
+  IsaGuard guard;
+  for (lk::Isa isa : isas()) {
+    lk::set_isa(isa);
+    for (auto [base, step] : {std::pair<size_t, size_t>{n, 0}, {0, 1}, {40, 1}}) {
+      const auto x = randn(rows * n, 33, 4.f);
+      auto all = x, one = x;
+      lk::softmax_rows(all.data(), n, rows, n, 0.3f, base, step);
+      for (size_t r = 0; r < rows; ++r) lk::softmax_rows(one.data() + r * n, n, 1, n, 0.3f, base + r * step, 0);
+      for (size_t i = 0; i < all.size(); ++i)
+        ASSERT_EQ(std::bit_cast<uint32_t>(all[i]), std::bit_cast<uint32_t>(one[i]))
+            << lk::isa_name(isa) << " row " << i / n << " col " << i % n;
+      std::vector<uint16_t> got(rows * ld16, 0xffff), want(rows * ld16, 0xffff);
+      auto s = x, t = x;
+      lk::softmax_rows_bf16(s.data(), n, rows, n, 0.3f, base, step, got.data(), ld16);
+      for (size_t r = 0; r < rows; ++r)
+        lk::softmax_rows_bf16(t.data() + r * n, n, 1, n, 0.3f, base + r * step, 0, want.data() + r * ld16, ld16);
+      for (size_t i = 0; i < got.size(); ++i)
+        ASSERT_EQ(got[i], want[i]) << lk::isa_name(isa) << " row " << i / ld16 << " col " << i % ld16;
+    }
+  }
+}
 TEST(Rope, TableDrivenMatchesDirectAngles) {
   // dh = 80 → (26, 26, 28); two heads; vision-like and action-like positions (h = w = −1).
   const size_t heads = 2, dh = 80, dt = 26, dhh = 26, dw = 28, rows = 5;
