@@ -441,7 +441,7 @@ LEWAM_AVX512 void gelu(float* x, size_t n) {
 namespace {
 // One row's softmax of r·scale over [0, valid), in two parts that the callers run for a block of rows at a time:
 // all the rows' maxima first, then all their exponentials. Each row's chain (its max's reduction, then its sum's)
-// no longer stalls the next row: 19 % faster than row by row over an encoder head's 32 × 256 scores, the same
+// no longer stalls the next row (BM_Attention, BM_SelfAttention bf16: 2-3 % faster than row by row); the same
 // operations in the same order, so bit-identical.
 // First part: r[j] = r[j]·scale on [0, valid); returns the max (−inf for an empty row).
 LEWAM_AVX512 inline float softmax_row_max(float* r, size_t valid, __m512 vs) {
