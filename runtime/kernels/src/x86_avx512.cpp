@@ -439,10 +439,10 @@ LEWAM_AVX512 void gelu(float* x, size_t n) {
 }
 
 namespace {
-// One row's softmax of r·scale over [0, valid), in two parts that the callers run for a block of rows at a time:
-// all the rows' maxima first, then all their exponentials. Each row's chain (its max's reduction, then its sum's)
-// no longer stalls the next row (BM_Attention, BM_SelfAttention bf16: 2-3 % faster than row by row); the same
-// operations in the same order, so bit-identical.
+// One row's softmax of r·scale over [0, valid), in two parts that softmax_rows_bf16 runs for a block of rows at a
+// time: all the rows' maxima first, then all their exponentials. Each row's chain (its max's reduction, then its
+// sum's) no longer stalls the next row (BM_Attention, BM_SelfAttention bf16: 2-3 % faster than row by row); the
+// same operations in the same order, so bit-identical.
 // First part: r[j] = r[j]·scale on [0, valid); returns the max (−inf for an empty row).
 LEWAM_AVX512 inline float softmax_row_max(float* r, size_t valid, __m512 vs) {
   __m512 mx = _mm512_set1_ps(-INFINITY);
@@ -496,26 +496,21 @@ LEWAM_AVX512 inline void softmax_block_exp(float* s, size_t lds, size_t i0, size
 }
 }  // namespace
 
+// Row by row: the f32 attention's products, not this, bound it (BM_Attention f32 alike either way).
 LEWAM_AVX512 void softmax_rows(float* s, size_t lds, size_t rows, size_t n, float scale, size_t valid_base,
                                size_t valid_step) {
   const __m512 vs = _mm512_set1_ps(scale);
-  float inv[kSoftmaxBlock];
-  for (size_t i0 = 0; i0 < rows; i0 += kSoftmaxBlock) {
-    const size_t block = std::min(kSoftmaxBlock, rows - i0);
-    softmax_block_exp(s, lds, i0, block, n, vs, valid_base, valid_step, inv);
-    for (size_t b = 0; b < block; ++b) {
-      const size_t i = i0 + b;
-      float* r = s + i * lds;
-      const size_t valid = std::min(n, valid_base + i * valid_step);
-      const __m512 vi = _mm512_set1_ps(inv[b]);
-      size_t j = 0;
-      for (; j + 16 <= valid; j += 16) _mm512_storeu_ps(r + j, _mm512_mul_ps(_mm512_loadu_ps(r + j), vi));
-      if (j < valid) {
-        const __mmask16 m = static_cast<__mmask16>((1u << (valid - j)) - 1u);
-        _mm512_mask_storeu_ps(r + j, m, _mm512_mul_ps(_mm512_maskz_loadu_ps(m, r + j), vi));
-      }
-      for (j = valid; j < n; ++j) r[j] = 0.f;
+  for (size_t i = 0; i < rows; ++i) {
+    float* r = s + i * lds;
+    const size_t valid = std::min(n, valid_base + i * valid_step);
+    const __m512 inv = _mm512_set1_ps(valid ? softmax_row_exp(r, valid, softmax_row_max(r, valid, vs)) : 0.0f);
+    size_t j = 0;
+    for (; j + 16 <= valid; j += 16) _mm512_storeu_ps(r + j, _mm512_mul_ps(_mm512_loadu_ps(r + j), inv));
+    if (j < valid) {
+      const __mmask16 m = static_cast<__mmask16>((1u << (valid - j)) - 1u);
+      _mm512_mask_storeu_ps(r + j, m, _mm512_mul_ps(_mm512_maskz_loadu_ps(m, r + j), inv));
     }
+    for (j = valid; j < n; ++j) r[j] = 0.f;
   }
 }
 
