@@ -341,10 +341,9 @@ TEST(Softmax, Bf16OutputIsTheRoundedSoftmax) {
   }
 }
 
-
-// The AVX512 softmaxes take a block of rows' maxima, then their exponentials: over more rows than one block (70:
-// two whole blocks and a part), with rows that see no key (base 0), a call over all rows gives the bits of one call
-// per row, on every path and both outputs.
+// The AVX512-BF16 softmax takes a block of rows' maxima, then their exponentials: over more rows than one block
+// (70: two whole blocks and a part), with rows that see no key (base 0), a call over all rows gives the bits of one
+// call per row, on every path and for both outputs.
 TEST(Softmax, BlocksOfRowsGiveTheBitsOfOneRowAtATime) {
   const size_t rows = 70, n = 77, ld16 = 78;
   IsaGuard guard;
@@ -368,6 +367,7 @@ TEST(Softmax, BlocksOfRowsGiveTheBitsOfOneRowAtATime) {
     }
   }
 }
+
 TEST(Rope, TableDrivenMatchesDirectAngles) {
   // dh = 80 → (26, 26, 28); two heads; vision-like and action-like positions (h = w = −1).
   const size_t heads = 2, dh = 80, dt = 26, dhh = 26, dw = 28, rows = 5;
